@@ -1,0 +1,262 @@
+"""The material frame, directions, settings, grids and setting distances.
+
+Convention (used by every module of the package)
+-------------------------------------------------
+The material's local frame has **z = surface normal**, **x = image columns
+increasing (right)** and **y = image rows decreasing (up)**.  A direction is
+``(theta, phi)``: ``theta`` the polar angle from +z, ``phi`` the azimuth
+measured from +x toward +y.  Directions point *away* from the surface (toward
+the camera for the view, toward the source for the light).
+
+Angles are in **degrees** at every public boundary (files, CLI, the functions
+of this module unless a name ends in ``_rad``).  Setting distances (Eq. 6 /
+Eq. 7) are computed on angles in **radians**, so the ``gamma`` of Eq. 8 is
+per radian.
+
+A *setting* is ``(view_theta, view_phi, light_theta, light_phi)`` in degrees;
+arrays of settings have shape ``(N, 4)``.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.resources
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "angles_to_vector", "vector_to_angles", "wrap_deg", "Setting", "curet_conditions",
+    "regular_grid", "hemisphere_grid", "setting_distance", "isotropic_distance",
+    "rotate_setting", "reflect_setting", "parse_grid",
+]
+
+
+def wrap_deg(a):
+    """Wrap angles in degrees to ``(-180, 180]``."""
+    a = np.asarray(a, dtype=np.float64)
+    w = np.mod(a + 180.0, 360.0) - 180.0
+    return np.where(w == -180.0, 180.0, w)
+
+
+def _wrap_rad(a):
+    return np.mod(a + np.pi, 2 * np.pi) - np.pi
+
+
+def angles_to_vector(theta_deg, phi_deg) -> np.ndarray:
+    """Unit vectors from polar/azimuth angles in degrees.
+
+    Parameters
+    ----------
+    theta_deg, phi_deg : array_like
+        Polar angle from +z and azimuth from +x toward +y, degrees; broadcast together.
+
+    Returns
+    -------
+    ndarray, shape ``(..., 3)``
+    """
+    t = np.radians(np.asarray(theta_deg, dtype=np.float64))
+    p = np.radians(np.asarray(phi_deg, dtype=np.float64))
+    st = np.sin(t)
+    return np.stack(np.broadcast_arrays(st * np.cos(p), st * np.sin(p), np.cos(t)), axis=-1)
+
+
+def vector_to_angles(v) -> tuple[np.ndarray, np.ndarray]:
+    """Polar and azimuth angles in degrees of vectors of shape ``(..., 3)`` (need not be unit).
+
+    The azimuth of a vector along ±z is 0.  Azimuths lie in ``(-180, 180]``.
+    """
+    v = np.asarray(v, dtype=np.float64)
+    n = np.linalg.norm(v, axis=-1)
+    if np.any(n == 0):
+        raise ValueError("zero-length direction vector")
+    z = np.clip(v[..., 2] / n, -1.0, 1.0)
+    theta = np.degrees(np.arccos(z))
+    rho = np.hypot(v[..., 0], v[..., 1])
+    phi = np.where(rho > 1e-12 * n, np.degrees(np.arctan2(v[..., 1], v[..., 0])), 0.0)
+    return theta, wrap_deg(phi)
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One view/light setting, angles in degrees."""
+
+    view_theta: float
+    view_phi: float
+    light_theta: float
+    light_phi: float
+
+    def as_array(self) -> np.ndarray:
+        return np.array([self.view_theta, self.view_phi, self.light_theta, self.light_phi])
+
+    @property
+    def view(self) -> np.ndarray:
+        """Unit view vector (toward the camera)."""
+        return angles_to_vector(self.view_theta, self.view_phi)
+
+    @property
+    def light(self) -> np.ndarray:
+        """Unit light vector (toward the source)."""
+        return angles_to_vector(self.light_theta, self.light_phi)
+
+
+def curet_conditions(kept92_only: bool = False) -> np.ndarray:
+    """The 205 imaging conditions of CUReT as an ``(205, 4)`` array of settings, degrees.
+
+    Row ``k - 1`` is CUReT condition ``k`` (the ``kkk`` of ``NN-kkk.bmp``).
+
+    Source: K. J. Dana, B. van Ginneken, S. K. Nayar, J. J. Koenderink,
+    "Reflectance and Texture of Real-World Surfaces", ACM TOG 18(1), 1999
+    (the Columbia-Utrecht Reflectance and Texture database).  The table ships
+    as ``mitsuba_btf/data/curet_conditions.csv``.
+
+    Parameters
+    ----------
+    kept92_only : bool
+        Return only the 92 conditions of the widely used cropped grey subset.
+    """
+    rows = []
+    ref = importlib.resources.files("mitsuba_btf") / "data" / "curet_conditions.csv"
+    with ref.open("r") as f:
+        for r in csv.DictReader(f):
+            rows.append([float(r["theta_view_deg"]), float(r["phi_view_deg"]),
+                         float(r["theta_light_deg"]), float(r["phi_light_deg"]),
+                         int(r["in_curetgrey92"])])
+    a = np.array(rows)
+    if kept92_only:
+        a = a[a[:, 4] == 1]
+    return a[:, :4].copy()
+
+
+def hemisphere_grid(n_theta: int, n_phi: int) -> np.ndarray:
+    """Directions on a regular hemisphere grid, ``(n_theta * n_phi, 2)`` [theta, phi] in degrees.
+
+    Polar angles are the centres of ``n_theta`` equal bins of [0°, 90°]
+    (for 5: 9, 27, 45, 63, 81°); azimuths are ``360 * j / n_phi`` wrapped to (-180, 180].
+    """
+    if n_theta < 1 or n_phi < 1:
+        raise ValueError("grid sizes must be positive")
+    th = (np.arange(n_theta) + 0.5) * 90.0 / n_theta
+    ph = wrap_deg(np.arange(n_phi) * 360.0 / n_phi)
+    t, p = np.meshgrid(th, ph, indexing="ij")
+    return np.stack([t.ravel(), p.ravel()], axis=1)
+
+
+def regular_grid(n_theta: int = 5, n_phi: int = 12) -> np.ndarray:
+    """All view × light combinations of :func:`hemisphere_grid` (the paper's 5×12×5×12 = 3600).
+
+    Returns
+    -------
+    ndarray, shape ``((n_theta*n_phi)**2, 4)``; the light index varies fastest.
+    """
+    d = hemisphere_grid(n_theta, n_phi)
+    n = len(d)
+    v = np.repeat(d, n, axis=0)
+    l = np.tile(d, (n, 1))
+    return np.concatenate([v, l], axis=1)
+
+
+def parse_grid(spec: str) -> tuple[int, int]:
+    """Parse ``"5x12"`` into ``(5, 12)``."""
+    try:
+        a, b = spec.lower().split("x")
+        nt, npf = int(a), int(b)
+    except ValueError:
+        raise ValueError(f"grid {spec!r}: expected NTxNP, e.g. 5x12") from None
+    if nt < 1 or npf < 1:
+        raise ValueError(f"grid {spec!r}: sizes must be positive")
+    return nt, npf
+
+
+def _as_settings(c) -> np.ndarray:
+    a = np.asarray(c, dtype=np.float64)
+    if a.shape[-1] != 4:
+        raise ValueError(f"settings need 4 angles (view θ, φ, light θ, φ), got shape {a.shape}")
+    return a
+
+
+def setting_distance(c1, c2, beta: float = 1.0) -> np.ndarray:
+    """Eq. 6: ``sqrt(|V1 - V2|^2 + beta |L1 - L2|^2)`` over (polar, azimuth) angles, in radians.
+
+    Parameters
+    ----------
+    c1, c2 : array_like, shape ``(..., 4)``
+        Settings in degrees; broadcast against each other.
+    beta : float
+        Relative weight of the light difference.
+
+    Notes
+    -----
+    Azimuth differences wrap around (350° and 10° are 20° apart).
+    """
+    a = np.radians(_as_settings(c1))
+    b = np.radians(_as_settings(c2))
+    d = a - b
+    dv = d[..., 0] ** 2 + _wrap_rad(d[..., 1]) ** 2
+    dl = d[..., 2] ** 2 + _wrap_rad(d[..., 3]) ** 2
+    return np.sqrt(dv + beta * dl)
+
+
+def rotate_setting(c, r_deg) -> np.ndarray:
+    """Rotate settings about the surface normal by ``r_deg`` degrees (adds to both azimuths)."""
+    a = _as_settings(c).copy()
+    r = np.asarray(r_deg, dtype=np.float64)
+    a[..., 1] = wrap_deg(a[..., 1] + r)
+    a[..., 3] = wrap_deg(a[..., 3] + r)
+    return a
+
+
+def reflect_setting(c) -> np.ndarray:
+    """Reflect settings about the plane through the normal and their own light direction.
+
+    The light is unchanged; the view azimuth becomes ``2 * light_phi - view_phi``.
+    """
+    a = _as_settings(c).copy()
+    a[..., 1] = wrap_deg(2.0 * a[..., 3] - a[..., 1])
+    return a
+
+
+def isotropic_distance(c1, c2, beta: float = 1.0):
+    """Eq. 7: ``min_r min(dist(C1, C2(r)), dist(Ĉ1, C2(r)))`` for isotropic materials.
+
+    ``C2(r)`` is ``C2`` rotated about the normal by ``r``; ``Ĉ1`` is ``C1``
+    reflected about its lighting direction.  Only the difference between view
+    and light azimuths matters then; the minimum over ``r`` has a closed form:
+    with ``a = φv1 - φv2`` and ``b = φl1 - φl2``, the best rotation is
+    ``r = a + beta/(1+beta) * wrap(b - a)``, leaving an azimuth cost of
+    ``beta/(1+beta) * wrap(b - a)^2``.
+
+    Parameters
+    ----------
+    c1, c2 : array_like, shape ``(..., 4)``
+        Settings in degrees.
+    beta : float
+        Relative weight of the light difference (Eq. 6).
+
+    Returns
+    -------
+    dist : ndarray
+        Distance in radians.
+    r_deg : ndarray
+        The rotation of ``C2`` (degrees, (-180, 180]) that attains it:
+        ``rotate_setting(c2, r_deg)`` is the setting compared against ``C1``
+        (or against ``reflect_setting(c1)`` where ``reflected``).
+    reflected : ndarray of bool
+        True where the reflected ``Ĉ1`` gave the smaller distance.
+    """
+    c1 = _as_settings(c1)
+    c2 = _as_settings(c2)
+    out = []
+    for cand in (c1, reflect_setting(c1)):
+        a = np.radians(cand)
+        b = np.radians(c2)
+        dth = (a[..., 0] - b[..., 0]) ** 2 + beta * (a[..., 2] - b[..., 2]) ** 2
+        av = a[..., 1] - b[..., 1]
+        al = a[..., 3] - b[..., 3]
+        w = _wrap_rad(al - av)
+        k = beta / (1.0 + beta)
+        r = av + k * w
+        out.append((np.sqrt(dth + k * w ** 2), np.degrees(r)))
+    (d0, r0), (d1, r1) = out
+    refl = d1 < d0 - 1e-12
+    return np.where(refl, d1, d0), wrap_deg(np.where(refl, r1, r0)), refl

@@ -1,0 +1,7 @@
+"""File formats: images, sample sets and (later) BTF files."""
+
+from .images import read_image, write_image, write_png, to_gray
+from .samples import SampleSet, load_sample_set, write_sample_set
+
+__all__ = ["read_image", "write_image", "write_png", "to_gray",
+           "SampleSet", "load_sample_set", "write_sample_set"]

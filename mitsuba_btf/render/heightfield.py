@@ -1,0 +1,106 @@
+"""Height field → ``mi.Mesh``.
+
+Geometry convention
+-------------------
+A height field ``h`` of shape ``(H, W)`` holds heights in units of the pixel
+spacing.  Texel ``(col, row)`` is the surface point
+``(x, y, z) = (col + 0.5, H - row - 0.5, h[row, col])`` in the material frame
+of :mod:`mitsuba_btf.directions` (x right, y up, z = normal), so the patch
+covers ``[0, W] × [0, H]`` of the mean plane ``z = 0``.  Mesh vertices sit at
+texel centres; texture coordinates are ``u = (col + 0.5) / W``,
+``v = (row + 0.5) / H`` (Mitsuba's bitmap convention: v = 0 is the first,
+top, row), so a bitmap of the albedo of the same shape lines up texel for
+texel.  With ``border = B`` the field is extended periodically by B texels on
+every side (coordinates and uv continue outside the patch, bitmaps wrap), so
+that shadows and interreflection at the patch edge come from neighbouring
+surface rather than from the void.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def _grid_faces(rows: int, cols: int) -> np.ndarray:
+    """Two triangles per grid cell, counter-clockwise seen from +z (normals point up)."""
+    idx = np.arange(rows * cols, dtype=np.uint32).reshape(rows, cols)
+    a = idx[:-1, :-1].ravel()  # top-left (larger y)
+    b = idx[1:, :-1].ravel()   # bottom-left
+    c = idx[1:, 1:].ravel()    # bottom-right
+    d = idx[:-1, 1:].ravel()   # top-right
+    # Rows go down (y decreases), so (b, c, d) is counter-clockwise in the x-y plane.
+    return np.stack([np.stack([b, c, d], 1), np.stack([b, d, a], 1)], 1).reshape(-1, 3)
+
+
+def heightfield_arrays(height: np.ndarray, border: int = 0):
+    """Vertex positions, texture coordinates and faces of a height-field mesh (numpy).
+
+    Returns
+    -------
+    positions : ndarray ``(V, 3)`` float32
+    texcoords : ndarray ``(V, 2)`` float32
+    faces : ndarray ``(F, 3)`` uint32
+    """
+    h = np.asarray(height, dtype=np.float64)
+    if h.ndim != 2 or min(h.shape) < 2:
+        raise ValueError(f"height field must be a 2-D array of at least 2x2, got shape {h.shape}")
+    H, W = h.shape
+    b = int(border)
+    if b < 0:
+        raise ValueError("border must be >= 0")
+    hp = np.pad(h, b, mode="wrap") if b else h
+    rows = np.arange(-b, H + b)
+    cols = np.arange(-b, W + b)
+    cc, rr = np.meshgrid(cols, rows)
+    pos = np.stack([cc + 0.5, H - rr - 0.5, hp], axis=-1).reshape(-1, 3).astype(np.float32)
+    uv = np.stack([(cc + 0.5) / W, (rr + 0.5) / H], axis=-1).reshape(-1, 2).astype(np.float32)
+    return pos, uv, _grid_faces(len(rows), len(cols))
+
+
+def albedo_texture(albedo: np.ndarray, filter_type: str = "bilinear") -> dict:
+    """A Mitsuba ``bitmap`` texture dict for an albedo map (linear, wraps around).
+
+    Parameters
+    ----------
+    albedo : ndarray ``(H, W)`` or ``(H, W, 3)``, linear reflectance in [0, 1].
+    """
+    import mitsuba as mi
+    a = np.asarray(albedo, dtype=np.float32)
+    if a.ndim == 2:
+        a = np.repeat(a[..., None], 3, axis=2)
+    return {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(a)), "raw": True,
+            "filter_type": filter_type, "wrap_mode": "repeat"}
+
+
+def heightfield_mesh(height: np.ndarray, bsdf=None, border: int = 0, name: str = "heightfield"):
+    """Build an ``mi.Mesh`` of a height field (see the module doc for the geometry).
+
+    Parameters
+    ----------
+    height : ndarray ``(H, W)``
+        Heights in pixel-spacing units.
+    bsdf : dict or mi.BSDF, optional
+        Any Mitsuba BSDF (a dict is loaded); default a 50 % ``diffuse``.  Use
+        :func:`albedo_texture` to map an albedo onto one of its parameters.
+    border : int
+        Texels of periodic extension on every side.
+
+    Returns
+    -------
+    mi.Mesh
+        With smooth vertex normals and texture coordinates.
+    """
+    import mitsuba as mi
+    pos, uv, faces = heightfield_arrays(height, border)
+    props = mi.Properties()
+    if bsdf is None:
+        bsdf = {"type": "diffuse"}
+    props["bsdf"] = mi.load_dict(bsdf) if isinstance(bsdf, dict) else bsdf
+    mesh = mi.Mesh(name, len(pos), len(faces), props, has_vertex_normals=True, has_vertex_texcoords=True)
+    p = mi.traverse(mesh)
+    p["vertex_positions"] = mi.Float(pos.ravel())
+    p["vertex_texcoords"] = mi.Float(uv.ravel())
+    p["faces"] = mi.UInt(faces.ravel())
+    p.update()
+    mesh.recompute_vertex_normals()
+    return mesh

@@ -1,0 +1,263 @@
+"""Batched rendering of a height field under view/light settings.
+
+Radiometric convention (the one place it is written down)
+----------------------------------------------------------
+A stored image value is the **outgoing radiance** toward the view direction
+under a **directional light of unit irradiance** (measured on a plane normal
+to the light direction).  A flat Lambertian surface of albedo ρ therefore
+has the value ``ρ · cos θ_light / π``.  BTF files and the ``btf`` BSDF rely on
+this: the stored value already contains the cosine of the light.
+
+Image planes
+------------
+``plane="surface"`` (default, *rectified*): pixel ``(col, row)`` is the
+radiance along the ray that meets the mean plane ``z = 0`` at the texel's
+point ``(col + 0.5, H - row - 0.5, 0)`` coming from the view direction, i.e.
+the orthographic image back-projected onto the surface plane.  All images of
+one height field line up texel for texel whatever the view; where the surface
+rises above the mean plane the parallax of the relief shows, as in a real
+rectified capture.
+
+``plane="view"`` (foreshortened): the orthographic image in the view's image
+plane.  Its axes are the material x/y axes carried into the image plane by the
+minimal rotation that takes +z to the view, so a surface offset ``(dx, dy)``
+appears at ``R(φ) diag(cos θ, 1) R(-φ) (dx, dy)`` about the patch centre (a
+compression by ``cos θ`` along the view azimuth).  Frontal views give the same
+image in both planes.  :mod:`mitsuba_btf.warp` converts between the two.
+
+Batching
+--------
+The scene is built once; each setting updates the emitter through
+``mi.traverse`` and passes the view as opaque drjit values, so all settings
+run one compiled kernel (``HeightFieldRenderer.kernel_stats`` counts compiles).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..directions import angles_to_vector
+from .heightfield import albedo_texture, heightfield_mesh
+
+
+def auto_border(height: np.ndarray, max_theta_deg: float = 81.0, cap: int | None = None) -> int:
+    """Texels of periodic extension needed so rays and shadow rays up to ``max_theta_deg`` stay on surface."""
+    h = np.asarray(height)
+    rng = float(h.max() - h.min()) + 1.0
+    need = int(math.ceil(rng * math.tan(math.radians(min(max_theta_deg, 85.0))))) + 2
+    cap = max(h.shape) if cap is None else cap
+    return int(min(need, cap))
+
+
+def view_plane_axes(view_theta_deg: float, view_phi_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal image-plane axes (right, up) of the ``plane="view"`` convention, world vectors."""
+    t, p = math.radians(view_theta_deg), math.radians(view_phi_deg)
+    t1 = np.array([math.cos(t) * math.cos(p), math.cos(t) * math.sin(p), -math.sin(t)])
+    t2 = np.array([-math.sin(p), math.cos(p), 0.0])
+    ex = math.cos(p) * t1 - math.sin(p) * t2
+    ey = math.sin(p) * t1 + math.cos(p) * t2
+    return ex, ey
+
+
+class HeightFieldRenderer:
+    """Render one height field under many settings with one compiled kernel.
+
+    Parameters
+    ----------
+    height : ndarray ``(H, W)``
+        Heights, pixel-spacing units.
+    albedo : ndarray ``(H, W)`` or ``(H, W, 3)``, optional
+        Linear albedo mapped onto ``bsdf[albedo_key]``.
+    bsdf : dict, optional
+        Mitsuba BSDF dict (default ``diffuse``).
+    albedo_key : str
+        BSDF parameter that receives the albedo texture (``reflectance`` for
+        ``diffuse``, ``diffuse_reflectance`` for ``plastic``/``roughplastic``).
+    border : int or "auto"
+        Periodic extension (texels); ``"auto"`` covers rays up to ``max_theta_deg``.
+    max_depth : int
+        Longest path in segments, as Mitsuba's ``path`` integrator counts
+        (2 = direct light only, 3 = one interreflection bounce).
+    shadows, interreflection : bool
+        Ablation switches: ``shadows=False`` drops the light's visibility test
+        (no cast shadows); ``interreflection=False`` means ``max_depth = 2``.
+    spp : int
+        Samples per pixel (jittered over the pixel footprint).
+    indirect_every : int
+        Every n-th sample of a pixel continues the path past the first
+        vertex, with weight n (unbiased stratified splitting; 1 = all do).
+    """
+
+    def __init__(self, height, albedo=None, bsdf: dict | None = None, albedo_key: str = "reflectance",
+                 border="auto", max_depth: int = 3, shadows: bool = True, interreflection: bool = True,
+                 spp: int = 16, max_theta_deg: float = 81.0, indirect_every: int = 4):
+        import mitsuba as mi
+        self.height = np.asarray(height, dtype=np.float32)
+        self.H, self.W = self.height.shape
+        self.shadows = shadows
+        self.interreflection = interreflection
+        self.spp = int(spp)
+        self.indirect_every = max(1, int(indirect_every))
+        self.border = auto_border(self.height, max_theta_deg) if border == "auto" else int(border)
+        b = dict(bsdf) if bsdf is not None else {"type": "diffuse"}
+        if albedo is not None:
+            b[albedo_key] = albedo_texture(albedo)
+        self.mesh = heightfield_mesh(self.height, b, self.border)
+        self.scene = mi.load_dict({
+            "type": "scene",
+            "heightfield": self.mesh,
+            "light": {"type": "directional", "direction": [0.0, 0.0, -1.0],
+                      "irradiance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}},
+        })
+        if max_depth < 2:
+            raise ValueError("max_depth must be >= 2 (camera ray + one light path segment)")
+        self.max_depth = int(max_depth)
+        self.params = mi.traverse(self.scene)
+        self.sampler = mi.load_dict({"type": "independent"})
+        self.zmax = float(self.height.max())
+        self.kernel_stats = {"launches": 0, "compiled": 0}
+
+    # -- one setting ---------------------------------------------------------
+    def _set_light(self, light_theta, light_phi):
+        import mitsuba as mi
+        L = angles_to_vector(light_theta, light_phi)
+        up = [0.0, 0.0, 1.0] if abs(L[2]) < 0.999 else [1.0, 0.0, 0.0]
+        # The emitter's local +z is the propagation direction: -L.
+        self.params["light.to_world"] = mi.ScalarTransform4f().look_at(
+            origin=[0.0, 0.0, 0.0], target=(-L).tolist(), up=up)
+        self.params.update()
+        return L
+
+    def _rays(self, view_theta, view_phi, plane, spp):
+        import drjit as dr
+        import mitsuba as mi
+        V = angles_to_vector(view_theta, view_phi)
+        n = self.H * self.W * spp
+        idx = dr.arange(mi.UInt32, n)
+        texel = idx // spp
+        col = mi.Float(texel % self.W)
+        row = mi.Float(texel // self.W)
+        jx = self.sampler.next_1d()
+        jy = self.sampler.next_1d()
+        a = col + jx
+        b = mi.Float(self.H) - (row + jy)
+        Vd = dr.opaque(mi.Vector3f, V.tolist())
+        if plane == "surface":
+            p = mi.Point3f(a, b, 0.0)
+        elif plane == "view":
+            ex, ey = view_plane_axes(view_theta, view_phi)
+            exo = dr.opaque(mi.Vector3f, ex.tolist())
+            eyo = dr.opaque(mi.Vector3f, ey.tolist())
+            c0 = mi.Point3f(self.W / 2.0, self.H / 2.0, 0.0)
+            p = c0 + exo * (a - self.W / 2.0) + eyo * (b - self.H / 2.0)
+        else:
+            raise ValueError(f"plane must be 'surface' or 'view', got {plane!r}")
+        zmax = dr.opaque(mi.Float, self.zmax + 1.0)
+        t0 = (zmax - p.z) / Vd.z
+        o = p + Vd * t0
+        return mi.RayDifferential3f(o, -Vd)
+
+    def render(self, setting, plane: str = "surface", channels: str = "rgb", spp: int | None = None,
+               seed: int = 0) -> np.ndarray:
+        """Render one setting.
+
+        Parameters
+        ----------
+        setting : array_like ``(4,)``
+            ``[view θ, view φ, light θ, light φ]``, degrees.
+        plane : ``"surface"`` | ``"view"``
+            Rectified or foreshortened image (module doc).
+        channels : ``"rgb"`` | ``"gray"``
+            Gray is Mitsuba's luminance of the RGB result.
+        seed : int
+            Sampler seed (the image is deterministic for a given seed).
+
+        Returns
+        -------
+        ndarray ``(H, W, 3)`` or ``(H, W)``, float32 radiance (module doc).
+        """
+        import drjit as dr
+        import mitsuba as mi
+        vt, vp, lt, lp = (float(x) for x in setting)
+        if not (0 <= vt < 90 and 0 <= lt < 90):
+            raise ValueError(f"setting {list(setting)}: polar angles must be in [0, 90) degrees")
+        spp = self.spp if spp is None else int(spp)
+        L = self._set_light(lt, lp)
+        n = self.H * self.W * spp
+        self.sampler.seed(dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF), n)
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+            ray = self._rays(vt, vp, plane, spp)
+            rgb = self._trace(ray, L, dr.arange(mi.UInt32, n) % spp)
+            if channels == "gray":
+                val = mi.luminance(mi.Color3f(rgb))
+            elif channels == "rgb":
+                val = mi.Color3f(rgb)
+            else:
+                raise ValueError(f"channels must be 'rgb' or 'gray', got {channels!r}")
+            # One kernel for all channels; reducing unevaluated channels one by
+            # one would trace every path once per channel.
+            dr.eval(val)
+            out = dr.block_sum(val, spp) / spp if spp > 1 else val
+            dr.eval(out)
+            hist = dr.kernel_history()
+        for h in hist:
+            if h.get("type") == dr.KernelType.JIT:
+                self.kernel_stats["launches"] += 1
+                if not h.get("cache_hit", False):
+                    self.kernel_stats["compiled"] += 1
+        a = out.numpy() if channels == "gray" else np.stack([c.numpy() for c in (out.x, out.y, out.z)], -1)
+        shape = (self.H, self.W) if channels == "gray" else (self.H, self.W, 3)
+        return np.asarray(a, dtype=np.float32).reshape(shape)
+
+    def _trace(self, ray, L, lane):
+        """Radiance along ``ray`` under the unit directional light toward ``L``.
+
+        The scene's only emitter is a delta light, which BSDF sampling can
+        never hit, so the path tracer's estimator reduces to next-event
+        estimation at each vertex: ``sum_k beta_k f_k(wi, L) V(L)``.  The
+        depth loop is unrolled in Python: a straight-line kernel without the
+        bookkeeping of a general symbolic loop (the cost that mattered here).
+        """
+        import drjit as dr
+        import mitsuba as mi
+        ctx = mi.BSDFContext()
+        Lo = dr.opaque(mi.Vector3f, L.tolist())
+        result = mi.Color3f(0.0)
+        beta = mi.Color3f(1.0)
+        active = mi.Bool(True)
+        bounces = self.max_depth - 1 if self.interreflection else 1
+        for k in range(bounces):
+            si = self.scene.ray_intersect(ray, active)
+            active &= si.is_valid()
+            bsdf = si.bsdf(ray)
+            wo = si.to_local(Lo)
+            f = bsdf.eval(ctx, si, wo, active)
+            if self.shadows:
+                visible = ~self.scene.ray_test(si.spawn_ray(Lo), active)
+                f = dr.select(visible, f, 0.0)
+            result += dr.select(active, beta * mi.Color3f(f), 0.0)
+            if k + 1 < bounces:
+                if k == 0 and self.indirect_every > 1:
+                    # Stratified splitting: every n-th sample of a pixel carries
+                    # the interreflection, weighted by n (unbiased; the
+                    # low-frequency indirect light needs fewer samples).
+                    active &= (lane % self.indirect_every) == 0
+                    beta *= float(self.indirect_every)
+                bs, w = bsdf.sample(ctx, si, self.sampler.next_1d(active), self.sampler.next_2d(active), active)
+                beta *= mi.Color3f(w)
+                active &= (bs.pdf > 0) & dr.any(beta != 0)
+                ray = si.spawn_ray(si.to_world(bs.wo))
+        return result
+
+    def render_many(self, settings, plane: str = "surface", channels: str = "rgb", spp: int | None = None,
+                    seed: int = 0, progress: bool = False):
+        """Yield one image per setting (seed ``seed + i`` for setting ``i``)."""
+        settings = np.atleast_2d(np.asarray(settings, dtype=np.float64))
+        it = range(len(settings))
+        if progress:
+            from tqdm import tqdm
+            it = tqdm(it, desc="render", unit="img")
+        for i in it:
+            yield self.render(settings[i], plane=plane, channels=channels, spp=spp, seed=seed + i)
