@@ -24,7 +24,6 @@ import os
 import re
 import subprocess
 import sys
-import warnings
 from dataclasses import dataclass, field
 
 #: libLLVM major versions that drjit 1.5 runs with.  19 was measured here;
@@ -217,7 +216,6 @@ def set_variant(variant: str | None = None) -> str:
     if _choice is None:
         _choice = choose_variant()
         for w in _choice.warnings:
-            warnings.warn(w, RuntimeWarning, stacklevel=3)
             print(w, file=sys.stderr)
     import mitsuba as mi
     want = variant or _choice.variant

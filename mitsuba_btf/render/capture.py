@@ -1,0 +1,183 @@
+"""The ground-truth capture simulator: sample sets of procedural (or given) height fields.
+
+No CUReT images are available offline, so later stages are measured on
+these captures: a height field + albedo rendered by Mitsuba with its
+material's BSDF under a list of settings, with cast shadows, highlights and
+interreflection, written as a sample set (:mod:`mitsuba_btf.io.samples`) plus
+the ground truth the images came from::
+
+    OUT/samples.json, OUT/cKKK.exr (or sNNNN.exr), OUT/previews/*.png
+    OUT/truth/height.exr    heights, pixel-spacing units
+    OUT/truth/albedo.exr    linear RGB
+    OUT/truth/normals.exr   x, y, z in the material frame
+    OUT/contact_sheet.png   (with preview=True) ~12 settings at a glance
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..directions import curet_conditions
+from ..errors import InputError
+from ..io.images import read_image, tonemap, write_image, write_png
+from ..materials import Material, generate, material_bsdf
+from ..surface import normals_from_height
+from .renderer import HeightFieldRenderer
+
+
+def _condition_names(settings: np.ndarray) -> list[str]:
+    """``cKKK.exr`` when the settings are exactly CUReT conditions, else ``sNNNN.exr``."""
+    table = curet_conditions()
+    names = []
+    for i, c in enumerate(settings):
+        d = np.abs(table - c).max(axis=1)
+        k = int(np.argmin(d))
+        names.append(f"c{k + 1:03d}.exr" if d[k] < 1e-6 else None)
+    if all(names) and len(set(names)) == len(names):
+        return names
+    return [f"s{i:04d}.exr" for i in range(len(settings))]
+
+
+def contact_sheet(images: list, labels: list[str], cols: int = 4, exposure: float | None = None) -> np.ndarray:
+    """Tile linear images into one 8-bit sRGB sheet with a text label under each."""
+    from PIL import Image, ImageDraw
+    ims = [np.asarray(i, dtype=np.float32) for i in images]
+    ims = [np.repeat(i[..., None], 3, 2) if i.ndim == 2 else i for i in ims]
+    if exposure is None:
+        p = float(np.percentile(np.concatenate([i.ravel() for i in ims]), 99.0))
+        exposure = 0.9 / p if p > 0 else 1.0
+    h, w = ims[0].shape[:2]
+    lab = 14
+    rows = (len(ims) + cols - 1) // cols
+    sheet = Image.new("RGB", (cols * (w + 4) + 4, rows * (h + lab + 4) + 4), (24, 24, 24))
+    draw = ImageDraw.Draw(sheet)
+    for k, (im, text) in enumerate(zip(ims, labels)):
+        r, c = divmod(k, cols)
+        x, y = 4 + c * (w + 4), 4 + r * (h + lab + 4)
+        sheet.paste(Image.fromarray(tonemap(im, exposure)), (x, y))
+        draw.text((x + 2, y + h + 1), text, fill=(230, 230, 230))
+    return np.asarray(sheet)
+
+
+def setting_label(c) -> str:
+    return f"v({c[0]:.0f},{c[1]:.0f}) l({c[2]:.0f},{c[3]:.0f})"
+
+
+def pick_spread(settings: np.ndarray, n: int = 12) -> list[int]:
+    """Indices of ``n`` settings spread over the set (farthest-point order by Eq. 6 distance)."""
+    from ..directions import setting_distance
+    n = min(n, len(settings))
+    chosen = [int(np.argmin(settings[:, 0] + settings[:, 2]))]
+    d = setting_distance(settings, settings[chosen[0]])
+    while len(chosen) < n:
+        k = int(np.argmax(d))
+        chosen.append(k)
+        d = np.minimum(d, setting_distance(settings, settings[k]))
+    return chosen
+
+
+def capture(material, out, settings, size: int = 256, seed: int = 0, rectified: bool = True,
+            spp: int = 32, height: np.ndarray | None = None, albedo: np.ndarray | None = None,
+            preview: bool = False, overwrite: bool = False, progress: bool = True,
+            max_depth: int = 3, half: bool = False) -> Path:
+    """Render a ground-truth sample set of a material (see the module doc for the layout).
+
+    Parameters
+    ----------
+    material : str or Material
+        A built-in material name (its generator makes the height and albedo
+        unless given) or a :class:`~mitsuba_btf.materials.Material`.
+    out : path-like
+        New folder; written atomically (temp folder, then rename).
+    settings : ndarray ``(N, 4)``
+        Degrees.
+    size : int
+        Patch side in pixels for generated materials.
+    rectified : bool
+        Surface-plane images (True) or view-plane, foreshortened ones.
+    height, albedo : ndarray, optional
+        A given height field (pixel units) and albedo to render with the
+        named material's BSDF instead of its generator's.
+    """
+    out = Path(out)
+    settings = np.atleast_2d(np.asarray(settings, dtype=np.float64))
+    if out.exists() and not overwrite:
+        raise InputError(out, "already exists (use --force to replace it)")
+    if isinstance(material, Material):
+        mat = material
+    elif height is not None:
+        bsdf, key = material_bsdf(material)
+        h = np.asarray(height, dtype=np.float32)
+        if h.ndim == 3:
+            h = h[..., 0]
+        if albedo is None:
+            albedo = generate(material, 8, seed).albedo.mean(axis=(0, 1))[None, None, :] * np.ones(h.shape + (1,))
+        a = np.asarray(albedo, dtype=np.float32)
+        if a.ndim == 2:
+            a = np.repeat(a[..., None], 3, axis=2)
+        if a.shape[:2] != h.shape:
+            raise InputError(None, f"albedo size {a.shape[1]}x{a.shape[0]} differs from height {h.shape[1]}x{h.shape[0]}")
+        mat = Material(material, h, a, bsdf, key, {"given_height": True})
+    else:
+        mat = generate(material, size, seed)
+    r = HeightFieldRenderer(mat.height, mat.albedo, mat.bsdf, mat.albedo_key, spp=spp, max_depth=max_depth,
+                            max_theta_deg=float(settings[:, [0, 2]].max()))
+    names = _condition_names(settings)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix="." + out.name + ".", dir=out.parent))
+    try:
+        (tmp / "truth").mkdir()
+        (tmp / "previews").mkdir()
+        write_image(tmp / "truth" / "height.exr", mat.height)
+        write_image(tmp / "truth" / "albedo.exr", mat.albedo)
+        write_image(tmp / "truth" / "normals.exr", normals_from_height(mat.height))
+        plane = "surface" if rectified else "view"
+        entries, exposure = [], None
+        it = range(len(settings))
+        if progress:
+            from tqdm import tqdm
+            it = tqdm(it, desc=f"capture {mat.name}", unit="img")
+        keep = set(pick_spread(settings)) if preview else set()
+        sheet = {}
+        for i in it:
+            img = r.render(settings[i], plane=plane, seed=seed * 100003 + i)
+            write_image(tmp / names[i], img, half=half)
+            if exposure is None:
+                p = float(np.percentile(img, 99.0))
+                exposure = 0.9 / p if p > 0 else 1.0
+            write_png(tmp / "previews" / (names[i][:-4] + ".png"), img, exposure)
+            c = settings[i]
+            entries.append({"file": names[i], "view": [round(float(c[0]), 6), round(float(c[1]), 6)],
+                            "light": [round(float(c[2]), 6), round(float(c[3]), 6)]})
+            if i in keep:
+                sheet[i] = img
+        meta = {"version": 1, "angles": "degrees", "rectified": bool(rectified), "encoding": "linear",
+                "images": entries, "material": mat.name,
+                "capture": {"simulator": "mitsuba_btf.render.capture", "size": int(mat.height.shape[0]),
+                            "seed": int(seed), "spp": int(spp), "max_depth": int(max_depth),
+                            "bsdf": {k: v for k, v in mat.bsdf.items()}, "albedo_key": mat.albedo_key,
+                            "radiometry": "radiance under a unit-irradiance directional light"}}
+        (tmp / "samples.json").write_text(json.dumps(meta, indent=1))
+        if preview:
+            order = sorted(sheet)
+            write_png(tmp / "contact_sheet.png",
+                      contact_sheet([sheet[i] for i in order], [setting_label(settings[i]) for i in order]))
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(tmp, out)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+def load_truth(folder) -> dict:
+    """Read ``truth/`` of a capture: ``height``, ``albedo``, ``normals`` arrays."""
+    t = Path(folder) / "truth"
+    return {k: read_image(t / f"{k}.exr") for k in ("height", "albedo", "normals")}

@@ -1,0 +1,46 @@
+"""Height-field conventions shared by every stage: texel ↔ surface point, normals.
+
+A height field ``h`` of shape ``(H, W)`` holds heights in units of the pixel
+spacing.  Texel ``(col, row)`` is the surface point
+``(col + 0.5, H - row - 0.5, h[row, col])`` in the material frame of
+:mod:`mitsuba_btf.directions` (x right along columns, y up against rows,
+z = mean surface normal).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def height_gradients(height: np.ndarray, periodic: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Central-difference slopes ``(dz/dx, dz/dy)`` in the material frame (dimensionless).
+
+    ``dz/dy`` accounts for rows running against +y.  ``periodic`` wraps at the
+    borders (the built-in materials are periodic); otherwise one-sided
+    differences are used there.
+    """
+    h = np.asarray(height, dtype=np.float64)
+    if periodic:
+        dx = 0.5 * (np.roll(h, -1, axis=1) - np.roll(h, 1, axis=1))
+        dy = 0.5 * (np.roll(h, 1, axis=0) - np.roll(h, -1, axis=0))
+    else:
+        dx = np.gradient(h, axis=1)
+        dy = -np.gradient(h, axis=0)
+    return dx, dy
+
+
+def normals_from_height(height: np.ndarray, periodic: bool = True) -> np.ndarray:
+    """Unit normals ``(H, W, 3)`` (x, y, z in the material frame) of a height field."""
+    dx, dy = height_gradients(height, periodic)
+    n = np.stack([-dx, -dy, np.ones_like(dx)], axis=-1)
+    return (n / np.linalg.norm(n, axis=-1, keepdims=True)).astype(np.float32)
+
+
+def angular_error_deg(n1: np.ndarray, n2: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """Mean angle in degrees between two normal maps ``(H, W, 3)`` (optionally over a mask)."""
+    a = np.asarray(n1, dtype=np.float64)
+    b = np.asarray(n2, dtype=np.float64)
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    ang = np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
+    return float(ang[mask].mean() if mask is not None else ang.mean())

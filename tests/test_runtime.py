@@ -1,0 +1,77 @@
+import os
+import subprocess
+import sys
+
+import pytest
+
+from mitsuba_btf import runtime
+from conftest import run_cli
+
+
+@pytest.mark.parametrize("name,major", [
+    ("libLLVM-15.so", 15), ("libLLVM-15.so.1", 15), ("libLLVM-14.0.6.so.1", 14),
+    ("libLLVM.so.19.1", 19), ("libLLVM-19.so", 19), ("libLLVM-18.dylib", 18), ("libfoo.so", None)])
+def test_llvm_version_from_name(name, major):
+    assert runtime.llvm_major_from_path("/usr/lib/" + name) == major
+
+
+def test_bad_llvm_refused_by_version(tmp_path, monkeypatch):
+    fake = tmp_path / "libLLVM-15.so.1"
+    fake.write_bytes(b"not a library")
+    monkeypatch.setenv("DRJIT_LIBLLVM_PATH", str(fake))
+    path, major, reason = runtime.find_libllvm()
+    assert path is None and major == 15 and "aborts" in reason
+    monkeypatch.delenv("MITSUBA_BTF_VARIANT", raising=False)
+    monkeypatch.setattr(runtime, "cuda_usable", lambda: False)
+    c = runtime.choose_variant()
+    assert c.variant == "scalar_rgb" and c.warnings and "libllvm19" in c.warnings[0]
+    assert "DRJIT_LIBLLVM_PATH" not in os.environ  # hidden from drjit
+
+
+def test_missing_env_path(tmp_path, monkeypatch):
+    monkeypatch.setenv("DRJIT_LIBLLVM_PATH", str(tmp_path / "nope.so"))
+    assert runtime.find_libllvm()[0] is None
+
+
+def test_candidates_sorted_newest_first():
+    c = runtime.find_libllvm_candidates()
+    assert [m for m, _ in c] == sorted((m for m, _ in c), reverse=True)
+
+
+def test_info_falls_back_to_scalar_with_bad_llvm(tmp_path):
+    bad = "/usr/lib/x86_64-linux-gnu/libLLVM-15.so.1"
+    if not os.path.exists(bad):
+        bad = str(tmp_path / "libLLVM-15.so")
+        open(bad, "wb").write(b"\x7fELF")
+    env = {"DRJIT_LIBLLVM_PATH": bad}
+    env.pop("MITSUBA_BTF_VARIANT", None)
+    r = run_cli("info", env={**env, "MITSUBA_BTF_VARIANT": ""})
+    assert r.returncode == 0, r.stderr
+    assert "scalar_rgb" in r.stdout
+    warn = [l for l in r.stderr.splitlines() if "scalar_rgb" in l]
+    assert len(warn) == 1 and "libllvm19" in warn[0]
+
+
+def test_info_reports_llvm_when_available():
+    path, major, _ = runtime.find_libllvm()
+    if path is None:
+        pytest.skip("no usable libLLVM on this machine")
+    r = run_cli("info", env={"MITSUBA_BTF_VARIANT": ""})
+    assert r.returncode == 0 and "llvm_ad_rgb" in r.stdout and f"version {major}" in r.stdout
+
+
+def test_variant_switch_reregisters_plugins():
+    code = r"""
+import mitsuba_btf, mitsuba as mi
+from mitsuba_btf import runtime
+seen = []
+runtime.register_plugin_hook(lambda v: seen.append(v))
+first = mi.variant()
+mitsuba_btf.set_variant('scalar_rgb')
+assert mi.variant() == 'scalar_rgb'
+mitsuba_btf.set_variant(first)
+assert seen == [first, 'scalar_rgb', first], seen
+print('ok')
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "ok" in r.stdout, r.stderr

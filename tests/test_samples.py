@@ -1,0 +1,163 @@
+import json
+
+import numpy as np
+import pytest
+
+from mitsuba_btf.errors import InputError
+from mitsuba_btf.io.images import read_image, write_image, write_png
+from mitsuba_btf.io.samples import (import_curet, import_light_list, load_sample_set, read_light_list,
+                                    write_sample_set)
+from mitsuba_btf.io.settings import read_settings_file, resolve_settings
+from conftest import run_cli
+
+SETTINGS = np.array([[0, 0, 30, 0], [20, 90, 45, 180], [40, -90, 60, 45], [10, 30, 20, -120]], float)
+
+
+def make_set(tmp_path, n=4, shape=(8, 10, 3)):
+    rng = np.random.default_rng(0)
+    imgs = [rng.uniform(0, 1, shape).astype(np.float32) for _ in range(n)]
+    return write_sample_set(tmp_path / "set", imgs, SETTINGS[:n]), imgs
+
+
+def edit_json(folder, fn):
+    p = folder / "samples.json"
+    m = json.loads(p.read_text())
+    fn(m)
+    p.write_text(json.dumps(m))
+
+
+def test_round_trip(tmp_path):
+    folder, imgs = make_set(tmp_path)
+    s = load_sample_set(folder)
+    assert len(s) == 4 and s.rectified and np.allclose(s.settings, SETTINGS)
+    assert np.array_equal(s.image(2), imgs[2])
+
+
+def test_png_srgb_and_16bit(tmp_path):
+    import imageio.v3 as iio
+    a8 = np.full((4, 4), 128, np.uint8)
+    iio.imwrite(tmp_path / "a.png", a8)
+    assert np.isclose(read_image(tmp_path / "a.png")[0, 0], 128 / 255)
+    assert np.isclose(read_image(tmp_path / "a.png", srgb=True)[0, 0], ((128 / 255 + 0.055) / 1.055) ** 2.4, atol=1e-6)
+    a16 = np.full((4, 4, 3), 65535, np.uint16)
+    iio.imwrite(tmp_path / "b.tiff", a16)
+    assert np.allclose(read_image(tmp_path / "b.tiff"), 1.0)
+
+
+# Each bad input: (how to break the set, words expected in the message, file named in the message)
+def _missing_file(f): (f / "s001.exr").unlink(); return "s001.exr", "missing"
+def _unknown_type(f):
+    (f / "x.xyz").write_bytes(b"abc")
+    edit_json(f, lambda m: m["images"][0].update(file="x.xyz")); return "x.xyz", "unknown image type"
+def _truncated_exr(f):
+    p = f / "s002.exr"; p.write_bytes(p.read_bytes()[:60]); return "s002.exr", "truncated"
+def _truncated_png(f):
+    write_png(f / "t.png", np.zeros((8, 10, 3)))
+    p = f / "t.png"; p.write_bytes(p.read_bytes()[:40])
+    edit_json(f, lambda m: m["images"][1].update(file="t.png")); return "t.png", "truncated"
+def _sizes(f): write_image(f / "s003.exr", np.zeros((9, 10, 3))); return "s003.exr", "differs"
+def _angles_missing(f): edit_json(f, lambda m: m["images"][1].pop("light")); return "samples.json", "missing 'light'"
+def _angles_nan(f): edit_json(f, lambda m: m["images"][1].update(view=[float("nan"), 90.0])); return "samples.json", "NaN"
+def _theta_90(f): edit_json(f, lambda m: m["images"][0].update(view=[90.0, 0.0])); return "samples.json", "out of range"
+def _radians(f):
+    def r(m):
+        for e, c in zip(m["images"], np.radians(SETTINGS)):
+            e["view"], e["light"] = [c[0], c[1]], [c[2], c[3]]
+    edit_json(f, r); return "samples.json", "look like radians"
+def _duplicate(f):
+    edit_json(f, lambda m: m["images"][3].update(view=m["images"][1]["view"], light=m["images"][1]["light"]))
+    return "samples.json", "duplicate settings"
+def _empty_mask(f):
+    write_png(f / "mask.png", np.zeros((8, 10)), linear=False)
+    edit_json(f, lambda m: m.update(mask="mask.png")); return "mask.png", "empty"
+def _no_json(f): (f / "samples.json").unlink(); return "samples.json", "missing samples.json"
+def _bad_json(f): (f / "samples.json").write_text("{oops"); return "samples.json", "not valid JSON"
+
+
+BAD = [_missing_file, _unknown_type, _truncated_exr, _truncated_png, _sizes, _angles_missing, _angles_nan,
+       _theta_90, _radians, _duplicate, _empty_mask, _no_json, _bad_json]
+
+
+@pytest.mark.parametrize("breaker", BAD, ids=[b.__name__ for b in BAD])
+def test_bad_input_api(tmp_path, breaker):
+    folder, _ = make_set(tmp_path)
+    fname, words = breaker(folder)
+    with pytest.raises(InputError) as e:
+        load_sample_set(folder)
+    msg = str(e.value)
+    assert fname in msg and words in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize("breaker", [_truncated_exr, _radians, _duplicate, _empty_mask], ids=lambda b: b.__name__)
+def test_bad_input_cli_exit_2(tmp_path, breaker):
+    folder, _ = make_set(tmp_path)
+    fname, words = breaker(folder)
+    r = run_cli("validate", folder)
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and fname in lines[0] and words in lines[0]
+
+
+def test_too_few_images(tmp_path):
+    folder, _ = make_set(tmp_path, n=2)
+    with pytest.raises(InputError, match="at least 3 images"):
+        load_sample_set(folder).require(3, "recovery")
+    r = run_cli("validate", folder, "--min-images", "3")
+    assert r.returncode == 2 and "at least 3 images" in r.stderr
+
+
+def test_write_is_atomic_and_refuses_overwrite(tmp_path):
+    folder, _ = make_set(tmp_path)
+    with pytest.raises(InputError, match="already exists"):
+        write_sample_set(folder, [np.zeros((2, 2))], [[0, 0, 10, 0]])
+    with pytest.raises(ValueError):
+        write_sample_set(tmp_path / "x", [np.zeros((2, 2))], [[0, 0, 10, 0]] * 2)
+    assert not (tmp_path / "x").exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["set"]  # no temp folders left
+
+
+def test_curet_importer(tmp_path):
+    import imageio.v3 as iio
+    src = tmp_path / "sample08"
+    src.mkdir()
+    for k in (2, 11, 22):
+        iio.imwrite(src / f"08-{k:03d}.bmp", np.full((6, 8, 3), 100, np.uint8))
+    out = import_curet(src, tmp_path / "set")
+    s = load_sample_set(out)
+    assert len(s) == 3 and not s.rectified and s.encoding == "srgb"
+    assert np.allclose(s.settings[0], [56.25, 0.0, 78.75, 0.0])
+    (src / "08-999.bmp").write_bytes(b"x")
+    with pytest.raises(InputError, match="outside CUReT"):
+        import_curet(src, tmp_path / "set2")
+
+
+def test_light_list_importer(shared_dir, tmp_path):
+    out = import_light_list(shared_dir / "data/psm/gray", out=tmp_path / "gray")
+    s = load_sample_set(out)
+    assert len(s) == 12 and s.mask().sum() > 1000 and s.rectified
+    L = read_light_list(shared_dir / "data/psm/lights.txt")
+    from mitsuba_btf.directions import angles_to_vector
+    assert np.allclose(angles_to_vector(s.settings[:, 2], s.settings[:, 3]), L, atol=1e-5)
+
+
+def test_light_list_bad(tmp_path):
+    (tmp_path / "l.txt").write_text("2\n0 0 1\n")
+    with pytest.raises(InputError, match="header says 2"):
+        read_light_list(tmp_path / "l.txt")
+    (tmp_path / "l.txt").write_text("1\n0 0 -1\n")
+    with pytest.raises(InputError, match="below the surface"):
+        read_light_list(tmp_path / "l.txt")
+
+
+def test_settings_files(tmp_path):
+    p = tmp_path / "s.csv"
+    p.write_text("view_theta,view_phi,light_theta,light_phi\n10,20,30,40\n0,0,45,90 # frontal\n")
+    assert np.allclose(read_settings_file(p), [[10, 20, 30, 40], [0, 0, 45, 90]])
+    q = tmp_path / "s.json"
+    q.write_text(json.dumps([{"view": [1, 2], "light": [3, 4]}]))
+    assert np.allclose(read_settings_file(q), [[1, 2, 3, 4]])
+    assert resolve_settings("curet").shape == (205, 4)
+    assert resolve_settings("grid:2x4").shape == (64, 4)
+    p.write_text("10,20,95,0\n")
+    with pytest.raises(InputError, match="out of range"):
+        read_settings_file(p)
