@@ -75,6 +75,59 @@ def _cmd_capture(args) -> int:
     return 0
 
 
+def _parse_ints(text: str, n: int | None, what: str) -> list[int]:
+    try:
+        vals = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise InputError(None, f"{what}: expected comma-separated integers, got {text!r}") from None
+    if n is not None and len(vals) != n:
+        raise InputError(None, f"{what}: expected {n} integers, got {len(vals)}")
+    return vals
+
+
+def _cmd_recover(args) -> int:
+    from .recovery import recover_to_folder
+    images = args.images
+    if images not in ("auto", "all"):
+        images = _parse_ints(images, None, "--images")
+    crop = _parse_ints(args.crop, 4, "--crop") if args.crop else None
+    res = recover_to_folder(args.samples, args.out, images=images, method=args.method, size=args.size, crop=crop)
+    print(f"wrote {args.out}: height.exr, albedo.exr, normals.exr, recover.json "
+          f"(images {res.info.get('images')}, {res.info.get('time_s', 0):.2f} s)")
+    return 0
+
+
+def _cmd_synth_height(args) -> int:
+    import numpy as np
+    from .heightsynth import synthesize_height
+    from .io.images import read_image, write_image
+    if (args.albedo is None) != (args.albedo_out is None):
+        raise InputError(args.albedo or args.albedo_out, "--albedo and --albedo-out go together")
+    h = read_image(args.height)
+    if h.ndim == 3:
+        h = h[..., 0]
+    extra = None
+    if args.albedo:
+        a = read_image(args.albedo)
+        if a.shape[:2] != h.shape:
+            raise InputError(args.albedo, f"size {a.shape[1]}x{a.shape[0]} differs from the height field's {h.shape[1]}x{h.shape[0]}")
+        extra = [a]
+    if args.size <= 0:
+        raise InputError(None, f"--size must be positive, got {args.size}")
+    try:
+        res = synthesize_height(h, args.size, seed=args.seed, tileable=args.tileable, extra=extra)
+    except ValueError as e:
+        raise InputError(args.height, str(e)) from None
+    write_image(args.out, res.height)
+    if args.albedo_out:
+        write_image(args.albedo_out, res.extra[0])
+    if args.coords_out:
+        c = res.coords.astype(np.float32)
+        write_image(args.coords_out, np.stack([c[..., 0], c[..., 1], np.zeros_like(c[..., 0])], -1))
+    print(f"wrote {args.out} ({args.size}x{args.size}, {res.info.get('time_s', 0):.2f} s)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mitsuba-btf", description="Synthesize and render Bidirectional Texture Functions.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -109,6 +162,26 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true", help="replace OUT if it exists")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(fn=_cmd_capture)
+
+    s = sub.add_parser("recover", help="height field and albedo from a few images (paper Sec. 4)")
+    s.add_argument("samples")
+    s.add_argument("out")
+    s.add_argument("--images", default="auto", help="auto | all | i,j,k,l (indices into samples.json)")
+    s.add_argument("--method", default="hfs", choices=["hfs", "hfs-basic", "ps"])
+    s.add_argument("--size", type=int, help="work at this size (square, pixels)")
+    s.add_argument("--crop", help="x,y,w,h crop of the (rectified) images, pixels")
+    s.set_defaults(fn=_cmd_recover)
+
+    s = sub.add_parser("synth-height", help="synthesize a new, larger height field (paper Sec. 5)")
+    s.add_argument("height")
+    s.add_argument("out")
+    s.add_argument("--size", type=int, default=512)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--tileable", action="store_true", help="output wraps at its borders")
+    s.add_argument("--albedo", help="albedo map synthesized with the same coordinate map")
+    s.add_argument("--albedo-out", help="where to write the synthesized albedo")
+    s.add_argument("--coords-out", help="EXR of source (row, col) per output texel")
+    s.set_defaults(fn=_cmd_synth_height)
     return p
 
 

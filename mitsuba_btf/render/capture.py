@@ -127,7 +127,7 @@ def capture(material, out, settings, size: int = 256, seed: int = 0, rectified: 
     else:
         mat = generate(material, size, seed)
     r = HeightFieldRenderer(mat.height, mat.albedo, mat.bsdf, mat.albedo_key, spp=spp, max_depth=max_depth,
-                            max_theta_deg=float(settings[:, [0, 2]].max()))
+                            max_theta_deg=float(settings[:, [0, 2]].max()), view_plane=not rectified)
     names = _condition_names(settings)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix="." + out.name + ".", dir=out.parent))

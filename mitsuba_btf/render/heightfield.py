@@ -98,9 +98,10 @@ def heightfield_mesh(height: np.ndarray, bsdf=None, border: int = 0, name: str =
     props["bsdf"] = mi.load_dict(bsdf) if isinstance(bsdf, dict) else bsdf
     mesh = mi.Mesh(name, len(pos), len(faces), props, has_vertex_normals=True, has_vertex_texcoords=True)
     p = mi.traverse(mesh)
-    p["vertex_positions"] = mi.Float(pos.ravel())
-    p["vertex_texcoords"] = mi.Float(uv.ravel())
-    p["faces"] = mi.UInt(faces.ravel())
+    # Buffer types differ per variant (dynamic arrays even in scalar ones).
+    p["vertex_positions"] = type(p["vertex_positions"])(pos.ravel())
+    p["vertex_texcoords"] = type(p["vertex_texcoords"])(uv.ravel())
+    p["faces"] = type(p["faces"])(faces.ravel())
     p.update()
     mesh.recompute_vertex_normals()
     return mesh

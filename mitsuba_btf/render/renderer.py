@@ -42,13 +42,22 @@ from ..directions import angles_to_vector
 from .heightfield import albedo_texture, heightfield_mesh
 
 
-def auto_border(height: np.ndarray, max_theta_deg: float = 81.0, cap: int | None = None) -> int:
-    """Texels of periodic extension needed so rays and shadow rays up to ``max_theta_deg`` stay on surface."""
+def auto_border(height: np.ndarray, max_theta_deg: float = 81.0, view_plane: bool = False) -> int:
+    """Texels of periodic extension so that rays up to ``max_theta_deg`` stay on surface.
+
+    Covers the horizontal run of view and shadow rays across the relief and,
+    with ``view_plane``, the wider footprint of a foreshortened view image
+    (``W / cos θ`` along the azimuth).  Capped at one patch (three for view planes).
+    """
     h = np.asarray(height)
+    t = math.radians(min(max_theta_deg, 85.0))
     rng = float(h.max() - h.min()) + 1.0
-    need = int(math.ceil(rng * math.tan(math.radians(min(max_theta_deg, 85.0))))) + 2
-    cap = max(h.shape) if cap is None else cap
-    return int(min(need, cap))
+    need = rng * math.tan(t) + 2
+    cap = max(h.shape)
+    if view_plane:
+        need += 0.5 * max(h.shape) * (1.0 / math.cos(t) - 1.0)
+        cap *= 3
+    return int(min(math.ceil(need), cap))
 
 
 def view_plane_axes(view_theta_deg: float, view_phi_deg: float) -> tuple[np.ndarray, np.ndarray]:
@@ -77,6 +86,8 @@ class HeightFieldRenderer:
         ``diffuse``, ``diffuse_reflectance`` for ``plastic``/``roughplastic``).
     border : int or "auto"
         Periodic extension (texels); ``"auto"`` covers rays up to ``max_theta_deg``.
+    view_plane : bool
+        Size the automatic border for ``plane="view"`` images too.
     max_depth : int
         Longest path in segments, as Mitsuba's ``path`` integrator counts
         (2 = direct light only, 3 = one interreflection bounce).
@@ -92,7 +103,8 @@ class HeightFieldRenderer:
 
     def __init__(self, height, albedo=None, bsdf: dict | None = None, albedo_key: str = "reflectance",
                  border="auto", max_depth: int = 3, shadows: bool = True, interreflection: bool = True,
-                 spp: int = 16, max_theta_deg: float = 81.0, indirect_every: int = 4):
+                 spp: int = 16, max_theta_deg: float = 81.0, indirect_every: int = 4,
+                 view_plane: bool = False):
         import mitsuba as mi
         self.height = np.asarray(height, dtype=np.float32)
         self.H, self.W = self.height.shape
@@ -100,23 +112,36 @@ class HeightFieldRenderer:
         self.interreflection = interreflection
         self.spp = int(spp)
         self.indirect_every = max(1, int(indirect_every))
-        self.border = auto_border(self.height, max_theta_deg) if border == "auto" else int(border)
+        self.border = (auto_border(self.height, max_theta_deg, view_plane) if border == "auto"
+                       else int(border))
         b = dict(bsdf) if bsdf is not None else {"type": "diffuse"}
         if albedo is not None:
             b[albedo_key] = albedo_texture(albedo)
         self.mesh = heightfield_mesh(self.height, b, self.border)
-        self.scene = mi.load_dict({
+        if max_depth < 2:
+            raise ValueError("max_depth must be >= 2 (camera ray + one light path segment)")
+        self.max_depth = int(max_depth)
+        self.zmax = float(self.height.max())
+        self.vectorized = not mi.variant().startswith("scalar")
+        scene = {
             "type": "scene",
             "heightfield": self.mesh,
             "light": {"type": "directional", "direction": [0.0, 0.0, -1.0],
                       "irradiance": {"type": "rgb", "value": [1.0, 1.0, 1.0]}},
-        })
-        if max_depth < 2:
-            raise ValueError("max_depth must be >= 2 (camera ray + one light path segment)")
-        self.max_depth = int(max_depth)
+        }
+        if not self.vectorized:
+            if not shadows:
+                raise ValueError("shadows=False needs a vectorized (llvm/cuda) variant")
+            scene["sensor"] = {
+                "type": "orthographic", "near_clip": 1e-4, "far_clip": 1e7,
+                "to_world": self._sensor_to_world(0.0, 0.0, "surface"),
+                "film": {"type": "hdrfilm", "width": self.W, "height": self.H, "pixel_format": "rgb",
+                         "rfilter": {"type": "box"}},
+                "sampler": {"type": "independent", "sample_count": self.spp}}
+            scene["integrator"] = {"type": "path", "max_depth": self.max_depth if interreflection else 2}
+        self.scene = mi.load_dict(scene)
         self.params = mi.traverse(self.scene)
         self.sampler = mi.load_dict({"type": "independent"})
-        self.zmax = float(self.height.max())
         self.kernel_stats = {"launches": 0, "compiled": 0}
 
     # -- one setting ---------------------------------------------------------
@@ -130,34 +155,55 @@ class HeightFieldRenderer:
         self.params.update()
         return L
 
+    def ray_frame(self, view_theta, view_phi, plane):
+        """Affine ray frame of a view: film point ``(a, b)`` (pixels, x right, y up from the
+        bottom-left corner) starts at ``o0 + a ex + b ey`` and travels along ``-V``.
+
+        Returns ``o0, ex, ey, V`` as numpy 3-vectors; ``o0`` lies above all geometry.
+        """
+        V = angles_to_vector(view_theta, view_phi)
+        if plane == "surface":
+            ex, ey = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+            corner = np.zeros(3)
+        elif plane == "view":
+            ex, ey = view_plane_axes(view_theta, view_phi)
+            corner = np.array([self.W / 2.0, self.H / 2.0, 0.0]) - ex * self.W / 2.0 - ey * self.H / 2.0
+        else:
+            raise ValueError(f"plane must be 'surface' or 'view', got {plane!r}")
+        # Lowest point of the film's plane through the patch, lifted above the relief.
+        zlow = min(0.0, corner[2], corner[2] + ex[2] * self.W, corner[2] + ey[2] * self.H,
+                   corner[2] + ex[2] * self.W + ey[2] * self.H)
+        t0 = (self.zmax + 1.0 - zlow) / V[2]
+        return corner + V * t0, ex, ey, V
+
     def _rays(self, view_theta, view_phi, plane, spp):
         import drjit as dr
         import mitsuba as mi
-        V = angles_to_vector(view_theta, view_phi)
+        o0, ex, ey, V = self.ray_frame(view_theta, view_phi, plane)
         n = self.H * self.W * spp
-        idx = dr.arange(mi.UInt32, n)
-        texel = idx // spp
-        col = mi.Float(texel % self.W)
-        row = mi.Float(texel // self.W)
-        jx = self.sampler.next_1d()
-        jy = self.sampler.next_1d()
-        a = col + jx
-        b = mi.Float(self.H) - (row + jy)
-        Vd = dr.opaque(mi.Vector3f, V.tolist())
-        if plane == "surface":
-            p = mi.Point3f(a, b, 0.0)
-        elif plane == "view":
-            ex, ey = view_plane_axes(view_theta, view_phi)
-            exo = dr.opaque(mi.Vector3f, ex.tolist())
-            eyo = dr.opaque(mi.Vector3f, ey.tolist())
-            c0 = mi.Point3f(self.W / 2.0, self.H / 2.0, 0.0)
-            p = c0 + exo * (a - self.W / 2.0) + eyo * (b - self.H / 2.0)
-        else:
-            raise ValueError(f"plane must be 'surface' or 'view', got {plane!r}")
-        zmax = dr.opaque(mi.Float, self.zmax + 1.0)
-        t0 = (zmax - p.z) / Vd.z
-        o = p + Vd * t0
-        return mi.RayDifferential3f(o, -Vd)
+        texel = dr.arange(mi.UInt32, n) // spp
+        a = mi.Float(texel % self.W) + self.sampler.next_1d()
+        b = mi.Float(self.H) - (mi.Float(texel // self.W) + self.sampler.next_1d())
+        # Opaque: a new setting changes values, not the kernel.
+        o = (dr.opaque(mi.Point3f, o0.tolist()) + dr.opaque(mi.Vector3f, ex.tolist()) * a
+             + dr.opaque(mi.Vector3f, ey.tolist()) * b)
+        return mi.RayDifferential3f(o, -dr.opaque(mi.Vector3f, V.tolist()))
+
+    def _sensor_to_world(self, view_theta, view_phi, plane):
+        """The same rays as :meth:`ray_frame` as an ``orthographic`` sensor's (affine) to_world.
+
+        Mitsuba's orthographic camera maps film x in [0, 1] to local x in
+        [1, -1] and film y (down) to local y in [1/aspect, -1/aspect], and
+        shoots along local +z; the columns below carry those onto the frame.
+        """
+        import mitsuba as mi
+        o0, ex, ey, V = self.ray_frame(view_theta, view_phi, plane)
+        M = np.eye(4)
+        M[:3, 0] = -ex * self.W / 2.0
+        M[:3, 1] = ey * self.W / 2.0
+        M[:3, 2] = -V
+        M[:3, 3] = o0 + ex * self.W / 2.0 + ey * self.H / 2.0
+        return mi.ScalarTransform4f(M.tolist())
 
     def render(self, setting, plane: str = "surface", channels: str = "rgb", spp: int | None = None,
                seed: int = 0) -> np.ndarray:
@@ -185,6 +231,8 @@ class HeightFieldRenderer:
             raise ValueError(f"setting {list(setting)}: polar angles must be in [0, 90) degrees")
         spp = self.spp if spp is None else int(spp)
         L = self._set_light(lt, lp)
+        if not self.vectorized:
+            return self._render_scalar(vt, vp, plane, channels, spp, seed)
         n = self.H * self.W * spp
         self.sampler.seed(dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF), n)
         with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
@@ -210,6 +258,20 @@ class HeightFieldRenderer:
         a = out.numpy() if channels == "gray" else np.stack([c.numpy() for c in (out.x, out.y, out.z)], -1)
         shape = (self.H, self.W) if channels == "gray" else (self.H, self.W, 3)
         return np.asarray(a, dtype=np.float32).reshape(shape)
+
+    def _render_scalar(self, vt, vp, plane, channels, spp, seed):
+        # Scalar variants cannot run the wavefront tracer; Mitsuba's own C++
+        # path tracer renders the same rays through an affine orthographic sensor.
+        import mitsuba as mi
+        self.params["sensor.to_world"] = self._sensor_to_world(vt, vp, plane)
+        self.params.update()
+        img = np.array(mi.render(self.scene, spp=spp, seed=int(seed)), dtype=np.float32)[..., :3]
+        if channels == "gray":
+            from ..io.images import to_gray
+            return to_gray(img)
+        if channels != "rgb":
+            raise ValueError(f"channels must be 'rgb' or 'gray', got {channels!r}")
+        return img
 
     def _trace(self, ray, L, lane):
         """Radiance along ``ray`` under the unit directional light toward ``L``.
