@@ -302,33 +302,71 @@ def _pick(dist: np.ndarray, rng, eps: float) -> np.ndarray:
     return np.argmax(score, axis=1)
 
 
+def _correct(syn: Synthesizer, l: int, S: np.ndarray, Gq, T, rng, mode: str, eps: float, chunk: int,
+             n_random: int) -> None:
+    """One correction pass (4 interleaved sub-passes, Lefebvre & Hoppe 2005), in place on ``S``.
+
+    Each pixel picks, among the k-coherence candidates proposed by its 3×3
+    neighbours (plus ``n_random`` uniformly random positions), the one whose
+    exemplar neighbourhood best matches the pixel's current neighbourhood.
+    """
+    lv = syn.levels[l]
+    h, w = S.shape
+    for parity in rng.permutation(4):
+        a, b = int(parity) // 2, int(parity) % 2
+        cur_img = lv.E.ravel()[S]
+        q = _subpass_query(syn, l, cur_img, Gq, (a, b), mode, None)
+        Sp = np.pad(S, 1, mode=mode)
+        hh, ww = (h - a + 1) // 2, (w - b + 1) // 2
+        cands = []
+        for j, (dy, dx) in enumerate(_NBR3):
+            r0, c0 = 1 + a + dy, 1 + b + dx
+            Sn = Sp[r0:r0 + 2 * (hh - 1) + 1:2, c0:c0 + 2 * (ww - 1) + 1:2].ravel()
+            cands.append(T[j][Sn])
+        if n_random > 0:
+            cands.append(rng.choice(lv.valid_idx, size=(hh * ww, n_random)).astype(np.int32))
+        cand = np.concatenate(cands, axis=1)  # (n_sub, 9k [+ n_random])
+        new = np.empty(len(cand), dtype=np.int32)
+        for s in range(0, len(cand), chunk):
+            cc_ = cand[s:s + chunk]
+            G = lv.F[cc_]  # (c, M, d)
+            dist = lv.F2[cc_] - 2.0 * np.einsum("cmd,cd->cm", G, q[s:s + chunk])
+            col = _pick(dist, rng, eps)
+            new[s:s + chunk] = cc_[np.arange(len(cc_)), col]
+        S[a::2, b::2] = new.reshape(hh, ww)
+
+
 def synthesize_coords(syn: Synthesizer, out_shape, rng: np.random.Generator, *, tileable: bool,
                       passes, coarse_passes: int, jitter, eps_coarse: float, eps: float,
-                      chunk: int, timings: dict) -> np.ndarray:
+                      chunk: int, timings: dict, block: int = 6, n_random: int = 2, debug=None) -> np.ndarray:
     """Synthesize the flat exemplar index of every output pixel at the finest level."""
     L = len(syn.levels)
     shapes = level_shapes(out_shape, L)
     mode = "wrap" if tileable else "reflect"
     periodic_ex = syn.periodic_ex
-    # ---- coarsest level: random start, exact search (the exemplar is tiny there).
+    # ---- coarsest level: a random patchwork start (coherent blocks, like a
+    # jittered coordinate upsampling), then the same correction as below.
     t0 = time.perf_counter()
     lv = syn.levels[0]
     h, w = shapes[0]
-    S = rng.choice(lv.valid_idx, size=(h, w)).astype(np.int32)
-    index = faiss.IndexFlatL2(lv.F.shape[1])
-    Fv = np.ascontiguousarray(lv.F[lv.valid_idx])
-    index.add(Fv)
-    m = int(min(len(lv.valid_idx), 4))
+    n_c = lv.E.shape[1]
+    bs = max(2, int(block))
+    nb_r, nb_c = -(-h // bs) + 1, -(-w // bs) + 1
+    # Block origins keep the whole block inside the valid region when possible.
+    o_r = rng.integers(lv.valid_lo, max(lv.valid_lo, lv.valid_hi_r - bs + 1) + 1, size=(nb_r, nb_c))
+    o_c = rng.integers(lv.valid_lo, max(lv.valid_lo, lv.valid_hi_c - bs + 1) + 1, size=(nb_r, nb_c))
+    sh_r, sh_c = rng.integers(0, bs, size=2)
+    ii, jj = np.arange(h) + sh_r, np.arange(w) + sh_c
+    R = o_r[ii // bs][:, jj // bs] + (ii % bs)[:, None]
+    C = o_c[ii // bs][:, jj // bs] + (jj % bs)[None, :]
+    S = clamp_flat(R, C, lv, periodic_ex, *lv.E.shape).astype(np.int32)
+    syn.knn_table(0)
+    T = syn.shifted_tables(0, _NBR3)
     for _ in range(coarse_passes):
-        for parity in rng.permutation(4):
-            par = (int(parity) // 2, int(parity) % 2)
-            cur_img = lv.E.ravel()[S]
-            q = _subpass_query(syn, 0, cur_img, None, par, mode, None)
-            D, I = index.search(q, m)
-            col = _pick(D, rng, eps_coarse)
-            new = lv.valid_idx[I[np.arange(len(I)), col]]
-            S[par[0]::2, par[1]::2] = new.reshape(S[par[0]::2, par[1]::2].shape)
+        _correct(syn, 0, S, None, T, rng, mode, eps_coarse, chunk, n_random)
     timings["level0"] = time.perf_counter() - t0
+    if debug is not None:
+        debug.append(lv.E.ravel()[S].copy())
     # ---- finer levels: coordinate upsampling, then k-coherence correction.
     for l in range(1, L):
         t0 = time.perf_counter()
@@ -361,25 +399,8 @@ def synthesize_coords(syn: Synthesizer, out_shape, rng: np.random.Generator, *, 
         timings[f"level{l}_knn"] = time.perf_counter() - t1
         n_pass = passes[l] if l < len(passes) else passes[-1]
         for _ in range(n_pass):
-            for parity in rng.permutation(4):
-                a, b = int(parity) // 2, int(parity) % 2
-                cur_img = lv.E.ravel()[S]
-                q = _subpass_query(syn, l, cur_img, Gq, (a, b), mode, None)
-                Sp = np.pad(S, 1, mode=mode)
-                hh, ww = (h - a + 1) // 2, (w - b + 1) // 2
-                cands = []
-                for j, (dy, dx) in enumerate(_NBR3):
-                    r0, c0 = 1 + a + dy, 1 + b + dx
-                    Sn = Sp[r0:r0 + 2 * (hh - 1) + 1:2, c0:c0 + 2 * (ww - 1) + 1:2].ravel()
-                    cands.append(T[j][Sn])
-                cand = np.concatenate(cands, axis=1)  # (n_sub, 9k)
-                new = np.empty(len(cand), dtype=np.int32)
-                for s in range(0, len(cand), chunk):
-                    cc_ = cand[s:s + chunk]
-                    G = lv.F[cc_]  # (c, M, d)
-                    dist = lv.F2[cc_] - 2.0 * np.einsum("cmd,cd->cm", G, q[s:s + chunk])
-                    col = _pick(dist, rng, eps)
-                    new[s:s + chunk] = cc_[np.arange(len(cc_)), col]
-                S[a::2, b::2] = new.reshape(hh, ww)
+            _correct(syn, l, S, Gq, T, rng, mode, eps, chunk, 0)
         timings[f"level{l}"] = time.perf_counter() - t0
+        if debug is not None:
+            debug.append(lv.E.ravel()[S].copy())
     return S
