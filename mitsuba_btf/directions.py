@@ -28,7 +28,7 @@ import numpy as np
 __all__ = [
     "angles_to_vector", "vector_to_angles", "wrap_deg", "Setting", "curet_conditions",
     "regular_grid", "hemisphere_grid", "setting_distance", "isotropic_distance",
-    "rotate_setting", "reflect_setting", "parse_grid",
+    "rotate_setting", "reflect_setting", "parse_grid", "eq8_weights",
 ]
 
 
@@ -260,3 +260,42 @@ def isotropic_distance(c1, c2, beta: float = 1.0):
     (d0, r0), (d1, r1) = out
     refl = d1 < d0 - 1e-12
     return np.where(refl, d1, d0), wrap_deg(np.where(refl, r1, r0)), refl
+
+
+def eq8_weights(target, settings, m: int = 4, beta: float = 1.0, gamma: float = 8.0,
+                isotropic: bool = False):
+    """Eq. 8 interpolation weights of the ``m`` stored settings nearest to each target.
+
+    ``w_i = exp(-gamma * dist(C_T, C_i)) / sum_k exp(-gamma * dist(C_T, C_k))``
+    over the ``m`` nearest stored settings (Eq. 6 distance, or Eq. 7 when
+    ``isotropic``).
+
+    Parameters
+    ----------
+    target : array_like ``(4,)`` or ``(T, 4)``
+        Settings in degrees.
+    settings : array_like ``(N, 4)``
+        Stored settings in degrees.
+    m : int
+        Number of neighbours (clipped to N).
+    gamma : float
+        Per radian (distances are in radians).
+
+    Returns
+    -------
+    idx : ndarray ``(T, m)`` int — nearest first.
+    w : ndarray ``(T, m)`` float — rows sum to 1.
+    dist : ndarray ``(T, m)`` float — radians.
+    """
+    t = np.atleast_2d(_as_settings(target))
+    s = _as_settings(settings)
+    m = int(min(max(m, 1), len(s)))
+    if isotropic:
+        d = isotropic_distance(t[:, None, :], s[None, :, :], beta)[0]
+    else:
+        d = setting_distance(t[:, None, :], s[None, :, :], beta)
+    idx = np.argsort(d, axis=1, kind="stable")[:, :m]
+    dn = np.take_along_axis(d, idx, axis=1)
+    # Subtracting the nearest distance leaves the ratios unchanged and avoids underflow.
+    e = np.exp(-gamma * (dn - dn[:, :1]))
+    return idx, e / e.sum(axis=1, keepdims=True), dn

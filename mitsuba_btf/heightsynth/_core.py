@@ -366,7 +366,7 @@ def synthesize_coords(syn: Synthesizer, out_shape, rng: np.random.Generator, *, 
         _correct(syn, 0, S, None, T, rng, mode, eps_coarse, chunk, n_random)
     timings["level0"] = time.perf_counter() - t0
     if debug is not None:
-        debug.append(lv.E.ravel()[S].copy())
+        debug.append((lv.E.ravel()[S].copy(), S.copy(), lv.E.shape))
     # ---- finer levels: coordinate upsampling, then k-coherence correction.
     for l in range(1, L):
         t0 = time.perf_counter()
@@ -402,5 +402,5 @@ def synthesize_coords(syn: Synthesizer, out_shape, rng: np.random.Generator, *, 
             _correct(syn, l, S, Gq, T, rng, mode, eps, chunk, 0)
         timings[f"level{l}"] = time.perf_counter() - t0
         if debug is not None:
-            debug.append(lv.E.ravel()[S].copy())
+            debug.append((lv.E.ravel()[S].copy(), S.copy(), lv.E.shape))
     return S

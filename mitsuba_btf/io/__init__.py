@@ -2,6 +2,7 @@
 
 from .images import read_image, write_image, write_png, to_gray
 from .samples import SampleSet, load_sample_set, write_sample_set
+from .btf import BTF, btf_info
 
 __all__ = ["read_image", "write_image", "write_png", "to_gray",
-           "SampleSet", "load_sample_set", "write_sample_set"]
+           "SampleSet", "load_sample_set", "write_sample_set", "BTF", "btf_info"]

@@ -181,3 +181,40 @@ def load_truth(folder) -> dict:
     """Read ``truth/`` of a capture: ``height``, ``albedo``, ``normals`` arrays."""
     t = Path(folder) / "truth"
     return {k: read_image(t / f"{k}.exr") for k in ("height", "albedo", "normals")}
+
+
+def capture_btf(material, out, settings, size: int = 64, seed: int = 0, spp: int = 16,
+                height: np.ndarray | None = None, albedo: np.ndarray | None = None, channels: str = "rgb",
+                pixel_type: str = "half", progress: bool = False, resume: bool = False, max_depth: int = 3):
+    """Render a ground-truth BTF file straight from the capture simulator.
+
+    The rendered images of a material (or a given height field with a named
+    material's BSDF) under ``settings`` are the BTF: what a perfect synthesis
+    would produce.  Used to test the ``btf`` plugin and as the reference of
+    later stages.  Resumable like any BTF write.
+    """
+    from ..io.btf import BTF
+    settings = np.atleast_2d(np.asarray(settings, dtype=np.float64))
+    if isinstance(material, Material):
+        mat = material
+    elif height is not None:
+        bsdf, key = material_bsdf(material)
+        a = np.ones(np.shape(height) + (3,), np.float32) * 0.5 if albedo is None else np.asarray(albedo, np.float32)
+        mat = Material(material, np.asarray(height, np.float32), a, bsdf, key, {"given_height": True})
+    else:
+        mat = generate(material, size, seed)
+    r = HeightFieldRenderer(mat.height, mat.albedo, mat.bsdf, mat.albedo_key, spp=spp, max_depth=max_depth,
+                            max_theta_deg=float(settings[:, [0, 2]].max()))
+    H, W = mat.height.shape
+    shape = (H, W, 3 if channels == "rgb" else 1)
+    meta = {"material": mat.name, "source": "capture simulator (ground truth)", "seed": int(seed),
+            "spp": int(spp), "isotropic": False}
+    btf = BTF.create(out, settings, shape, meta, pixel_type=pixel_type, resume=resume)
+    todo = btf.missing()
+    it = todo
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(todo, desc=f"btf {mat.name}", unit="img")
+    for i in it:
+        btf.write(i, r.render(settings[i], channels=channels, seed=seed * 100003 + i))
+    return btf

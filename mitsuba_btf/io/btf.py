@@ -1,0 +1,274 @@
+"""The BTF file: a folder holding the settings table, one image per setting, and metadata.
+
+Layout (``NAME.btf/``)::
+
+    btf.json        header: version, settings table (N x 4, degrees), image shape,
+                    pixel type, layout, metadata (material, source sample set,
+                    height field used, radiometric convention, isotropy, parameters)
+    images/00000.exr ... one EXR per setting (half or float; linear radiance),
+                    rectified to the surface plane: texel (col, row) <-> surface point
+    index.jsonl     append-only log, one line per finished image: {"i": 12, "sha1": "..."}
+
+Each image is written to a temporary file and renamed into place, then its
+SHA-1 is appended to ``index.jsonl``; so a writer killed at any moment (even
+``kill -9``) leaves only finished images, and on resume an image counts as
+done only when its file exists and its checksum matches the log (a truncated,
+corrupt or unlogged image is redone).  Reading one setting opens one file.
+
+Images follow the radiometric convention of :mod:`mitsuba_btf.render`:
+outgoing radiance under a unit-irradiance directional light (the stored
+value includes cos θ_light).
+
+Compressed BTFs (``layout: "pca"``) keep the same header with their factors
+instead of ``images/``; :class:`BTF` reads both.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from ..directions import eq8_weights, setting_distance
+from ..errors import InputError
+from .images import read_image, write_image
+
+BTF_VERSION = 1
+HEADER = "btf.json"
+INDEX = "index.jsonl"
+RADIOMETRY = ("outgoing radiance under a directional light of unit irradiance normal to its direction; "
+              "a flat Lambertian surface of albedo rho gives rho*cos(theta_light)/pi")
+
+
+def _sha1(path: Path) -> str:
+    h = hashlib.sha1()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _write_json_atomic(path: Path, obj) -> None:
+    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", dir=path.parent)
+    with os.fdopen(fd, "w") as f:
+        json.dump(obj, f, indent=1)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+class BTF:
+    """A BTF on disk (see the module doc).  Open with :meth:`open`, create with :meth:`create`.
+
+    Attributes
+    ----------
+    path : Path
+    settings : ndarray ``(N, 4)``, degrees
+    shape : tuple ``(H, W, C)``
+    meta : dict
+        The header's metadata.
+    """
+
+    def __init__(self, path: Path, header: dict):
+        self.path = Path(path)
+        self.header = header
+        self.settings = np.asarray(header["settings"], dtype=np.float64).reshape(-1, 4)
+        self.shape = tuple(header["shape"])
+        self.meta = header.get("meta", {})
+        self.layout = header.get("layout", "images")
+        self.pixel_type = header.get("pixel_type", "half")
+        self._model = None
+
+    # -- creation --------------------------------------------------------------
+    @classmethod
+    def create(cls, path, settings, shape, meta: dict | None = None, pixel_type: str = "half",
+               resume: bool = False) -> "BTF":
+        """Create a new BTF folder, or reopen an unfinished one with ``resume=True``.
+
+        Parameters
+        ----------
+        settings : array_like ``(N, 4)``
+            Degrees.
+        shape : tuple
+            ``(H, W)`` or ``(H, W, C)`` of every image.
+        pixel_type : ``"half"`` | ``"float"``
+        resume : bool
+            Reopen an existing BTF with the same settings and shape instead of
+            refusing; its finished images are kept.
+        """
+        path = Path(path)
+        settings = np.asarray(settings, dtype=np.float64).reshape(-1, 4)
+        shape = tuple(int(x) for x in shape) + ((1,) if len(shape) == 2 else ())
+        if pixel_type not in ("half", "float"):
+            raise ValueError("pixel_type must be 'half' or 'float'")
+        header = {"version": BTF_VERSION, "format": "mitsuba-btf", "layout": "images",
+                  "settings": settings.round(6).tolist(), "shape": list(shape), "pixel_type": pixel_type,
+                  "angles": "degrees", "plane": "surface", "radiometry": RADIOMETRY, "meta": meta or {}}
+        if path.exists():
+            if not resume:
+                raise InputError(path, "already exists (use --resume to continue it, or remove it)")
+            old = cls.open(path)
+            if old.settings.shape != settings.shape or not np.allclose(old.settings, settings, atol=1e-5) \
+                    or tuple(old.shape) != shape:
+                raise InputError(path / HEADER, "cannot resume: settings or image shape differ from this run")
+            return old
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix="." + path.name + ".", dir=path.parent))
+        try:
+            (tmp / "images").mkdir()
+            _write_json_atomic(tmp / HEADER, header)
+            (tmp / INDEX).touch()
+            os.replace(tmp, path)
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)
+        return cls(path, header)
+
+    @classmethod
+    def open(cls, path) -> "BTF":
+        """Open a BTF folder (raises :class:`InputError` naming the file on a bad one)."""
+        path = Path(path)
+        hp = path / HEADER
+        if not path.is_dir():
+            raise InputError(path, "BTF not found (expected a folder with btf.json)")
+        if not hp.is_file():
+            raise InputError(hp, "missing BTF header")
+        try:
+            header = json.loads(hp.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise InputError(hp, f"not valid JSON ({e})") from None
+        if header.get("format") != "mitsuba-btf" or header.get("version") != BTF_VERSION:
+            raise InputError(hp, f"not a version-{BTF_VERSION} mitsuba-btf header")
+        for k in ("settings", "shape"):
+            if k not in header:
+                raise InputError(hp, f"header lacks {k!r}")
+        return cls(path, header)
+
+    # -- writing ---------------------------------------------------------------
+    def image_path(self, i: int) -> Path:
+        return self.path / "images" / f"{int(i):05d}.exr"
+
+    def _logged(self) -> dict:
+        done = {}
+        p = self.path / INDEX
+        if p.is_file():
+            for line in p.read_text().splitlines():
+                try:
+                    e = json.loads(line)
+                    done[int(e["i"])] = e["sha1"]
+                except (ValueError, KeyError, TypeError):
+                    continue  # a line cut short by a kill: that image is redone
+        return done
+
+    def write(self, i: int, img: np.ndarray) -> None:
+        """Store the image of setting ``i`` (atomic; then logged with its checksum)."""
+        img = np.asarray(img, dtype=np.float32)
+        if img.ndim == 2:
+            img = img[..., None]
+        if img.shape != self.shape:
+            raise ValueError(f"image {i}: shape {img.shape} differs from the BTF's {self.shape}")
+        p = self.image_path(i)
+        write_image(p, img[..., 0] if self.shape[2] == 1 else img, half=self.pixel_type == "half")
+        digest = _sha1(p)
+        with open(self.path / INDEX, "a") as f:
+            f.write(json.dumps({"i": int(i), "sha1": digest}) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+    def done(self, verify: bool = True) -> set:
+        """Indices whose image is finished: file present and, with ``verify``, checksum as logged."""
+        logged = self._logged()
+        out = set()
+        for i, digest in logged.items():
+            p = self.image_path(i)
+            if p.is_file() and (not verify or _sha1(p) == digest):
+                out.add(i)
+        return out
+
+    def missing(self, verify: bool = True) -> list:
+        """Indices still to do (corrupt or truncated images count as missing)."""
+        d = self.done(verify)
+        return [i for i in range(len(self.settings)) if i not in d]
+
+    def update_meta(self, **kw) -> None:
+        self.meta.update(kw)
+        self.header["meta"] = self.meta
+        _write_json_atomic(self.path / HEADER, self.header)
+
+    # -- reading ---------------------------------------------------------------
+    def __len__(self) -> int:
+        return len(self.settings)
+
+    def model(self):
+        """The compressed model of a ``pca`` BTF (loaded on first use)."""
+        if self._model is None:
+            from .btf_pca import load_model  # compressed layout lives beside this one
+            self._model = load_model(self)
+        return self._model
+
+    def image_at(self, i: int) -> np.ndarray:
+        """Image of stored setting ``i``, float32 ``(H, W, C)``."""
+        if not 0 <= i < len(self):
+            raise IndexError(f"setting index {i} outside 0..{len(self) - 1}")
+        if self.layout == "pca":
+            return self.model().image(i)
+        p = self.image_path(i)
+        if not p.is_file():
+            raise InputError(p, f"image of setting {i} not written yet")
+        a = read_image(p)
+        return a[..., None] if a.ndim == 2 else a
+
+    def nearest(self, view, light, isotropic: bool | None = None) -> int:
+        """Index of the stored setting nearest to (view, light) by Eq. 6 (or Eq. 7)."""
+        idx, _, _ = eq8_weights(list(view) + list(light), self.settings, 1, isotropic=self._iso(isotropic))
+        return int(idx[0, 0])
+
+    def _iso(self, isotropic):
+        return bool(self.meta.get("isotropic", False)) if isotropic is None else bool(isotropic)
+
+    def image(self, view, light, interpolation: str = "nearest", m: int = 4, beta: float = 1.0,
+              gamma: float = 8.0) -> np.ndarray:
+        """The BTF image for a view and light direction, each ``[θ, φ]`` in degrees.
+
+        ``interpolation="nearest"`` returns the stored image of the nearest
+        setting (exact at a stored setting); ``"eq8"`` blends the ``m`` nearest
+        with the Eq. 8 weights (Eq. 6 distances: images are not rotated).
+        """
+        t = list(view) + list(light)
+        if interpolation == "nearest":
+            return self.image_at(self.nearest(view, light, isotropic=False))
+        if interpolation != "eq8":
+            raise ValueError("interpolation must be 'nearest' or 'eq8'")
+        idx, w, _ = eq8_weights(t, self.settings, m, beta, gamma)
+        return sum(wk * self.image_at(int(i)) for i, wk in zip(idx[0], w[0])).astype(np.float32)
+
+    def load_all(self, dtype=np.float16) -> np.ndarray:
+        """All images as one array ``(N, H, W, C)`` (for the plugin)."""
+        out = np.empty((len(self),) + self.shape, dtype=dtype)
+        for i in range(len(self)):
+            out[i] = self.image_at(i)
+        return out
+
+    def info(self) -> dict:
+        """Summary for ``mitsuba-btf info FILE``."""
+        d = {"path": str(self.path), "layout": self.layout, "settings": len(self),
+             "shape": list(self.shape), "pixel_type": self.pixel_type, "meta": self.meta}
+        if self.layout == "images":
+            d["images_done"] = len(self.done(verify=False))
+        s = self.settings
+        d["view_theta_range"] = [float(s[:, 0].min()), float(s[:, 0].max())]
+        d["light_theta_range"] = [float(s[:, 2].min()), float(s[:, 2].max())]
+        if len(s) > 1:
+            nn = [np.partition(setting_distance(s, s[i]), 1)[1] for i in range(min(len(s), 200))]
+            d["median_neighbour_distance_deg"] = float(np.degrees(np.median(nn)))
+        return d
+
+
+def btf_info(path) -> dict:
+    """``mitsuba-btf info FILE``: a BTF's summary."""
+    return BTF.open(path).info()

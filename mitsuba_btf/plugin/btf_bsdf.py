@@ -1,0 +1,461 @@
+"""The ``btf`` BSDF: render a stored BTF, blending stored images with Eq. 8 weights.
+
+.. list-table::
+   :header-rows: 1
+
+   * - Parameter
+     - Type
+     - Description
+     - Default
+   * - ``filename``
+     - string
+     - The BTF folder (:mod:`mitsuba_btf.io.btf`; plain or compressed layout).
+     - (required)
+   * - ``to_uv``
+     - transform
+     - Affine transform of the surface's uv before lookup (tiling/scale); only
+       its 2-D part is used.  Lookups wrap around, so ``scale`` tiles the BTF.
+     - identity
+   * - ``interpolation``
+     - string
+     - ``eq8`` (the M nearest stored settings, Eq. 8 weights), ``nearest``
+       (one image), or ``quadrilinear`` (regular ``grid`` BTFs only).
+     - ``eq8``
+   * - ``m``, ``beta``, ``gamma``
+     - int, float, float
+     - Eq. 8 neighbour count, Eq. 6 light weight, Eq. 8 falloff (per radian).
+     - 4, 1.0, 8.0
+   * - ``isotropic``
+     - bool
+     - Eq. 7 lookup: neighbours by Eq. 7, each image rotated (and reflected)
+       about the normal so its light azimuth matches the query's.
+     - the BTF's ``isotropic`` metadata
+   * - ``filter``
+     - string
+     - Texel filter, ``bilinear`` or ``nearest``.
+     - ``bilinear``
+   * - ``table_theta``, ``table_phi``, ``candidates``
+     - int
+     - Cells per hemisphere of the precomputed neighbour table and candidates per cell.
+     - 9, 18, 16
+
+Radiometry: a stored BTF value is the outgoing radiance under a unit
+irradiance directional light (it contains cos θ_light, see
+:mod:`mitsuba_btf.render`), so in radiance transport ``eval`` returns the
+blended value directly (Mitsuba's ``eval`` includes the cosine of ``wo``).
+Before blending, each image is divided by the cosine of its own light and
+the blend multiplied by the query's: an exact BTF of a Lambertian plane is
+reproduced at every light angle, and values vanish at the horizon.  In
+importance transport (light tracing) the roles of ``wi``/``wo`` swap and the
+value is converted with the cosines accordingly.  The BSDF is one-sided like
+Mitsuba's ``diffuse``: zero when ``wi`` or ``wo`` is below the surface
+(wrap it in ``twosided`` for two-sided use).  ``sample`` draws ``wo`` from the
+cosine-weighted hemisphere; ``pdf`` and ``eval_pdf`` agree with it.
+
+XML::
+
+    <bsdf type="btf">
+        <string name="filename" value="pebbles.btf"/>
+        <transform name="to_uv"><scale x="4" y="4"/></transform>
+    </bsdf>
+
+Python::
+
+    import mitsuba_btf
+    bsdf = mi.load_dict({"type": "btf", "filename": "pebbles.btf", "interpolation": "eq8"})
+
+Kernels are written once with drjit and run in scalar, llvm and cuda
+variants, rgb and mono.  The plugin never changes drjit's process-wide flags.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..directions import hemisphere_grid
+from ..io.btf import BTF
+from .lookup import build_candidate_table, canonicalize
+
+_DEG = 180.0 / math.pi
+
+
+def _detect_grid(settings: np.ndarray, meta: dict):
+    """``(n_theta, n_phi, order)`` when the settings are a full ``regular_grid``, else None.
+
+    ``order[g]`` is the storage index of grid setting ``g`` (grid order: view
+    θ, view φ, light θ, light φ, light fastest).
+    """
+    g = meta.get("grid")
+    cands = [tuple(g)] if g else []
+    n = len(settings)
+    for nt in range(1, 13):
+        for npf in range(1, 49):
+            if (nt * npf) ** 2 == n and (nt, npf) not in cands:
+                cands.append((nt, npf))
+    for nt, npf in cands:
+        d = hemisphere_grid(nt, npf)
+        key = {tuple(np.round(np.r_[v, l], 4)): i for i, (v, l) in
+               enumerate((v, l) for v in d for l in d)}
+        order = np.full(len(key), -1, dtype=np.int64)
+        ok = True
+        for j, s in enumerate(settings):
+            k = key.get(tuple(np.round(s, 4)))
+            if k is None:
+                ok = False
+                break
+            order[k] = j
+        if ok and (order >= 0).all():
+            return nt, npf, order
+    return None
+
+
+def make_btf_class():
+    """Create the BSDF class for the active Mitsuba variant (classes are per variant)."""
+    import drjit as dr
+    import mitsuba as mi
+
+    scalar = mi.variant().startswith("scalar")
+    mono = "mono" in mi.variant()
+
+    def gather(arr, idx):
+        # Scalar variants have no dynamic-array gather: index the numpy copy.
+        if scalar:
+            return float(arr[int(idx)])
+        return mi.Float(dr.gather(type(arr), arr, idx))
+
+    def as_array(a, dtype=np.float32):
+        a = np.ascontiguousarray(a)
+        if scalar:
+            return a
+        if dtype == np.int32 or dtype == np.uint32:
+            return mi.UInt32(a.astype(np.uint32))
+        if dtype == np.float16:
+            return dr.cuda.ad.Float16(a) if mi.variant().startswith("cuda") else dr.llvm.ad.Float16(a)
+        return mi.Float(a.astype(np.float32))
+
+    class BTFBSDF(mi.BSDF):
+        __doc__ = __doc__
+
+        def __init__(self, props):
+            super().__init__(props)
+            if not props.has_property("filename"):
+                raise ValueError("btf: the 'filename' parameter is required")
+            self.filename = str(props["filename"])
+            self.btf = BTF.open(self.filename)
+            self.interpolation = props.get("interpolation", "eq8")
+            if self.interpolation not in ("eq8", "nearest", "quadrilinear"):
+                raise ValueError(f"btf: interpolation must be eq8, nearest or quadrilinear, got {self.interpolation!r}")
+            self.m = 1 if self.interpolation == "nearest" else int(props.get("m", 4))
+            self.beta = float(props.get("beta", 1.0))
+            self.gamma = dr.opaque(mi.Float, float(props.get("gamma", 8.0))) if not scalar else float(props.get("gamma", 8.0))
+            self.isotropic = bool(props.get("isotropic", bool(self.btf.meta.get("isotropic", False))))
+            self.filter = props.get("filter", "bilinear")
+            if self.filter not in ("bilinear", "nearest"):
+                raise ValueError(f"btf: filter must be bilinear or nearest, got {self.filter!r}")
+            to_uv = props.get("to_uv", mi.ScalarTransform4f())
+            M = np.array(to_uv.matrix, dtype=np.float64).reshape(4, 4)
+            self.uv_matrix = [float(M[0, 0]), float(M[0, 1]), float(M[0, 3]), float(M[1, 0]), float(M[1, 1]), float(M[1, 3])]
+            self._load_texels()
+            self._build_lookup(int(props.get("table_theta", 9)), int(props.get("table_phi", 18)),
+                               int(props.get("candidates", 16)))
+            reflection_flags = mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide | mi.BSDFFlags.SpatiallyVarying
+            self.m_components = [reflection_flags]
+            self.m_flags = reflection_flags
+
+        # -- loading ---------------------------------------------------------
+        def _load_texels(self):
+            btf = self.btf
+            self.N = len(btf)
+            self.Ht, self.Wt, self.C = btf.shape
+            self.compressed = btf.layout == "pca"
+            if self.compressed:
+                self._load_compressed()
+                return
+            data = btf.load_all(np.float16)
+            self.texels = as_array(data.reshape(-1), np.float16 if not scalar else np.float32)
+            self.texel_bytes = int(data.nbytes)
+            del data
+
+        def _load_compressed(self):
+            model = self.btf.model()
+            self.pca = model
+            self.pca_k = model.k
+            self.pca_basis = as_array(model.basis.reshape(-1), np.float16 if not scalar else np.float32)
+            self.pca_mean = as_array(model.mean.reshape(-1))
+            self.pca_coef = as_array(model.coef.reshape(-1))
+            self.texel_bytes = int(model.basis.nbytes + model.mean.nbytes + model.coef.nbytes)
+
+        def _build_lookup(self, n_theta, n_phi, k_max):
+            s = self.btf.settings
+            self.inv_cos = as_array(1.0 / np.cos(np.radians(s[:, 2])))
+            self.grid = None
+            if self.interpolation == "quadrilinear":
+                g = _detect_grid(s, self.btf.meta)
+                if g is None:
+                    raise ValueError("btf: quadrilinear interpolation needs a BTF on a full regular grid")
+                self.grid = g
+                self.grid_order = as_array(g[2].astype(np.int32), np.int32)
+                return
+            if self.isotropic:
+                canon, rot, refl = canonicalize(s)
+                ref = canon
+            else:
+                ref = s
+                rot, refl = np.zeros(len(s)), np.zeros(len(s), bool)
+            table = build_candidate_table(s, self.m, self.beta, self.isotropic, n_theta, n_phi, k_max)
+            self.table = table
+            self.K = table.k
+            big = 1e4  # the sentinel setting: farther than any real one
+            pad = lambda a, v: np.r_[a, v].astype(np.float32)  # noqa: E731
+            self.s_vt = as_array(pad(np.radians(ref[:, 0]), big))
+            self.s_vp = as_array(pad(np.radians(ref[:, 1]), 0.0))
+            self.s_lt = as_array(pad(np.radians(ref[:, 2]), big))
+            self.s_lp = as_array(pad(np.radians(ref[:, 3]), 0.0))
+            self.s_rot = as_array(pad(np.radians(rot), 0.0))
+            self.s_refl = as_array(pad(refl.astype(np.float32), 0.0))
+            self.cand = as_array(table.cand.reshape(-1).astype(np.int32), np.int32)
+
+        def table_bytes(self) -> int:
+            """Bytes of lookup structures besides the texels."""
+            if self.grid is not None:
+                return int(self.grid[2].nbytes // 2)
+            return int(self.table.cand.nbytes + 6 * 4 * (self.N + 1))
+
+        # -- directions → (image index, weight, uv transform) ---------------
+        def _angles(self, w):
+            theta = dr.acos(dr.clip(w.z, -1.0, 1.0))
+            phi = dr.atan2(w.y, w.x)
+            return theta, phi
+
+        def _neighbours(self, wv, wl):
+            """List of (index, weight, rot, mirror) with ``rot``/``mirror`` mapping query uv to image uv."""
+            tv, pv = self._angles(wv)
+            tl, pl = self._angles(wl)
+            if self.grid is not None:
+                return self._quadrilinear(tv, pv, tl, pl)
+            two_pi = 2.0 * math.pi
+            wrap = lambda a: a - two_pi * dr.round(a / two_pi)  # noqa: E731
+            if self.isotropic:
+                rel = wrap(pv - pl)
+                q_refl = rel < 0.0
+                qpv, qlp = dr.abs(rel), 0.0 * pl
+            else:
+                qpv, qlp = pv, pl
+            t = self.table
+            itv = dr.clip(dr.floor(tv * (_DEG / 90.0 * t.n_theta)), 0, t.n_theta - 1)
+            itl = dr.clip(dr.floor(tl * (_DEG / 90.0 * t.n_theta)), 0, t.n_theta - 1)
+            lo, hi = t.phi_view_range
+            fv = dr.floor((qpv * _DEG - lo) / (hi - lo) * t.n_phi_view)
+            ipv = dr.clip(fv, 0, t.n_phi_view - 1) if self.isotropic else fv - t.n_phi_view * dr.floor(fv / t.n_phi_view)
+            fl = dr.floor((qlp * _DEG + 180.0) / 360.0 * t.n_phi_light)
+            ipl = fl - t.n_phi_light * dr.floor(fl / t.n_phi_light)
+            cell = ((itv * t.n_phi_view + ipv) * t.n_theta + itl) * t.n_phi_light + ipl
+            cell = mi.UInt32(cell) if not scalar else int(cell)
+            k_fac = self.beta / (1.0 + self.beta)
+            ds, ids, alt = [], [], []
+            for k in range(self.K):
+                j = self.cand[cell * self.K + k] if scalar else dr.gather(mi.UInt32, self.cand, cell * self.K + k)
+                dth = (tv - gather(self.s_vt, j)) ** 2 + self.beta * (tl - gather(self.s_lt, j)) ** 2
+                if self.isotropic:
+                    # Eq. 7 on canonical settings: relative azimuths, with the reflected option.
+                    d0 = wrap(qpv - gather(self.s_vp, j))
+                    d1 = wrap(-qpv - gather(self.s_vp, j))
+                    use1 = dr.abs(d1) < dr.abs(d0)
+                    dd = dr.select(use1, d1, d0)
+                    dist = dr.sqrt(dth + k_fac * dd * dd)
+                    alt.append(use1)
+                else:
+                    dv = wrap(pv - gather(self.s_vp, j))
+                    dl = wrap(pl - gather(self.s_lp, j))
+                    dist = dr.sqrt(dth + dv * dv + self.beta * dl * dl)
+                ds.append(dist)
+                ids.append(j)
+            # The M nearest of the K candidates, by repeated minimum extraction.
+            chosen = []
+            inf = 1e30
+            for _ in range(self.m):
+                best_d, best_j, best_alt, best_k = ds[0], ids[0], alt[0] if alt else False, 0 * ids[0]
+                for k in range(1, self.K):
+                    better = ds[k] < best_d
+                    best_d = dr.select(better, ds[k], best_d)
+                    best_j = dr.select(better, ids[k], best_j)
+                    if alt:
+                        best_alt = dr.select(better, alt[k], best_alt)
+                    best_k = dr.select(better, k, best_k)
+                chosen.append((best_d, best_j, best_alt))
+                for k in range(self.K):
+                    ds[k] = dr.select(best_k == k, inf, ds[k])
+            d0 = chosen[0][0]
+            ws = [dr.exp(-self.gamma * (d - d0)) for d, _, _ in chosen]
+            total = ws[0]
+            for w in ws[1:]:
+                total = total + w  # not +=: that would alter ws[0] in place
+            out = []
+            for (d, j, a), w in zip(chosen, ws):
+                if self.isotropic:
+                    # query uv → canonical (rotate by -φl, mirror if reflected) → image i's frame.
+                    rot_q = -pl
+                    mir = dr.select(q_refl, 1.0, 0.0)
+                    mir = dr.select(a, 1.0 - mir, mir)
+                    out.append((j, w / total, (rot_q, mir, gather(self.s_rot, j), gather(self.s_refl, j))))
+                else:
+                    out.append((j, w / total, None))
+            return out
+
+        def _quadrilinear(self, tv, pv, tl, pl):
+            nt, npf, _ = self.grid
+            out = []
+
+            def theta_bracket(t):
+                f = t * (_DEG / 90.0 * nt) - 0.5
+                i0 = dr.clip(dr.floor(f), 0, nt - 1)
+                i1 = dr.minimum(i0 + 1, nt - 1)
+                w = dr.clip(f - i0, 0.0, 1.0)
+                return ((i0, 1.0 - w), (i1, w))
+
+            def phi_bracket(p):
+                f = (p * _DEG) / (360.0 / npf)
+                fl = dr.floor(f)
+                w = f - fl
+                i0 = fl - npf * dr.floor(fl / npf)
+                i1 = dr.select(i0 + 1 >= npf, 0.0 * i0, i0 + 1)
+                return ((i0, 1.0 - w), (i1, w))
+
+            for a, wa in theta_bracket(tv):
+                for b, wb in phi_bracket(pv):
+                    for c, wc in theta_bracket(tl):
+                        for d, wd in phi_bracket(pl):
+                            g = ((a * npf + b) * nt + c) * npf + d
+                            g = int(g) if scalar else mi.UInt32(g)
+                            j = self.grid_order[g] if scalar else dr.gather(mi.UInt32, self.grid_order, g)
+                            out.append((j, wa * wb * wc * wd, None))
+            return out
+
+        # -- texels ------------------------------------------------------------
+        def _uv(self, si):
+            m = self.uv_matrix
+            u = m[0] * si.uv.x + m[1] * si.uv.y + m[2]
+            v = m[3] * si.uv.x + m[4] * si.uv.y + m[5]
+            return u, v
+
+        def _fetch(self, j, u, v):
+            """Colour (list of C values) of image ``j`` at uv (wrapping), with the texel filter."""
+            W, H, C = self.Wt, self.Ht, self.C
+            x = (u - dr.floor(u)) * W - 0.5
+            y = (v - dr.floor(v)) * H - 0.5
+            if self.filter == "nearest":
+                taps = [(dr.round(x), dr.round(y), 1.0)]
+            else:
+                x0, y0 = dr.floor(x), dr.floor(y)
+                fx, fy = x - x0, y - y0
+                taps = [(x0, y0, (1 - fx) * (1 - fy)), (x0 + 1, y0, fx * (1 - fy)),
+                        (x0, y0 + 1, (1 - fx) * fy), (x0 + 1, y0 + 1, fx * fy)]
+            acc = [0.0] * C
+            for tx, ty, tw in taps:
+                tx = tx - W * dr.floor(tx / W)
+                ty = ty - H * dr.floor(ty / H)
+                pix = (ty * W + tx)
+                pix = int(pix) if scalar else mi.UInt32(pix)
+                if self.compressed:
+                    vals = self._pca_texel(j, pix)
+                else:
+                    base = (j * (H * W) + pix) * C
+                    vals = [gather(self.texels, base + c) for c in range(C)]
+                for c in range(C):
+                    acc[c] = acc[c] + tw * vals[c]
+            return acc
+
+        def _pca_texel(self, j, pix):
+            C, K = self.C, self.pca_k
+            vals = []
+            for c in range(C):
+                row = pix * C + c
+                val = gather(self.pca_mean, row)
+                for k in range(K):
+                    val = val + gather(self.pca_coef, j * K + k) * gather(self.pca_basis, row * K + k)
+                vals.append(val)
+            return vals
+
+        def _lookup(self, si, wv, wl, active):
+            u, v = self._uv(si)
+            acc = [0.0] * self.C
+            for j, w, xf in self._neighbours(wv, wl):
+                if xf is None:
+                    uu, vv = u, v
+                else:
+                    uu, vv = self._transform_uv(u, v, *xf)
+                vals = self._fetch(j, uu, vv)
+                # Each image divided by its own light cosine (module doc).
+                w = w * gather(self.inv_cos, j)
+                for c in range(self.C):
+                    acc[c] = acc[c] + w * vals[c]
+            cos_l = dr.maximum(wl.z, 0.0)
+            if mono:
+                val = acc[0] if self.C == 1 else 0.212671 * acc[0] + 0.715160 * acc[1] + 0.072169 * acc[2]
+                return mi.Color1f(val * cos_l) if not scalar else mi.Color1f(val * cos_l)
+            if self.C == 1:
+                return mi.Color3f(acc[0] * cos_l)
+            return mi.Color3f(acc[0] * cos_l, acc[1] * cos_l, acc[2] * cos_l)
+
+        def _transform_uv(self, u, v, rot_q, mir_q, rot_i, mir_i):
+            # Texel space about the image centre, x right / y up, square texels.
+            x = (u - 0.5) * self.Wt
+            y = (0.5 - v) * self.Ht
+            c, s = dr.cos(rot_q), dr.sin(rot_q)
+            x, y = c * x - s * y, s * x + c * y
+            y = dr.select(mir_q > 0.5, -y, y)
+            y = dr.select(mir_i > 0.5, -y, y)
+            c, s = dr.cos(rot_i), dr.sin(rot_i)
+            x, y = c * x - s * y, s * x + c * y
+            return x / self.Wt + 0.5, 0.5 - y / self.Ht
+
+        # -- BSDF interface ---------------------------------------------------
+        def _roles(self, ctx, si, wo):
+            # Radiance transport: si.wi looks toward the camera, wo toward the light.
+            if ctx.mode == mi.TransportMode.Importance:
+                return wo, si.wi
+            return si.wi, wo
+
+        def eval(self, ctx, si, wo, active=True):
+            wv, wl = self._roles(ctx, si, wo)
+            ok = active & (si.wi.z > 0) & (wo.z > 0)
+            val = self._lookup(si, wv, wl, ok)
+            if ctx.mode == mi.TransportMode.Importance:
+                # Adjoint: f(wo→view, wi→light) cos(wo); the stored value carries cos(light)=cos(wi).
+                val = val * (wo.z / dr.maximum(si.wi.z, 1e-4))
+            return dr.select(ok, val, 0.0)
+
+        def pdf(self, ctx, si, wo, active=True):
+            ok = active & (si.wi.z > 0) & (wo.z > 0)
+            return dr.select(ok, mi.warp.square_to_cosine_hemisphere_pdf(wo), 0.0)
+
+        def eval_pdf(self, ctx, si, wo, active=True):
+            return self.eval(ctx, si, wo, active), self.pdf(ctx, si, wo, active)
+
+        def sample(self, ctx, si, sample1, sample2, active=True):
+            wo = mi.warp.square_to_cosine_hemisphere(sample2)
+            bs = mi.BSDFSample3f()
+            bs.wo = wo
+            bs.pdf = mi.warp.square_to_cosine_hemisphere_pdf(wo)
+            bs.eta = 1.0
+            bs.sampled_type = mi.UInt32(+mi.BSDFFlags.DiffuseReflection) if not scalar else int(mi.BSDFFlags.DiffuseReflection)
+            bs.sampled_component = mi.UInt32(0) if not scalar else 0
+            ok = active & (si.wi.z > 0) & (bs.pdf > 0)
+            value = self.eval(ctx, si, wo, ok)
+            weight = dr.select(ok & (bs.pdf > 0), value / dr.maximum(bs.pdf, 1e-12), 0.0)
+            bs.pdf = dr.select(ok, bs.pdf, 0.0)
+            return bs, weight
+
+        def traverse(self, callback):
+            callback.put("gamma", self.gamma, mi.ParamFlags.NonDifferentiable)
+
+        def parameters_changed(self, keys):
+            pass
+
+        def to_string(self):
+            return (f"BTFBSDF[filename={self.filename!r}, settings={self.N}, texels={self.Wt}x{self.Ht}x{self.C}, "
+                    f"interpolation={self.interpolation}, m={self.m}, isotropic={self.isotropic}, filter={self.filter}]")
+
+    return BTFBSDF
