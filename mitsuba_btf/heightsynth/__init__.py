@@ -70,7 +70,7 @@ DEFAULT_OPTIONS: dict = {
     "k": 2,                  # k-coherence: self + (k-1) similar positions per neighbour
     "passes": (0, 2, 2, 1),  # correction passes per level (coarsest first; last value repeats)
     "coarse_passes": 2,      # correction passes at the coarsest level
-    "block": 6,              # block size of the coarsest level's random patchwork, px
+    "block": 12,             # block size of the coarsest level's random patchwork, px
     "n_random": 2,           # random candidates per pixel at the coarsest level
     "jitter": (0.0,),        # coordinate jitter amplitude per level after upsampling, px
     "eps_coarse": 0.1,       # Efros-Leung tolerance at the coarsest level

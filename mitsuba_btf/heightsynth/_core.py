@@ -336,30 +336,77 @@ def _correct(syn: Synthesizer, l: int, S: np.ndarray, Gq, T, rng, mode: str, eps
         S[a::2, b::2] = new.reshape(hh, ww)
 
 
+def quilt_init(lv: Level, shape, rng, *, block: int, overlap: int, tileable: bool, periodic_ex: bool,
+               eps: float) -> np.ndarray:
+    """Coarse coordinate map tiled with exemplar blocks chosen to agree on their overlaps.
+
+    Blocks are placed in raster order; each is drawn at random among the
+    exemplar blocks whose sum of squared differences over the already-filled
+    part of its footprint is within ``(1 + eps)`` of the best, and fills only
+    the still-empty pixels.  With ``tileable`` the footprints wrap, so the
+    last blocks of a row/column are matched against the first ones too.
+    """
+    E = lv.E
+    n_r, n_c = E.shape
+    h, w = shape
+    B = int(max(2, min(block, n_r - 2 * lv.valid_lo if not periodic_ex else n_r,
+                       n_c - 2 * lv.valid_lo if not periodic_ex else n_c)))
+    O = int(min(overlap, B - 1))
+    step = B - O
+    if periodic_ex:
+        orr, occ = np.meshgrid(np.arange(n_r), np.arange(n_c), indexing="ij")
+    else:
+        orr, occ = np.meshgrid(np.arange(lv.valid_lo, max(lv.valid_lo, lv.valid_hi_r - B + 1) + 1),
+                               np.arange(lv.valid_lo, max(lv.valid_lo, lv.valid_hi_c - B + 1) + 1),
+                               indexing="ij")
+    orr, occ = orr.ravel(), occ.ravel()
+    d = np.arange(B)
+    pr = orr[:, None, None] + d[None, :, None]
+    pc = occ[:, None, None] + d[None, None, :]
+    pidx = clamp_flat(pr, pc, lv, periodic_ex, n_r, n_c)  # (n_cand, B, B) flat exemplar indices
+    pval = E.ravel()[pidx]
+    S = np.zeros((h, w), dtype=np.int64)
+    filled = np.zeros((h, w), dtype=bool)
+    ys = range(0, h, step) if tileable else range(0, max(h - O, 1), step)
+    xs = range(0, w, step) if tileable else range(0, max(w - O, 1), step)
+    for y0 in ys:
+        for x0 in xs:
+            if tileable:
+                rows, cols = (y0 + d) % h, (x0 + d) % w
+            else:
+                rows, cols = d[d + y0 < h] + y0, d[d + x0 < w] + x0
+            bh, bw = len(rows), len(cols)
+            m = filled[np.ix_(rows, cols)]
+            if m.any():
+                tgt = E.ravel()[S[np.ix_(rows, cols)][m]]
+                err = ((pval[:, :bh, :bw][:, m] - tgt) ** 2).sum(axis=1)
+                best = err.min()
+                ok = np.flatnonzero(err <= best * (1.0 + eps) + 1e-9)
+                pick = ok[rng.integers(len(ok))]
+            else:
+                pick = rng.integers(len(orr))
+            sub = S[np.ix_(rows, cols)]
+            sub[~m] = pidx[pick, :bh, :bw][~m]
+            S[np.ix_(rows, cols)] = sub
+            filled[np.ix_(rows, cols)] = True
+    return S.astype(np.int32)
+
+
 def synthesize_coords(syn: Synthesizer, out_shape, rng: np.random.Generator, *, tileable: bool,
                       passes, coarse_passes: int, jitter, eps_coarse: float, eps: float,
-                      chunk: int, timings: dict, block: int = 6, n_random: int = 2, debug=None) -> np.ndarray:
+                      chunk: int, timings: dict, block: int = 12, n_random: int = 2, debug=None) -> np.ndarray:
     """Synthesize the flat exemplar index of every output pixel at the finest level."""
     L = len(syn.levels)
     shapes = level_shapes(out_shape, L)
     mode = "wrap" if tileable else "reflect"
     periodic_ex = syn.periodic_ex
-    # ---- coarsest level: a random patchwork start (coherent blocks, like a
-    # jittered coordinate upsampling), then the same correction as below.
+    # ---- coarsest level: a patch-based start (image quilting without the
+    # cut, Efros & Freeman 2001) so that the map is coherent from the start,
+    # then the same correction as on the finer levels.
     t0 = time.perf_counter()
     lv = syn.levels[0]
-    h, w = shapes[0]
-    n_c = lv.E.shape[1]
-    bs = max(2, int(block))
-    nb_r, nb_c = -(-h // bs) + 1, -(-w // bs) + 1
-    # Block origins keep the whole block inside the valid region when possible.
-    o_r = rng.integers(lv.valid_lo, max(lv.valid_lo, lv.valid_hi_r - bs + 1) + 1, size=(nb_r, nb_c))
-    o_c = rng.integers(lv.valid_lo, max(lv.valid_lo, lv.valid_hi_c - bs + 1) + 1, size=(nb_r, nb_c))
-    sh_r, sh_c = rng.integers(0, bs, size=2)
-    ii, jj = np.arange(h) + sh_r, np.arange(w) + sh_c
-    R = o_r[ii // bs][:, jj // bs] + (ii % bs)[:, None]
-    C = o_c[ii // bs][:, jj // bs] + (jj % bs)[None, :]
-    S = clamp_flat(R, C, lv, periodic_ex, *lv.E.shape).astype(np.int32)
+    S = quilt_init(lv, shapes[0], rng, block=block, overlap=max(1, block // 4), tileable=tileable,
+                   periodic_ex=periodic_ex, eps=eps_coarse)
     syn.knn_table(0)
     T = syn.shifted_tables(0, _NBR3)
     for _ in range(coarse_passes):

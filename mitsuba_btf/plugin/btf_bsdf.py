@@ -140,7 +140,7 @@ def make_btf_class():
 
         def __init__(self, props):
             super().__init__(props)
-            if not props.has_property("filename"):
+            if "filename" not in props:
                 raise ValueError("btf: the 'filename' parameter is required")
             self.filename = str(props["filename"])
             self.btf = BTF.open(self.filename)
@@ -256,7 +256,7 @@ def make_btf_class():
             k_fac = self.beta / (1.0 + self.beta)
             ds, ids, alt = [], [], []
             for k in range(self.K):
-                j = self.cand[cell * self.K + k] if scalar else dr.gather(mi.UInt32, self.cand, cell * self.K + k)
+                j = int(self.cand[cell * self.K + k]) if scalar else dr.gather(mi.UInt32, self.cand, cell * self.K + k)
                 dth = (tv - gather(self.s_vt, j)) ** 2 + self.beta * (tl - gather(self.s_lt, j)) ** 2
                 if self.isotropic:
                     # Eq. 7 on canonical settings: relative azimuths, with the reflected option.
@@ -329,7 +329,7 @@ def make_btf_class():
                         for d, wd in phi_bracket(pl):
                             g = ((a * npf + b) * nt + c) * npf + d
                             g = int(g) if scalar else mi.UInt32(g)
-                            j = self.grid_order[g] if scalar else dr.gather(mi.UInt32, self.grid_order, g)
+                            j = int(self.grid_order[g]) if scalar else dr.gather(mi.UInt32, self.grid_order, g)
                             out.append((j, wa * wb * wc * wd, None))
             return out
 

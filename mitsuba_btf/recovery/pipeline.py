@@ -1,0 +1,248 @@
+"""Geometry recovery from a sample set (paper Sec. 4): choose images, register, fit, write.
+
+``recover`` takes a :class:`~mitsuba_btf.io.samples.SampleSet` (or its
+folder) and returns a :class:`RecoveryResult`; ``recover_to_folder`` also
+writes it::
+
+    OUT/height.exr      float32 (H, W), pixel-spacing units, mean 0 (over the mask)
+    OUT/albedo.exr      reflectance ρ (gray, or RGB for colour input), see below
+    OUT/normals.exr     (H, W, 3) x, y, z in the material frame
+    OUT/weights_K.png   α of image K (the set's index): white = normal pixel,
+                        dark = shadow/highlight outlier, black = no data
+    OUT/recover.json    images used, settings, method, parameters, energies, time
+
+Albedo scale: the model is ``I = (ρ / π) · max(n · L, 0)`` for radiance
+images under a unit-irradiance light (the convention of
+:mod:`mitsuba_btf.render`), so the fitted intensity scale is multiplied by π
+and ``albedo.exr`` is the reflectance ρ.  For photographs of unknown light
+power it is ρ up to one global factor.  Colour albedo: the gray fit's ρ times
+each channel's ratio to gray, averaged over the normal pixels of the images.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..io.images import to_gray, write_image, write_png
+from ..io.samples import SAMPLES_JSON, SampleSet, load_sample_set
+from .methods import METHODS, HFSParams, fit
+from .registration import rectify_and_register
+from .select import check_images, image_stats, lights_of, pick_images
+from .weights import NORMAL
+
+__all__ = ["RecoveryResult", "recover", "recover_to_folder", "choose_images"]
+
+
+@dataclass
+class RecoveryResult:
+    """Recovered geometry on the working grid.
+
+    Attributes
+    ----------
+    height : ndarray ``(H, W)`` float32
+        Pixel-spacing units, mean 0 over ``mask``.
+    albedo : ndarray ``(H, W)`` or ``(H, W, 3)`` float32
+        Reflectance ρ (see the module doc).
+    normals : ndarray ``(H, W, 3)`` float32
+        Material frame.
+    weights : ndarray ``(K, H, W)`` float32
+        α_k(i, j) of each used image.
+    labels : ndarray ``(K, H, W)`` uint8
+        0 normal, 1 shadow, 2 highlight.
+    mask : ndarray ``(H, W)`` bool
+        Pixels with data.
+    info : dict
+        ``images`` (indices), ``files``, ``settings``, ``method``, ``time_s``,
+        ``energies``, ``params``, ``shifts``, ``size``, ``crop``, ``scale``.
+    """
+
+    height: np.ndarray
+    albedo: np.ndarray
+    normals: np.ndarray
+    weights: np.ndarray
+    labels: np.ndarray
+    mask: np.ndarray
+    info: dict = field(default_factory=dict)
+
+
+def _gray_stack(imgs) -> np.ndarray:
+    return np.stack([to_gray(i) for i in imgs]).astype(np.float64)
+
+
+def choose_images(sample_set: SampleSet, images="auto", n: int = 4) -> list[int]:
+    """Resolve ``images`` (``"auto"``, ``"all"`` or a list of indices) to validated indices.
+
+    ``"auto"`` is :func:`mitsuba_btf.recovery.select.pick_images` over the
+    whole set.  Raises :class:`InputError` for out-of-range or repeated
+    indices and for sets with fewer than 3 images.
+    """
+    where = sample_set.root / SAMPLES_JSON
+    N = len(sample_set)
+    if N < 3:
+        raise InputError(where, f"recovery needs at least 3 images, the set has {N}")
+    if isinstance(images, str):
+        if images == "all":
+            return list(range(N))
+        if images != "auto":
+            raise InputError(None, f"images must be 'auto', 'all' or a list of indices, got {images!r}")
+        L = lights_of(sample_set.settings)
+        m = sample_set.mask() if sample_set.rectified else None
+        stats = image_stats([to_gray(sample_set.image(i)) for i in range(N)], L, m)
+        return pick_images(sample_set.settings, stats, n=n, where=where)
+    idx = [int(i) for i in images]
+    bad = [i for i in idx if not 0 <= i < N]
+    if bad:
+        raise InputError(where, f"image indices {bad} out of range 0..{N - 1}")
+    if len(set(idx)) != len(idx):
+        raise InputError(where, f"image indices {idx} repeat")
+    if len(idx) < 3:
+        raise InputError(where, f"recovery needs at least 3 images, got {len(idx)} ({idx})")
+    return idx
+
+
+def _crop_and_resize(stack: list, valid: np.ndarray, crop, size):
+    H, W = valid.shape
+    if crop is not None:
+        x, y, w, h = (int(v) for v in crop)
+        if w < 8 or h < 8 or x < 0 or y < 0 or x + w > W or y + h > H:
+            raise InputError(None, f"crop {x},{y},{w},{h} must be at least 8x8 and inside the {W}x{H} images")
+        stack = [im[y:y + h, x:x + w] for im in stack]
+        valid = valid[y:y + h, x:x + w]
+    if size is not None:
+        size = int(size)
+        if size < 8:
+            raise InputError(None, f"size must be at least 8 pixels, got {size}")
+        from skimage.transform import resize
+        h, w = valid.shape
+        f = size / max(h, w)  # the longer side becomes `size`; a square region becomes size × size
+        shape = (max(8, round(h * f)), max(8, round(w * f)))
+        stack = [resize(im, shape + im.shape[2:], order=1, anti_aliasing=f < 1, preserve_range=True)
+                 .astype(np.float32) for im in stack]
+        valid = resize(valid.astype(np.float32), shape, order=1, anti_aliasing=False) > 0.999
+    return stack, valid
+
+
+def recover(samples, images="auto", method: str = "hfs", size: int | None = None, crop=None,
+            params: HFSParams | None = None) -> RecoveryResult:
+    """Recover a height field, albedo and normals from a sample set.
+
+    Parameters
+    ----------
+    samples : SampleSet or path-like
+        A loaded set or its folder.
+    images : ``"auto"`` | ``"all"`` | sequence of int
+        Which images: the paper's automatic choice of 4, all, or indices.
+    method : str
+        ``"hfs"`` (paper), ``"hfs-basic"`` (original Leclerc–Bobick) or
+        ``"ps"`` (Woodham + integration); see :mod:`mitsuba_btf.recovery.methods`.
+    size : int, optional
+        Resample the working region so that its longer side has this many
+        pixels (heights are then in units of the new pixel spacing).
+    crop : sequence of 4 int, optional
+        ``x, y, w, h`` of the rectified images, pixels (before ``size``).
+    params : HFSParams, optional
+
+    Returns
+    -------
+    RecoveryResult
+
+    Raises
+    ------
+    InputError
+        Unreadable set, fewer than 3 usable images, an almost entirely
+        shadowed image, nearly coplanar lights, bad crop/size/method.
+    """
+    t0 = time.perf_counter()
+    if method not in METHODS:
+        raise InputError(None, f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    s = samples if isinstance(samples, SampleSet) else load_sample_set(samples)
+    where = s.root / SAMPLES_JSON
+    idx = choose_images(s, images)
+    reg = rectify_and_register(s, idx)
+    imgs, valid = _crop_and_resize(reg.images, reg.valid, crop, size)
+    if not valid.any():
+        raise InputError(where, "no pixel is covered by all chosen images (check the mask and crop)")
+    I = _gray_stack(imgs)
+    L = lights_of(s.settings[idx])
+    check_images(idx, s.files, s.settings, image_stats(list(I), L, valid, max_side=max(I.shape[1:])), where)
+    scale = float(np.percentile(I[:, valid], 99.0))
+    if not scale > 0:
+        raise InputError(where, f"images {idx} are black inside the mask")
+    params = params or HFSParams()
+    f = fit(I / scale, L, valid, method, params)
+
+    h = f.height - float(f.height[valid].mean())
+    rho = math.pi * scale * f.albedo
+    albedo = rho
+    if imgs[0].ndim == 3:
+        rgb = np.stack([np.asarray(im, dtype=np.float64) for im in imgs])  # (K, H, W, 3)
+        w = ((f.labels == NORMAL) & valid[None])[..., None]
+        ratio = (rgb * w).sum(0) / np.maximum((I[..., None] * w).sum(0), 1e-12)
+        ratio = np.where(w.any(0), ratio, 1.0)
+        albedo = rho[..., None] * ratio
+    info = {
+        "method": method,
+        "images": idx,
+        "files": [s.files[i].name for i in idx],
+        "settings": s.settings[idx].tolist(),
+        "shifts": reg.shifts.tolist(),
+        "size": [int(v) for v in valid.shape[::-1]],
+        "crop": None if crop is None else [int(v) for v in crop],
+        "scale": scale,
+        "albedo_units": "reflectance (pi x fitted intensity scale)",
+        "init": params.init if method != "ps" else None,
+        "params": params.as_dict() if method != "ps" else None,
+        "energies": f.log.get("steps", []),
+        "classification": f.log.get("rounds", []),
+        "time_s": time.perf_counter() - t0,
+    }
+    return RecoveryResult(height=h.astype(np.float32), albedo=np.asarray(albedo, dtype=np.float32),
+                          normals=np.asarray(f.normals, dtype=np.float32),
+                          weights=f.weights.astype(np.float32), labels=f.labels, mask=valid, info=info)
+
+
+def write_result(result: RecoveryResult, out) -> Path:
+    """Write a result into folder ``out`` (see the module doc); every file lands complete or not at all.
+
+    All files are written to a temporary sibling folder first and then moved
+    into ``out`` (created if missing; same-named files in it are replaced).
+    """
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise InputError(out, "exists and is not a folder")
+    tmp = Path(tempfile.mkdtemp(prefix="." + out.name + ".", dir=out.parent))
+    try:
+        write_image(tmp / "height.exr", result.height)
+        write_image(tmp / "albedo.exr", result.albedo)
+        write_image(tmp / "normals.exr", result.normals)
+        for k, i in enumerate(result.info["images"]):
+            write_png(tmp / f"weights_{i}.png", result.weights[k], linear=False)
+        (tmp / "recover.json").write_text(json.dumps(result.info, indent=1))
+        if not out.exists():
+            os.replace(tmp, out)
+        else:
+            for f in sorted(tmp.iterdir()):
+                os.replace(f, out / f.name)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return out
+
+
+def recover_to_folder(samples, out, images="auto", method: str = "hfs", size: int | None = None, crop=None,
+                      params: HFSParams | None = None) -> RecoveryResult:
+    """:func:`recover`, then write the result into ``out`` (nothing is written if recovery fails)."""
+    res = recover(samples, images=images, method=method, size=size, crop=crop, params=params)
+    write_result(res, out)
+    return res

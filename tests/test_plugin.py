@@ -1,0 +1,199 @@
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import mitsuba_btf as mb
+import mitsuba as mi
+import drjit as dr
+from mitsuba_btf.directions import angles_to_vector, eq8_weights, regular_grid
+from mitsuba_btf.io.btf import BTF
+from mitsuba_btf.materials import Material
+from mitsuba_btf.render.capture import capture_btf
+
+vectorized = not mi.variant().startswith("scalar")
+pytestmark = pytest.mark.skipif(not vectorized, reason="plugin tests run the vectorized variant")
+
+RHO = 0.6
+
+
+@pytest.fixture(scope="module")
+def flat_btf(tmp_path_factory):
+    p = tmp_path_factory.mktemp("btf") / "flat.btf"
+    mat = Material("flat", np.zeros((16, 16), np.float32), np.full((16, 16, 3), RHO, np.float32),
+                   {"type": "diffuse"}, "reflectance")
+    capture_btf(mat, p, regular_grid(3, 6), spp=4)
+    return p
+
+
+@pytest.fixture(scope="module")
+def textured_btf(tmp_path_factory):
+    p = tmp_path_factory.mktemp("btf") / "pebbles.btf"
+    capture_btf("pebbles", p, regular_grid(2, 4), size=24, spp=4)
+    return p
+
+
+def _si(n, uv, wi):
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    si.uv = mi.Point2f(uv[:, 0], uv[:, 1])
+    si.wi = mi.Vector3f(wi[:, 0], wi[:, 1], wi[:, 2])
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+    return si
+
+
+def _eval(bsdf, uv, wi, wo, mode=None):
+    ctx = mi.BSDFContext() if mode is None else mi.BSDFContext(mode)
+    v = bsdf.eval(ctx, _si(len(uv), uv, wi), mi.Vector3f(wo[:, 0], wo[:, 1], wo[:, 2]))
+    return np.stack([v.x.numpy(), v.y.numpy(), v.z.numpy()], -1)
+
+
+def _random_dirs(rng, n, max_theta=89.0):
+    return angles_to_vector(rng.uniform(0, max_theta, n), rng.uniform(-180, 180, n))
+
+
+def test_flat_lambertian_values_at_any_setting(flat_btf):
+    b = mi.load_dict({"type": "btf", "filename": str(flat_btf)})
+    rng = np.random.default_rng(0)
+    wi, wo = _random_dirs(rng, 500), _random_dirs(rng, 500)
+    v = _eval(b, rng.uniform(-2, 3, (500, 2)), wi, wo)
+    expect = RHO * wo[:, 2] / np.pi
+    assert np.max(np.abs(v[:, 0] - expect)) < 0.003 * RHO / np.pi * 10
+
+
+def _plane_scene(bsdf, light_dir=None, spp=16):
+    return {
+        "type": "scene", "integrator": {"type": "path", "max_depth": 2},
+        "plane": {"type": "rectangle", "bsdf": bsdf},
+        "light": {"type": "point", "position": [1.0, 0.5, 1.5], "intensity": 3.0},
+        "sensor": {"type": "perspective", "fov": 50,
+                   "to_world": mi.ScalarTransform4f().look_at(origin=[0.8, -2.0, 2.2], target=[0, 0, 0], up=[0, 0, 1]),
+                   "film": {"type": "hdrfilm", "width": 48, "height": 48, "pixel_format": "rgb"},
+                   "sampler": {"type": "independent", "sample_count": spp}}}
+
+
+def test_flat_btf_renders_like_diffuse(flat_btf):
+    a = np.array(mi.render(mi.load_dict(_plane_scene({"type": "btf", "filename": str(flat_btf)})), seed=1))
+    b = np.array(mi.render(mi.load_dict(_plane_scene({"type": "diffuse", "reflectance": {"type": "rgb", "value": RHO}})), seed=1))
+    assert np.abs(a - b).mean() < 0.01 * b.mean()
+    assert np.all(np.isfinite(a))
+
+
+def test_nearest_reproduces_stored_image(textured_btf):
+    from mitsuba_btf.render import HeightFieldRenderer
+    btf = BTF.open(textured_btf)
+    i = 5
+    s = btf.settings[i]
+    stored = btf.image_at(i)
+    # Rectified orthographic render of a flat 24x24 plane carrying the BTF: pixel (c, r) sees texel (c, r).
+    r = HeightFieldRenderer(np.zeros((24, 24)), bsdf={"type": "btf", "filename": str(textured_btf),
+                                                        "interpolation": "nearest", "filter": "nearest"},
+                            spp=4, max_depth=2, border=2)
+    img = r.render(s)
+    assert np.allclose(img, stored, rtol=2e-6, atol=1e-7), np.abs(img - stored).max()
+
+
+def test_eq8_weights_match_brute_force(tmp_path):
+    # Constant images c_i * cos(light_i): the plugin returns sum_i w_i c_i * cos(query light).
+    S = regular_grid(2, 4)
+    rng = np.random.default_rng(3)
+    c = rng.uniform(0.2, 1.0, len(S))
+    btf = BTF.create(tmp_path / "const.btf", S, (4, 4, 3), {"isotropic": False}, pixel_type="float")
+    for i, s in enumerate(S):
+        btf.write(i, np.full((4, 4, 3), c[i] * np.cos(np.radians(s[2])), np.float32))
+    for m, gamma in ((4, 8.0), (2, 3.0)):
+        b = mi.load_dict({"type": "btf", "filename": str(tmp_path / "const.btf"), "m": m, "gamma": gamma})
+        n = 300
+        tv, pv = rng.uniform(0, 89, n), rng.uniform(-180, 180, n)
+        tl, pl = rng.uniform(0, 89, n), rng.uniform(-180, 180, n)
+        v = _eval(b, rng.uniform(0, 1, (n, 2)), angles_to_vector(tv, pv), angles_to_vector(tl, pl))[:, 0]
+        idx, w, _ = eq8_weights(np.column_stack([tv, pv, tl, pl]), S, m=m, gamma=gamma)
+        assert np.allclose(w.sum(1), 1)
+        expect = (w * c[idx]).sum(1) * np.cos(np.radians(tl))
+        match = np.abs(v - expect) < 1e-3 * expect  # float32 trigonometry in the kernel
+        assert match.mean() > 0.97, match.mean()  # exact wherever the cell's candidates hold the true M nearest
+        # Weights sum to one: all-ones images give cos(light).
+    ones = BTF.create(tmp_path / "ones.btf", S, (2, 2, 1), {}, pixel_type="float")
+    for i, s in enumerate(S):
+        ones.write(i, np.full((2, 2, 1), np.cos(np.radians(s[2])), np.float32))
+    b = mi.load_dict({"type": "btf", "filename": str(tmp_path / "ones.btf")})
+    wl = _random_dirs(rng, 200)
+    v = _eval(b, rng.uniform(0, 1, (200, 2)), _random_dirs(rng, 200), wl)[:, 0]
+    assert np.allclose(v, wl[:, 2], rtol=1e-3, atol=1e-6)  # texels are held as half floats
+
+
+@pytest.mark.parametrize("opts", [{}, {"interpolation": "nearest"}, {"interpolation": "quadrilinear"},
+                                  {"isotropic": True}, {"filter": "nearest"}])
+def test_no_nan_inf_at_edges(textured_btf, opts):
+    b = mi.load_dict({"type": "btf", "filename": str(textured_btf), **opts})
+    rng = np.random.default_rng(5)
+    n = 400
+    wi = np.concatenate([_random_dirs(rng, n // 2, 90.0), -_random_dirs(rng, n // 2)])      # grazing and backfacing
+    wo = np.concatenate([angles_to_vector(np.full(n // 2, 89.999), rng.uniform(-180, 180, n // 2)),
+                         angles_to_vector(rng.uniform(90, 180, n // 2), rng.uniform(-180, 180, n // 2))])
+    uv = rng.uniform(-50, 50, (n, 2))  # far outside [0, 1]
+    for mode in (mi.TransportMode.Radiance, mi.TransportMode.Importance):
+        v = _eval(b, uv, wi, wo, mode)
+        assert np.all(np.isfinite(v)) and np.all(v >= 0)
+        assert np.all(v[n // 2:] == 0)  # below-horizon light or backface
+
+
+def test_quadrilinear_reproduces_grid_settings(textured_btf):
+    btf = BTF.open(textured_btf)
+    b = mi.load_dict({"type": "btf", "filename": str(textured_btf), "interpolation": "quadrilinear", "filter": "nearest"})
+    uv = np.array([[(3 + 0.5) / 24, (7 + 0.5) / 24]])
+    for i in (0, 9, 40):
+        s = btf.settings[i]
+        v = _eval(b, uv, angles_to_vector(s[0], s[1])[None], angles_to_vector(s[2], s[3])[None])
+        assert np.allclose(v[0], btf.image_at(i)[7, 3], rtol=1e-5, atol=1e-7)
+
+
+def test_importance_mode_swaps_roles(textured_btf):
+    b = mi.load_dict({"type": "btf", "filename": str(textured_btf)})
+    rng = np.random.default_rng(2)
+    a, c = _random_dirs(rng, 50, 80), _random_dirs(rng, 50, 80)
+    uv = rng.uniform(0, 1, (50, 2))
+    rad = _eval(b, uv, a, c)                                   # view a, light c
+    imp = _eval(b, uv, c, a, mi.TransportMode.Importance)      # wi = light c, wo = view a
+    assert np.allclose(imp, rad * (a[:, 2] / c[:, 2])[:, None], rtol=1e-4, atol=1e-7)
+
+
+def test_chi2_sample_matches_pdf(textured_btf):
+    from mitsuba.chi2 import BSDFAdapter, ChiSquareTest, SphericalDomain
+    for wi in ([0, 0, 1], list(angles_to_vector(60, 30))):
+        sample, pdf = BSDFAdapter("btf", f'<string name="filename" value="{textured_btf}"/>', wi=[float(x) for x in wi])
+        chi2 = ChiSquareTest(domain=SphericalDomain(), sample_func=sample, pdf_func=pdf, sample_dim=3,
+                             sample_count=200000)
+        assert chi2.run()
+
+
+def test_scene_xml_and_variant_switch(textured_btf, tmp_path):
+    code = f"""
+import mitsuba_btf, mitsuba as mi, numpy as np
+xml = '''<scene version="3.0.0"><bsdf type="btf" id="m"><string name="filename" value="{textured_btf}"/>
+<transform name="to_uv"><scale x="2" y="2"/></transform></bsdf></scene>'''
+for v in ('scalar_rgb', '{mi.variant()}'):
+    mitsuba_btf.set_variant(v)
+    s = mi.load_string(xml)
+    b = mi.load_dict({{'type': 'btf', 'filename': '{textured_btf}'}})
+    si = mi.SurfaceInteraction3f()
+    si.uv = mi.Point2f(0.3, 0.6)
+    si.wi = mi.Vector3f(0, 0, 1)
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+    val = b.eval(mi.BSDFContext(), si, mi.Vector3f(0.3, 0.2, 0.933))
+    print(v, np.array(val).ravel()[:3].tolist())
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    lines = [l for l in r.stdout.splitlines() if l.startswith(("scalar", "llvm", "cuda"))]
+    assert len(lines) == 2
+    vals = [np.array(eval(l.split(" ", 1)[1])) for l in lines]
+    assert np.allclose(vals[0], vals[1], rtol=1e-3, atol=1e-6)  # scalar and vectorized kernels agree
+
+
+def test_does_not_touch_global_flags(textured_btf):
+    flags = lambda: {f: dr.flag(f) for f in dr.JitFlag.__members__.values()}  # noqa: E731
+    before = flags()
+    b = mi.load_dict({"type": "btf", "filename": str(textured_btf)})
+    _eval(b, np.array([[0.5, 0.5]]), np.array([[0, 0, 1.0]]), np.array([[0, 0.6, 0.8]]))
+    assert flags() == before
