@@ -169,14 +169,14 @@ def test_chi2_sample_matches_pdf(textured_btf):
 
 def test_scene_xml_and_variant_switch(textured_btf, tmp_path):
     code = f"""
-import mitsuba_btf, mitsuba as mi, numpy as np
+import mitsuba_btf, mitsuba as mi, numpy as np, drjit as dr
 xml = '''<scene version="3.0.0"><bsdf type="btf" id="m"><string name="filename" value="{textured_btf}"/>
 <transform name="to_uv"><scale x="2" y="2"/></transform></bsdf></scene>'''
 for v in ('scalar_rgb', '{mi.variant()}'):
     mitsuba_btf.set_variant(v)
     s = mi.load_string(xml)
     b = mi.load_dict({{'type': 'btf', 'filename': '{textured_btf}'}})
-    si = mi.SurfaceInteraction3f()
+    si = dr.zeros(mi.SurfaceInteraction3f)
     si.uv = mi.Point2f(0.3, 0.6)
     si.wi = mi.Vector3f(0, 0, 1)
     si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))

@@ -142,7 +142,8 @@ def make_btf_class():
             super().__init__(props)
             if "filename" not in props:
                 raise ValueError("btf: the 'filename' parameter is required")
-            self.filename = str(props["filename"])
+            # Relative paths resolve like Mitsuba's own plugins: against the scene file's folder.
+            self.filename = str(mi.file_resolver().resolve(str(props["filename"])))
             self.btf = BTF.open(self.filename)
             self.interpolation = props.get("interpolation", "eq8")
             if self.interpolation not in ("eq8", "nearest", "quadrilinear"):
@@ -380,6 +381,11 @@ def make_btf_class():
 
         def _lookup(self, si, wv, wl, active):
             u, v = self._uv(si)
+            # BTF frame: x along +u (columns), y toward -v (image rows run down).  Mitsuba's
+            # shading frame has t = n x s, which points along +dp/dv on some meshes: mirror y there.
+            flip = dr.dot(si.sh_frame.t, si.dp_dv) > 0
+            wv = mi.Vector3f(wv.x, dr.select(flip, -wv.y, wv.y), wv.z)
+            wl = mi.Vector3f(wl.x, dr.select(flip, -wl.y, wl.y), wl.z)
             acc = [0.0] * self.C
             for j, w, xf in self._neighbours(wv, wl):
                 if xf is None:
