@@ -128,6 +128,72 @@ def _cmd_synth_height(args) -> int:
     return 0
 
 
+def render_scene(scene_path, out, spp: int | None = None, defines: dict | None = None, passes: int = 8,
+                 progress: bool = True):
+    """Render an XML scene to EXR + tone-mapped PNG, in passes so progress can be shown."""
+    import mitsuba as mi
+    import numpy as np
+    from .io.images import write_image, write_png
+    scene_path = Path(scene_path)
+    if not scene_path.is_file():
+        raise InputError(scene_path, "scene file not found")
+    try:
+        scene = mi.load_file(str(scene_path), **(defines or {}))
+    except Exception as e:  # Mitsuba reports parse/plugin errors as RuntimeError
+        msg = str(e).strip().splitlines()
+        raise InputError(scene_path, msg[-1] if msg else type(e).__name__) from None
+    sensor = scene.sensors()[0]
+    total = spp or sensor.sampler().sample_count()
+    passes = max(1, min(passes, total))
+    per = [total // passes + (1 if k < total % passes else 0) for k in range(passes)]
+    acc = None
+    it = range(passes)
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, desc=f"render {scene_path.name}", unit="pass")
+    for k in it:
+        img = np.array(mi.render(scene, spp=per[k], seed=k), dtype=np.float64)
+        acc = img * per[k] if acc is None else acc + img * per[k]
+    img = (acc / total).astype(np.float32)
+    out = Path(out)
+    write_image(out, img[..., :3] if img.ndim == 3 and img.shape[2] > 3 else img)
+    write_png(out.with_suffix(".png"), img[..., :3] if img.ndim == 3 else img)
+    return img
+
+
+def _cmd_render(args) -> int:
+    if args.variant:
+        from . import set_variant
+        try:
+            set_variant(args.variant)
+        except (ValueError, RuntimeError) as e:
+            raise InputError(None, str(e)) from None
+    defines = {}
+    for d in args.define or []:
+        if "=" not in d:
+            raise InputError(None, f"-D expects name=value, got {d!r}")
+        k, v = d.split("=", 1)
+        defines[k] = v
+    if not Path(args.out).suffix.lower() == ".exr":
+        raise InputError(args.out, "output must end in .exr (a .png preview is written beside it)")
+    render_scene(args.scene, args.out, args.spp, defines, progress=not args.quiet)
+    print(f"wrote {args.out} and {Path(args.out).with_suffix('.png')}")
+    return 0
+
+
+def _cmd_scene_assets(args) -> int:
+    from .scenes import prepare_assets
+    btfs = {}
+    for b in args.btf or []:
+        if "=" not in b:
+            raise InputError(None, f"--btf expects material=PATH, got {b!r}")
+        k, v = b.split("=", 1)
+        btfs[k] = v
+    out = prepare_assets(args.folder, btfs, size=args.size, progress=not args.quiet)
+    print(f"wrote scene assets to {args.folder}: {', '.join(sorted(out))}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mitsuba-btf", description="Synthesize and render Bidirectional Texture Functions.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -182,6 +248,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--albedo-out", help="where to write the synthesized albedo")
     s.add_argument("--coords-out", help="EXR of source (row, col) per output texel")
     s.set_defaults(fn=_cmd_synth_height)
+
+    s = sub.add_parser("render", help="render an XML scene (EXR + tone-mapped PNG)")
+    s.add_argument("scene")
+    s.add_argument("-o", "--out", required=True, help="output .exr")
+    s.add_argument("--spp", type=int, help="samples per pixel (default: the scene's)")
+    s.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="scene parameter ($name)")
+    s.add_argument("--variant", help="Mitsuba variant (default: mitsuba_btf's choice)")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=_cmd_render)
+
+    s = sub.add_parser("scene-assets", help="write the meshes, textures and BTFs the shipped scenes read")
+    s.add_argument("folder")
+    s.add_argument("--btf", action="append", metavar="MATERIAL=PATH", help="use this BTF for a material")
+    s.add_argument("--size", type=int, default=64, help="texel size of ground-truth BTFs made here (default 64)")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=_cmd_scene_assets)
     return p
 
 

@@ -49,7 +49,7 @@ MATERIALS = ("roughplastic", "plaster", "pebbles", "terrycloth")
 EX = 200          # exemplar side
 OUT = 512         # output side
 CROP = EX         # comparison crop side (= exemplar side)
-SRC = 256         # side of the instance the exemplar is cropped from
+SRC = 512         # side of the instance the exemplar is cropped from (= OUT: the generators depend on size)
 TOL = 1.5
 
 

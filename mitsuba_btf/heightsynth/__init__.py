@@ -71,9 +71,10 @@ DEFAULT_OPTIONS: dict = {
     "passes": (0, 2, 2, 1),  # correction passes per level (coarsest first; last value repeats)
     "coarse_passes": 2,      # correction passes at the coarsest level
     "block": 12,             # block size of the coarsest level's random patchwork, px
-    "n_random": 2,           # random candidates per pixel at the coarsest level
+    "n_random": 0,           # random candidates per pixel at the coarsest level
     "jitter": (0.0,),        # coordinate jitter amplitude per level after upsampling, px
-    "eps_coarse": 0.1,       # Efros-Leung tolerance at the coarsest level
+    "eps_quilt": 0.3,        # tolerance of the coarsest level's block choice
+    "eps_coarse": 0.0,       # Efros-Leung tolerance of the coarsest level's correction
     "eps": 0.0,              # ... at the finer levels (0: always the best match)
     "pca_var": 0.97,         # PCA variance kept
     "pca_max": 8,            # PCA dimensions at most
@@ -236,7 +237,7 @@ def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = 
                           coarse_passes=int(opts["coarse_passes"]), jitter=jitter,
                           eps_coarse=float(opts["eps_coarse"]), eps=float(opts["eps"]),
                           chunk=int(opts["chunk"]), timings=timings, block=int(opts["block"]),
-                          n_random=int(opts["n_random"]))
+                          n_random=int(opts["n_random"]), eps_quilt=float(opts["eps_quilt"]))
     rows, cols = np.divmod(S.astype(np.int64), ex.shape[1])
     coords = np.stack([rows, cols], axis=-1).astype(np.int32)
     out_h = ex[rows, cols].astype(np.float32)

@@ -394,7 +394,7 @@ def quilt_init(lv: Level, shape, rng, *, block: int, overlap: int, tileable: boo
 
 def synthesize_coords(syn: Synthesizer, out_shape, rng: np.random.Generator, *, tileable: bool,
                       passes, coarse_passes: int, jitter, eps_coarse: float, eps: float,
-                      chunk: int, timings: dict, block: int = 12, n_random: int = 2, debug=None) -> np.ndarray:
+                      chunk: int, timings: dict, block: int = 12, n_random: int = 2, eps_quilt: float = 0.3, debug=None) -> np.ndarray:
     """Synthesize the flat exemplar index of every output pixel at the finest level."""
     L = len(syn.levels)
     shapes = level_shapes(out_shape, L)
@@ -406,7 +406,7 @@ def synthesize_coords(syn: Synthesizer, out_shape, rng: np.random.Generator, *, 
     t0 = time.perf_counter()
     lv = syn.levels[0]
     S = quilt_init(lv, shapes[0], rng, block=block, overlap=max(1, block // 4), tileable=tileable,
-                   periodic_ex=periodic_ex, eps=eps_coarse)
+                   periodic_ex=periodic_ex, eps=eps_quilt)
     syn.knn_table(0)
     T = syn.shifted_tables(0, _NBR3)
     for _ in range(coarse_passes):

@@ -1,0 +1,65 @@
+#!/usr/bin/env python
+"""Render time of the Fig. 10 still life with BTF materials vs the same scene with diffuse +
+bitmap materials (llvm, 256², 64 spp, median of 5, same run), and the memory of the loaded BTFs.
+
+Target: BTF / diffuse time ratio <= 1.5.  Assets (meshes, textures, ground-truth BTFs) are made
+in ASSETS (default /tmp/mitsuba_btf_bench_assets) unless present; ``--btf-size`` sets their texels.
+
+    .venv/bin/python scripts/bench_render.py [--assets DIR] [--res 256] [--spp 64] [--repeats 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+import numpy as np
+
+import mitsuba_btf
+import mitsuba as mi
+from mitsuba_btf.scenes import prepare_assets, scenes_dir
+
+
+def rss_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--assets", default="/tmp/mitsuba_btf_bench_assets")
+    ap.add_argument("--res", type=int, default=256)
+    ap.add_argument("--spp", type=int, default=64)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--btf-size", type=int, default=64)
+    a = ap.parse_args()
+    prepare_assets(a.assets, size=a.btf_size, progress=False)
+    print(f"variant {mi.variant()}, {a.res}x{a.res}, {a.spp} spp, median of {a.repeats}")
+    defs = {"assets": a.assets, "width": str(a.res), "height": str(a.res), "spp": str(a.spp)}
+    results = {}
+    for name in ("fig10_diffuse", "fig10_still_life"):
+        before = rss_bytes()
+        scene = mi.load_file(str(scenes_dir() / f"{name}.xml"), **defs)
+        loaded = rss_bytes() - before
+        times = []
+        for k in range(a.repeats + 1):  # the first render compiles
+            t = time.perf_counter()
+            img = np.array(mi.render(scene, seed=k))
+            times.append(time.perf_counter() - t)
+        results[name] = (statistics.median(times[1:]), times[0], img)
+        print(f"{name}: median {results[name][0]:.2f} s (first, with compilation: {times[0]:.2f} s); "
+              f"RSS growth on load {loaded / 2**20:.1f} MiB")
+        if name == "fig10_still_life":
+            for shape in scene.shapes():
+                b = shape.bsdf()
+                if hasattr(b, "texel_bytes"):
+                    print(f"  {b.btf.path.name}: {b.N} images {b.Wt}x{b.Ht}x{b.C}, texels {b.texel_bytes / 2**20:.2f} MiB "
+                          f"(half), lookup table {b.table_bytes() / 2**20:.2f} MiB")
+    ratio = results["fig10_still_life"][0] / results["fig10_diffuse"][0]
+    print(f"BTF / diffuse render time: {ratio:.2f}  (target <= 1.5: {'PASS' if ratio <= 1.5 else 'FAIL'})")
+
+
+if __name__ == "__main__":
+    main()
