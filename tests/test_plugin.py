@@ -95,24 +95,38 @@ def test_nearest_reproduces_stored_image(textured_btf):
 
 def test_eq8_weights_match_brute_force(tmp_path):
     # Constant images c_i * cos(light_i): the plugin returns sum_i w_i c_i * cos(query light).
+    from mitsuba_btf.plugin.lookup import build_neighbour_table, neighbour_recall
     S = regular_grid(2, 4)
     rng = np.random.default_rng(3)
     c = rng.uniform(0.2, 1.0, len(S))
     btf = BTF.create(tmp_path / "const.btf", S, (4, 4, 3), {"isotropic": False}, pixel_type="float")
     for i, s in enumerate(S):
         btf.write(i, np.full((4, 4, 3), c[i] * np.cos(np.radians(s[2])), np.float32))
+    n = 300
+    tv, pv = rng.uniform(0, 89, n), rng.uniform(-180, 180, n)
+    tl, pl = rng.uniform(0, 89, n), rng.uniform(-180, 180, n)
+    Q = np.column_stack([tv, pv, tl, pl])
     for m, gamma in ((4, 8.0), (2, 3.0)):
         b = mi.load_dict({"type": "btf", "filename": str(tmp_path / "const.btf"), "m": m, "gamma": gamma})
-        n = 300
-        tv, pv = rng.uniform(0, 89, n), rng.uniform(-180, 180, n)
-        tl, pl = rng.uniform(0, 89, n), rng.uniform(-180, 180, n)
         v = _eval(b, rng.uniform(0, 1, (n, 2)), angles_to_vector(tv, pv), angles_to_vector(tl, pl))[:, 0]
-        idx, w, _ = eq8_weights(np.column_stack([tv, pv, tl, pl]), S, m=m, gamma=gamma)
+        # Brute force over the whole table: the M nearest and their Eq. 8 weights.
+        idx, w, _ = eq8_weights(Q, S, m=m, gamma=gamma)
         assert np.allclose(w.sum(1), 1)
         expect = (w * c[idx]).sum(1) * np.cos(np.radians(tl))
-        match = np.abs(v - expect) < 1e-3 * expect  # float32 trigonometry in the kernel
-        assert match.mean() > 0.97, match.mean()  # exact wherever the cell's candidates hold the true M nearest
-        # Weights sum to one: all-ones images give cos(light).
+        table = build_neighbour_table(S, m)
+        cells = table.cell_index(*Q.T)
+        same_set = np.all(np.sort(table.cand[cells], 1) == np.sort(idx, 1), axis=1)
+        assert same_set.mean() > 0.6 and np.isclose(neighbour_recall(table, S, Q), same_set.mean())
+        # Where the cell's set is the query's own M nearest, the plugin's value is brute-force Eq. 8
+        # (texels are half floats, the kernel's trigonometry float32).
+        assert np.allclose(v[same_set], expect[same_set], rtol=1e-3)
+        # Elsewhere it is Eq. 8 over the cell's set, with the query's true distances.
+        from mitsuba_btf.directions import setting_distance
+        d = setting_distance(Q[:, None, :], S[table.cand[cells]])
+        e = np.exp(-gamma * (d - d.min(1, keepdims=True)))
+        alt = (e / e.sum(1, keepdims=True) * c[table.cand[cells]]).sum(1) * np.cos(np.radians(tl))
+        assert np.allclose(v, alt, rtol=1e-3)
+    # Weights sum to one: images equal to cos(light) give cos(query light) everywhere.
     ones = BTF.create(tmp_path / "ones.btf", S, (2, 2, 1), {}, pixel_type="float")
     for i, s in enumerate(S):
         ones.write(i, np.full((2, 2, 1), np.cos(np.radians(s[2])), np.float32))
@@ -120,6 +134,17 @@ def test_eq8_weights_match_brute_force(tmp_path):
     wl = _random_dirs(rng, 200)
     v = _eval(b, rng.uniform(0, 1, (200, 2)), _random_dirs(rng, 200), wl)[:, 0]
     assert np.allclose(v, wl[:, 2], rtol=1e-3, atol=1e-6)  # texels are held as half floats
+
+
+def test_table_recall_on_curet_and_grid():
+    from mitsuba_btf.directions import curet_conditions
+    from mitsuba_btf.plugin.lookup import build_neighbour_table, neighbour_recall
+    rng = np.random.default_rng(9)
+    Q = np.column_stack([rng.uniform(0, 85, 2000), rng.uniform(-180, 180, 2000),
+                         rng.uniform(0, 85, 2000), rng.uniform(-180, 180, 2000)])
+    for S in (curet_conditions(), regular_grid(5, 12)):
+        r1 = neighbour_recall(build_neighbour_table(S, 1), S, Q)
+        assert r1 > 0.75, r1   # the single nearest setting (measured: CUReT 0.83, 5x12 grid 0.79)
 
 
 @pytest.mark.parametrize("opts", [{}, {"interpolation": "nearest"}, {"interpolation": "quadrilinear"},

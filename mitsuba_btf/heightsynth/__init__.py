@@ -75,6 +75,7 @@ DEFAULT_OPTIONS: dict = {
     "jitter": (0.0,),        # coordinate jitter amplitude per level after upsampling, px
     "eps_quilt": 0.3,        # tolerance of the coarsest level's block choice
     "eps_coarse": 0.0,       # Efros-Leung tolerance of the coarsest level's correction
+    "coherence": 1.0,        # penalty factor for candidates that continue few neighbours' patches
     "eps": 0.0,              # ... at the finer levels (0: always the best match)
     "pca_var": 0.97,         # PCA variance kept
     "pca_max": 8,            # PCA dimensions at most
@@ -237,7 +238,8 @@ def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = 
                           coarse_passes=int(opts["coarse_passes"]), jitter=jitter,
                           eps_coarse=float(opts["eps_coarse"]), eps=float(opts["eps"]),
                           chunk=int(opts["chunk"]), timings=timings, block=int(opts["block"]),
-                          n_random=int(opts["n_random"]), eps_quilt=float(opts["eps_quilt"]))
+                          n_random=int(opts["n_random"]), eps_quilt=float(opts["eps_quilt"]),
+                          coherence=float(opts["coherence"]))
     rows, cols = np.divmod(S.astype(np.int64), ex.shape[1])
     coords = np.stack([rows, cols], axis=-1).astype(np.int32)
     out_h = ex[rows, cols].astype(np.float32)

@@ -303,7 +303,7 @@ def _pick(dist: np.ndarray, rng, eps: float) -> np.ndarray:
 
 
 def _correct(syn: Synthesizer, l: int, S: np.ndarray, Gq, T, rng, mode: str, eps: float, chunk: int,
-             n_random: int) -> None:
+             n_random: int, coherence: float = 0.0) -> None:
     """One correction pass (4 interleaved sub-passes, Lefebvre & Hoppe 2005), in place on ``S``.
 
     Each pixel picks, among the k-coherence candidates proposed by its 3×3
@@ -327,10 +327,21 @@ def _correct(syn: Synthesizer, l: int, S: np.ndarray, Gq, T, rng, mode: str, eps
             cands.append(rng.choice(lv.valid_idx, size=(hh * ww, n_random)).astype(np.int32))
         cand = np.concatenate(cands, axis=1)  # (n_sub, 9k [+ n_random])
         new = np.empty(len(cand), dtype=np.int32)
+        k = syn.k
         for s in range(0, len(cand), chunk):
             cc_ = cand[s:s + chunk]
+            qq = q[s:s + chunk]
             G = lv.F[cc_]  # (c, M, d)
-            dist = lv.F2[cc_] - 2.0 * np.einsum("cmd,cd->cm", G, q[s:s + chunk])
+            dist = lv.F2[cc_] - 2.0 * np.einsum("cmd,cd->cm", G, qq)
+            if coherence > 0:
+                # Image-analogies-style coherence (Hertzmann et al. 2001), counted
+                # per candidate: a candidate that continues the patches of more
+                # neighbours is preferred, so seam zones collapse to clean seams.
+                dist += np.einsum("cd,cd->c", qq, qq)[:, None]
+                np.maximum(dist, 0.0, out=dist)
+                coh = cc_[:, 0::k]
+                agree = (cc_[:, :, None] == coh[:, None, :]).sum(axis=2)
+                dist *= 1.0 + coherence * (len(_NBR3) - agree) / len(_NBR3)
             col = _pick(dist, rng, eps)
             new[s:s + chunk] = cc_[np.arange(len(cc_)), col]
         S[a::2, b::2] = new.reshape(hh, ww)
@@ -394,7 +405,7 @@ def quilt_init(lv: Level, shape, rng, *, block: int, overlap: int, tileable: boo
 
 def synthesize_coords(syn: Synthesizer, out_shape, rng: np.random.Generator, *, tileable: bool,
                       passes, coarse_passes: int, jitter, eps_coarse: float, eps: float,
-                      chunk: int, timings: dict, block: int = 12, n_random: int = 2, eps_quilt: float = 0.3, debug=None) -> np.ndarray:
+                      chunk: int, timings: dict, block: int = 12, n_random: int = 2, eps_quilt: float = 0.3, coherence: float = 0.0, debug=None) -> np.ndarray:
     """Synthesize the flat exemplar index of every output pixel at the finest level."""
     L = len(syn.levels)
     shapes = level_shapes(out_shape, L)
@@ -410,7 +421,7 @@ def synthesize_coords(syn: Synthesizer, out_shape, rng: np.random.Generator, *, 
     syn.knn_table(0)
     T = syn.shifted_tables(0, _NBR3)
     for _ in range(coarse_passes):
-        _correct(syn, 0, S, None, T, rng, mode, eps_coarse, chunk, n_random)
+        _correct(syn, 0, S, None, T, rng, mode, eps_coarse, chunk, n_random, coherence)
     timings["level0"] = time.perf_counter() - t0
     if debug is not None:
         debug.append((lv.E.ravel()[S].copy(), S.copy(), lv.E.shape))
@@ -446,7 +457,7 @@ def synthesize_coords(syn: Synthesizer, out_shape, rng: np.random.Generator, *, 
         timings[f"level{l}_knn"] = time.perf_counter() - t1
         n_pass = passes[l] if l < len(passes) else passes[-1]
         for _ in range(n_pass):
-            _correct(syn, l, S, Gq, T, rng, mode, eps, chunk, 0)
+            _correct(syn, l, S, Gq, T, rng, mode, eps, chunk, 0, coherence)
         timings[f"level{l}"] = time.perf_counter() - t0
         if debug is not None:
             debug.append((lv.E.ravel()[S].copy(), S.copy(), lv.E.shape))

@@ -34,10 +34,12 @@
      - string
      - Texel filter, ``bilinear`` or ``nearest``.
      - ``bilinear``
-   * - ``table_theta``, ``table_phi``, ``candidates``
+   * - ``table_theta``, ``table_phi``
      - int
-     - Cells per hemisphere of the precomputed neighbour table and candidates per cell.
-     - 9, 18, 16
+     - Cells per hemisphere (polar, azimuth) of the precomputed neighbour table
+       (:mod:`mitsuba_btf.plugin.lookup`): each cell holds the M settings nearest
+       its centre; the weights use the query's true distances to them.
+     - 12, 24
 
 Radiometry: a stored BTF value is the outgoing radiance under a unit
 irradiance directional light (it contains cos θ_light, see
@@ -76,7 +78,7 @@ import numpy as np
 
 from ..directions import hemisphere_grid
 from ..io.btf import BTF
-from .lookup import build_candidate_table, canonicalize
+from .lookup import build_neighbour_table, canonicalize
 
 _DEG = 180.0 / math.pi
 
@@ -159,8 +161,7 @@ def make_btf_class():
             M = np.array(to_uv.matrix, dtype=np.float64).reshape(4, 4)
             self.uv_matrix = [float(M[0, 0]), float(M[0, 1]), float(M[0, 3]), float(M[1, 0]), float(M[1, 1]), float(M[1, 3])]
             self._load_texels()
-            self._build_lookup(int(props.get("table_theta", 9)), int(props.get("table_phi", 18)),
-                               int(props.get("candidates", 16)))
+            self._build_lookup(int(props.get("table_theta", 12)), int(props.get("table_phi", 24)))
             reflection_flags = mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide | mi.BSDFFlags.SpatiallyVarying
             self.m_components = [reflection_flags]
             self.m_flags = reflection_flags
@@ -176,6 +177,8 @@ def make_btf_class():
                 return
             data = btf.load_all(np.float16)
             self.texels = as_array(data.reshape(-1), np.float16 if not scalar else np.float32)
+            if not scalar:
+                self.texel3_type = dr.cuda.ad.Array3f16 if mi.variant().startswith("cuda") else dr.llvm.ad.Array3f16
             self.texel_bytes = int(data.nbytes)
             del data
 
@@ -188,7 +191,7 @@ def make_btf_class():
             self.pca_coef = as_array(model.coef.reshape(-1))
             self.texel_bytes = int(model.basis.nbytes + model.mean.nbytes + model.coef.nbytes)
 
-        def _build_lookup(self, n_theta, n_phi, k_max):
+        def _build_lookup(self, n_theta, n_phi):
             s = self.btf.settings
             self.inv_cos = as_array(1.0 / np.cos(np.radians(s[:, 2])))
             self.grid = None
@@ -200,29 +203,24 @@ def make_btf_class():
                 self.grid_order = as_array(g[2].astype(np.int32), np.int32)
                 return
             if self.isotropic:
-                canon, rot, refl = canonicalize(s)
-                ref = canon
+                ref, rot, refl = canonicalize(s)
             else:
-                ref = s
-                rot, refl = np.zeros(len(s)), np.zeros(len(s), bool)
-            table = build_candidate_table(s, self.m, self.beta, self.isotropic, n_theta, n_phi, k_max)
-            self.table = table
-            self.K = table.k
-            big = 1e4  # the sentinel setting: farther than any real one
-            pad = lambda a, v: np.r_[a, v].astype(np.float32)  # noqa: E731
-            self.s_vt = as_array(pad(np.radians(ref[:, 0]), big))
-            self.s_vp = as_array(pad(np.radians(ref[:, 1]), 0.0))
-            self.s_lt = as_array(pad(np.radians(ref[:, 2]), big))
-            self.s_lp = as_array(pad(np.radians(ref[:, 3]), 0.0))
-            self.s_rot = as_array(pad(np.radians(rot), 0.0))
-            self.s_refl = as_array(pad(refl.astype(np.float32), 0.0))
-            self.cand = as_array(table.cand.reshape(-1).astype(np.int32), np.int32)
+                ref, rot, refl = s, np.zeros(len(s)), np.zeros(len(s), bool)
+            self.table = build_neighbour_table(s, self.m, self.beta, self.isotropic, n_theta, n_phi)
+            self.m = self.table.k
+            self.s_vt = as_array(np.radians(ref[:, 0]))
+            self.s_vp = as_array(np.radians(ref[:, 1]))
+            self.s_lt = as_array(np.radians(ref[:, 2]))
+            self.s_lp = as_array(np.radians(ref[:, 3]))
+            self.s_rot = as_array(np.radians(rot))
+            self.s_refl = as_array(refl.astype(np.float32))
+            self.cand = as_array(self.table.cand.reshape(-1).astype(np.int32), np.int32)
 
         def table_bytes(self) -> int:
             """Bytes of lookup structures besides the texels."""
             if self.grid is not None:
                 return int(self.grid[2].nbytes // 2)
-            return int(self.table.cand.nbytes + 6 * 4 * (self.N + 1))
+            return int(self.table.cand.nbytes + 7 * 4 * self.N)
 
         # -- directions → (image index, weight, uv transform) ---------------
         def _angles(self, w):
@@ -255,9 +253,9 @@ def make_btf_class():
             cell = ((itv * t.n_phi_view + ipv) * t.n_theta + itl) * t.n_phi_light + ipl
             cell = mi.UInt32(cell) if not scalar else int(cell)
             k_fac = self.beta / (1.0 + self.beta)
-            ds, ids, alt = [], [], []
-            for k in range(self.K):
-                j = int(self.cand[cell * self.K + k]) if scalar else dr.gather(mi.UInt32, self.cand, cell * self.K + k)
+            chosen = []
+            for k in range(self.m):
+                j = int(self.cand[cell * self.m + k]) if scalar else dr.gather(mi.UInt32, self.cand, cell * self.m + k)
                 dth = (tv - gather(self.s_vt, j)) ** 2 + self.beta * (tl - gather(self.s_lt, j)) ** 2
                 if self.isotropic:
                     # Eq. 7 on canonical settings: relative azimuths, with the reflected option.
@@ -265,31 +263,15 @@ def make_btf_class():
                     d1 = wrap(-qpv - gather(self.s_vp, j))
                     use1 = dr.abs(d1) < dr.abs(d0)
                     dd = dr.select(use1, d1, d0)
-                    dist = dr.sqrt(dth + k_fac * dd * dd)
-                    alt.append(use1)
+                    chosen.append((dr.sqrt(dth + k_fac * dd * dd), j, use1))
                 else:
                     dv = wrap(pv - gather(self.s_vp, j))
                     dl = wrap(pl - gather(self.s_lp, j))
-                    dist = dr.sqrt(dth + dv * dv + self.beta * dl * dl)
-                ds.append(dist)
-                ids.append(j)
-            # The M nearest of the K candidates, by repeated minimum extraction.
-            chosen = []
-            inf = 1e30
-            for _ in range(self.m):
-                best_d, best_j, best_alt, best_k = ds[0], ids[0], alt[0] if alt else False, 0 * ids[0]
-                for k in range(1, self.K):
-                    better = ds[k] < best_d
-                    best_d = dr.select(better, ds[k], best_d)
-                    best_j = dr.select(better, ids[k], best_j)
-                    if alt:
-                        best_alt = dr.select(better, alt[k], best_alt)
-                    best_k = dr.select(better, k, best_k)
-                chosen.append((best_d, best_j, best_alt))
-                for k in range(self.K):
-                    ds[k] = dr.select(best_k == k, inf, ds[k])
-            d0 = chosen[0][0]
-            ws = [dr.exp(-self.gamma * (d - d0)) for d, _, _ in chosen]
+                    chosen.append((dr.sqrt(dth + dv * dv + self.beta * dl * dl), j, False))
+            dmin = chosen[0][0]
+            for d, _, _ in chosen[1:]:
+                dmin = dr.minimum(dmin, d)
+            ws = [dr.exp(-self.gamma * (d - dmin)) for d, _, _ in chosen]
             total = ws[0]
             for w in ws[1:]:
                 total = total + w  # not +=: that would alter ws[0] in place
@@ -341,9 +323,9 @@ def make_btf_class():
             v = m[3] * si.uv.x + m[4] * si.uv.y + m[5]
             return u, v
 
-        def _fetch(self, j, u, v):
-            """Colour (list of C values) of image ``j`` at uv (wrapping), with the texel filter."""
-            W, H, C = self.Wt, self.Ht, self.C
+        def _taps(self, u, v):
+            """Texel indices and weights of the filter at uv (wrapping); shared by all images."""
+            W, H = self.Wt, self.Ht
             x = (u - dr.floor(u)) * W - 0.5
             y = (v - dr.floor(v)) * H - 0.5
             if self.filter == "nearest":
@@ -353,14 +335,25 @@ def make_btf_class():
                 fx, fy = x - x0, y - y0
                 taps = [(x0, y0, (1 - fx) * (1 - fy)), (x0 + 1, y0, fx * (1 - fy)),
                         (x0, y0 + 1, (1 - fx) * fy), (x0 + 1, y0 + 1, fx * fy)]
-            acc = [0.0] * C
+            out = []
             for tx, ty, tw in taps:
                 tx = tx - W * dr.floor(tx / W)
                 ty = ty - H * dr.floor(ty / H)
-                pix = (ty * W + tx)
-                pix = int(pix) if scalar else mi.UInt32(pix)
+                pix = ty * W + tx
+                out.append((int(pix) if scalar else mi.UInt32(pix), tw))
+            return out
+
+        def _fetch(self, j, taps):
+            """Colour (list of C values) of image ``j`` filtered with ``taps``."""
+            H, W, C = self.Ht, self.Wt, self.C
+            acc = [0.0] * C
+            for pix, tw in taps:
                 if self.compressed:
                     vals = self._pca_texel(j, pix)
+                elif C == 3 and not scalar:
+                    # One packet gather of the three half-float channels of a texel.
+                    px = dr.gather(self.texel3_type, self.texels, j * (H * W) + pix)
+                    vals = [mi.Float(px.x), mi.Float(px.y), mi.Float(px.z)]
                 else:
                     base = (j * (H * W) + pix) * C
                     vals = [gather(self.texels, base + c) for c in range(C)]
@@ -387,12 +380,14 @@ def make_btf_class():
             wv = mi.Vector3f(wv.x, dr.select(flip, -wv.y, wv.y), wv.z)
             wl = mi.Vector3f(wl.x, dr.select(flip, -wl.y, wl.y), wl.z)
             acc = [0.0] * self.C
+            shared = None
             for j, w, xf in self._neighbours(wv, wl):
                 if xf is None:
-                    uu, vv = u, v
+                    shared = shared or self._taps(u, v)
+                    taps = shared
                 else:
-                    uu, vv = self._transform_uv(u, v, *xf)
-                vals = self._fetch(j, uu, vv)
+                    taps = self._taps(*self._transform_uv(u, v, *xf))
+                vals = self._fetch(j, taps)
                 # Each image divided by its own light cosine (module doc).
                 w = w * gather(self.inv_cos, j)
                 for c in range(self.C):

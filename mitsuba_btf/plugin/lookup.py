@@ -1,17 +1,15 @@
-"""Precomputed neighbour candidates for render-time Eq. 8 (numpy, no Mitsuba).
+"""Precomputed neighbour sets for render-time Eq. 8 (numpy, no Mitsuba).
 
 Searching all stored settings per shading point is too slow, so the
 (view, light) space is cut into cells on a (θ, φ) grid per hemisphere and
-each cell stores a fixed number ``K`` of *candidate* settings, as the
-Bonn/UTIA renderers precompute neighbours on a parameterization of the
-hemispheres.  At render time the true Eq. 6 (or Eq. 7) distances to the K
-candidates are computed and the M nearest are blended with the Eq. 8
-weights, so the result is exact Eq. 8 whenever the candidate list is
-complete.  Completeness follows from the triangle inequality: for any query
-q in a cell with centre c and radius r (the largest distance from c to a
-point of the cell), its M nearest settings lie within ``d_M(c) + 2 r`` of c;
-the table keeps every setting within that bound (up to ``k_max``, nearest
-first, and reports how many cells were cut).
+each cell stores the M stored settings nearest to its centre (Eq. 6, or
+Eq. 7 when isotropic), as the Bonn/UTIA renderers precompute neighbours on
+a parameterization of the hemispheres.  At render time the kernel gathers
+those M indices and computes the true distances from the query to them, so
+the Eq. 8 weights are exact for that neighbour set and vary continuously
+inside a cell; only the *set* is piecewise constant at the table's
+resolution (``recall`` measures how often it equals the query's own M
+nearest).
 
 Isotropic BTFs are looked up in a *canonical frame*: the setting is rotated
 about the normal so that the light azimuth is 0 and reflected so that the
@@ -43,11 +41,7 @@ def canonicalize(settings: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 @dataclass
 class CandidateTable:
-    """Cell grid and per-cell candidate indices.
-
-    ``cand`` has shape ``(cells, k)``; unused slots hold ``n_settings`` (a
-    sentinel the renderer places infinitely far away).
-    """
+    """Cell grid and per-cell neighbour indices ``cand`` of shape ``(cells, k)``, nearest first."""
 
     n_theta: int
     n_phi_view: int
@@ -82,55 +76,54 @@ def _cell_centres_and_radius(n_theta, n_phi_view, n_phi_light, phi_view_range, b
     return grid, radius
 
 
-def build_candidate_table(settings, m: int = 4, beta: float = 1.0, isotropic: bool = False,
-                          n_theta: int = 9, n_phi: int = 18, k_max: int = 16) -> CandidateTable:
-    """Candidate settings per cell (see the module doc).
+def build_neighbour_table(settings, m: int = 4, beta: float = 1.0, isotropic: bool = False,
+                          n_theta: int = 12, n_phi: int = 24) -> CandidateTable:
+    """The M stored settings nearest to each cell centre (see the module doc).
 
     Parameters
     ----------
     settings : array_like ``(N, 4)``
         Stored settings, degrees.
     m : int
-        Neighbours the renderer will blend.
+        Neighbours per cell (clipped to N), nearest first.
     n_theta, n_phi : int
         Cells per hemisphere: polar bins over [0, 90°], azimuth bins over 360°
-        (over [0, 180°] for the canonical view azimuth when isotropic; the light
-        azimuth then has one bin).
-    k_max : int
-        Most candidates kept per cell.
+        (over [0, 180°] for the canonical view azimuth when isotropic; the
+        light azimuth then has one bin).
     """
     s = np.asarray(settings, dtype=np.float64).reshape(-1, 4)
     n = len(s)
-    m = int(min(m, n))
+    m = int(min(max(m, 1), n))
     if isotropic:
         ref = canonicalize(s)[0]
         npv, npl, pvr = max(1, n_phi // 2), 1, (0.0, 180.0)
-
-        def distances(c):  # Eq. 7; its relative-azimuth weight beta/(1+beta) < 1 keeps the radius a bound
-            return isotropic_distance(c[:, None, :], ref[None, :, :], beta)[0]
     else:
         ref = s
         npv, npl, pvr = n_phi, n_phi, (-180.0, 180.0)
-
-        def distances(c):
-            return setting_distance(c[:, None, :], ref[None, :, :], beta)
-    centres, radius = _cell_centres_and_radius(n_theta, npv, npl, pvr, beta)
-    kk = int(min(k_max, n))
-    cand = np.full((len(centres), kk), n, dtype=np.int32)
-    truncated = 0
-    k_used = m
-    chunk = max(1, 4_000_000 // max(n, 1))
+    centres, _ = _cell_centres_and_radius(n_theta, npv, npl, pvr, beta)
+    cand = np.empty((len(centres), m), dtype=np.int32)
+    chunk = max(1, 8_000_000 // max(n, 1))
     for a in range(0, len(centres), chunk):
-        d = distances(centres[a:a + chunk])
-        part = np.argpartition(d, kk - 1, axis=1)[:, :kk] if kk < n else np.tile(np.arange(n), (len(d), 1))
-        dp = np.take_along_axis(d, part, axis=1)
-        o = np.argsort(dp, axis=1, kind="stable")
-        part, dp = np.take_along_axis(part, o, axis=1), np.take_along_axis(dp, o, axis=1)
-        bound = dp[:, m - 1] + 2.0 * radius
-        inside = (d <= bound[:, None] + 1e-12).sum(axis=1)
-        truncated += int((inside > kk).sum())
-        keep = np.maximum(np.minimum(inside, kk), m)
-        k_used = max(k_used, int(keep.max()))
-        cand[a:a + chunk] = np.where(np.arange(kk)[None, :] < keep[:, None], part, n)
-    cand = np.ascontiguousarray(cand[:, :k_used])
-    return CandidateTable(n_theta, npv, npl, pvr, isotropic, cand, k_used, truncated)
+        c = centres[a:a + chunk]
+        if isotropic:
+            d = isotropic_distance(c[:, None, :], ref[None, :, :], beta)[0]
+        else:
+            d = setting_distance(c[:, None, :], ref[None, :, :], beta)
+        part = np.argpartition(d, m - 1, axis=1)[:, :m] if m < n else np.tile(np.arange(n), (len(c), 1))
+        order = np.argsort(np.take_along_axis(d, part, axis=1), axis=1, kind="stable")
+        cand[a:a + chunk] = np.take_along_axis(part, order, axis=1)
+    return CandidateTable(n_theta, npv, npl, pvr, isotropic, cand, m, 0)
+
+
+def neighbour_recall(table: CandidateTable, settings, queries, beta: float = 1.0) -> float:
+    """Fraction of queries whose table neighbour set equals their own M nearest settings."""
+    s = np.asarray(settings, dtype=np.float64).reshape(-1, 4)
+    q = np.asarray(queries, dtype=np.float64).reshape(-1, 4)
+    if table.isotropic:
+        s, q = canonicalize(s)[0], canonicalize(q)[0]
+        d = isotropic_distance(q[:, None, :], s[None, :, :], beta)[0]
+    else:
+        d = setting_distance(q[:, None, :], s[None, :, :], beta)
+    true = np.sort(np.argsort(d, axis=1, kind="stable")[:, :table.k], axis=1)
+    got = np.sort(table.cand[table.cell_index(*q.T)], axis=1)
+    return float(np.mean(np.all(true == got, axis=1)))

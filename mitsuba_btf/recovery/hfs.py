@@ -148,24 +148,32 @@ def energy_and_gradient(x: np.ndarray, problem: HFSProblem) -> tuple[float, np.n
     H, W = z.shape
     n = z.size
     L = problem.lights
-    a, b, c = (L[:, i, None, None] for i in range(3))
+    K = len(L)
     p, q = slopes(z)
     w = np.sqrt(1.0 + p * p + q * q)
-    R = (-a * p - b * q + c) / w
-    r = rho[None] * R - problem.images
+    # Per-image loops over (H, W) planes: K is small, and BLAS threads on tiny
+    # products cost more than they save on a shared machine.
+    R = np.empty_like(problem.images)
+    for k in range(K):
+        R[k] = (L[k, 2] - L[k, 0] * p - L[k, 1] * q) / w
+    r = rho * R - problem.images
     ar = problem.alpha * r
-    e_data = np.sum(ar * r)
-    # dR/dp = (−a − R p / w) / w, dR/dq = (−b − R q / w) / w
-    pw, qw = p / w, q / w
-    gp = (2.0 * rho / w) * np.sum(ar * (-a - R * pw[None]), axis=0)
-    gq = (2.0 * rho / w) * np.sum(ar * (-b - R * qw[None]), axis=0)
+    e_data = np.einsum("khw,khw->", ar, r)
+    # dR_k/dp = (−x_k − R_k p / w) / w (and alike for q), so the data gradient needs only
+    # Σ_k α r x_k, Σ_k α r y_k and Σ_k α r R_k.
+    sx = np.einsum("k,khw->hw", L[:, 0], ar)
+    sy = np.einsum("k,khw->hw", L[:, 1], ar)
+    arR = np.einsum("khw,khw->hw", ar, R)
+    f = 2.0 * rho / w
+    gp = f * (-sx - arR * (p / w))
+    gq = f * (-sy - arR * (q / w))
     gz = _d1_t(gp) - _d1_t(gq.T).T
     lam = problem.lam
     ux, uy = _d2(z), _d2(z.T).T
     lx, ly = lam[:, 1:-1] * ux, lam[1:-1, :] * uy
     e_smooth = np.sum(lx * ux) + np.sum(ly * uy)
     gz += 2.0 * (_d2_t(lx, (H, W)) + _d2_t(ly.T, (W, H)).T)
-    grho = 2.0 * np.sum(ar * R, axis=0)
+    grho = 2.0 * arR
     if problem.constant_albedo:
         e_alb = 0.0
         grho = np.atleast_1d(grho.sum())

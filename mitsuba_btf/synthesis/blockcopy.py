@@ -1,0 +1,644 @@
+"""Local appearance preserving block copy (paper Sec. 6.1): template + real reference → BTF image.
+
+The template (a gray rendering of the height field at the target setting)
+says *where* shadows, occlusions and highlights are; the reference (a real
+sample image warped to the target setting, :mod:`.reference`) says what they
+*look* like.  Every output pixel is copied from the reference.
+
+Steps, as in the paper:
+
+1. **Equalization.**  The gray template and the gray reference are each
+   mapped through their own empirical CDF (histogram equalization, values in
+   [0, 1]), so that features which differ in contrast between a rendering
+   and a photograph can be compared.  Ties (e.g. black shadow pixels) get
+   their mid-rank, so equal values stay equal.
+2. **Feature ordering.**  Harris corner response of the equalized template
+   (``skimage.feature.corner_harris``); higher response = higher priority.
+3. **Feature matching.**  From the highest priority uncovered pixel, N×N
+   blocks of each predefined size centred there (only sizes whose block
+   covers no already-copied pixel) are matched against every position of the
+   equalized reference by SSD; the SSDs are divided by N² so sizes compete
+   fairly and the best normalized SSD picks the size and the source.
+4. **Block copying.**  The chosen block is copied from the *colour*
+   reference.  Blocks do not overlap; when no uncovered pixel can host the
+   smallest block any more, the remaining holes are filled with small
+   ``hole_size`` blocks that may overlap the copied ones (in the overlap the
+   earlier, larger block is kept: it matched a wider context).
+
+Batching (why the greedy order runs as passes)
+----------------------------------------------
+A Python loop over 65k pixels with one search each cannot reach ~0.1 s per
+256² image, so the greedy "highest priority uncovered pixel first" order is
+run as passes: in a pass every candidate pixel whose priority is the highest
+among the candidates that could host a conflicting (overlapping) block is
+taken, all of them are matched in one batched nearest-neighbour query per
+block size, and their blocks are copied at once.  For one block size this
+produces exactly the sequential greedy result (the lexicographically first
+maximal independent set; Blelloch, Fineman & Shun, SPAA 2012); with several
+sizes the conflict radius uses each pixel's largest fitting size, so blocks
+of one pass never overlap.
+
+Search
+------
+Blocks are compared through their lowest ``basis``×``basis`` 2-D DCT-II
+coefficients (orthonormal, so squared differences of coefficients are the
+SSD of the block's low-pass part, by Parseval); faiss' exact flat L2 index
+returns the ``candidates`` nearest reference positions per query in that
+space, and those are re-ranked by the exact full-block SSD.  This plays the
+role of the paper's k-d tree (Sec. 6.1, [26]): exact search would cost
+~0.1 s per 256² image for one block size alone.  Reference features are
+computed once per reference by separable filtering (:class:`ReferenceIndex`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+from scipy.ndimage import maximum_filter
+
+__all__ = ["BlockCopyParams", "BlockCopyResult", "ReferenceIndex", "block_copy", "equalize",
+           "priority_ranks", "dct_basis"]
+
+
+@dataclass(frozen=True)
+class BlockCopyParams:
+    """Tuning of :func:`block_copy` (all sizes in pixels).
+
+    Attributes
+    ----------
+    sizes : tuple of int
+        Odd sides N of the predefined N×N blocks of the non-overlapping phase.
+    hole_size : int
+        Odd side of the hole-filling blocks.
+    basis : int
+        DCT coefficients kept per axis for the search (feature dimension basis²).
+    candidates : int
+        Nearest neighbours per query in the reduced space, re-ranked by exact SSD.
+    max_positions : int
+        Upper bound on the reference positions indexed per block size; the
+        position grid is subsampled by the smallest stride that stays below it.
+    priority_levels : int
+        0: order pixels by the exact Harris response.  ``k > 0``: quantize the
+        response into ``k`` quantile levels and order randomly (seeded) inside
+        a level, which breaks the long monotone chains of a smooth response
+        into fewer passes.
+    harris_sigma : float
+        Gaussian scale of the Harris detector, pixels.
+    prefer_large : float
+        Relative tolerance: the largest size whose normalized SSD is within
+        ``(1 + prefer_large)`` of the best wins (0 = the paper's rule).
+    max_passes : int
+        Passes of the non-overlapping phase; what is left is hole filling.
+    eps : float
+        Approximation factor of the k-d tree search (scipy ``cKDTree.query``):
+        returned neighbours are within ``(1 + eps)`` of the true distances.
+    spatial_weight : float
+        λ of an optional spatial term ``λ²·|source − target position|²``
+        (pixels) added to the normalized SSD, for references registered with
+        the height field (Sec. 6.1's closing remark); 0 = off (the paper's
+        block matching).
+    """
+
+    sizes: tuple = (13, 9, 5)
+    hole_size: int = 3
+    basis: int = 4
+    candidates: int = 8
+    max_positions: int = 40000
+    priority_levels: int = 32
+    harris_sigma: float = 1.0
+    prefer_large: float = 0.0
+    max_passes: int = 64
+    eps: float = 1.0
+    spatial_weight: float = 0.0
+
+    def __post_init__(self):
+        sizes = tuple(sorted({int(s) for s in self.sizes}, reverse=True))
+        if not sizes or any(s < 1 or s % 2 == 0 for s in sizes):
+            raise ValueError(f"block sizes must be odd and positive, got {self.sizes}")
+        if self.hole_size < 1 or self.hole_size % 2 == 0:
+            raise ValueError(f"hole_size must be odd and positive, got {self.hole_size}")
+        if self.basis < 1 or self.candidates < 1 or self.max_positions < 1 or self.max_passes < 0:
+            raise ValueError("basis, candidates, max_positions must be positive, max_passes >= 0")
+        if self.eps < 0 or self.spatial_weight < 0 or self.prefer_large < 0:
+            raise ValueError("eps, spatial_weight and prefer_large must be >= 0")
+        object.__setattr__(self, "sizes", sizes)
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["sizes"] = list(d["sizes"])
+        return d
+
+
+@dataclass
+class BlockCopyResult:
+    """Output of :func:`block_copy`.
+
+    Attributes
+    ----------
+    image : ndarray ``(H, W, C)`` float32
+        The synthesized image; every pixel equals a reference pixel.
+    source : ndarray ``(H, W, 2)`` int32
+        ``(row, col)`` of the reference pixel each output pixel was copied from.
+    size_map : ndarray ``(H, W)`` int16
+        Side of the block that supplied each pixel (hole-filling blocks included).
+    stages : dict
+        With ``trace=True``: ``"priority"`` (after the first pass),
+        ``"blocks"`` (before hole filling), ``"hole_filling"`` (after the
+        first hole pass), ``"final"``; each ``(H, W, C)`` with uncovered
+        pixels set to NaN.
+    stats : dict
+        ``passes``, ``hole_passes``, ``blocks`` per size, ``hole_blocks``,
+        ``covered_before_holes`` (fraction), ``mean_nssd``.
+    """
+
+    image: np.ndarray
+    source: np.ndarray
+    size_map: np.ndarray
+    stages: dict = field(default_factory=dict)
+    stats: dict = field(default_factory=dict)
+
+
+# ----------------------------------------------------------------------------- preprocessing
+def equalize(img: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """Histogram equalization: each value → its mid-rank empirical CDF in [0, 1].
+
+    Parameters
+    ----------
+    img : ndarray ``(H, W)``
+        Gray values, any units.
+    mask : ndarray ``(H, W)`` of bool, optional
+        Pixels that define the distribution (others are mapped through it too).
+
+    Returns
+    -------
+    ndarray ``(H, W)`` float32
+    """
+    a = np.asarray(img, dtype=np.float32)
+    v = a.ravel()
+    ref = np.sort(v[mask.ravel()]) if mask is not None else None
+    order = np.argsort(v, kind="stable")
+    sv = v[order]
+    s = sv if ref is None else ref
+    if len(s) == 0:
+        return np.zeros_like(a)
+    # Sorted queries keep searchsorted cache-friendly (~10x faster than random order).
+    mid = np.searchsorted(s, sv, side="left") + np.searchsorted(s, sv, side="right")
+    out = np.empty(v.size, np.float32)
+    out[order] = mid * (0.5 / len(s))
+    return out.reshape(a.shape)
+
+
+def priority_ranks(template_eq: np.ndarray, params: BlockCopyParams, rng: np.random.Generator) -> np.ndarray:
+    """Unique priority ranks ``(H, W)`` int32 (higher = earlier) from the Harris response.
+
+    Ties (and, with ``priority_levels``, whole levels) are broken by a
+    seeded random permutation, so the order is a deterministic function of
+    the template and the generator.
+    """
+    from skimage.feature import corner_harris
+    resp = corner_harris(template_eq.astype(np.float64), sigma=params.harris_sigma).ravel()
+    if params.priority_levels > 0:
+        edges = np.quantile(resp, np.linspace(0, 1, params.priority_levels + 1)[1:-1])
+        resp = np.searchsorted(edges, resp, side="right").astype(np.float64)
+    tie = rng.permutation(resp.size)
+    order = np.lexsort((tie, resp))  # ascending: last = highest priority
+    ranks = np.empty(resp.size, dtype=np.int32)
+    ranks[order] = np.arange(resp.size, dtype=np.int32)
+    return ranks.reshape(template_eq.shape)
+
+
+def dct_basis(n: int, k: int) -> np.ndarray:
+    """Orthonormal DCT-II basis vectors ``(n, min(k, n))``: column ``u`` is frequency ``u``."""
+    k = min(k, n)
+    x = np.arange(n) + 0.5
+    B = np.cos(np.pi * np.outer(x, np.arange(k)) / n) * math.sqrt(2.0 / n)
+    B[:, 0] = 1.0 / math.sqrt(n)
+    return B.astype(np.float32)
+
+
+def _box_counts(mask: np.ndarray, n: int) -> np.ndarray:
+    """Number of True pixels in the n×n window centred on every pixel (outside = False)."""
+    h = n // 2
+    p = np.pad(mask.astype(np.int32), ((h + 1, h), (h + 1, h)))
+    c = p.cumsum(0).cumsum(1)
+    return c[n:, n:] - c[:-n, n:] - c[n:, :-n] + c[:-n, :-n]
+
+
+# ----------------------------------------------------------------------------- reference side
+class ReferenceIndex:
+    """A reference prepared for matching: equalized gray, colour, and a k-d tree per block size.
+
+    Parameters
+    ----------
+    reference : ndarray ``(Hr, Wr)`` or ``(Hr, Wr, C)``
+        The (warped) colour reference, linear values.
+    valid : ndarray ``(Hr, Wr)`` of bool, optional
+        Pixels that hold reference content (e.g. not the empty corners of a
+        rotated non-periodic image); blocks are only taken from inside it.
+    params : BlockCopyParams
+    periodic : bool
+        The reference wraps at its borders (simulated captures of periodic
+        materials): blocks may straddle its edges.
+    gray : ndarray ``(Hr, Wr)``, optional
+        Gray version of ``reference`` (default: Rec. 709 luminance).
+
+    Notes
+    -----
+    A tree holds the reduced features of the blocks centred on a grid of
+    reference pixels (stride chosen so that at most ``max_positions`` are
+    indexed); the features are scaled by ``1/N`` so that squared distances
+    approximate the *normalized* SSD, the quantity that decides between
+    sizes.  With ``spatial_weight`` λ > 0 each feature also carries λ times
+    the block's position (periodic references: λ·W/2π·(cos, sin) of the
+    phase, so distances wrap), and the search minimizes
+    ``SSD/N² + λ²·|Δposition|²``.
+    """
+
+    def __init__(self, reference: np.ndarray, valid: np.ndarray | None = None,
+                 params: BlockCopyParams | None = None, periodic: bool = False,
+                 gray: np.ndarray | None = None):
+        from ..io.images import to_gray
+        self.params = params or BlockCopyParams()
+        ref = np.asarray(reference, dtype=np.float32)
+        self.colour = ref if ref.ndim == 3 else ref[..., None]
+        self.shape = self.colour.shape[:2]
+        g = to_gray(ref) if gray is None else np.asarray(gray, dtype=np.float32)
+        self.valid = None if valid is None else np.asarray(valid, dtype=bool)
+        if self.valid is not None and not self.valid.any():
+            raise ValueError("reference has no valid pixel")
+        self.gray_eq = equalize(g, self.valid)
+        self.periodic = bool(periodic)
+        self.sizes = tuple(sorted(set(self.params.sizes) | {self.params.hole_size}, reverse=True))
+        # One padding by the largest half-size serves every block size: periodic
+        # references wrap; others repeat the edge, but no block is taken there.
+        self.pad = P = self.sizes[0] // 2
+        mode = "wrap" if self.periodic else "edge"
+        self.gray_pad = np.pad(self.gray_eq, P, mode=mode)
+        self.colour_pad = np.pad(self.colour, ((P, P), (P, P), (0, 0)), mode=mode)
+        inside = np.ones(self.shape, bool) if self.valid is None else self.valid
+        vpad = np.pad(inside, P, mode="wrap") if self.periodic else np.pad(inside, P)
+        self._windows = {n: sliding_window_view(self.gray_pad, (n, n)) for n in self.sizes}
+        #: Per size, True where the block centred on that pixel lies entirely on valid content.
+        self.block_ok = {n: _box_counts(~vpad, n)[P:P + self.shape[0], P:P + self.shape[1]] == 0
+                         for n in self.sizes}
+        self.trees, self.positions = {}, {}
+        # vec(block) @ kron(B, B) / n = the block's coefficients in _build's order.
+        self._kron = {n: np.kron(dct_basis(n, self.params.basis), dct_basis(n, self.params.basis)) / n
+                      for n in self.params.sizes}
+        for n in self.params.sizes:
+            self._build(n)
+
+    def position_features(self, centres: np.ndarray) -> np.ndarray:
+        """Spatial feature columns ``(q, 2 or 4)`` of pixel positions ``(q, 2)`` (λ-scaled)."""
+        lam = self.params.spatial_weight
+        c = centres.astype(np.float64)
+        if not self.periodic:
+            return lam * c
+        H, W = self.shape
+        a, b = 2 * np.pi * c[:, 0] / H, 2 * np.pi * c[:, 1] / W
+        return lam * np.stack([H / (2 * np.pi) * np.cos(a), H / (2 * np.pi) * np.sin(a),
+                               W / (2 * np.pi) * np.cos(b), W / (2 * np.pi) * np.sin(b)], 1)
+
+    def _build(self, n: int) -> None:
+        from scipy.ndimage import correlate1d
+        from scipy.spatial import cKDTree
+        h = n // 2
+        Hr, Wr = self.shape
+        lo = 0 if self.periodic else h
+        ny, nx = Hr - 2 * lo, Wr - 2 * lo
+        if ny <= 0 or nx <= 0:
+            raise ValueError(f"reference {Wr}x{Hr} too small for {n}x{n} blocks")
+        stride = max(1, math.ceil(math.sqrt(ny * nx / self.params.max_positions)))
+        rows = np.arange(lo, lo + ny, stride)
+        cols = np.arange(lo, lo + nx, stride)
+        rr, cc = np.meshgrid(rows, cols, indexing="ij")
+        pos = np.stack([rr.ravel(), cc.ravel()], 1).astype(np.int32)
+        pos = pos[self.block_ok[n][pos[:, 0], pos[:, 1]]]
+        if len(pos) == 0:
+            raise ValueError(f"no valid {n}x{n} block in the reference")
+        # Separable filtering with the DCT basis gives every block's
+        # coefficients at once (centred windows: correlate1d's default origin).
+        B = dct_basis(n, self.params.basis)
+        mode = "wrap" if self.periodic else "nearest"
+        g = self.gray_eq
+        cols_f = [correlate1d(g, B[:, u], axis=1, mode=mode) for u in range(B.shape[1])]
+        F = np.empty((len(pos), B.shape[1] ** 2), np.float32)
+        for v in range(B.shape[1]):
+            for u, fu in enumerate(cols_f):
+                F[:, v * B.shape[1] + u] = correlate1d(fu, B[:, v], axis=0, mode=mode)[pos[:, 0], pos[:, 1]]
+        F /= n
+        if self.params.spatial_weight > 0:
+            F = np.concatenate([F, self.position_features(pos)], 1)
+        self.trees[n] = cKDTree(F, balanced_tree=False, compact_nodes=False)
+        self.positions[n] = pos
+
+    def ref_blocks(self, n: int, centres: np.ndarray) -> np.ndarray:
+        """Equalized gray blocks ``(..., n, n)`` centred at reference pixels ``centres (..., 2)``."""
+        P, h = self.pad, n // 2
+        return self._windows[n][centres[..., 0] + P - h, centres[..., 1] + P - h]
+
+    def spatial_cost(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``λ²·|a − b|²`` for positions ``(..., 2)`` (wrapped for periodic references)."""
+        lam = self.params.spatial_weight
+        if lam <= 0:
+            return np.zeros(np.broadcast_shapes(a.shape, b.shape)[:-1])
+        d = (a - b).astype(np.float64)
+        if self.periodic:
+            H, W = self.shape
+            d[..., 0] = (d[..., 0] + H / 2) % H - H / 2
+            d[..., 1] = (d[..., 1] + W / 2) % W - W / 2
+        return lam * lam * (d ** 2).sum(-1)
+
+    def score(self, n: int, blocks: np.ndarray, where: np.ndarray, cand: np.ndarray) -> np.ndarray:
+        """Exact matching cost ``SSD/N² (+ spatial term)`` of template blocks against candidates.
+
+        Parameters
+        ----------
+        blocks : ndarray ``(q, n, n)``
+            Equalized template blocks centred at output pixels ``where (q, 2)``.
+        cand : ndarray ``(q, k, 2)``
+            Candidate reference centres.
+        """
+        d = self.ref_blocks(n, cand) - blocks[:, None]
+        return np.einsum("qkij,qkij->qk", d, d) / (n * n) + self.spatial_cost(cand, where[:, None])
+
+    def search(self, n: int, blocks: np.ndarray, where: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Best reference block for each template block: exact cost among the tree's candidates.
+
+        Parameters
+        ----------
+        blocks : ndarray ``(q, n, n)``
+            Equalized template blocks centred at output pixels ``where (q, 2)``.
+
+        Returns
+        -------
+        centres : ndarray ``(q, 2)`` int32 — reference pixel at the chosen block's centre.
+        cost : ndarray ``(q,)`` — its normalized SSD (plus the spatial term).
+        """
+        q = len(blocks)
+        feats = blocks.reshape(q, n * n) @ self._kron[n]
+        if self.params.spatial_weight > 0:
+            feats = np.concatenate([feats, self.position_features(where)], 1)
+        k = min(self.params.candidates, len(self.positions[n]))
+        _, I = self.trees[n].query(feats, k=k, eps=self.params.eps)
+        cand = self.positions[n][np.asarray(I).reshape(q, k)]            # (q, k, 2)
+        cost = self.score(n, blocks, where, cand)
+        j = np.argmin(cost, axis=1)
+        return cand[np.arange(q), j], cost[np.arange(q), j]
+
+    def pixels(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Colour of reference pixels (indices may leave the image by up to the padding)."""
+        return self.colour_pad[rows + self.pad, cols + self.pad]
+
+
+# ----------------------------------------------------------------------------- synthesis
+class _Integral:
+    """Summed-area table of the coverage mask: copied-pixel counts of centred windows."""
+
+    def __init__(self, covered: np.ndarray, hmax: int):
+        self.h = hmax
+        self.c = np.pad(covered.astype(np.int32), ((hmax + 1, hmax), (hmax + 1, hmax))).cumsum(0).cumsum(1)
+        self.shape = covered.shape
+
+    def dense(self, n: int) -> np.ndarray:
+        """Counts ``(H, W)`` in the n×n window centred on every pixel (outside the image = 0)."""
+        H, W = self.shape
+        a, b = self.h - n // 2, self.h + n // 2 + 1
+        c = self.c
+        return c[b:b + H, b:b + W] - c[a:a + H, b:b + W] - c[b:b + H, a:a + W] + c[a:a + H, a:a + W]
+
+    def at(self, n: int, ys: np.ndarray, xs: np.ndarray) -> np.ndarray:
+        """Counts in the n×n windows centred on pixels ``(ys, xs)``."""
+        a, b = self.h - n // 2, self.h + n // 2 + 1
+        c = self.c
+        return c[ys + b, xs + b] - c[ys + a, xs + b] - c[ys + b, xs + a] + c[ys + a, xs + a]
+
+
+def _local_maxima(ranks: np.ndarray, cand: np.ndarray, radius: int) -> np.ndarray:
+    """Candidates whose rank is the highest among the candidates within Chebyshev ``radius``."""
+    masked = np.where(cand, ranks, -1)
+    mx = maximum_filter(masked, size=2 * int(radius) + 1, mode="constant", cval=-1)
+    return cand & (masked >= mx)
+
+
+def _resolve_conflicts(ctr: np.ndarray, size: np.ndarray, rank: np.ndarray) -> np.ndarray:
+    """Keep the proposals whose block overlaps no higher-ranked proposal's block.
+
+    Blocks of sides ``a`` and ``b`` centred at Chebyshev distance ``d``
+    overlap iff ``d <= (a + b)/2 - 1``; of each overlapping pair the lower
+    rank is dropped (it may come back in the next pass).
+    """
+    from scipy.spatial import cKDTree
+    keep = np.ones(len(ctr), bool)
+    if len(ctr) < 2:
+        return keep
+    pairs = cKDTree(ctr).query_pairs(r=float(size.max() - 1), p=np.inf, output_type="ndarray")
+    if len(pairs) == 0:
+        return keep
+    i, j = pairs[:, 0], pairs[:, 1]
+    d = np.abs(ctr[i] - ctr[j]).max(axis=1)
+    hit = d <= (size[i] + size[j]) // 2 - 1
+    i, j = i[hit], j[hit]
+    keep[np.where(rank[i] < rank[j], i, j)] = False
+    return keep
+
+
+class _Canvas:
+    """The output being built: colour, coverage, source coordinates and block sizes."""
+
+    def __init__(self, shape, channels):
+        self.image = np.full(shape + (channels,), np.nan, np.float32)
+        self.covered = np.zeros(shape, bool)
+        self.source = np.full(shape + (2,), -1, np.int32)
+        self.size_map = np.zeros(shape, np.int16)
+
+    def paste(self, ref: ReferenceIndex, n: int, dst: np.ndarray, src: np.ndarray, only_holes: bool,
+              label: int | None = None) -> None:
+        """Copy n×n blocks centred at reference pixels ``src`` to output centres ``dst`` (both ``(q, 2)``).
+
+        ``label`` is what :attr:`size_map` records (default ``n``).
+        """
+        h = n // 2
+        off = np.arange(-h, h + 1)
+        q = len(dst)
+        dr = np.broadcast_to(dst[:, 0, None, None] + off[None, :, None], (q, n, n))
+        dc = np.broadcast_to(dst[:, 1, None, None] + off[None, None, :], (q, n, n))
+        sr = np.broadcast_to(src[:, 0, None, None] + off[None, :, None], (q, n, n))
+        sc = np.broadcast_to(src[:, 1, None, None] + off[None, None, :], (q, n, n))
+        H, W = self.covered.shape
+        m = (dr >= 0) & (dr < H) & (dc >= 0) & (dc < W)
+        dr, dc, sr, sc = dr[m], dc[m], sr[m], sc[m]
+        if only_holes:
+            free = ~self.covered[dr, dc]
+            dr, dc, sr, sc = dr[free], dc[free], sr[free], sc[free]
+        self.image[dr, dc] = ref.pixels(sr, sc)
+        Hr, Wr = ref.shape
+        self.source[dr, dc, 0] = np.mod(sr, Hr)
+        self.source[dr, dc, 1] = np.mod(sc, Wr)
+        self.size_map[dr, dc] = n if label is None else label
+        self.covered[dr, dc] = True
+
+
+def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCopyParams | None = None,
+               rng: np.random.Generator | None = None, trace: bool = False) -> BlockCopyResult:
+    """Synthesize one image from a gray template and a prepared reference (paper Sec. 6.1).
+
+    Parameters
+    ----------
+    template : ndarray ``(H, W)``
+        Gray rendering of the height field at the target setting, any units.
+        With ``spatial_weight > 0`` it must lie on the reference's pixel grid.
+    reference : ReferenceIndex
+        The warped reference, prepared with the same ``params``.
+    params : BlockCopyParams, optional
+        Default: the reference's.
+    rng : numpy Generator, optional
+        Breaks priority ties; seed it per setting for reproducible output.
+    trace : bool
+        Keep the Fig. 5 stages (see :class:`BlockCopyResult`).
+
+    Returns
+    -------
+    BlockCopyResult
+    """
+    params = params or reference.params
+    rng = rng if rng is not None else np.random.default_rng(0)
+    T = equalize(np.asarray(template, dtype=np.float32))
+    H, W = T.shape
+    if params.spatial_weight > 0 and (H, W) != reference.shape:
+        raise ValueError(f"spatial_weight needs template and reference on one grid, got {T.shape} "
+                         f"and {reference.shape}")
+    ranks = priority_ranks(T, params, rng)
+    P = max(max(params.sizes), params.hole_size) // 2
+    # Reflect: blocks centred near the border see a plausible continuation.
+    Tp = np.pad(T, P, mode="reflect")
+    windows = {n: sliding_window_view(Tp, (n, n)) for n in reference.sizes}
+
+    def blocks_at(n, ctr):
+        return windows[n][ctr[:, 0] + P - n // 2, ctr[:, 1] + P - n // 2]
+
+    canvas = _Canvas((H, W), reference.colour.shape[2])
+    stages: dict = {}
+    stats = {"passes": 0, "hole_passes": 0, "blocks": {int(n): 0 for n in params.sizes}, "hole_blocks": 0,
+             "hole_searches": 0, "searches": 0}
+    sizes = params.sizes  # descending
+    smin = sizes[-1]
+    # A pixel's match for a size never changes (the template and reference
+    # are fixed), so each (pixel, size) is searched at most once.
+    cache_cost = {n: np.full((H, W), np.nan, np.float32) for n in sizes}
+    cache_src = {n: np.zeros((H, W, 2), np.int32) for n in sizes}
+    tol = 1.0 + params.prefer_large
+    chosen_costs = []
+    while stats["passes"] < params.max_passes:
+        integ = _Integral(canvas.covered, sizes[0] // 2)
+        cand = integ.dense(smin) == 0
+        if not cand.any():
+            break
+        # Proposals at least smin apart: blocks of the smallest size never
+        # collide among them; larger chosen sizes are resolved below.
+        ys, xs = np.nonzero(_local_maxima(ranks, cand, smin - 1))
+        ctr = np.stack([ys, xs], 1).astype(np.int32)
+        best_n = np.full(len(ctr), smin, np.int32)
+        best = np.full(len(ctr), np.inf)
+        best_src = np.zeros((len(ctr), 2), np.int32)
+        for n in sizes:  # largest first, so with prefer_large a larger size keeps a tie
+            fits = integ.at(n, ys, xs) == 0 if n != smin else np.ones(len(ctr), bool)
+            sel = np.nonzero(fits)[0]
+            if len(sel) == 0:
+                continue
+            todo = sel[np.isnan(cache_cost[n][ys[sel], xs[sel]])]
+            if len(todo):
+                src, cost = reference.search(n, blocks_at(n, ctr[todo]), ctr[todo])
+                cache_cost[n][ys[todo], xs[todo]] = cost
+                cache_src[n][ys[todo], xs[todo]] = src
+                stats["searches"] += len(todo)
+            cost = cache_cost[n][ys[sel], xs[sel]].astype(np.float64)
+            better = cost * tol < best[sel] if params.prefer_large > 0 else cost < best[sel]
+            take = sel[better]
+            best_n[take], best[take] = n, cost[better]
+            best_src[take] = cache_src[n][ys[take], xs[take]]
+        keep = _resolve_conflicts(ctr, best_n, ranks[ys, xs])
+        for n in sizes:
+            g = keep & (best_n == n)
+            if g.any():
+                canvas.paste(reference, n, ctr[g], best_src[g], only_holes=False)
+                stats["blocks"][int(n)] += int(g.sum())
+        chosen_costs.append(best[keep])
+        stats["passes"] += 1
+        if trace and stats["passes"] == 1:
+            stages["priority"] = canvas.image.copy()
+    stats["covered_before_holes"] = float(canvas.covered.mean())
+    if trace:
+        stages["blocks"] = canvas.image.copy()
+    if not canvas.covered.any():
+        # No block pass ran (max_passes=0): seed with the highest-priority pixel's best block.
+        top = np.array([np.unravel_index(int(np.argmax(ranks)), (H, W))], np.int32)
+        src, _ = reference.search(smin, blocks_at(smin, top), top)
+        canvas.paste(reference, smin, top, src, only_holes=False)
+    _fill_holes(canvas, reference, params, blocks_at, stats, stages if trace else None)
+    if trace:
+        stages["final"] = canvas.image.copy()
+    stats["mean_cost"] = float(np.concatenate(chosen_costs).mean()) if chosen_costs else float("nan")
+    return BlockCopyResult(image=canvas.image, source=canvas.source, size_map=canvas.size_map,
+                           stages=stages, stats=stats)
+
+
+def _fill_holes(canvas: _Canvas, ref: ReferenceIndex, params: BlockCopyParams, blocks_at, stats,
+                stages) -> None:
+    """Fill the pixels left between blocks with small blocks that overlap the copied ones.
+
+    Runs as fronts: in one pass every hole pixel with a copied pixel within
+    ``R = min(sizes) // 2`` becomes the centre of a ``hole_size`` block.  Its
+    candidates are the continuations of the blocks copied around it (the
+    source of each copied pixel within ``R``, shifted by its offset, as in
+    coherence-based synthesis, Ashikhmin 2001); the one of least exact cost
+    wins.  Such blocks overlap each other and the copied blocks, so each
+    hole pixel keeps only the centre of its own block.  When the block phase
+    ran to completion every hole pixel lies within ``R`` of a copied pixel
+    (otherwise the smallest block would still fit there), so one pass
+    suffices.  An image with no block at all (``max_passes=0``) is seeded
+    by a tree search at its highest-priority pixel.
+    """
+    n = params.hole_size
+    R = max(1, min(params.sizes) // 2)
+    oy, ox = np.mgrid[-R:R + 1, -R:R + 1]
+    offs = np.stack([oy.ravel(), ox.ravel()], 1)
+    offs = offs[np.any(offs != 0, axis=1)]
+    H, W = canvas.covered.shape
+    Hr, Wr = ref.shape
+    if not canvas.covered.any():
+        return
+    while not canvas.covered.all():
+        near = _box_counts(canvas.covered, 2 * R + 1) > 0
+        ys, xs = np.nonzero(near & ~canvas.covered)
+        ctr = np.stack([ys, xs], 1).astype(np.int32)
+        nb = ctr[:, None, :] + offs[None]                                   # (q, K, 2)
+        inside = (nb[..., 0] >= 0) & (nb[..., 0] < H) & (nb[..., 1] >= 0) & (nb[..., 1] < W)
+        nbc = np.clip(nb, 0, [H - 1, W - 1])
+        ok = inside & canvas.covered[nbc[..., 0], nbc[..., 1]]
+        cand = canvas.source[nbc[..., 0], nbc[..., 1]] - offs[None]
+        if ref.periodic:
+            cand = np.mod(cand, [Hr, Wr])
+        else:
+            inb = (cand[..., 0] >= 0) & (cand[..., 0] < Hr) & (cand[..., 1] >= 0) & (cand[..., 1] < Wr)
+            cc = np.clip(cand, 0, [Hr - 1, Wr - 1])
+            ok &= inb & ref.block_ok[n][cc[..., 0], cc[..., 1]]
+            cand = cc
+        cost = np.where(ok, ref.score(n, blocks_at(n, ctr), ctr, cand), np.inf)
+        j = np.argmin(cost, axis=1)
+        src = cand[np.arange(len(ctr)), j].astype(np.int32)
+        lost = ~np.isfinite(cost[np.arange(len(ctr)), j])
+        if lost.any():  # no valid continuation (edges of a non-periodic reference): search
+            small = min(params.sizes)
+            src[lost], _ = ref.search(small, blocks_at(small, ctr[lost]), ctr[lost])
+            stats["hole_searches"] += int(lost.sum())
+        canvas.paste(ref, 1, ctr, src, only_holes=True, label=n)
+        stats["hole_blocks"] += len(ctr)
+        stats["hole_passes"] += 1
+        if stages is not None and stats["hole_passes"] == 1:
+            stages["hole_filling"] = canvas.image.copy()
+    if stages is not None:
+        stages.setdefault("hole_filling", canvas.image.copy())
