@@ -194,6 +194,21 @@ def _cmd_scene_assets(args) -> int:
     return 0
 
 
+def _cmd_ubo(args) -> int:
+    from .io.btf import BTF
+    from .io.ubo import export_ubo_zip, import_ubo2014, import_ubo_zip
+    if args.direction == "import":
+        if str(args.src).lower().endswith(".btf") and Path(args.src).is_file():
+            b = import_ubo2014(args.src, args.dst, progress=not args.quiet)
+        else:
+            b = import_ubo_zip(args.src, args.dst, progress=not args.quiet, resume=args.resume)
+        print(f"wrote {args.dst}: {len(b)} settings, {b.shape[1]}x{b.shape[0]}")
+    else:
+        export_ubo_zip(BTF.open(args.src), args.dst, progress=not args.quiet)
+        print(f"wrote {args.dst}: 6561 images (81 x 81 UBO directions)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mitsuba-btf", description="Synthesize and render Bidirectional Texture Functions.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -264,6 +279,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--size", type=int, default=64, help="texel size of ground-truth BTFs made here (default 64)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_scene_assets)
+
+    s = sub.add_parser("ubo", help="import a Bonn UBO2003/ATRIUM zip (or UBO2014 .btf) into a BTF, or export one")
+    s.add_argument("direction", choices=["import", "export"])
+    s.add_argument("src", help="import: ZIP or .btf file; export: our BTF folder")
+    s.add_argument("dst", help="import: BTF folder to write; export: ZIP to write")
+    s.add_argument("--resume", action="store_true")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=_cmd_ubo)
     return p
 
 

@@ -175,10 +175,10 @@ class BTF:
         p = self.image_path(i)
         write_image(p, img[..., 0] if self.shape[2] == 1 else img, half=self.pixel_type == "half")
         digest = _sha1(p)
+        # No fsync: a killed process loses nothing the OS has accepted; after a power cut
+        # an unlogged or mismatching image is simply redone on resume.
         with open(self.path / INDEX, "a") as f:
             f.write(json.dumps({"i": int(i), "sha1": digest}) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
 
     def done(self, verify: bool = True) -> set:
         """Indices whose image is finished: file present and, with ``verify``, checksum as logged."""

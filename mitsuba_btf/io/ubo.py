@@ -1,0 +1,158 @@
+"""Interchange with the Bonn BTF database (UBO2003 / ATRIUM zips; UBO2014 ``.btf`` optionally).
+
+UBO2003/ATRIUM layout: a zip of 81 × 81 = 6561 JPEGs, one per (view, light)
+pair of the 81 directions ``θ = 0, 15, 30, 45, 60, 75°`` with 1, 6, 12, 18,
+20, 24 azimuths per ring (:func:`ubo_directions`), named by integer degrees::
+
+    tv{θv:03}_pv{φv:03}/NNNNN tl{θl:03} pl{φl:03} tv{θv:03} pv{φv:03}.jpg
+
+The azimuths are taken in this package's frame (φ from +x toward +y; image
+rows run down, so +y is up in the image), and the JPEGs as sRGB-encoded.
+Measured values are relative (the capture's exposure): importing stores them
+linearised, unscaled, and says so in the metadata (``radiometry``).  Export
+resamples any BTF to the 81 × 81 directions (Eq. 8 blend) and writes 8-bit
+sRGB JPEGs with the same naming, so other BTF tools can open our BTFs.
+
+UBO2014 ``.btf`` files are read through the ``btf-extractor`` package
+(``pip install 'mitsuba-btf[ubo2014]'``).
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+import tempfile
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from .btf import BTF
+from .images import linear_to_srgb, srgb_to_linear
+
+UBO_RINGS = ((0, 1), (15, 6), (30, 12), (45, 18), (60, 20), (75, 24))
+_NAME = re.compile(r"tl(\d{1,3}) pl(\d{1,3}) tv(\d{1,3}) pv(\d{1,3})\.(jpe?g|png)$", re.IGNORECASE)
+
+
+def ubo_directions() -> np.ndarray:
+    """The 81 directions of UBO2003/ATRIUM as ``(81, 2)`` [θ, φ] in degrees (φ in [0, 360))."""
+    return np.array([[t, k * 360.0 / n] for t, n in UBO_RINGS for k in range(n)], dtype=np.float64)
+
+
+def ubo_name(index: int, setting) -> str:
+    """The zip member name of one image (integer degrees, azimuths in [0, 360))."""
+    tv, pv, tl, pl = (int(round(x)) % 360 if k % 2 else int(round(x)) for k, x in enumerate(setting))
+    return f"tv{tv:03d}_pv{pv:03d}/{index:05d} tl{tl:03d} pl{pl:03d} tv{tv:03d} pv{pv:03d}.jpg"
+
+
+def import_ubo_zip(zip_path, out, progress: bool = False, resume: bool = False) -> BTF:
+    """Convert a UBO2003/ATRIUM zip into a BTF file (images linearised from sRGB)."""
+    import imageio.v3 as iio
+    zip_path = Path(zip_path)
+    if not zip_path.is_file():
+        raise InputError(zip_path, "zip not found")
+    try:
+        zf = zipfile.ZipFile(zip_path)
+    except zipfile.BadZipFile as e:
+        raise InputError(zip_path, f"not a readable zip ({e})") from None
+    with zf:
+        members = []
+        for name in zf.namelist():
+            m = _NAME.search(os.path.basename(name))
+            if m:
+                tl, pl, tv, pv = (int(x) for x in m.groups()[:4])
+                members.append(((tv, pv, tl, pl), name))
+        if not members:
+            raise InputError(zip_path, "no images named 'NNNNN tlTTT plPPP tvTTT pvPPP.jpg'")
+        members.sort()
+        settings = np.array([[tv, pv if pv <= 180 else pv - 360, tl, pl if pl <= 180 else pl - 360]
+                             for (tv, pv, tl, pl), _ in members], dtype=np.float64)
+        if np.any(settings[:, [0, 2]] >= 90):
+            raise InputError(zip_path, "polar angle >= 90 degrees in a member name")
+        first = iio.imread(zf.read(members[0][1]), extension=".jpg")
+        shape = first.shape[:2] + ((first.shape[2] if first.ndim == 3 else 1),)
+        meta = {"source": str(zip_path), "format_in": "UBO2003/ATRIUM zip", "isotropic": False,
+                "radiometry": "relative (as captured), sRGB-decoded to linear"}
+        btf = BTF.create(out, settings, shape, meta, resume=resume)
+        todo = btf.missing()
+        it = todo
+        if progress:
+            from tqdm import tqdm
+            it = tqdm(todo, desc="import UBO", unit="img")
+        for i in it:
+            try:
+                a = iio.imread(zf.read(members[i][1]), extension=".jpg")
+            except Exception as e:
+                raise InputError(f"{zip_path}:{members[i][1]}", f"unreadable image ({e})") from None
+            if a.shape[:2] != shape[:2]:
+                raise InputError(f"{zip_path}:{members[i][1]}", f"size {a.shape[1]}x{a.shape[0]} differs from the first image's")
+            btf.write(i, srgb_to_linear(a.astype(np.float32) / 255.0))
+    return btf
+
+
+def export_ubo_zip(btf: BTF, out, m: int = 4, gamma: float = 8.0, exposure: float = 1.0, quality: int = 95,
+                   progress: bool = False) -> Path:
+    """Resample a BTF to the 81 × 81 UBO directions (Eq. 8) and write a UBO2003-style zip.
+
+    ``exposure`` scales linear values before sRGB encoding (values above 1 clip).
+    """
+    import imageio.v3 as iio
+    from ..directions import eq8_weights, wrap_deg
+    out = Path(out)
+    d = ubo_directions()
+    pairs = [(v, l) for v in d for l in d]
+    targets = np.array([[v[0], wrap_deg(v[1]), l[0], wrap_deg(l[1])] for v, l in pairs])
+    idx, wts, _ = eq8_weights(targets, btf.settings, m, gamma=gamma)
+    nbytes = len(btf) * int(np.prod(btf.shape)) * 4
+    cache = btf.load_all(np.float32) if nbytes < 2 ** 31 else None
+    fetch = (lambda i: cache[i]) if cache is not None else btf.image_at  # noqa: E731
+    fd, tmp = tempfile.mkstemp(prefix="." + out.name + ".", dir=out.parent if str(out.parent) else ".")
+    os.close(fd)
+    it = enumerate(pairs)
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, total=len(pairs), desc="export UBO", unit="img")
+    try:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as zf:
+            for k, (v, l) in it:
+                img = sum(w * fetch(int(i)) for i, w in zip(idx[k], wts[k]))
+                img = img if img.shape[2] == 3 else np.repeat(img, 3, 2)
+                enc = np.round(linear_to_srgb(img * exposure) * 255).astype(np.uint8)
+                buf = io.BytesIO()
+                iio.imwrite(buf, enc, extension=".jpg", quality=quality, subsampling=0)  # 4:4:4 chroma
+                zf.writestr(ubo_name(k, [v[0], v[1], l[0], l[1]]), buf.getvalue())
+        os.replace(tmp, out)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return out
+
+
+def import_ubo2014(path, out, progress: bool = False) -> BTF:
+    """Convert a UBO2014 ``.btf`` into a BTF file via ``btf-extractor`` (optional dependency)."""
+    try:
+        from btf_extractor import Ubo2014
+    except ImportError:
+        raise InputError(path, "reading UBO2014 .btf needs the optional 'btf-extractor' package "
+                               "(pip install 'mitsuba-btf[ubo2014]')") from None
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file not found")
+    src = Ubo2014(str(path))
+    angles = sorted(src.angles_set)  # (tl, pl, tv, pv) in degrees
+    settings = np.array([[tv, pv if pv <= 180 else pv - 360, tl, pl if pl <= 180 else pl - 360]
+                         for tl, pl, tv, pv in angles], dtype=np.float64)
+    first = src.angles_to_image(*angles[0])
+    btf = BTF.create(out, settings, first.shape[:2] + (3,),
+                     {"source": str(path), "format_in": "UBO2014", "isotropic": False,
+                      "radiometry": "relative (as captured, linear)"})
+    it = btf.missing()
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, desc="import UBO2014", unit="img")
+    for i in it:
+        bgr = np.asarray(src.angles_to_image(*angles[i]), dtype=np.float32)
+        btf.write(i, bgr[..., ::-1])
+    return btf

@@ -1,0 +1,51 @@
+import zipfile
+
+import numpy as np
+import pytest
+
+import mitsuba_btf  # noqa: F401
+from mitsuba_btf.errors import InputError
+from mitsuba_btf.io.btf import BTF
+from mitsuba_btf.io.ubo import export_ubo_zip, import_ubo_zip, ubo_directions, ubo_name
+from conftest import run_cli
+
+
+def test_ubo_directions():
+    d = ubo_directions()
+    assert d.shape == (81, 2)
+    assert [int((d[:, 0] == t).sum()) for t in (0, 15, 30, 45, 60, 75)] == [1, 6, 12, 18, 20, 24]
+    assert ubo_name(7, [15, 300, 45, 20]) == "tv015_pv300/00007 tl045 pl020 tv015 pv300.jpg"
+
+
+def test_export_import_round_trip(tmp_path):
+    # A BTF whose images are smooth functions of the setting, on the UBO directions themselves.
+    d = ubo_directions()
+    S = np.array([[v[0], v[1] if v[1] <= 180 else v[1] - 360, l[0], l[1] if l[1] <= 180 else l[1] - 360]
+                  for v in d for l in d])
+    btf = BTF.create(tmp_path / "src.btf", S, (8, 8, 3), {}, pixel_type="float")
+    y, x = np.mgrid[0:8, 0:8] / 8.0
+    tex = np.stack([0.2 + 0.5 * x, 0.3 + 0.4 * y, 0.5 + 0.2 * x * y], -1).astype(np.float32)
+    for i, s in enumerate(S):
+        btf.write(i, tex * (0.3 + 0.7 * np.cos(np.radians(s[2]))))
+    out = export_ubo_zip(btf, tmp_path / "ubo.zip", m=1)
+    with zipfile.ZipFile(out) as zf:
+        names = zf.namelist()
+    assert len(names) == 6561 and "tv000_pv000/00000 tl000 pl000 tv000 pv000.jpg" in names
+    back = import_ubo_zip(out, tmp_path / "back.btf")
+    assert len(back) == 6561
+    i = back.nearest([30, 60], [45, 100])
+    j = btf.nearest([30, 60], [45, 100])
+    assert np.allclose(back.settings[i], btf.settings[j])
+    assert np.abs(back.image_at(i) - btf.image_at(j)).max() < 0.03  # 8-bit JPEG round trip
+    r = run_cli("info", tmp_path / "back.btf")
+    assert r.returncode == 0 and '"settings": 6561' in r.stdout
+
+
+def test_bad_zip(tmp_path):
+    (tmp_path / "x.zip").write_bytes(b"not a zip")
+    with pytest.raises(InputError, match="not a readable zip"):
+        import_ubo_zip(tmp_path / "x.zip", tmp_path / "o.btf")
+    with zipfile.ZipFile(tmp_path / "empty.zip", "w") as zf:
+        zf.writestr("readme.txt", "hi")
+    r = run_cli("ubo", "import", tmp_path / "empty.zip", tmp_path / "o.btf")
+    assert r.returncode == 2 and "no images" in r.stderr and not (tmp_path / "o.btf").exists()
