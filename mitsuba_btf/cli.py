@@ -128,6 +128,28 @@ def _cmd_synth_height(args) -> int:
     return 0
 
 
+def _cmd_synthesize(args) -> int:
+    from .synthesis import synthesize_btf
+    chosen = [x for x in (args.grid, args.conditions, args.settings) if x]
+    if len(chosen) > 1:
+        raise InputError(None, "give at most one of --grid, --conditions, --settings")
+    if args.grid:
+        settings = f"grid:{args.grid}"
+    elif args.conditions:
+        settings = args.conditions
+    elif args.settings:
+        settings = args.settings
+    else:
+        settings = "grid:5x12"
+    if args.refs < 1 or args.workers < 1:
+        raise InputError(None, "--refs and --workers must be >= 1")
+    btf = synthesize_btf(args.samples, args.height, args.out, albedo=args.albedo, settings=settings, size=args.size,
+                         refs=args.refs, workers=args.workers, resume=args.resume, seed=args.seed,
+                         progress=not args.quiet, isotropic=not args.anisotropic)
+    print(f"wrote {args.out}: {len(btf)} settings, {btf.shape[1]}x{btf.shape[0]}")
+    return 0
+
+
 def render_scene(scene_path, out, spp: int | None = None, defines: dict | None = None, passes: int = 8,
                  progress: bool = True):
     """Render an XML scene to EXR + tone-mapped PNG, in passes so progress can be shown."""
@@ -263,6 +285,23 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--albedo-out", help="where to write the synthesized albedo")
     s.add_argument("--coords-out", help="EXR of source (row, col) per output texel")
     s.set_defaults(fn=_cmd_synth_height)
+
+    s = sub.add_parser("synthesize", help="synthesize a BTF from a sample set and a height field (paper Sec. 6)")
+    s.add_argument("samples")
+    s.add_argument("--height", required=True, help="height field EXR (pixel units), recovered or synthesized")
+    s.add_argument("--albedo", help="albedo EXR for the templates")
+    s.add_argument("out", help="BTF folder to write")
+    s.add_argument("--grid", help="NTxNP per hemisphere (default 5x12: the paper's 3600 settings)")
+    s.add_argument("--conditions", help="curet | curet92")
+    s.add_argument("--settings", help="settings file")
+    s.add_argument("--size", type=int, help="output side in pixels (default: the height field's)")
+    s.add_argument("--refs", type=int, default=1, help="M references blended by Eq. 8 (default 1)")
+    s.add_argument("--workers", type=int, default=1)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--anisotropic", action="store_true", help="Eq. 6 instead of the isotropic Eq. 7")
+    s.add_argument("--resume", action="store_true", help="continue an interrupted run")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=_cmd_synthesize)
 
     s = sub.add_parser("render", help="render an XML scene (EXR + tone-mapped PNG)")
     s.add_argument("scene")
