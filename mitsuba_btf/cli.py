@@ -124,7 +124,7 @@ def _cmd_synth_height(args) -> int:
     if args.coords_out:
         c = res.coords.astype(np.float32)
         write_image(args.coords_out, np.stack([c[..., 0], c[..., 1], np.zeros_like(c[..., 0])], -1))
-    print(f"wrote {args.out} ({args.size}x{args.size}, {res.info.get('time_s', 0):.2f} s)")
+    print(f"wrote {args.out} ({args.size}x{args.size}, {res.info.get('timings', {}).get('total', 0):.2f} s)")
     return 0
 
 

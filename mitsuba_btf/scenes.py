@@ -143,15 +143,18 @@ def frontal_albedo(btf: BTF) -> np.ndarray:
 
 
 def prepare_assets(folder, btfs: dict | None = None, size: int = 64, grid: tuple = (3, 8), spp: int = 8,
-                   progress: bool = True) -> dict:
+                   progress: bool = True, materials=BTF_MATERIALS) -> dict:
     """Fill ``folder`` with everything the shipped scenes read (see the module doc).
 
     Parameters
     ----------
     btfs : dict, optional
-        ``{material: path to a BTF}`` to use (e.g. synthesized ones); the
-        others are rendered as ground-truth captures on a ``grid`` of settings
-        at ``size``² (the height field is written beside them).
+        ``{name: path to a BTF}`` to use (e.g. synthesized ones), copied in as
+        ``name.btf``; names need not be built-in materials.
+    materials : sequence of str
+        Built-in materials whose BTF is made here (a ground-truth capture on
+        a ``grid`` of settings at ``size``², its height field written beside
+        it) unless given in ``btfs`` or already present.
     """
     from .directions import regular_grid
     from .materials import generate
@@ -168,7 +171,7 @@ def prepare_assets(folder, btfs: dict | None = None, size: int = 64, grid: tuple
     if not (folder / "floor_height.exr").exists():
         write_image(folder / "floor_height.exr", generate("plaster", 128, 7).height)
     btfs = dict(btfs or {})
-    for name in BTF_MATERIALS:
+    for name in list(dict.fromkeys(list(materials) + list(btfs))):
         target = folder / f"{name}.btf"
         if name in btfs:
             src = Path(btfs[name])

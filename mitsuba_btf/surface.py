@@ -44,3 +44,14 @@ def angular_error_deg(n1: np.ndarray, n2: np.ndarray, mask: np.ndarray | None = 
     b = b / np.linalg.norm(b, axis=-1, keepdims=True)
     ang = np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
     return float(ang[mask].mean() if mask is not None else ang.mean())
+
+
+def shaded_relief(height: np.ndarray, light_deg: tuple = (45.0, 135.0)) -> np.ndarray:
+    """A gray hill-shade of a height field in [0, 1] (light from the upper left by default).
+
+    ``light_deg`` is the light's (θ, φ) in degrees in the material frame.
+    """
+    n = normals_from_height(height)
+    t, p = np.radians(light_deg[0]), np.radians(light_deg[1])
+    L = np.array([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)])
+    return np.clip(n @ L, 0.0, 1.0).astype(np.float32)

@@ -1,0 +1,247 @@
+"""The whole chain, as a user meets it: ``mitsuba-btf demo`` and ``mitsuba-btf run``.
+
+Stages (each writes into its own sub-folder of ``OUT`` and is recorded in
+``OUT/pipeline.json``; a finished stage is not redone when the command is
+run again, so an interrupted run resumes where it stopped):
+
+==============  ==============================================================
+``samples``     demo: a ground-truth capture of a built-in material (CUReT 205);
+                run: the user's set (``samples.json``, a CUReT folder or a
+                light-list photo set), imported and cropped to the material
+``recover``     height + albedo from 4 automatically chosen images (Sec. 4)
+``heightsynth``  a larger, tileable height field with the albedo carried along (Sec. 5)
+``btf``         the BTF on a regular grid, from the real samples (Sec. 6)
+``scenes``      Fig. 9 (bump vs BTF) and Fig. 10 (still life) rendered with it
+``report``      figures and measurements in ``OUT/index.html`` with a BTF viewer
+==============  ==============================================================
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .io.images import read_image, write_image, write_png
+from .io.samples import SAMPLES_JSON, import_curet, import_light_list, load_sample_set, write_sample_set
+
+STAGES = ("samples", "recover", "heightsynth", "btf", "scenes", "report")
+
+
+@dataclass
+class PipelineConfig:
+    """Options of a pipeline run (stored in ``pipeline.json``; a resumed run must match)."""
+
+    material: str = "pebbles"
+    capture_size: int = 128
+    capture_spp: int = 16
+    work_size: int = 128
+    synth_size: int = 192
+    grid: tuple = (3, 8)
+    refs: int = 2
+    workers: int = 1
+    scene_spp: int = 32
+    scene_width: int = 384
+    seed: int = 0
+    crop: list | None = None
+    demo: bool = False
+    extra: dict = field(default_factory=dict)
+
+
+class Pipeline:
+    """Runs the stages into ``out`` (see the module doc)."""
+
+    def __init__(self, out, cfg: PipelineConfig, source=None, progress: bool = True):
+        self.out = Path(out)
+        self.cfg = cfg
+        self.source = None if source is None else Path(source)
+        self.progress = progress
+        self.state_path = self.out / "pipeline.json"
+        self.state = {"config": self._cfg_json(), "stages": {}}
+        if self.state_path.is_file():
+            old = json.loads(self.state_path.read_text())
+            if old.get("config") != self.state["config"]:
+                raise InputError(self.state_path, "was written with other options; use a new OUT folder")
+            self.state = old
+        self.out.mkdir(parents=True, exist_ok=True)
+
+    def _cfg_json(self) -> dict:
+        d = asdict(self.cfg)
+        d["grid"] = list(d["grid"])
+        d["source"] = None if self.source is None else str(self.source.resolve())
+        return json.loads(json.dumps(d))
+
+    def _save(self) -> None:
+        tmp = self.state_path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(self.state, indent=1))
+        os.replace(tmp, self.state_path)
+
+    def done(self, stage: str) -> bool:
+        return bool(self.state["stages"].get(stage, {}).get("done"))
+
+    def run(self) -> dict:
+        """Run every unfinished stage; returns the summary (times, figures)."""
+        from tqdm import tqdm
+        bar = tqdm(STAGES, desc="pipeline", unit="stage", disable=not self.progress)
+        for stage in bar:
+            bar.set_postfix_str(stage)
+            if self.done(stage):
+                continue
+            t = time.perf_counter()
+            info = getattr(self, f"stage_{stage}")() or {}
+            info.update(done=True, time_s=round(time.perf_counter() - t, 2))
+            self.state["stages"][stage] = info
+            self._save()
+        bar.close()
+        return self.summary()
+
+    def summary(self) -> dict:
+        st = self.state["stages"]
+        return {"times_s": {k: v.get("time_s") for k, v in st.items()},
+                "total_s": round(sum(v.get("time_s", 0) for v in st.values()), 1),
+                "figures": {k: v.get("figures", {}) for k, v in st.items() if v.get("figures")}}
+
+    # -- stages ------------------------------------------------------------------
+    def stage_samples(self) -> dict:
+        dst = self.out / "samples"
+        if self.cfg.demo:
+            from .directions import curet_conditions
+            from .render.capture import capture
+            if dst.exists():
+                shutil.rmtree(dst)
+            capture(self.cfg.material, dst, curet_conditions(), size=self.cfg.capture_size, seed=self.cfg.seed,
+                    spp=self.cfg.capture_spp, progress=False)
+            return {"images": 205, "material": self.cfg.material}
+        s = import_any(self.source, self.out / "import")
+        box = self.cfg.crop or auto_crop(s)
+        write_cropped(s, box, dst)
+        return {"images": len(s), "crop": list(box), "source": str(self.source)}
+
+    def stage_recover(self) -> dict:
+        from .recovery import recover_to_folder
+        res = recover_to_folder(self.out / "samples", self.out / "recovered", images="auto",
+                                size=self.cfg.work_size)
+        fig = {"images_used": res.info.get("images")}
+        truth = self.out / "samples" / "truth" / "normals.exr"
+        if truth.is_file():
+            from .surface import angular_error_deg
+            n_true = read_image(truth)
+            if n_true.shape[:2] != res.normals.shape[:2]:
+                from skimage.transform import resize
+                n_true = resize(n_true, res.normals.shape, order=1, anti_aliasing=True)
+            fig["normal_error_deg"] = round(angular_error_deg(res.normals, n_true), 2)
+        return {"figures": fig}
+
+    def stage_heightsynth(self) -> dict:
+        from .heightsynth import synthesize_height
+        h = read_image(self.out / "recovered" / "height.exr")
+        a = read_image(self.out / "recovered" / "albedo.exr")
+        res = synthesize_height(h, self.cfg.synth_size, seed=self.cfg.seed, tileable=True, extra=[a])
+        d = self.out / "heightsynth"
+        d.mkdir(exist_ok=True)
+        write_image(d / "height.exr", res.height)
+        write_image(d / "albedo.exr", res.extra[0])
+        return {"figures": {"synth_time_s": round(res.info["timings"]["total"], 2)}}
+
+    def stage_btf(self) -> dict:
+        from .synthesis import synthesize_btf
+        g = self.cfg.grid
+        btf = synthesize_btf(self.out / "samples", self.out / "heightsynth" / "height.exr", self.btf_path,
+                             albedo=self.out / "heightsynth" / "albedo.exr", settings=f"grid:{g[0]}x{g[1]}",
+                             refs=self.cfg.refs, workers=self.cfg.workers, resume=True, seed=self.cfg.seed,
+                             progress=self.progress, height_source=str(self.out / "heightsynth" / "height.exr"))
+        btf.update_meta(height_file=str((self.out / "heightsynth" / "height.exr").resolve()),
+                        material=self.cfg.material if self.cfg.demo else str(self.source))
+        return {"settings": len(btf)}
+
+    @property
+    def btf_path(self) -> Path:
+        return self.out / "material.btf"
+
+    def stage_scenes(self) -> dict:
+        from .cli import render_scene
+        from .scenes import prepare_assets, scenes_dir
+        assets = self.out / "assets"
+        prepare_assets(assets, {"material": self.btf_path}, materials=(), progress=False)
+        w = self.cfg.scene_width
+        common = {"assets": str(assets.resolve()), "spp": str(self.cfg.scene_spp), "material": "material"}
+        b = str((assets / "material.btf").resolve())
+        jobs = {
+            "fig9": ("fig9_cylinder.xml", {"width": str(w), "height": str(w * 5 // 8)}),
+            "fig10": ("fig10_still_life.xml", {"width": str(w), "height": str(w * 3 // 4),
+                                               "torus_btf": b, "vase_btf": b, "cylinder_btf": b}),
+            "preview": ("preview_sphere.xml", {"width": str(w * 2 // 3), "height": str(w * 2 // 3)}),
+        }
+        out = {}
+        for name, (xml, d) in jobs.items():
+            t = time.perf_counter()
+            render_scene(scenes_dir() / xml, self.out / "scenes" / f"{name}.exr", defines={**common, **d},
+                         progress=False)
+            out[f"{name}_s"] = round(time.perf_counter() - t, 1)
+        return {"figures": out}
+
+    def stage_report(self) -> dict:
+        from .report_figures import build_report
+        return build_report(self)
+
+
+def import_any(src: Path, work: Path):
+    """Load a sample set from a folder in any supported layout (importing into ``work``)."""
+    if src is None or not Path(src).is_dir():
+        raise InputError(src, "sample folder not found")
+    src = Path(src)
+    if (src / SAMPLES_JSON).is_file():
+        return load_sample_set(src)
+    names = [p.name for p in src.iterdir()]
+    import re
+    if any(re.match(r"^\d+-\d{3}\.(bmp|png|tif|tiff|exr)$", n, re.I) for n in names):
+        return load_sample_set(import_curet(src, work))
+    if any(re.match(r"^.+\.\d+\.(png|tif|tiff|bmp|exr|jpg)$", n, re.I) for n in names):
+        return load_sample_set(import_light_list(src, out=work))
+    raise InputError(src, "no samples.json, CUReT images (NN-kkk.bmp) or light-list photos (NAME.NN.png)")
+
+
+def auto_crop(s, max_side: int = 256) -> tuple:
+    """The largest centred square inside the set's mask (the whole image without a mask), ``x, y, w, h``."""
+    img = s.image(0)
+    H, W = img.shape[:2]
+    m = s.mask()
+    if m is None:
+        side = min(H, W, max_side)
+        return ((W - side) // 2, (H - side) // 2, side, side)
+    ys, xs = np.nonzero(m)
+    cy, cx = int(np.median(ys)), int(np.median(xs))
+    best = 16
+    for side in range(16, min(H, W, max_side) + 1, 4):
+        y0, x0 = cy - side // 2, cx - side // 2
+        if y0 < 0 or x0 < 0 or y0 + side > H or x0 + side > W or not m[y0:y0 + side, x0:x0 + side].all():
+            break
+        best = side
+    return (cx - best // 2, cy - best // 2, best, best)
+
+
+def write_cropped(s, box, dst: Path) -> None:
+    """Write a rectified sample set cropped to ``box = x, y, w, h`` (pixels) as linear EXRs."""
+    x, y, w, h = (int(v) for v in box)
+    if not s.rectified:
+        raise InputError(s.root / SAMPLES_JSON, "cropping needs rectified images (this set is view-plane)")
+    H, W = s.image(0).shape[:2]
+    if w < 16 or h < 16 or x < 0 or y < 0 or x + w > W or y + h > H:
+        raise InputError(s.root / SAMPLES_JSON, f"crop {box} outside the {W}x{H} images or smaller than 16 px")
+    imgs = [s.image(i)[y:y + h, x:x + w] for i in range(len(s))]
+    if dst.exists():
+        shutil.rmtree(dst)
+    write_sample_set(dst, imgs, s.settings, rectified=True, material=s.material,
+                     extra={"cropped_from": str(s.root), "crop": [x, y, w, h]})
+
+
+def write_gray_png(path, img) -> None:
+    a = np.asarray(img, dtype=np.float32)
+    lo, hi = np.percentile(a, [1, 99])
+    write_png(path, np.clip((a - lo) / max(hi - lo, 1e-9), 0, 1), linear=False)
