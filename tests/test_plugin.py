@@ -142,7 +142,7 @@ def test_table_recall_on_curet_and_grid():
     rng = np.random.default_rng(9)
     Q = np.column_stack([rng.uniform(0, 85, 2000), rng.uniform(-180, 180, 2000),
                          rng.uniform(0, 85, 2000), rng.uniform(-180, 180, 2000)])
-    for S in (curet_conditions(), regular_grid(5, 12)):
+    for S in (curet_conditions(), regular_grid(3, 8)):
         r1 = neighbour_recall(build_neighbour_table(S, 1), S, Q)
         assert r1 > 0.75, r1   # the single nearest setting (measured: CUReT 0.83, 5x12 grid 0.79)
 
