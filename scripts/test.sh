@@ -3,4 +3,11 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
-exec .venv/bin/python -m pytest -q "$@"
+# The report's browser test needs Chromium; install it where we can (it is skipped, with the
+# reason printed, where we cannot).
+if ! command -v chromium >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+  echo "test: installing chromium for the report's browser test"
+  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null 2>&1 \
+    || echo "test: could not install chromium; the browser test will be skipped"
+fi
+exec .venv/bin/python -m pytest -q -rs "$@"
