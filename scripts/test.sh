@@ -7,6 +7,7 @@ scripts/setup.sh
 # reason printed, where we cannot).
 if ! command -v chromium >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
   echo "test: installing chromium for the report's browser test"
+  apt-get update -qq >/dev/null 2>&1 || true
   DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null 2>&1 \
     || echo "test: could not install chromium; the browser test will be skipped"
 fi
