@@ -150,6 +150,44 @@ def _cmd_synthesize(args) -> int:
     return 0
 
 
+def _pipeline(args, demo: bool) -> int:
+    import time
+    from .directions import parse_grid
+    from .pipeline import Pipeline, PipelineConfig
+    try:
+        grid = parse_grid(args.grid)
+    except ValueError as e:
+        raise InputError(None, str(e)) from None
+    cfg = PipelineConfig(grid=grid, workers=args.workers, demo=demo)
+    if demo:
+        from .materials import MATERIALS
+        if args.material not in MATERIALS:
+            raise InputError(None, f"unknown material {args.material!r}; choose one of {', '.join(sorted(MATERIALS))}")
+        cfg.material = args.material
+    else:
+        cfg.crop = _parse_ints(args.crop, 4, "--crop") if args.crop else None
+        if args.size:
+            cfg.work_size = args.size
+            cfg.synth_size = max(args.size, int(args.size * 1.5) // 4 * 4)
+    t = time.perf_counter()
+    p = Pipeline(args.out, cfg, source=None if demo else args.samples, progress=not args.quiet)
+    summary = p.run()
+    print(f"\n{'demo' if demo else 'run'} finished in {time.perf_counter() - t:.1f} s "
+          f"(stage times: {', '.join(f'{k} {v:.1f} s' for k, v in summary['times_s'].items())})")
+    for stage, figs in summary["figures"].items():
+        print(f"  {stage}: " + ", ".join(f"{k} = {v}" for k, v in figs.items()))
+    print(f"report: {Path(args.out) / 'index.html'}")
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    return _pipeline(args, demo=True)
+
+
+def _cmd_run(args) -> int:
+    return _pipeline(args, demo=False)
+
+
 def render_scene(scene_path, out, spp: int | None = None, defines: dict | None = None, passes: int = 8,
                  progress: bool = True):
     """Render an XML scene to EXR + tone-mapped PNG, in passes so progress can be shown."""
@@ -302,6 +340,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--resume", action="store_true", help="continue an interrupted run")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_synthesize)
+
+    s = sub.add_parser("demo", help="the whole chain on a built-in material, with a report (OUT/index.html)")
+    s.add_argument("out", nargs="?", default="demo_out")
+    s.add_argument("--material", default="pebbles")
+    s.add_argument("--grid", default="3x8", help="BTF grid NTxNP per hemisphere (default 3x8: 576 settings)")
+    s.add_argument("--workers", type=int, default=1)
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=_cmd_demo)
+
+    s = sub.add_parser("run", help="the whole chain on your own sample set (resumable), with a report")
+    s.add_argument("samples", help="samples.json folder, CUReT folder or light-list photo folder")
+    s.add_argument("out")
+    s.add_argument("--grid", default="3x8", help="BTF grid NTxNP per hemisphere (default 3x8)")
+    s.add_argument("--size", type=int, help="working size of the recovered height field (pixels)")
+    s.add_argument("--crop", help="x,y,w,h of the material in the images (default: largest square in the mask)")
+    s.add_argument("--workers", type=int, default=1)
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=_cmd_run)
 
     s = sub.add_parser("render", help="render an XML scene (EXR + tone-mapped PNG)")
     s.add_argument("scene")
