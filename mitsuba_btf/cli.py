@@ -172,8 +172,9 @@ def _pipeline(args, demo: bool) -> int:
     t = time.perf_counter()
     p = Pipeline(args.out, cfg, source=None if demo else args.samples, progress=not args.quiet)
     summary = p.run()
-    print(f"\n{'demo' if demo else 'run'} finished in {time.perf_counter() - t:.1f} s "
-          f"(stage times: {', '.join(f'{k} {v:.1f} s' for k, v in summary['times_s'].items())})")
+    print(f"\n{'demo' if demo else 'run'}: all stages {summary['total_s']:.1f} s "
+          f"({', '.join(f'{k} {v:.1f} s' for k, v in summary['times_s'].items())}); "
+          f"this invocation {time.perf_counter() - t:.1f} s")
     for stage, figs in summary["figures"].items():
         print(f"  {stage}: " + ", ".join(f"{k} = {v}" for k, v in figs.items()))
     print(f"report: {Path(args.out) / 'index.html'}")

@@ -170,13 +170,14 @@ class Pipeline:
         assets = self.out / "assets"
         prepare_assets(assets, {"material": self.btf_path}, materials=(), progress=False)
         w = self.cfg.scene_width
-        common = {"assets": str(assets.resolve()), "spp": str(self.cfg.scene_spp), "material": "material"}
+        common = {"assets": str(assets.resolve()), "spp": str(self.cfg.scene_spp)}
         b = str((assets / "material.btf").resolve())
-        jobs = {
-            "fig9": ("fig9_cylinder.xml", {"width": str(w), "height": str(w * 5 // 8)}),
+        jobs = {  # Mitsuba refuses parameters a scene does not declare: each gets its own
+            "fig9": ("fig9_cylinder.xml", {"width": str(w), "height": str(w * 5 // 8), "material": "material"}),
             "fig10": ("fig10_still_life.xml", {"width": str(w), "height": str(w * 3 // 4),
                                                "torus_btf": b, "vase_btf": b, "cylinder_btf": b}),
-            "preview": ("preview_sphere.xml", {"width": str(w * 2 // 3), "height": str(w * 2 // 3)}),
+            "preview": ("preview_sphere.xml", {"width": str(w * 2 // 3), "height": str(w * 2 // 3),
+                                               "material": "material"}),
         }
         out = {}
         for name, (xml, d) in jobs.items():

@@ -66,7 +66,7 @@ def fig5_and_fig7(out: Path, figs: Path, btf: BTF) -> tuple[list, list]:
     i = int(np.argmax(btf.settings[:, 2] - 0.3 * btf.settings[:, 0]))
     res, tpl, ch = syn.image(i, trace=True)
     ref = syn.reference(ch[0], btf.settings[i])
-    stages_figure(tpl, ref.image, res.parts[0], figs / "fig5_stages.png")
+    stages_figure(tpl, ref.colour, res.parts[0], figs / "fig5_stages.png")
     f5 = [{"path": "figures/fig5_stages.png",
            "caption": f"block-copy stages at {setting_label(btf.settings[i])}: template, warped reference, "
                       "priority blocks, before hole filling, hole filling, final"}]
