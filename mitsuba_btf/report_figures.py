@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from .io.btf import BTF
-from .io.images import read_image, to_gray, tonemap, write_png
+from .io.images import read_image, write_png
 from .io.samples import load_sample_set
 from .render.capture import contact_sheet, setting_label
 from .surface import shaded_relief

@@ -27,15 +27,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..directions import eq8_weights, setting_distance
 from ..errors import InputError
+from .atomic import atomic_folder, write_json_atomic
 from .images import read_image, write_image
 
 BTF_VERSION = 1
@@ -51,15 +49,6 @@ def _sha1(path: Path) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
-
-
-def _write_json_atomic(path: Path, obj) -> None:
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=1)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 class BTF:
@@ -117,16 +106,10 @@ class BTF:
                     or tuple(old.shape) != shape:
                 raise InputError(path / HEADER, "cannot resume: settings or image shape differ from this run")
             return old
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix="." + path.name + ".", dir=path.parent))
-        try:
+        with atomic_folder(path) as tmp:
             (tmp / "images").mkdir()
-            _write_json_atomic(tmp / HEADER, header)
+            write_json_atomic(tmp / HEADER, header)
             (tmp / INDEX).touch()
-            os.replace(tmp, path)
-        finally:
-            if tmp.exists():
-                shutil.rmtree(tmp, ignore_errors=True)
         return cls(path, header)
 
     @classmethod
@@ -198,7 +181,7 @@ class BTF:
     def update_meta(self, **kw) -> None:
         self.meta.update(kw)
         self.header["meta"] = self.meta
-        _write_json_atomic(self.path / HEADER, self.header)
+        write_json_atomic(self.path / HEADER, self.header)
 
     # -- reading ---------------------------------------------------------------
     def __len__(self) -> int:

@@ -28,8 +28,6 @@ import json
 import math
 import os
 import re
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -37,6 +35,7 @@ import numpy as np
 
 from ..directions import curet_conditions, vector_to_angles
 from ..errors import InputError
+from .atomic import atomic_folder, write_json_atomic
 from .images import read_image
 
 SAMPLES_JSON = "samples.json"
@@ -242,9 +241,7 @@ def write_sample_set(folder, images: list, settings, rectified: bool = True, nam
         raise ValueError("one setting per image required")
     if folder.exists() and not overwrite:
         raise InputError(folder, "already exists (pass overwrite=True / --force to replace it)")
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix="." + folder.name + ".", dir=folder.parent))
-    try:
+    with atomic_folder(folder) as tmp:
         entries = []
         for i, (img, c) in enumerate(zip(images, settings)):
             name = names[i] if names else f"s{i:03d}.exr"
@@ -261,20 +258,7 @@ def write_sample_set(folder, images: list, settings, rectified: bool = True, nam
         if extra:
             meta.update(extra)
         (tmp / SAMPLES_JSON).write_text(json.dumps(meta, indent=1))
-        if folder.exists():
-            shutil.rmtree(folder)
-        os.replace(tmp, folder)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
     return folder
-
-
-def _write_json_atomic(path: Path, meta: dict) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=".samples.", suffix=".json", dir=path.parent)
-    with os.fdopen(fd, "w") as f:
-        json.dump(meta, f, indent=1)
-    os.replace(tmp, path)
 
 
 def import_curet(folder, out=None) -> Path:
@@ -317,7 +301,7 @@ def import_curet(folder, out=None) -> Path:
     meta = {"version": 1, "angles": "degrees", "rectified": False, "encoding": "srgb",
             "images": entries, "material": folder.name,
             "source": "CUReT (Dana et al., ACM TOG 1999)"}
-    _write_json_atomic(out / SAMPLES_JSON, meta)
+    write_json_atomic(out / SAMPLES_JSON, meta)
     return out
 
 
@@ -391,5 +375,5 @@ def import_light_list(folder, lights=None, out=None, encoding: str = "srgb") -> 
             "images": entries, "material": folder.name, "lights_file": os.path.relpath(lights, out)}
     if mask is not None:
         meta["mask"] = os.path.relpath(mask, out)
-    _write_json_atomic(out / SAMPLES_JSON, meta)
+    write_json_atomic(out / SAMPLES_JSON, meta)
     return out

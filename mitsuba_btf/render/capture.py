@@ -16,15 +16,13 @@ the ground truth the images came from::
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from ..directions import curet_conditions
 from ..errors import InputError
+from ..io.atomic import atomic_folder
 from ..io.images import read_image, tonemap, write_image, write_png
 from ..materials import Material, generate, material_bsdf
 from ..surface import normals_from_height
@@ -129,9 +127,7 @@ def capture(material, out, settings, size: int = 256, seed: int = 0, rectified: 
     r = HeightFieldRenderer(mat.height, mat.albedo, mat.bsdf, mat.albedo_key, spp=spp, max_depth=max_depth,
                             max_theta_deg=float(settings[:, [0, 2]].max()), view_plane=not rectified)
     names = _condition_names(settings)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix="." + out.name + ".", dir=out.parent))
-    try:
+    with atomic_folder(out) as tmp:
         (tmp / "truth").mkdir()
         (tmp / "previews").mkdir()
         write_image(tmp / "truth" / "height.exr", mat.height)
@@ -168,12 +164,6 @@ def capture(material, out, settings, size: int = 256, seed: int = 0, rectified: 
             order = sorted(sheet)
             write_png(tmp / "contact_sheet.png",
                       contact_sheet([sheet[i] for i in order], [setting_label(settings[i]) for i in order]))
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
     return out
 
 
