@@ -222,3 +222,26 @@ def test_does_not_touch_global_flags(textured_btf):
     b = mi.load_dict({"type": "btf", "filename": str(textured_btf)})
     _eval(b, np.array([[0.5, 0.5]]), np.array([[0, 0, 1.0]]), np.array([[0, 0.6, 0.8]]))
     assert flags() == before
+
+
+def test_btf_frame_follows_uv_on_any_mesh(textured_btf):
+    # Mitsuba's rectangle has v growing with +y (shading frame t = +dp/dv), the height-field mesh
+    # has v growing with -y.  The texture then appears mirrored in y, and so must the lighting:
+    # the rectangle lit from azimuth -phi renders the mirror image of the mesh lit from +phi.
+    from mitsuba_btf.render import HeightFieldRenderer
+    n = 24
+    bsdf = {"type": "btf", "filename": str(textured_btf), "interpolation": "nearest", "filter": "nearest"}
+    r = HeightFieldRenderer(np.zeros((n, n)), bsdf=bsdf, spp=4, max_depth=2, border=2)
+    a = r.render((20, 30, 50, 60))
+    scene = mi.load_dict({
+        "type": "scene",
+        "rect": {"type": "rectangle", "bsdf": bsdf,
+                 "to_world": mi.ScalarTransform4f().translate([n / 2, n / 2, 0]).scale([n / 2, n / 2, 1])},
+        "light": {"type": "directional", "direction": (-angles_to_vector(50, -60)).tolist(), "irradiance": 1.0},
+        "integrator": {"type": "path", "max_depth": 2},
+        "sensor": {"type": "orthographic", "near_clip": 1e-4, "far_clip": 1e7,
+                   "to_world": r._sensor_to_world(20, -30, "surface"),
+                   "film": {"type": "hdrfilm", "width": n, "height": n, "pixel_format": "rgb", "rfilter": {"type": "box"}},
+                   "sampler": {"type": "independent", "sample_count": 4}}})
+    b = np.array(mi.render(scene))[..., :3]
+    assert np.allclose(b, np.flipud(a), rtol=1e-4, atol=1e-6), np.abs(b - np.flipud(a)).max()
