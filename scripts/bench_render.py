@@ -38,25 +38,30 @@ def main():
     prepare_assets(a.assets, size=a.btf_size, progress=False)
     print(f"variant {mi.variant()}, {a.res}x{a.res}, {a.spp} spp, median of {a.repeats}")
     defs = {"assets": a.assets, "width": str(a.res), "height": str(a.res), "spp": str(a.spp)}
-    results = {}
+    scenes, loaded = {}, {}
     for name in ("fig10_diffuse", "fig10_still_life"):
         before = rss_bytes()
-        scene = mi.load_file(str(scenes_dir() / f"{name}.xml"), **defs)
-        loaded = rss_bytes() - before
-        times = []
-        for k in range(a.repeats + 1):  # the first render compiles
+        scenes[name] = mi.load_file(str(scenes_dir() / f"{name}.xml"), **defs)
+        loaded[name] = rss_bytes() - before
+        t = time.perf_counter()
+        np.array(mi.render(scenes[name], seed=0))  # compiles
+        print(f"{name}: first render (with compilation) {time.perf_counter() - t:.2f} s; "
+              f"RSS growth on load {loaded[name] / 2**20:.1f} MiB")
+    # Interleaved A/B renders, so that load from other processes hits both alike.
+    times = {k: [] for k in scenes}
+    for k in range(a.repeats):
+        for name, scene in scenes.items():
             t = time.perf_counter()
-            img = np.array(mi.render(scene, seed=k))
-            times.append(time.perf_counter() - t)
-        results[name] = (statistics.median(times[1:]), times[0], img)
-        print(f"{name}: median {results[name][0]:.2f} s (first, with compilation: {times[0]:.2f} s); "
-              f"RSS growth on load {loaded / 2**20:.1f} MiB")
-        if name == "fig10_still_life":
-            for shape in scene.shapes():
-                b = shape.bsdf()
-                if hasattr(b, "texel_bytes"):
-                    print(f"  {b.btf.path.name}: {b.N} images {b.Wt}x{b.Ht}x{b.C}, texels {b.texel_bytes / 2**20:.2f} MiB "
-                          f"(half), lookup table {b.table_bytes() / 2**20:.2f} MiB")
+            np.array(mi.render(scene, seed=k + 1))
+            times[name].append(time.perf_counter() - t)
+    results = {k: (statistics.median(v),) for k, v in times.items()}
+    for name, v in times.items():
+        print(f"{name}: median {results[name][0]:.2f} s over {len(v)} renders ({', '.join(f'{x:.2f}' for x in v)})")
+    for shape in scenes["fig10_still_life"].shapes():
+        b = shape.bsdf()
+        if hasattr(b, "texel_bytes"):
+            print(f"  {b.btf.path.name}: {b.N} images {b.Wt}x{b.Ht}x{b.C}, texels {b.texel_bytes / 2**20:.2f} MiB "
+                  f"(half), lookup table {b.table_bytes() / 2**20:.2f} MiB")
     ratio = results["fig10_still_life"][0] / results["fig10_diffuse"][0]
     print(f"BTF / diffuse render time: {ratio:.2f}  (target <= 1.5: {'PASS' if ratio <= 1.5 else 'FAIL'})")
 

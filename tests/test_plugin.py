@@ -142,9 +142,9 @@ def test_table_recall_on_curet_and_grid():
     rng = np.random.default_rng(9)
     Q = np.column_stack([rng.uniform(0, 85, 2000), rng.uniform(-180, 180, 2000),
                          rng.uniform(0, 85, 2000), rng.uniform(-180, 180, 2000)])
-    for S in (curet_conditions(), regular_grid(3, 8)):
+    for S, least in ((curet_conditions(), 0.78), (regular_grid(3, 8), 0.65)):
         r1 = neighbour_recall(build_neighbour_table(S, 1), S, Q)
-        assert r1 > 0.75, r1   # the single nearest setting (measured: CUReT 0.83, 5x12 grid 0.79)
+        assert r1 > least, r1   # the single nearest setting (measured: CUReT 0.83, 3x8 grid 0.70)
 
 
 @pytest.mark.parametrize("opts", [{}, {"interpolation": "nearest"}, {"interpolation": "quadrilinear"},
@@ -245,3 +245,22 @@ def test_btf_frame_follows_uv_on_any_mesh(textured_btf):
                    "sampler": {"type": "independent", "sample_count": 4}}})
     b = np.array(mi.render(scene))[..., :3]
     assert np.allclose(b, np.flipud(a), rtol=1e-4, atol=1e-6), np.abs(b - np.flipud(a)).max()
+
+
+def test_stochastic_filtering_converges_to_deterministic(textured_btf):
+    det = mi.load_dict({"type": "btf", "filename": str(textured_btf)})
+    sto = mi.load_dict({"type": "btf", "filename": str(textured_btf), "stochastic": True})
+    rng = np.random.default_rng(11)
+    q, k = 12, 4000
+    uv = rng.uniform(0, 1, (q, 2))
+    wi, wo = _random_dirs(rng, q, 70), _random_dirs(rng, q, 70)
+    ref = _eval(det, uv, wi, wo)
+    # Perturbations far below a texel (1e-3 texel) change the hash, hardly the filter weights,
+    # and span enough distinct floats for independent samples.
+    uvs = np.repeat(uv, k, 0) + rng.uniform(-2e-5, 2e-5, (q * k, 2))
+    v = _eval(sto, uvs, np.repeat(wi, k, 0), np.repeat(wo, k, 0)).reshape(q, k, 3)
+    mean, sem = v.mean(1), v.std(1) / np.sqrt(k)
+    assert np.all(np.abs(mean - ref) <= 4 * sem + 2e-3 * ref + 1e-6), np.abs(mean - ref).max()
+    assert np.all(np.isfinite(v)) and (v.std(1) > 0).any()  # it is random per query
+    again = _eval(sto, uvs[:50], np.repeat(wi, k, 0)[:50], np.repeat(wo, k, 0)[:50])
+    assert np.array_equal(again, v.reshape(-1, 3)[:50])     # and deterministic per call

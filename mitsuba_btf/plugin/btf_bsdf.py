@@ -34,6 +34,12 @@
      - string
      - Texel filter, ``bilinear`` or ``nearest``.
      - ``bilinear``
+   * - ``stochastic``
+     - bool
+     - Stochastic filtering: each call returns one image's texel, picked with
+       the Eq. 8 and bilinear weights, so renders converge to the same image
+       at one texel gather per call (vectorized variants).
+     - false
    * - ``table_theta``, ``table_phi``
      - int
      - Cells per hemisphere (polar, azimuth) of the precomputed neighbour table
@@ -154,6 +160,8 @@ def make_btf_class():
             self.beta = float(props.get("beta", 1.0))
             self.gamma = dr.opaque(mi.Float, float(props.get("gamma", 8.0))) if not scalar else float(props.get("gamma", 8.0))
             self.isotropic = bool(props.get("isotropic", bool(self.btf.meta.get("isotropic", False))))
+            # Stochastic filtering needs integer hashing of the query: vectorized variants only.
+            self.stochastic = bool(props.get("stochastic", False)) and not scalar
             self.filter = props.get("filter", "bilinear")
             if self.filter not in ("bilinear", "nearest"):
                 raise ValueError(f"btf: filter must be bilinear or nearest, got {self.filter!r}")
@@ -208,10 +216,8 @@ def make_btf_class():
                 ref, rot, refl = s, np.zeros(len(s)), np.zeros(len(s), bool)
             self.table = build_neighbour_table(s, self.m, self.beta, self.isotropic, n_theta, n_phi)
             self.m = self.table.k
-            self.s_vt = as_array(np.radians(ref[:, 0]))
-            self.s_vp = as_array(np.radians(ref[:, 1]))
-            self.s_lt = as_array(np.radians(ref[:, 2]))
-            self.s_lp = as_array(np.radians(ref[:, 3]))
+            # The four angles of each stored setting side by side: one packet gather per neighbour.
+            self.s_angles = as_array(np.radians(ref).astype(np.float32).reshape(-1))
             self.s_rot = as_array(np.radians(rot))
             self.s_refl = as_array(refl.astype(np.float32))
             self.cand = as_array(self.table.cand.reshape(-1).astype(np.int32), np.int32)
@@ -256,17 +262,22 @@ def make_btf_class():
             chosen = []
             for k in range(self.m):
                 j = int(self.cand[cell * self.m + k]) if scalar else dr.gather(mi.UInt32, self.cand, cell * self.m + k)
-                dth = (tv - gather(self.s_vt, j)) ** 2 + self.beta * (tl - gather(self.s_lt, j)) ** 2
+                if scalar:
+                    svt, svp, slt, slp = (float(x) for x in self.s_angles[4 * j:4 * j + 4])
+                else:
+                    a = dr.gather(mi.Vector4f, self.s_angles, j)
+                    svt, svp, slt, slp = a.x, a.y, a.z, a.w
+                dth = (tv - svt) ** 2 + self.beta * (tl - slt) ** 2
                 if self.isotropic:
                     # Eq. 7 on canonical settings: relative azimuths, with the reflected option.
-                    d0 = wrap(qpv - gather(self.s_vp, j))
-                    d1 = wrap(-qpv - gather(self.s_vp, j))
+                    d0 = wrap(qpv - svp)
+                    d1 = wrap(-qpv - svp)
                     use1 = dr.abs(d1) < dr.abs(d0)
                     dd = dr.select(use1, d1, d0)
                     chosen.append((dr.sqrt(dth + k_fac * dd * dd), j, use1))
                 else:
-                    dv = wrap(pv - gather(self.s_vp, j))
-                    dl = wrap(pl - gather(self.s_lp, j))
+                    dv = wrap(pv - svp)
+                    dl = wrap(pl - slp)
                     chosen.append((dr.sqrt(dth + dv * dv + self.beta * dl * dl), j, False))
             dmin = chosen[0][0]
             for d, _, _ in chosen[1:]:
@@ -379,6 +390,8 @@ def make_btf_class():
             flip = dr.dot(si.sh_frame.t, si.dp_dv) > 0
             wv = mi.Vector3f(wv.x, dr.select(flip, -wv.y, wv.y), wv.z)
             wl = mi.Vector3f(wl.x, dr.select(flip, -wl.y, wl.y), wl.z)
+            if self.stochastic:
+                return self._lookup_stochastic(si, u, v, wv, wl)
             acc = [0.0] * self.C
             shared = None
             for j, w, xf in self._neighbours(wv, wl):
@@ -392,13 +405,52 @@ def make_btf_class():
                 w = w * gather(self.inv_cos, j)
                 for c in range(self.C):
                     acc[c] = acc[c] + w * vals[c]
-            cos_l = dr.maximum(wl.z, 0.0)
+            return self._colour(acc, dr.maximum(wl.z, 0.0))
+
+        def _colour(self, acc, scale):
             if mono:
                 val = acc[0] if self.C == 1 else 0.212671 * acc[0] + 0.715160 * acc[1] + 0.072169 * acc[2]
-                return mi.Color1f(val * cos_l) if not scalar else mi.Color1f(val * cos_l)
+                return mi.Color1f(val * scale)
             if self.C == 1:
-                return mi.Color3f(acc[0] * cos_l)
-            return mi.Color3f(acc[0] * cos_l, acc[1] * cos_l, acc[2] * cos_l)
+                return mi.Color3f(acc[0] * scale)
+            return mi.Color3f(acc[0] * scale, acc[1] * scale, acc[2] * scale)
+
+        def _lookup_stochastic(self, si, u, v, wv, wl):
+            """Stochastic filtering: one image picked with probability w_i, one texel with the
+            bilinear weights.  Its expectation is the Eq. 8 blend of bilinear lookups, so a
+            Monte Carlo render converges to the deterministic one, at one gather per call
+            (Pharr et al., "Filtering After Shading With Stochastic Texture Filtering", 2024).
+            The random numbers hash the query, so a call is deterministic."""
+            bits = [dr.reinterpret_array(mi.UInt32, x) for x in (u, v, wv.x, wv.y, wl.x, wl.y)]
+            h0, h1 = mi.sample_tea_32(bits[0] ^ (bits[2] * 0x9E3779B9), bits[1] ^ (bits[4] * 0x85EBCA6B), 4)
+            h2, h3 = mi.sample_tea_32(h0 ^ bits[3], h1 ^ bits[5], 4)
+            to_unit = lambda h: mi.Float(h >> 8) * (1.0 / 16777216.0)  # noqa: E731
+            xi, xu, xv = to_unit(h2), to_unit(h3), to_unit(h0 ^ h3)
+            picked = None
+            acc_w = 0.0
+            for k, (j, w, xf) in enumerate(self._neighbours(wv, wl)):
+                hit = (xi >= acc_w) if k else True
+                acc_w = acc_w + w
+                if picked is None:
+                    picked = [j, xf]
+                else:
+                    picked[0] = dr.select(hit, j, picked[0])
+                    if xf is not None:
+                        picked[1] = tuple(dr.select(hit, a, b) for a, b in zip(xf, picked[1]))
+            j, xf = picked
+            if xf is not None:
+                u, v = self._transform_uv(u, v, *xf)
+            W, H = self.Wt, self.Ht
+            x = (u - dr.floor(u)) * W - 0.5
+            y = (v - dr.floor(v)) * H - 0.5
+            if self.filter == "bilinear":
+                x, y = dr.floor(x + xu), dr.floor(y + xv)  # x0 + 1 with probability frac(x)
+            else:
+                x, y = dr.round(x), dr.round(y)
+            x = x - W * dr.floor(x / W)
+            y = y - H * dr.floor(y / H)
+            vals = self._fetch(j, [(mi.UInt32(y * W + x), 1.0)])
+            return self._colour(vals, gather(self.inv_cos, j) * dr.maximum(wl.z, 0.0))
 
         def _transform_uv(self, u, v, rot_q, mir_q, rot_i, mir_i):
             # Texel space about the image centre, x right / y up, square texels.

@@ -8,6 +8,8 @@
     <default name="width" value="512"/>
     <default name="height" value="320"/>
     <default name="assets" value="assets"/>
+    <!-- stochastic BTF filtering: same converged image, one texel gather per lookup -->
+    <default name="stochastic" value="true"/>
     <default name="material" value="pebbles"/>
     <!-- 5 x 2 tiles on a cylinder of radius 0.8 and length 2: square texels; 2*pi*0.8/5 = 1.005 per tile -->
     <default name="tiles_u" value="5"/>
@@ -60,6 +62,7 @@
         <float name="radius" value="0.8"/>
         <bsdf type="btf">
             <string name="filename" value="$assets/$material.btf"/>
+            <boolean name="stochastic" value="$stochastic"/>
             <transform name="to_uv"><scale x="$tiles_u" y="$tiles_v"/></transform>
         </bsdf>
     </shape>

@@ -5,6 +5,8 @@
     <default name="width" value="320"/>
     <default name="height" value="320"/>
     <default name="assets" value="assets"/>
+    <!-- stochastic BTF filtering: same converged image, one texel gather per lookup -->
+    <default name="stochastic" value="true"/>
     <default name="material" value="pebbles"/>
     <!-- sphere uv: u around (2*pi), v pole to pole (pi): 6 x 3 tiles keeps texels square at the equator -->
     <default name="tiles_u" value="6"/>
@@ -26,6 +28,7 @@
         <float name="radius" value="1"/>
         <bsdf type="btf">
             <string name="filename" value="$assets/$material.btf"/>
+            <boolean name="stochastic" value="$stochastic"/>
             <transform name="to_uv"><scale x="$tiles_u" y="$tiles_v"/></transform>
         </bsdf>
     </shape>
