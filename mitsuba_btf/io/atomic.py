@@ -23,10 +23,27 @@ def atomic_folder(folder):
         yield tmp
         if folder.exists():
             shutil.rmtree(folder)
+        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp makes it private
         os.replace(tmp, folder)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _umask() -> int:
+    m = os.umask(0)
+    os.umask(m)
+    return m
+
+
+def publish(tmp, path) -> None:
+    """Rename a finished temporary file into place with ordinary permissions.
+
+    ``mkstemp`` creates files readable by their owner only; a result should
+    get the permissions a plain ``open`` would give (0666 less the umask).
+    """
+    os.chmod(tmp, 0o666 & ~_umask())
+    os.replace(tmp, path)
 
 
 def write_json_atomic(path, obj) -> None:
@@ -36,4 +53,4 @@ def write_json_atomic(path, obj) -> None:
     fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", dir=path.parent)
     with os.fdopen(fd, "w") as f:
         json.dump(obj, f, indent=1)
-    os.replace(tmp, path)
+    publish(tmp, path)

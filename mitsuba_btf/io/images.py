@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from .atomic import publish
 
 EXR_SUFFIXES = {".exr"}
 LDR_SUFFIXES = {".png", ".tga", ".bmp", ".tif", ".tiff", ".jpg", ".jpeg"}
@@ -151,7 +152,7 @@ def write_image(path, img: np.ndarray, half: bool = False) -> None:
     try:
         hdr = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
         OpenEXR.File(hdr, ch).write(str(tmp))
-        os.replace(tmp, path)
+        publish(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()
@@ -179,7 +180,7 @@ def write_png(path, img: np.ndarray, exposure: float | None = None, linear: bool
     tmp = _atomic_target(path)
     try:
         iio.imwrite(tmp, a, extension=".png")
-        os.replace(tmp, path)
+        publish(tmp, path)
     finally:
         if tmp.exists():
             tmp.unlink()

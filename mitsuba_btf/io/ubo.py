@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from .atomic import publish
 from .btf import BTF
 from .images import linear_to_srgb, srgb_to_linear
 
@@ -123,7 +124,7 @@ def export_ubo_zip(btf: BTF, out, m: int = 4, gamma: float = 8.0, exposure: floa
                 buf = io.BytesIO()
                 iio.imwrite(buf, enc, extension=".jpg", quality=quality, subsampling=0)  # 4:4:4 chroma
                 zf.writestr(ubo_name(k, [v[0], v[1], l[0], l[1]]), buf.getvalue())
-        os.replace(tmp, out)
+        publish(tmp, out)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
