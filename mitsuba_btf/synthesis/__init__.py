@@ -1,0 +1,28 @@
+"""BTF synthesis (paper Sec. 6): template-guided block copy from real sample images.
+
+Modules, one concern each:
+
+- :mod:`.blockcopy` — Sec. 6.1, the local appearance preserving block copy
+  (equalization, Harris priorities, batched multi-size block matching with a
+  k-d tree, non-overlapping blocks, hole filling);
+- :mod:`.reference` — Sec. 6.2, nearest references (Eq. 6/7) and the
+  three-step warp;
+- :mod:`.blend` — Sec. 6.3, several references per image (Eq. 8, or
+  quadrilinear on regular sample grids) and :func:`synthesize_image`;
+- :mod:`.template` — the gray Mitsuba templates;
+- :mod:`.grid` — :func:`synthesize_btf`, the driver over a list of settings
+  writing a resumable BTF file;
+- :mod:`.baselines` — what the paper compares against (Fig. 4: independent
+  2-D texture synthesis per image);
+- :mod:`.figures` — Fig. 5 (stages) and Fig. 8 (one view, many lights) plates.
+"""
+
+from .blend import ImageResult, quadrilinear_choices, synthesize_image
+from .blockcopy import BlockCopyParams, BlockCopyResult, ReferenceIndex, block_copy
+from .grid import SynthesisConfig, Synthesizer, synthesize_btf
+from .reference import ReferenceChoice, WarpedReference, choose_references, warp_reference
+from .template import TemplateRenderer
+
+__all__ = ["synthesize_btf", "synthesize_image", "block_copy", "BlockCopyParams", "BlockCopyResult",
+           "ReferenceIndex", "choose_references", "warp_reference", "ReferenceChoice", "WarpedReference",
+           "quadrilinear_choices", "ImageResult", "TemplateRenderer", "SynthesisConfig", "Synthesizer"]

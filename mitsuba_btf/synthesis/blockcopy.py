@@ -14,40 +14,46 @@ Steps, as in the paper:
    their mid-rank, so equal values stay equal.
 2. **Feature ordering.**  Harris corner response of the equalized template
    (``skimage.feature.corner_harris``); higher response = higher priority.
-3. **Feature matching.**  From the highest priority uncovered pixel, N×N
-   blocks of each predefined size centred there (only sizes whose block
-   covers no already-copied pixel) are matched against every position of the
-   equalized reference by SSD; the SSDs are divided by N² so sizes compete
-   fairly and the best normalized SSD picks the size and the source.
+   By default the response is cut into ``priority_levels`` quantile levels
+   with a seeded random order inside a level (ties of a smooth response
+   would otherwise chain the passes below).
+3. **Feature matching.**  At a high-priority uncovered pixel, N×N blocks of
+   each predefined size centred there (only sizes whose block covers no
+   copied pixel yet) are matched against the equalized reference by SSD;
+   the SSDs are divided by N² so sizes compete fairly, and the least
+   normalized SSD picks the size and the source block.
 4. **Block copying.**  The chosen block is copied from the *colour*
    reference.  Blocks do not overlap; when no uncovered pixel can host the
-   smallest block any more, the remaining holes are filled with small
-   ``hole_size`` blocks that may overlap the copied ones (in the overlap the
-   earlier, larger block is kept: it matched a wider context).
+   smallest block any more (or after ``max_passes``), the remaining holes
+   are filled with small ``hole_size`` blocks that may overlap the copied
+   ones (:func:`_fill_holes`).
 
 Batching (why the greedy order runs as passes)
 ----------------------------------------------
 A Python loop over 65k pixels with one search each cannot reach ~0.1 s per
-256² image, so the greedy "highest priority uncovered pixel first" order is
-run as passes: in a pass every candidate pixel whose priority is the highest
-among the candidates that could host a conflicting (overlapping) block is
-taken, all of them are matched in one batched nearest-neighbour query per
-block size, and their blocks are copied at once.  For one block size this
-produces exactly the sequential greedy result (the lexicographically first
-maximal independent set; Blelloch, Fineman & Shun, SPAA 2012); with several
-sizes the conflict radius uses each pixel's largest fitting size, so blocks
-of one pass never overlap.
+256² image, so the greedy "highest priority uncovered pixel first" order runs
+as passes.  In a pass, the *proposals* are the candidate pixels whose rank
+is the highest within ``min(sizes) - 1`` pixels; each is matched at every
+size that fits there, in one batched query per size; then, of any two
+proposals whose chosen blocks would overlap, the lower-ranked is dropped
+(it may come back in a later pass) and all the others are copied at once.
+So a block is never placed before a higher-priority block it would collide
+with — the property the sequential order guarantees; as in the
+"parallel greedy MIS" of Blelloch, Fineman & Shun (SPAA 2012) the result is
+close to the sequential one and is reached in a few passes (~7 for 256²).
+A (pixel, size) match never changes, so it is searched at most once.
 
 Search
 ------
 Blocks are compared through their lowest ``basis``×``basis`` 2-D DCT-II
-coefficients (orthonormal, so squared differences of coefficients are the
-SSD of the block's low-pass part, by Parseval); faiss' exact flat L2 index
-returns the ``candidates`` nearest reference positions per query in that
-space, and those are re-ranked by the exact full-block SSD.  This plays the
-role of the paper's k-d tree (Sec. 6.1, [26]): exact search would cost
-~0.1 s per 256² image for one block size alone.  Reference features are
-computed once per reference by separable filtering (:class:`ReferenceIndex`).
+coefficients divided by N (orthonormal basis: squared distances are the
+normalized SSD of the blocks' low-pass part, by Parseval).  A k-d tree per
+size (scipy ``cKDTree``, the paper's [26]) over the reference positions
+(subsampled to at most ``max_positions``) returns ``candidates``
+approximate nearest neighbours (``eps``), which are re-ranked by the exact
+normalized SSD of the full blocks.  The reference's features are computed
+once by separable filtering (:class:`ReferenceIndex`, reusable for every
+template that uses that reference).
 """
 
 from __future__ import annotations
@@ -66,6 +72,13 @@ __all__ = ["BlockCopyParams", "BlockCopyResult", "ReferenceIndex", "block_copy",
 @dataclass(frozen=True)
 class BlockCopyParams:
     """Tuning of :func:`block_copy` (all sizes in pixels).
+
+    The defaults were chosen on simulated captures (``scripts/eval_btf.py``):
+    with the paper's normalized-SSD rule the smallest size wins most blocks,
+    and including 3×3 blocks made photometric stereo on the synthesized
+    images markedly more consistent (Fig. 4 test) at about the same cost;
+    ``candidates=2, eps=3`` keep a 256² image near 0.1 s with no measurable
+    loss there.
 
     Attributes
     ----------
@@ -102,16 +115,16 @@ class BlockCopyParams:
         block matching).
     """
 
-    sizes: tuple = (13, 9, 5)
+    sizes: tuple = (9, 5, 3)
     hole_size: int = 3
-    basis: int = 4
-    candidates: int = 8
-    max_positions: int = 40000
+    basis: int = 3
+    candidates: int = 2
+    max_positions: int = 16384
     priority_levels: int = 32
     harris_sigma: float = 1.0
     prefer_large: float = 0.0
     max_passes: int = 64
-    eps: float = 1.0
+    eps: float = 3.0
     spatial_weight: float = 0.0
 
     def __post_init__(self):
@@ -178,16 +191,20 @@ def equalize(img: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
     """
     a = np.asarray(img, dtype=np.float32)
     v = a.ravel()
-    ref = np.sort(v[mask.ravel()]) if mask is not None else None
-    order = np.argsort(v, kind="stable")
+    if mask is not None:
+        ref = np.sort(v[np.asarray(mask).ravel()])
+        if len(ref) == 0:
+            return np.zeros_like(a)
+        mid = np.searchsorted(ref, v, side="left") + np.searchsorted(ref, v, side="right")
+        return (mid * (0.5 / len(ref))).astype(np.float32).reshape(a.shape)
+    order = np.argsort(v)
     sv = v[order]
-    s = sv if ref is None else ref
-    if len(s) == 0:
-        return np.zeros_like(a)
-    # Sorted queries keep searchsorted cache-friendly (~10x faster than random order).
-    mid = np.searchsorted(s, sv, side="left") + np.searchsorted(s, sv, side="right")
+    # Mid-rank of each run of equal values (shadows are exactly 0): equal stays equal.
+    start = np.flatnonzero(np.concatenate([[True], sv[1:] != sv[:-1]]))
+    length = np.diff(np.append(start, len(sv)))
+    mid = np.repeat(start + 0.5 * length, length)
     out = np.empty(v.size, np.float32)
-    out[order] = mid * (0.5 / len(s))
+    out[order] = mid / len(sv)
     return out.reshape(a.shape)
 
 
@@ -200,13 +217,17 @@ def priority_ranks(template_eq: np.ndarray, params: BlockCopyParams, rng: np.ran
     """
     from skimage.feature import corner_harris
     resp = corner_harris(template_eq.astype(np.float64), sigma=params.harris_sigma).ravel()
+    N = resp.size
+    tie = rng.permutation(N).astype(np.int64)
     if params.priority_levels > 0:
-        edges = np.quantile(resp, np.linspace(0, 1, params.priority_levels + 1)[1:-1])
-        resp = np.searchsorted(edges, resp, side="right").astype(np.float64)
-    tie = rng.permutation(resp.size)
-    order = np.lexsort((tie, resp))  # ascending: last = highest priority
-    ranks = np.empty(resp.size, dtype=np.int32)
-    ranks[order] = np.arange(resp.size, dtype=np.int32)
+        level = np.empty(N, np.int64)
+        level[np.argsort(resp)] = np.arange(N) * params.priority_levels // N  # quantile levels
+        key = level * N + tie
+    else:
+        key = None
+    order = np.argsort(key) if key is not None else np.lexsort((tie, resp))  # ascending: last = highest
+    ranks = np.empty(N, dtype=np.int32)
+    ranks[order] = np.arange(N, dtype=np.int32)
     return ranks.reshape(template_eq.shape)
 
 
@@ -282,7 +303,8 @@ class ReferenceIndex:
         vpad = np.pad(inside, P, mode="wrap") if self.periodic else np.pad(inside, P)
         self._windows = {n: sliding_window_view(self.gray_pad, (n, n)) for n in self.sizes}
         #: Per size, True where the block centred on that pixel lies entirely on valid content.
-        self.block_ok = {n: _box_counts(~vpad, n)[P:P + self.shape[0], P:P + self.shape[1]] == 0
+        self.block_ok = {n: (np.ones(self.shape, bool) if self.periodic and self.valid is None else
+                             _box_counts(~vpad, n)[P:P + self.shape[0], P:P + self.shape[1]] == 0)
                          for n in self.sizes}
         self.trees, self.positions = {}, {}
         # vec(block) @ kron(B, B) / n = the block's coefficients in _build's order.
@@ -314,22 +336,24 @@ class ReferenceIndex:
         stride = max(1, math.ceil(math.sqrt(ny * nx / self.params.max_positions)))
         rows = np.arange(lo, lo + ny, stride)
         cols = np.arange(lo, lo + nx, stride)
+        # Separable filtering with the DCT basis gives the coefficients of all
+        # blocks centred on the position grid (correlate1d's default origin
+        # centres the window); the grid is subsampled between the two passes.
+        B = dct_basis(n, self.params.basis)
+        k = B.shape[1]
+        mode = "wrap" if self.periodic else "nearest"
+        F = np.empty((len(rows), len(cols), k, k), np.float32)
+        for u in range(k):
+            fu = correlate1d(self.gray_eq, B[:, u], axis=1, mode=mode)[:, cols]
+            for v in range(k):
+                F[:, :, v, u] = correlate1d(fu, B[:, v], axis=0, mode=mode)[rows]
+        F = F.reshape(-1, k * k) / n
         rr, cc = np.meshgrid(rows, cols, indexing="ij")
         pos = np.stack([rr.ravel(), cc.ravel()], 1).astype(np.int32)
-        pos = pos[self.block_ok[n][pos[:, 0], pos[:, 1]]]
+        ok = self.block_ok[n][pos[:, 0], pos[:, 1]]
+        pos, F = pos[ok], F[ok]
         if len(pos) == 0:
             raise ValueError(f"no valid {n}x{n} block in the reference")
-        # Separable filtering with the DCT basis gives every block's
-        # coefficients at once (centred windows: correlate1d's default origin).
-        B = dct_basis(n, self.params.basis)
-        mode = "wrap" if self.periodic else "nearest"
-        g = self.gray_eq
-        cols_f = [correlate1d(g, B[:, u], axis=1, mode=mode) for u in range(B.shape[1])]
-        F = np.empty((len(pos), B.shape[1] ** 2), np.float32)
-        for v in range(B.shape[1]):
-            for u, fu in enumerate(cols_f):
-                F[:, v * B.shape[1] + u] = correlate1d(fu, B[:, v], axis=0, mode=mode)[pos[:, 0], pos[:, 1]]
-        F /= n
         if self.params.spatial_weight > 0:
             F = np.concatenate([F, self.position_features(pos)], 1)
         self.trees[n] = cKDTree(F, balanced_tree=False, compact_nodes=False)
@@ -483,7 +507,8 @@ class _Canvas:
 
 
 def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCopyParams | None = None,
-               rng: np.random.Generator | None = None, trace: bool = False) -> BlockCopyResult:
+               rng: np.random.Generator | None = None, trace: bool = False,
+               template_periodic: bool = True) -> BlockCopyResult:
     """Synthesize one image from a gray template and a prepared reference (paper Sec. 6.1).
 
     Parameters
@@ -499,6 +524,10 @@ def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCop
         Breaks priority ties; seed it per setting for reproducible output.
     trace : bool
         Keep the Fig. 5 stages (see :class:`BlockCopyResult`).
+    template_periodic : bool
+        Template blocks that cross the border wrap around (templates of
+        :class:`~mitsuba_btf.render.HeightFieldRenderer` are: it extends the
+        height field periodically); else they are mirrored.
 
     Returns
     -------
@@ -513,8 +542,7 @@ def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCop
                          f"and {reference.shape}")
     ranks = priority_ranks(T, params, rng)
     P = max(max(params.sizes), params.hole_size) // 2
-    # Reflect: blocks centred near the border see a plausible continuation.
-    Tp = np.pad(T, P, mode="reflect")
+    Tp = np.pad(T, P, mode="wrap" if template_periodic else "reflect")
     windows = {n: sliding_window_view(Tp, (n, n)) for n in reference.sizes}
 
     def blocks_at(n, ctr):
@@ -590,29 +618,26 @@ def _fill_holes(canvas: _Canvas, ref: ReferenceIndex, params: BlockCopyParams, b
                 stages) -> None:
     """Fill the pixels left between blocks with small blocks that overlap the copied ones.
 
-    Runs as fronts: in one pass every hole pixel with a copied pixel within
-    ``R = min(sizes) // 2`` becomes the centre of a ``hole_size`` block.  Its
+    Runs as fronts: in one pass every hole pixel next to a copied pixel
+    (4-neighbourhood) becomes the centre of a ``hole_size`` block.  Its
     candidates are the continuations of the blocks copied around it (the
-    source of each copied pixel within ``R``, shifted by its offset, as in
+    source of each copied neighbour shifted by its offset, as in
     coherence-based synthesis, Ashikhmin 2001); the one of least exact cost
     wins.  Such blocks overlap each other and the copied blocks, so each
-    hole pixel keeps only the centre of its own block.  When the block phase
-    ran to completion every hole pixel lies within ``R`` of a copied pixel
-    (otherwise the smallest block would still fit there), so one pass
-    suffices.  An image with no block at all (``max_passes=0``) is seeded
-    by a tree search at its highest-priority pixel.
+    hole pixel keeps only the centre of its own block.  After a complete
+    block phase no hole pixel is farther than ``min(sizes) // 2`` from a
+    copied pixel (else the smallest block would still fit), which bounds
+    the number of fronts.
     """
     n = params.hole_size
-    R = max(1, min(params.sizes) // 2)
-    oy, ox = np.mgrid[-R:R + 1, -R:R + 1]
-    offs = np.stack([oy.ravel(), ox.ravel()], 1)
-    offs = offs[np.any(offs != 0, axis=1)]
+    offs = np.array([[-1, 0], [1, 0], [0, -1], [0, 1]])
+    cross = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], bool)
     H, W = canvas.covered.shape
     Hr, Wr = ref.shape
     if not canvas.covered.any():
         return
     while not canvas.covered.all():
-        near = _box_counts(canvas.covered, 2 * R + 1) > 0
+        near = maximum_filter(canvas.covered, footprint=cross, mode="constant")
         ys, xs = np.nonzero(near & ~canvas.covered)
         ctr = np.stack([ys, xs], 1).astype(np.int32)
         nb = ctr[:, None, :] + offs[None]                                   # (q, K, 2)
@@ -642,3 +667,4 @@ def _fill_holes(canvas: _Canvas, ref: ReferenceIndex, params: BlockCopyParams, b
             stages["hole_filling"] = canvas.image.copy()
     if stages is not None:
         stages.setdefault("hole_filling", canvas.image.copy())
+

@@ -1,0 +1,423 @@
+"""The BTF synthesis driver: every target setting of a list, one image each, into a BTF file.
+
+Per target setting ``C_T`` (index ``i``):
+
+1. template: gray rendering of the height field at ``C_T`` (:mod:`.template`);
+2. references: the ``M`` nearest samples by Eq. 6/7 with Eq. 8 weights, or
+   quadrilinear weights on a regular sample grid, each warped to ``C_T``
+   (:mod:`.reference`);
+3. one block copy per reference (:mod:`.blockcopy`), averaged (:mod:`.blend`);
+4. the image is written to the BTF (:class:`mitsuba_btf.io.btf.BTF`), atomically.
+
+Reproducibility and resuming
+----------------------------
+Every random choice of image ``i`` is seeded from ``(seed, i)`` only (the
+template's sampler seed, the block copy's tie-breaking), and the caches
+(warped references and their search trees) only ever hold pure functions of
+their keys, so an image never depends on what ran before it in the process,
+on the number of workers or on the order of completion.  A run killed at any
+point (even ``kill -9``) and resumed with ``resume=True`` therefore produces
+the same bytes as an uninterrupted one; unfinished, truncated or corrupt
+images are found by the BTF's checksum log and redone.
+
+Parallelism
+-----------
+``workers > 1`` starts that many processes (``spawn``), each with its own
+Mitsuba renderer and caches; they return images and the parent alone writes,
+so a killed parent leaves no writer behind (workers also exit when their
+parent disappears).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..io.btf import BTF
+from ..io.images import read_image
+from ..io.samples import SampleSet, load_sample_set
+from .blend import ImageResult, detect_regular_grid, quadrilinear_choices, synthesize_image
+from .blockcopy import BlockCopyParams, ReferenceIndex
+from .reference import ReferenceChoice, choose_references, warp_reference
+from .template import TemplateRenderer, template_seed
+
+__all__ = ["SynthesisConfig", "Synthesizer", "synthesize_btf", "REGISTERED_SPATIAL_WEIGHT", "load_height"]
+
+#: λ of the spatial term used with ``registered=True`` (see :class:`BlockCopyParams`):
+#: a 3-pixel displacement costs about as much as a typical good match (normalized SSD ~0.01).
+REGISTERED_SPATIAL_WEIGHT = 0.03
+
+
+@dataclass
+class SynthesisConfig:
+    """Everything one synthesis process needs (picklable; sent to workers).
+
+    Attributes
+    ----------
+    samples : str
+        Sample set folder.
+    height : ndarray ``(H, W)``
+        Height field on the output grid, pixel-spacing units.
+    albedo : ndarray ``(H, W[, 3])`` or None
+    settings : ndarray ``(N, 4)``
+        Target settings, degrees.
+    refs : int
+        ``M``, references per image (Eq. 8).
+    beta, gamma : float
+        Eq. 6 light weight; Eq. 8 coefficient (per radian).
+    isotropic : bool
+        Eq. 7 (rotated/reflected references) instead of Eq. 6.
+    interpolation : ``"eq8"`` | ``"quadrilinear"``
+    template_albedo : bool
+        Templates rendered with the albedo's luminance instead of a constant.
+    template_spp : int
+    block : BlockCopyParams
+    registered : bool
+        The height field lies on the samples' pixel grid (recovered from
+        them): unwarped references get the spatial term.
+    periodic : bool
+        Sample images wrap at their borders.
+    seed : int
+    cache_size : int
+        Warped references kept (with their search trees).
+    resample : ``"nearest"`` | ``"bilinear"``
+        Interpolation of the reference rotation (:func:`.reference.warp_reference`).
+    irradiance : bool
+        ``cos θ_lT / cos θ_lS`` scaling of the references (off in the paper).
+    """
+
+    samples: str
+    height: np.ndarray
+    albedo: np.ndarray | None
+    settings: np.ndarray
+    refs: int = 1
+    beta: float = 1.0
+    gamma: float = 8.0
+    isotropic: bool = True
+    interpolation: str = "eq8"
+    template_albedo: bool = False
+    template_spp: int = 8
+    block: BlockCopyParams = field(default_factory=BlockCopyParams)
+    registered: bool = False
+    periodic: bool = False
+    seed: int = 0
+    cache_size: int = 8
+    resample: str = "nearest"
+    irradiance: bool = False
+
+    def describe(self) -> dict:
+        """The parameters that determine the images (stored in the BTF header)."""
+        return {"refs": int(self.refs), "beta": float(self.beta), "gamma": float(self.gamma),
+                "isotropic": bool(self.isotropic), "interpolation": self.interpolation,
+                "template_albedo": bool(self.template_albedo), "template_spp": int(self.template_spp),
+                "block": self.block.as_dict(), "registered": bool(self.registered),
+                "registered_spatial_weight": REGISTERED_SPATIAL_WEIGHT if self.registered else 0.0,
+                "periodic_samples": bool(self.periodic), "seed": int(self.seed),
+                "resample": self.resample, "irradiance": bool(self.irradiance),
+                "height_sha1": _sha1(self.height),
+                "albedo_sha1": None if self.albedo is None else _sha1(self.albedo)}
+
+
+def _sha1(a: np.ndarray) -> str:
+    return hashlib.sha1(np.ascontiguousarray(a, dtype=np.float32).tobytes()).hexdigest()
+
+
+class Synthesizer:
+    """Synthesize the images of one configuration (one per process).
+
+    Parameters
+    ----------
+    cfg : SynthesisConfig
+    samples : SampleSet, optional
+        Already loaded set (else loaded from ``cfg.samples``).
+    """
+
+    def __init__(self, cfg: SynthesisConfig, samples: SampleSet | None = None):
+        self.cfg = cfg
+        self.samples = samples if samples is not None else load_sample_set(cfg.samples)
+        self.mask = self.samples.mask()
+        maxt = float(np.max(cfg.settings[:, [0, 2]])) if len(cfg.settings) else 81.0
+        self.templates = TemplateRenderer(cfg.height, cfg.albedo, cfg.template_albedo, cfg.template_spp,
+                                          max_theta_deg=max(maxt, 1.0))
+        self.grid = detect_regular_grid(self.samples.settings) if cfg.interpolation == "quadrilinear" else None
+        if cfg.interpolation == "quadrilinear" and self.grid is None:
+            raise InputError(self.samples.root / "samples.json",
+                             "quadrilinear interpolation needs samples on a full regular grid")
+        if cfg.interpolation not in ("eq8", "quadrilinear"):
+            raise ValueError(f"interpolation must be 'eq8' or 'quadrilinear', got {cfg.interpolation!r}")
+        self._cache: OrderedDict = OrderedDict()
+
+    def choices(self, i: int) -> list[ReferenceChoice]:
+        """References of target ``i`` with their weights."""
+        t = self.cfg.settings[i]
+        if self.grid is not None:
+            return quadrilinear_choices(t, self.samples.settings, self.grid)
+        return choose_references(t, self.samples.settings, self.cfg.refs, self.cfg.beta, self.cfg.gamma,
+                                 self.cfg.isotropic)
+
+    def _params_for(self, choice: ReferenceChoice, ref_shape) -> BlockCopyParams:
+        # The spatial term needs a position correspondence: an unwarped
+        # reference on the height field's own grid.
+        reg = (self.cfg.registered and choice.identity and self.samples.rectified
+               and tuple(ref_shape) == tuple(self.cfg.height.shape))
+        return replace(self.cfg.block, spatial_weight=REGISTERED_SPATIAL_WEIGHT if reg else 0.0)
+
+    def reference(self, choice: ReferenceChoice, target) -> ReferenceIndex:
+        """The warped, indexed reference of ``choice`` for ``target`` (cached)."""
+        about = round(float(target[3]), 9) if choice.reflected else None
+        light = round(float(target[2]), 9) if self.cfg.irradiance else None
+        key = (choice.index, round(choice.rotation_deg, 9), choice.reflected, about, light)
+        if key in self._cache:
+            self._cache.move_to_end(key)
+            return self._cache[key]
+        s = self.samples
+        w = warp_reference(s.image(choice.index), s.settings[choice.index], target, choice,
+                           rectified=s.rectified, periodic=self.cfg.periodic,
+                           valid=self.mask if s.rectified else None, resample=self.cfg.resample,
+                           irradiance=self.cfg.irradiance)
+        ri = ReferenceIndex(w.image, w.valid, self._params_for(choice, w.image.shape[:2]),
+                            periodic=self.cfg.periodic and s.rectified)
+        self._cache[key] = ri
+        while len(self._cache) > max(1, self.cfg.cache_size):
+            self._cache.popitem(last=False)
+        return ri
+
+    def template(self, i: int) -> np.ndarray:
+        """Gray template of target ``i``."""
+        return self.templates.render(self.cfg.settings[i], seed=template_seed(self.cfg.seed, i))
+
+    def image(self, i: int, trace: bool = False) -> tuple[ImageResult, np.ndarray, list]:
+        """Synthesize target ``i``: ``(result, template, choices)``."""
+        t = self.cfg.settings[i]
+        ch = self.choices(i)
+        tpl = self.template(i)
+        refs = [self.reference(c, t) for c in ch]
+        res = synthesize_image(tpl, refs, [c.weight for c in ch], seed=[self.cfg.seed, i], trace=trace)
+        return res, tpl, ch
+
+
+# ----------------------------------------------------------------------------- workers
+_WORKER: Synthesizer | None = None
+
+
+def _watch_parent(ppid: int) -> None:
+    import time
+    while True:
+        if os.getppid() != ppid:
+            os._exit(1)  # orphaned (the parent was killed): stop at once
+        time.sleep(0.5)
+
+
+def _worker_init(cfg: SynthesisConfig, ppid: int, threads: int) -> None:
+    global _WORKER
+    threading.Thread(target=_watch_parent, args=(ppid,), daemon=True).start()
+    import mitsuba_btf  # noqa: F401  (selects the Mitsuba variant in this process)
+    import drjit as dr
+    dr.set_thread_count(threads)
+    _WORKER = Synthesizer(cfg)
+
+
+def _worker_run(i: int):
+    res, _, _ = _WORKER.image(i)
+    return i, res.image
+
+
+# ----------------------------------------------------------------------------- entry point
+def load_height(height) -> np.ndarray:
+    """A height field from an array or an image file (first channel), float32 ``(H, W)``."""
+    if isinstance(height, (str, os.PathLike)):
+        h = read_image(height)
+    else:
+        h = np.asarray(height)
+    if h.ndim == 3:
+        h = h[..., 0]
+    if h.ndim != 2 or min(h.shape) < 8 or not np.all(np.isfinite(h)):
+        raise InputError(height if isinstance(height, (str, os.PathLike)) else None,
+                         f"height field must be a finite 2-D map of at least 8x8, got shape {h.shape}")
+    return np.asarray(h, dtype=np.float32)
+
+
+def _resample(height: np.ndarray, albedo, size: int):
+    """Resample height (and albedo) to ``size``×``size``; heights scale with the pixel spacing."""
+    from skimage.transform import resize
+    H, W = height.shape
+    if (H, W) == (size, size):
+        return height, albedo
+    if H != W:
+        raise InputError(None, f"--size needs a square height field, got {W}x{H}")
+    f = size / H
+    h = resize(height.astype(np.float64), (size, size), order=1, anti_aliasing=f < 1, mode="wrap") * f
+    a = None if albedo is None else resize(np.asarray(albedo, np.float64), (size, size) + albedo.shape[2:],
+                                           order=1, anti_aliasing=f < 1, mode="wrap")
+    return h.astype(np.float32), None if a is None else a.astype(np.float32)
+
+
+def _resolve_settings(settings) -> np.ndarray:
+    if isinstance(settings, (str, os.PathLike)):
+        from ..io.settings import resolve_settings
+        return resolve_settings(str(settings))
+    s = np.asarray(settings, dtype=np.float64)
+    if s.ndim != 2 or s.shape[1] != 4 or len(s) == 0:
+        raise InputError(None, f"settings must be an (N, 4) array of degrees, got shape {s.shape}")
+    return s
+
+
+def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size: int | None = None,
+                   refs: int = 1, workers: int = 1, resume: bool = False, seed: int = 0, progress: bool = True,
+                   beta: float = 1.0, gamma: float = 8.0, isotropic: bool = True, interpolation: str = "eq8",
+                   template_albedo: bool = False, template_spp: int = 8, block: BlockCopyParams | dict | None = None,
+                   registered: bool = False, periodic: bool | None = None, resample: str = "nearest",
+                   irradiance: bool = False, pixel_type: str = "half",
+                   height_source: str | None = None, limit: int | None = None, callback=None) -> BTF:
+    """Synthesize a BTF (paper Sec. 6) and write it to ``out``.
+
+    Parameters
+    ----------
+    samples : SampleSet or path-like
+        The real sample images (rectified or view-plane).
+    height : ndarray ``(H, W)`` or path-like
+        Height field (recovered or synthesized), pixel-spacing units.
+    out : path-like
+        The BTF folder to create (or to continue with ``resume``).
+    albedo : ndarray ``(H, W[, 3])`` or path-like, optional
+        Used by the templates with ``template_albedo``.
+    settings : str or array_like ``(N, 4)``
+        ``"grid:5x12"`` (the paper's 3600), any ``"grid:NTxNP"``, ``"curet"``,
+        a settings file, or an array of degrees.
+    size : int, optional
+        Output side in pixels; the height field (and albedo) is resampled to
+        it, heights scaled by the same factor (slopes, hence shading, kept).
+        Default: the height field's own size.
+    refs : int
+        ``M`` references per image, blended with Eq. 8.
+    workers : int
+        Parallel worker processes.
+    resume : bool
+        Continue an unfinished BTF with the same settings and parameters.
+    seed : int
+        Images depend on ``(seed, setting index)`` only.
+    progress : bool
+        tqdm bar: settings done, images/s, ETA.
+    beta, gamma : float
+        Eq. 6 light weight; Eq. 8 coefficient per radian.
+    isotropic : bool
+        Eq. 7 nearest references (rotation about the normal, reflection).
+    interpolation : ``"eq8"`` | ``"quadrilinear"``
+        Quadrilinear needs samples on a full regular grid.
+    template_albedo : bool
+        Templates with the given albedo (luminance) instead of a constant.
+    template_spp : int
+        Samples per pixel of the templates.
+    block : BlockCopyParams or dict, optional
+        Block-copy tuning.
+    registered : bool
+        The height field was recovered from these samples on their pixel
+        grid: unwarped references prefer blocks near the same surface point.
+    periodic : bool, optional
+        Sample images wrap at their borders; default: True for sets written
+        by the capture simulator of periodic materials.
+    resample : ``"nearest"`` | ``"bilinear"``
+        Interpolation of rotated references (nearest keeps sample pixels).
+    irradiance : bool
+        Scale references by ``cos θ_lT / cos θ_lS`` (not in the paper).
+    pixel_type : ``"half"`` | ``"float"``
+    height_source : str, optional
+        What to record as the height field's origin (default: its path, or "array").
+    limit : int, optional
+        Synthesize at most this many missing images now (benchmarks; resume later).
+    callback : callable, optional
+        Called as ``callback(index)`` after each image is written.
+
+    Returns
+    -------
+    BTF
+        The opened BTF (complete unless ``limit`` stopped early).
+    """
+    s = samples if isinstance(samples, SampleSet) else load_sample_set(samples)
+    h = load_height(height)
+    a = None
+    if albedo is not None:
+        a = read_image(albedo) if isinstance(albedo, (str, os.PathLike)) else np.asarray(albedo, np.float32)
+        if a.shape[:2] != h.shape:
+            raise InputError(albedo if isinstance(albedo, (str, os.PathLike)) else None,
+                             f"albedo {a.shape[1]}x{a.shape[0]} differs from the height field {h.shape[1]}x{h.shape[0]}")
+    if template_albedo and a is None:
+        raise InputError(None, "template_albedo needs an albedo map")
+    if size is not None:
+        if registered and int(size) != h.shape[0]:
+            raise InputError(None, "registered synthesis keeps the samples' grid: do not resample (size)")
+        h, a = _resample(h, a, int(size))
+    tset = _resolve_settings(settings)
+    if periodic is None:
+        periodic = bool(s.rectified and "capture" in s.meta)
+    bp = block if isinstance(block, BlockCopyParams) else BlockCopyParams(**(block or {}))
+    cfg = SynthesisConfig(samples=str(s.root), height=h, albedo=a, settings=tset, refs=int(refs), beta=beta,
+                          gamma=gamma, isotropic=bool(isotropic), interpolation=interpolation,
+                          template_albedo=bool(template_albedo), template_spp=int(template_spp), block=bp,
+                          registered=bool(registered), periodic=bool(periodic), seed=int(seed),
+                          resample=resample, irradiance=bool(irradiance))
+    channels = s.image(0).shape[2] if s.image(0).ndim == 3 else 1
+    params = cfg.describe()
+    meta = {"material": s.material, "source_samples": str(s.root),
+            "height_field": height_source or (str(height) if isinstance(height, (str, os.PathLike)) else "array"),
+            "albedo": (str(albedo) if isinstance(albedo, (str, os.PathLike)) else ("array" if a is not None else None)),
+            "radiometry": ("pixels are copied from the sample images, so values keep their radiometric convention"
+                           + (" (linear radiance under a unit-irradiance directional light, the capture simulator's)"
+                              if "capture" in s.meta else f" ({s.encoding} decoded to linear)")),
+            "isotropic": bool(isotropic), "synthesis": "Liu, Yu & Shum 2001, Sec. 6 (mitsuba_btf.synthesis)",
+            "params": params}
+    btf = BTF.create(out, tset, h.shape + (channels,), meta, pixel_type=pixel_type, resume=resume)
+    if resume and btf.meta.get("params") not in (None, params):
+        raise InputError(Path(out) / "btf.json", "cannot resume: synthesis parameters differ from this run's")
+    missing = btf.missing()
+    todo = missing if limit is None else missing[:max(0, int(limit))]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(tset), initial=len(tset) - len(missing), desc="synthesize", unit="img",
+                   smoothing=0.05)
+    try:
+        for i, img in _run(cfg, s, todo, workers):
+            btf.write(i, img)
+            if bar is not None:
+                bar.update(1)
+            if callback is not None:
+                callback(i)
+    finally:
+        if bar is not None:
+            bar.close()
+    return btf
+
+
+def _run(cfg: SynthesisConfig, samples: SampleSet, todo: list, workers: int):
+    """Yield ``(index, image)`` for ``todo``, in process or from a pool of workers."""
+    if not todo:
+        return
+    workers = max(1, min(int(workers), len(todo)))
+    if workers == 1:
+        syn = Synthesizer(cfg, samples)
+        for i in todo:
+            res, _, _ = syn.image(i)
+            yield i, res.image
+        return
+    on_disk = load_sample_set(cfg.samples, check_images=False)
+    if on_disk.settings.shape != samples.settings.shape or not np.allclose(on_disk.settings, samples.settings):
+        # Workers load the set from its folder; an edited in-memory set would silently differ.
+        raise ValueError("workers > 1 need the sample set as written in its folder (this one was modified)")
+    import multiprocessing as mp
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    ctx = mp.get_context("spawn")
+    pool = ctx.Pool(workers, initializer=_worker_init, initargs=(cfg, os.getpid(), threads))
+    try:
+        yield from pool.imap_unordered(_worker_run, todo, chunksize=1)
+        pool.close()
+    finally:
+        pool.terminate()
+        pool.join()

@@ -1,0 +1,64 @@
+"""Template images (paper Sec. 6.1): gray Mitsuba renderings of the height field.
+
+The template carries the geometry's shadows, occlusions, interreflections
+and shading at the target setting; the block copy uses it only as a guide,
+so minor errors in the height field are tolerated (the paper's remark).
+Templates are rendered through :class:`mitsuba_btf.render.HeightFieldRenderer`
+(one compiled kernel for all settings) with a Lambertian BSDF and either a
+constant albedo or the luminance of a given (recovered or synthesized) one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..io.images import to_gray
+
+__all__ = ["TemplateRenderer", "template_seed"]
+
+#: Albedo of a constant-albedo template; any value works (templates are equalized).
+CONSTANT_ALBEDO = 0.5
+
+
+def template_seed(seed: int, index: int) -> int:
+    """Sampler seed of the template of setting ``index``: a function of ``(seed, index)`` only."""
+    return int(np.random.SeedSequence([int(seed), int(index), 0x7E]).generate_state(1)[0])
+
+
+class TemplateRenderer:
+    """Render gray templates of one height field.
+
+    Parameters
+    ----------
+    height : ndarray ``(H, W)``
+        Heights, pixel-spacing units (:mod:`mitsuba_btf.surface`).
+    albedo : ndarray ``(H, W)`` or ``(H, W, 3)``, optional
+        Used (as its luminance) when ``use_albedo``.
+    use_albedo : bool
+        Recovered/synthesized albedo in the template instead of a constant.
+    spp : int
+        Samples per pixel.
+    max_theta_deg : float
+        Largest view/light polar angle the periodic border must cover.
+    bsdf : dict, optional
+        Mitsuba BSDF dict (default ``diffuse``); its ``reflectance`` gets the albedo.
+    """
+
+    def __init__(self, height: np.ndarray, albedo: np.ndarray | None = None, use_albedo: bool = False,
+                 spp: int = 16, max_theta_deg: float = 81.0, bsdf: dict | None = None):
+        from ..render import HeightFieldRenderer
+        h = np.asarray(height, dtype=np.float32)
+        if use_albedo and albedo is None:
+            raise ValueError("use_albedo needs an albedo map")
+        a = to_gray(np.asarray(albedo, np.float32)) if use_albedo else np.full(h.shape, CONSTANT_ALBEDO, np.float32)
+        if a.shape != h.shape:
+            raise ValueError(f"albedo {a.shape} and height {h.shape} differ in size")
+        self.shape = h.shape
+        self.spp = int(spp)
+        self.use_albedo = bool(use_albedo)
+        self.renderer = HeightFieldRenderer(h, albedo=np.clip(a, 0.0, 1.0), bsdf=bsdf or {"type": "diffuse"},
+                                            spp=self.spp, max_theta_deg=max_theta_deg)
+
+    def render(self, setting, seed: int = 0) -> np.ndarray:
+        """Gray template ``(H, W)`` float32 at ``setting`` (degrees), surface plane."""
+        return self.renderer.render(setting, plane="surface", channels="gray", seed=seed)

@@ -1,0 +1,173 @@
+#!/usr/bin/env python
+"""Speed of BTF synthesis (issue 6) and the Fig. 5 / Fig. 8 figures at full size.
+
+1. Per image: block copy + hole filling of one 256² image from one reference
+   with its template given (the paper's 5 s on a Pentium III), median wall
+   and CPU time over ``--settings`` (≥ 50) settings of the 5×12×5×12 grid;
+   reported beside it, per image: the reference warp + index build and the
+   template rendering.  Target: ≤ 0.1 s.
+2. Grid: ``synthesize_btf`` (templates included, one reference) on a random
+   sample of ``--grid-sample`` settings of the 3600-setting grid with
+   ``--workers`` processes; the steady rate between the first and the last
+   image plus the measured start-up extrapolates the full grid.  ``--full``
+   runs all 3600 instead.  Target: ≤ 15 min with 2 workers.
+3. Figures: Fig. 5 (stages of one block copy) and Fig. 8 (one view under 12
+   lights) written to ``--out``.
+
+The machine is shared: the load average is printed with the figures, and
+CPU times (``time.process_time``) are given beside wall times.
+
+Usage::
+
+    .venv/bin/python scripts/bench_btf.py [--out bench_btf_out] [--size 256] [--settings 50]
+        [--grid-sample 60] [--workers 2] [--full] [--material pebbles]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import mitsuba_btf  # noqa: F401  (selects the variant)
+from mitsuba_btf.directions import curet_conditions, regular_grid
+from mitsuba_btf.io.samples import load_sample_set
+from mitsuba_btf.render.capture import capture, load_truth
+from mitsuba_btf.synthesis import synthesize_btf
+from mitsuba_btf.synthesis.blockcopy import ReferenceIndex, block_copy
+from mitsuba_btf.synthesis.figures import lights_plate, stages_figure
+from mitsuba_btf.synthesis.grid import SynthesisConfig, Synthesizer
+from mitsuba_btf.synthesis.reference import warp_reference
+
+SEED = 2001
+
+
+def load() -> str:
+    return "load average %.1f %.1f %.1f on %d CPUs" % (*os.getloadavg(), os.cpu_count() or 0)
+
+
+def per_image(samples, truth, settings, out: Path) -> dict:
+    cfg = SynthesisConfig(samples=str(samples.root), height=truth["height"], albedo=None, settings=settings,
+                          periodic=True)
+    syn = Synthesizer(cfg, samples)
+    syn.template(0)  # compile the kernel outside the timings
+    t_tpl, t_ref, t_bc, c_bc = [], [], [], []
+    for i in range(len(settings)):
+        t = time.perf_counter()
+        tpl = syn.template(i)
+        t_tpl.append(time.perf_counter() - t)
+        ch = syn.choices(i)[0]
+        t = time.perf_counter()
+        w = warp_reference(samples.image(ch.index), samples.settings[ch.index], settings[i], ch, periodic=True)
+        ri = ReferenceIndex(w.image, w.valid, cfg.block, periodic=True)
+        t_ref.append(time.perf_counter() - t)
+        rng = np.random.default_rng([SEED, i])
+        t, c = time.perf_counter(), time.process_time()
+        res = block_copy(tpl, ri, cfg.block, rng, trace=i == 0)
+        t_bc.append(time.perf_counter() - t)
+        c_bc.append(time.process_time() - c)
+        if i == 0:
+            stages_figure(tpl, w.image, res, out / "fig5_stages.png")
+    med = statistics.median
+    r = {"block_copy_wall": med(t_bc), "block_copy_cpu": med(c_bc), "reference_prep_wall": med(t_ref),
+         "template_wall": med(t_tpl), "n": len(settings)}
+    print(f"  block copy + hole fill, one 256² image, 1 reference, template given: median {r['block_copy_wall']:.3f} s "
+          f"wall, {r['block_copy_cpu']:.3f} s CPU over {r['n']} settings "
+          f"(target <= 0.1 s: {'PASS' if r['block_copy_wall'] <= 0.1 else 'FAIL'} wall, "
+          f"{'PASS' if r['block_copy_cpu'] <= 0.1 else 'FAIL'} CPU)")
+    print(f"    min {min(t_bc):.3f} s, max {max(t_bc):.3f} s; per image also: reference warp + index "
+          f"{r['reference_prep_wall']:.3f} s, template ({cfg.template_spp} spp) {r['template_wall']:.3f} s  [{load()}]")
+    return r
+
+
+def grid_run(samples, truth, out: Path, n: int, workers: int, full: bool) -> dict:
+    grid = regular_grid(5, 12)
+    rng = np.random.default_rng(SEED)
+    sets = grid if full else grid[np.sort(rng.choice(len(grid), n, replace=False))]
+    path = out / "work" / ("grid_full.btf" if full else f"grid_sample_{n}.btf")
+    if path.exists():
+        import shutil
+        shutil.rmtree(path)
+    stamps = []
+    cpu0 = _cpu()
+    t0 = time.perf_counter()
+    synthesize_btf(samples, truth["height"], path, settings=sets, refs=1, workers=workers, progress=full,
+                   periodic=True, callback=lambda i: stamps.append(time.perf_counter()))
+    total = time.perf_counter() - t0
+    cpu = _cpu() - cpu0  # parent + reaped workers, start-up (imports, kernel compile) included
+    startup = stamps[0] - t0
+    rate = (len(stamps) - 1) / max(stamps[-1] - stamps[0], 1e-9)
+    est = startup + len(grid) / rate
+    cores = os.cpu_count() or 1
+    est_cpu = startup + len(grid) * cpu / len(sets) / min(workers, cores)
+    print(f"  grid: {len(sets)} settings with --workers {workers} in {total:.1f} s (first image after {startup:.1f} s, "
+          f"then {rate:.2f} images/s); {cpu / len(sets):.3f} CPU-s per image (start-up included)  [{load()}]")
+    if full:
+        print(f"  full 3600-setting grid measured: {total / 60:.1f} min (target <= 15 min: "
+              f"{'PASS' if total <= 900 else 'FAIL'})")
+    else:
+        print(f"  3600-setting grid extrapolated from the measured rate: {startup:.0f} s + 3600 / {rate:.2f} = "
+              f"{est / 60:.1f} min (target <= 15 min: {'PASS' if est <= 900 else 'FAIL'}; a sample of {len(sets)}, "
+              f"not the full run, on the shared machine)")
+        print(f"  ... from the CPU time, with {min(workers, cores)} otherwise idle cores: {est_cpu / 60:.1f} min "
+              f"(target <= 15 min: {'PASS' if est_cpu <= 900 else 'FAIL'})")
+    return {"settings": len(sets), "total_s": total, "startup_s": startup, "rate": rate, "estimate_s": est,
+            "cpu_per_image": cpu / len(sets), "estimate_idle_s": est_cpu}
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and of its reaped children (the pool's workers)."""
+    import resource
+    s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+
+
+def fig8(samples, truth, out: Path) -> None:
+    sets = np.array([[45.0, 0.0, 45.0, float(p)] for p in range(0, 360, 30)])
+    path = out / "work" / "fig8.btf"
+    btf = synthesize_btf(samples, truth["height"], path, albedo=truth["albedo"], settings=sets, refs=1,
+                         template_albedo=True, resume=True, progress=False, periodic=True)
+    lights_plate([btf.image_at(i) for i in range(len(sets))], sets, out / "fig8_one_view_12_lights.png")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="bench_btf_out")
+    ap.add_argument("--size", type=int, default=256)
+    ap.add_argument("--settings", type=int, default=50)
+    ap.add_argument("--grid-sample", type=int, default=60)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--full", action="store_true")
+    ap.add_argument("--material", default="pebbles")
+    ap.add_argument("--only", default="image,grid,figures")
+    a = ap.parse_args()
+    out = Path(a.out)
+    (out / "work").mkdir(parents=True, exist_ok=True)
+    cap = out / "work" / f"capture_{a.material}_{a.size}"
+    if not (cap / "samples.json").is_file():
+        t = time.perf_counter()
+        capture(a.material, cap, curet_conditions(), size=a.size, seed=1, spp=16, progress=False)
+        print(f"  capture of the 205 CUReT conditions at {a.size}²: {time.perf_counter() - t:.0f} s")
+    samples = load_sample_set(cap)
+    truth = load_truth(cap)
+    print(f"== BTF synthesis speed: {a.material}, {a.size}², sample set = 205 CUReT conditions [{load()}] ==")
+    only = set(a.only.split(","))
+    if "image" in only:
+        grid = regular_grid(5, 12)
+        sets = grid[np.random.default_rng(SEED + 1).choice(len(grid), a.settings, replace=False)]
+        per_image(samples, truth, sets, out)
+    if "grid" in only:
+        grid_run(samples, truth, out, a.grid_sample, a.workers, a.full)
+    if "figures" in only:
+        fig8(samples, truth, out)
+    print(f"figures in {out}/")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,338 @@
+"""BTF synthesis (paper Sec. 6): block copy, references and warps, blending, the resumable driver."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import mitsuba_btf  # noqa: F401  (selects the variant)
+from mitsuba_btf.directions import curet_conditions, isotropic_distance, regular_grid, setting_distance
+from mitsuba_btf.errors import InputError
+from mitsuba_btf.io.btf import BTF
+from mitsuba_btf.io.images import to_gray
+from mitsuba_btf.io.samples import load_sample_set
+from mitsuba_btf.synthesis import (BlockCopyParams, ReferenceIndex, block_copy, choose_references,
+                                   quadrilinear_choices, synthesize_btf, synthesize_image, warp_reference)
+from mitsuba_btf.synthesis.baselines import quilt
+from mitsuba_btf.synthesis.blockcopy import _resolve_conflicts, equalize
+from mitsuba_btf.synthesis.figures import lights_plate, stages_figure
+from mitsuba_btf.synthesis.reference import warped_setting
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = BlockCopyParams(sizes=(9, 5), hole_size=3)
+
+
+def _texture(n=48, seed=0):
+    """A periodic colour texture with features at several scales."""
+    from mitsuba_btf.materials import smooth_noise
+    rng = np.random.default_rng(seed)
+    base = np.stack([smooth_noise((n, n), rng, s) for s in (1.0, 2.0, 4.0)], -1)
+    return (0.3 + 0.1 * base).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def capture_set(tmp_path_factory):
+    """A 32² plaster capture at 24 CUReT conditions (and its truth)."""
+    from mitsuba_btf.render.capture import capture
+    c = curet_conditions()
+    keep = np.random.default_rng(3).choice(len(c), 24, replace=False)
+    out = tmp_path_factory.mktemp("cap") / "plaster"
+    capture("plaster", out, c[np.sort(keep)], size=32, seed=1, spp=4, progress=False)
+    return out
+
+
+# ----------------------------------------------------------------------------- block copy
+def test_equalize_is_a_monotone_cdf_with_ties_kept():
+    a = np.array([[0.0, 0.0, 1.0], [5.0, 2.0, 0.0]], np.float32)
+    e = equalize(a)
+    assert e[0, 0] == e[0, 1] == e[1, 2]                      # ties stay tied
+    order = np.argsort(a.ravel(), kind="stable")
+    assert np.all(np.diff(e.ravel()[order]) >= 0)              # monotone
+    assert 0 < e.min() and e.max() < 1
+    assert np.isclose(e.mean(), 0.5)                          # mid-ranks of a CDF average 1/2
+
+
+@pytest.mark.parametrize("shift", [(0, 0), (7, -12)])
+def test_block_copy_recovers_a_shifted_copy_exactly(shift):
+    """Template = gray of the reference, shifted: every block's exact match is the shifted
+    position (SSD 0), so the output must be the shifted colour reference, pixel for pixel."""
+    ref = _texture()
+    tpl = np.roll(to_gray(ref), shift, axis=(0, 1))
+    res = block_copy(tpl, ReferenceIndex(ref, params=SMALL, periodic=True), SMALL, np.random.default_rng(0))
+    assert np.array_equal(res.image, np.roll(ref, shift, axis=(0, 1)))
+    assert res.stats["passes"] >= 1 and res.stats["blocks"][9] + res.stats["blocks"][5] > 0
+
+
+def test_block_copy_pixels_come_from_the_reference():
+    ref, other = _texture(48, 0), _texture(40, 5)
+    res = block_copy(to_gray(other), ReferenceIndex(ref, params=SMALL, periodic=True), SMALL,
+                     np.random.default_rng(1), trace=True)
+    assert res.image.shape == (40, 40, 3) and not np.isnan(res.image).any()
+    r, c = res.source[..., 0], res.source[..., 1]
+    assert np.array_equal(res.image, ref[r, c])
+    # Stages: coverage only grows, holes are filled at the end, hole pixels are labelled.
+    cov = [float(np.mean(~np.isnan(res.stages[k]).any(-1))) for k in ("priority", "blocks", "hole_filling", "final")]
+    assert cov == sorted(cov) and cov[-1] == 1.0 and cov[1] < 1.0
+    assert 0 < res.stats["covered_before_holes"] < 1
+    assert set(np.unique(res.size_map)) <= {9, 5, 3} and (res.size_map == 3).any()
+
+
+def test_non_periodic_reference_blocks_stay_inside_the_valid_region():
+    ref = _texture(48, 2)
+    valid = np.zeros((48, 48), bool)
+    valid[8:40, 8:40] = True
+    res = block_copy(to_gray(_texture(32, 9)), ReferenceIndex(ref, valid, SMALL, periodic=False), SMALL)
+    assert valid[res.source[..., 0], res.source[..., 1]].all()
+
+
+def test_conflict_resolution_leaves_no_overlap():
+    rng = np.random.default_rng(0)
+    ctr = rng.integers(0, 60, (300, 2))
+    size = rng.choice([3, 5, 9, 13], 300)
+    rank = rng.permutation(300)
+    keep = _resolve_conflicts(ctr, size, rank)
+    k = np.nonzero(keep)[0]
+    assert 0 < len(k) < 300
+    d = np.abs(ctr[k, None] - ctr[None, k]).max(-1)
+    reach = (size[k, None] + size[None, k]) // 2 - 1
+    np.fill_diagonal(d, 10 ** 6)
+    assert np.all(d > reach)
+    top = int(np.argmax(rank))
+    assert keep[top]  # the highest priority proposal always stays
+
+
+def test_block_copy_is_deterministic_for_a_seed_and_varies_with_it():
+    ref = _texture()
+    tpl = to_gray(_texture(48, 4))
+    ri = ReferenceIndex(ref, params=SMALL, periodic=True)
+    a = block_copy(tpl, ri, SMALL, np.random.default_rng(3)).image
+    b = block_copy(tpl, ReferenceIndex(ref, params=SMALL, periodic=True), SMALL, np.random.default_rng(3)).image
+    c = block_copy(tpl, ri, SMALL, np.random.default_rng(4)).image
+    assert np.array_equal(a, b) and not np.array_equal(a, c)
+
+
+def test_template_guides_the_copy():
+    """Block copy follows the template: a reference copied against a template that shows a
+    different (rolled) arrangement ends up closer to that arrangement than to the reference."""
+    ref = _texture(48, 1)
+    target = np.roll(ref, (13, 21), axis=(0, 1))
+    tpl = to_gray(target) * 3.0 + 0.2  # another contrast: equalization has to undo it
+    out = block_copy(tpl, ReferenceIndex(ref, params=SMALL, periodic=True), SMALL).image
+    assert np.abs(out - target).mean() < 0.2 * np.abs(ref - target).mean()
+
+
+def test_spatial_term_prefers_the_same_position():
+    ref = _texture(48, 1)
+    p = BlockCopyParams(sizes=(9, 5), hole_size=3, spatial_weight=1.0)
+    out = block_copy(to_gray(_texture(48, 8)), ReferenceIndex(ref, params=p, periodic=True), p)
+    rr, cc = np.mgrid[0:48, 0:48]
+    d = np.hypot(out.source[..., 0] - rr, out.source[..., 1] - cc)
+    assert np.median(d) <= 1.0
+
+
+# ----------------------------------------------------------------------------- references and warps
+def test_choose_references_eq7_rotation_brings_the_sample_onto_the_target():
+    rng = np.random.default_rng(0)
+    samples = regular_grid(3, 4)
+    for _ in range(20):
+        t = np.array([rng.uniform(0, 80), rng.uniform(-180, 180), rng.uniform(0, 80), rng.uniform(-180, 180)])
+        ch = choose_references(t, samples, m=3, isotropic=True)
+        assert np.isclose(sum(c.weight for c in ch), 1.0)
+        assert [c.distance for c in ch] == sorted(c.distance for c in ch)
+        for c in ch:
+            # The warped sample shows a setting at exactly the Eq. 7 distance (Eq. 6, no more minimizing).
+            w = warped_setting(samples[c.index], t, c)
+            assert np.isclose(setting_distance(t, w), c.distance, atol=1e-9)
+            assert np.isclose(isotropic_distance(t, samples[c.index])[0], c.distance)
+
+
+@pytest.mark.parametrize("src, tgt, wrong, rot, refl", [
+    # seen and lit from azimuth 0 -> seen and lit from 90: Eq. 7 rotates by 90
+    ([30, 0, 60, 0.0], [30, 90, 60, 90.0], [30, -90, 60, -90.0], 90.0, False),
+    # view azimuth +40 -> -40 under the same light: Eq. 7 reflects about the light azimuth
+    ([60, 40, 60, 0.0], [60, -40, 60, 0.0], [60, 40, 60, 0.0], 0.0, True),
+])
+def test_warp_matches_a_rendering_at_the_target(src, tgt, wrong, rot, refl):
+    """Image-level check of the warp conventions on a round bump (symmetric about any line
+    through its centre): the warped sample looks like the rendering at the target setting,
+    not like the rendering at the mirrored/opposite one (parallax and shadow differ)."""
+    from mitsuba_btf.render import HeightFieldRenderer
+    from mitsuba_btf.synthesis.reference import ReferenceChoice
+    n = 48
+    y, x = np.mgrid[0:n, 0:n] + 0.5
+    h = 6.0 * np.exp(-((x - n / 2) ** 2 + (y - n / 2) ** 2) / (2 * 5.0 ** 2))
+    r = HeightFieldRenderer(h, np.full((n, n, 3), 0.5, np.float32), spp=8)
+    src, tgt, wrong = np.array(src), np.array(tgt), np.array(wrong)
+    _, r_deg, reflected = isotropic_distance(tgt, src)
+    assert np.isclose(r_deg, rot) and bool(reflected) == refl
+    choice = ReferenceChoice(0, 1.0, 0.0, float(r_deg), bool(reflected))
+    w = warp_reference(r.render(src, channels="gray"), src, tgt, choice, periodic=True)
+    truth = r.render(tgt, channels="gray")
+    other = r.render(wrong, channels="gray")
+    assert np.abs(w.image[..., 0] - truth).mean() < 0.5 * np.abs(w.image[..., 0] - other).mean()
+    assert np.allclose(w.setting, tgt, atol=1e-6)
+
+
+def test_identity_warp_is_exact_and_non_periodic_rotation_masks_corners():
+    from mitsuba_btf.synthesis.reference import ReferenceChoice
+    img = _texture(32)
+    s = np.array([30.0, 0, 40, 0])
+    w = warp_reference(img, s, s, ReferenceChoice(0, 1.0, 0.0))
+    assert np.array_equal(w.image, img) and w.valid is None
+    w = warp_reference(img, s, s, ReferenceChoice(0, 1.0, 0.0, 45.0))
+    assert w.valid is not None and not w.valid[0, 0] and w.valid[16, 16]
+    w = warp_reference(img, s, s, ReferenceChoice(0, 1.0, 0.0, 45.0), rectified=False)
+    assert w.valid is not None and w.valid.mean() < 0.9
+
+
+def test_quadrilinear_weights_interpolate_linearly_on_the_grid():
+    g = regular_grid(3, 4)
+    perm = np.random.default_rng(0).permutation(len(g))
+    s = g[perm]
+    node = quadrilinear_choices(g[17], s, (3, 4))
+    assert len(node) == 1 and s[node[0].index].tolist() == g[17].tolist() and node[0].weight == 1.0
+    # Between nodes (incl. across the azimuth wrap) the weights reproduce a function linear
+    # in each angle along the cell (theta, and cos/sin-free azimuth offsets within one cell).
+    t = np.array([40.0, 315.0 - 360.0, 20.0, 100.0])
+    ch = quadrilinear_choices(t, s, (3, 4))
+    assert np.isclose(sum(c.weight for c in ch), 1.0) and len(ch) == 16
+    th = sum(c.weight * s[c.index, 0] for c in ch)
+    assert np.isclose(th, 40.0)
+    phv = sum(c.weight * (np.mod(s[c.index, 1] - 270.0, 360.0)) for c in ch)
+    assert np.isclose(phv, 45.0)
+
+
+# ----------------------------------------------------------------------------- images, baselines, figures
+def test_synthesize_image_blends_parts_with_weights():
+    ref1, ref2 = _texture(32, 1), _texture(32, 2)
+    tpl = to_gray(_texture(32, 3))
+    res = synthesize_image(tpl, [ref1, ref2], [0.75, 0.25], SMALL, seed=5, periodic=True)
+    assert np.allclose(res.image, 0.75 * res.parts[0].image + 0.25 * res.parts[1].image, atol=1e-6)
+
+
+def test_quilt_uses_reference_pixels_only():
+    ref = _texture(40, 3)
+    q = quilt(ref, (50, 44), block=16, overlap=4, rng=np.random.default_rng(0))
+    assert q.shape == (50, 44, 3)
+    pal = {tuple(v) for v in ref.reshape(-1, 3)}
+    assert all(tuple(v) in pal for v in q.reshape(-1, 3)[::37])
+
+
+def test_figures(tmp_path):
+    ref = _texture(32, 1)
+    tpl = to_gray(_texture(32, 3))
+    res = block_copy(tpl, ReferenceIndex(ref, params=SMALL, periodic=True), SMALL, trace=True)
+    a = stages_figure(tpl, ref, res, tmp_path / "fig5.png")
+    assert a.dtype == np.uint8 and a.shape[1] > 3 * 32 and (tmp_path / "fig5.png").is_file()
+    with pytest.raises(ValueError):
+        stages_figure(tpl, ref, block_copy(tpl, ReferenceIndex(ref, params=SMALL, periodic=True), SMALL))
+    b = lights_plate([ref] * 6, np.tile([0, 0, 45, 0.0], (6, 1)), tmp_path / "fig8.png", cols=3)
+    assert b.shape[0] > 2 * 32 and (tmp_path / "fig8.png").is_file()
+
+
+# ----------------------------------------------------------------------------- the driver
+def test_synthesize_btf_end_to_end(capture_set, tmp_path):
+    from mitsuba_btf.render.capture import load_truth
+    truth = load_truth(capture_set)
+    targets = regular_grid(2, 3)[::5]
+    btf = synthesize_btf(capture_set, truth["height"], tmp_path / "a.btf", albedo=truth["albedo"],
+                         settings=targets, refs=1, progress=False, block=SMALL.as_dict(), pixel_type="float")
+    assert btf.missing() == [] and btf.shape == (32, 32, 3)
+    m = BTF.open(tmp_path / "a.btf").meta
+    for k in ("material", "source_samples", "height_field", "radiometry", "isotropic", "params"):
+        assert k in m
+    assert m["material"] == "plaster" and m["params"]["refs"] == 1 and m["isotropic"] is True
+    # Every pixel is a pixel of one sample image (a single reference: no blending).
+    s = load_sample_set(capture_set)
+    pal = {tuple(v) for i in range(len(s)) for v in s.image(i).reshape(-1, 3)}
+    img = btf.image_at(0)
+    assert all(tuple(v) in pal for v in img.reshape(-1, 3)[::7])
+    # Resuming a finished BTF with other parameters is refused.
+    with pytest.raises(InputError):
+        synthesize_btf(capture_set, truth["height"], tmp_path / "a.btf", settings=targets, refs=2, resume=True,
+                       progress=False, block=SMALL.as_dict(), pixel_type="float")
+    with pytest.raises(InputError):
+        synthesize_btf(capture_set, truth["height"], tmp_path / "b.btf", settings=targets,
+                       interpolation="quadrilinear", progress=False)
+
+
+_RUN = """
+import sys, numpy as np
+from mitsuba_btf.synthesis import synthesize_btf
+from mitsuba_btf.render.capture import load_truth
+from mitsuba_btf.directions import regular_grid
+cap, out, workers = sys.argv[1], sys.argv[2], int(sys.argv[3])
+t = load_truth(cap)
+synthesize_btf(cap, t["height"], out, albedo=t["albedo"], settings=regular_grid(2, 4)[::2], refs=2,
+               workers=workers, resume=True, seed=7, progress=False,
+               block=dict(sizes=(9, 5), hole_size=3), template_spp=4)
+"""
+
+
+def _run(cap, out, workers=1):
+    return subprocess.Popen([sys.executable, "-c", _RUN, str(cap), str(out), str(workers)], cwd=ROOT,
+                            start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def _bytes(btf_dir):
+    return {p.name: p.read_bytes() for p in sorted((Path(btf_dir) / "images").glob("*.exr"))}
+
+
+def test_kill_and_resume_is_bit_identical_and_redoes_damaged_images(capture_set, tmp_path):
+    ref, cut = tmp_path / "ref.btf", tmp_path / "cut.btf"
+    p = _run(capture_set, ref)
+    assert p.wait(timeout=300) == 0, p.stderr.read().decode()[-2000:]
+    n = len(BTF.open(ref).settings)
+    # Kill -9 a second run once a few images are logged, mid-grid.
+    p = _run(capture_set, cut)
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        log = cut / "index.jsonl"
+        if log.is_file() and 3 <= len(log.read_text().splitlines()) < n:
+            break
+        if p.poll() is not None:
+            break
+        time.sleep(0.02)
+    killed = p.poll() is None
+    if killed:
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+    done = BTF.open(cut).done()
+    assert killed and 0 < len(done) < n, "the run finished before it could be killed"
+    # Damage two finished images: truncate one, flip a byte of another.
+    a, b = sorted(done)[:2]
+    pa, pb = BTF.open(cut).image_path(a), BTF.open(cut).image_path(b)
+    pa.write_bytes(pa.read_bytes()[:100])
+    raw = bytearray(pb.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    pb.write_bytes(bytes(raw))
+    assert {a, b} <= set(BTF.open(cut).missing())
+    p = _run(capture_set, cut, workers=2)  # resumed with another worker count
+    assert p.wait(timeout=300) == 0, p.stderr.read().decode()[-2000:]
+    assert BTF.open(cut).missing() == []
+    assert _bytes(cut) == _bytes(ref)
+
+
+def test_normal_transform_is_the_warp_modules_rotation():
+    """The warp builds its own copy of rotate_about_normal's matrix (to pick the resampling
+    order); with bilinear resampling both must give the same image."""
+    from mitsuba_btf.synthesis.reference import normal_transform
+    from mitsuba_btf.warp import rotate_about_normal, warp_affine
+    img = _texture(32)
+    for r, about in [(30.0, None), (-75.0, 20.0), (0.0, 0.0)]:
+        a = rotate_about_normal(img, r, about, mode="wrap")
+        b = warp_affine(img, normal_transform(r, about), order=1, mode="wrap")
+        assert np.allclose(a, b, atol=1e-6)
+
+
+def test_detect_regular_grid():
+    from mitsuba_btf.synthesis.blend import detect_regular_grid
+    g = regular_grid(3, 4)
+    assert detect_regular_grid(g[::-1]) == (3, 4)
+    assert detect_regular_grid(g[1:]) is None
+    assert detect_regular_grid(curet_conditions()) is None
