@@ -145,7 +145,8 @@ def _cmd_synthesize(args) -> int:
         raise InputError(None, "--refs and --workers must be >= 1")
     btf = synthesize_btf(args.samples, args.height, args.out, albedo=args.albedo, settings=settings, size=args.size,
                          refs=args.refs, workers=args.workers, resume=args.resume, seed=args.seed,
-                         progress=not args.quiet, isotropic=not args.anisotropic)
+                         progress=not args.quiet, isotropic=not args.anisotropic,
+                         template_albedo=args.template_albedo)
     print(f"wrote {args.out}: {len(btf)} settings, {btf.shape[1]}x{btf.shape[0]}")
     return 0
 
@@ -338,6 +339,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, default=1)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--anisotropic", action="store_true", help="Eq. 6 instead of the isotropic Eq. 7")
+    s.add_argument("--template-albedo", action="store_true", help="render templates with the albedo (needs --albedo)")
     s.add_argument("--resume", action="store_true", help="continue an interrupted run")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_synthesize)
