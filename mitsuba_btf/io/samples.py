@@ -327,7 +327,7 @@ def read_light_list(path) -> np.ndarray:
     return L / np.linalg.norm(L, axis=1, keepdims=True)
 
 
-def import_light_list(folder, lights=None, out=None, encoding: str = "srgb") -> Path:
+def import_light_list(folder, lights=None, out=None, encoding: str = "linear") -> Path:
     """Describe a fixed-frontal-camera photo set with a light list as a sample set.
 
     Expects ``NAME.NN.png`` images (NN = the light's index in the list) and
@@ -336,7 +336,10 @@ def import_light_list(folder, lights=None, out=None, encoding: str = "srgb") -> 
     camera frame x = right, y = up, z = toward the camera, which is the
     material frame for a frontal camera (checked on the gray sphere of the
     classic set: fitted lights agree within ~3°).  The view is (0°, 0°) and
-    the set is rectified (the image plane is the surface plane).
+    the set is rectified (the image plane is the surface plane).  Pixel values
+    are taken as linear by default: on the classic set's matte sphere they fit
+    a Lambertian model far better so (photometric stereo 7° vs 18° mean
+    error with sRGB decoding); pass ``encoding="srgb"`` for gamma-encoded photos.
     """
     folder = Path(folder)
     if not folder.is_dir():

@@ -15,7 +15,9 @@ with the Lambertian reflectance of Eq. 4 written in the material frame of
     R_k(p, q) = (−x_k p − y_k q + z_k) / sqrt(1 + p² + q²).
 
 The paper's Eq. 4 has the opposite sign convention for the normal; the two
-agree once ``n`` points out of the surface.  ``N`` is the pixel count, so the
+agree once ``n`` points out of the surface.  As in Eq. 4, ``R`` is not
+clamped at 0: attached-shadow pixels are left to the pixel classification
+(:mod:`mitsuba_btf.recovery.weights`), which gives them a small weight.  ``N`` is the pixel count, so the
 energy of a 64² and a 200² problem have the same scale.
 
 With one constant ``ρ``, ``α ≡ 1`` and a constant ``λ`` (``constant_albedo``)
@@ -32,47 +34,62 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import minimize
 
-__all__ = ["HFSProblem", "energy_and_gradient", "solve", "ContinuationSchedule"]
+from .cg import minimize_pcg
+
+__all__ = ["HFSProblem", "energy_and_gradient", "energy_terms", "preconditioner", "solve", "ContinuationSchedule",
+           "SolveLog", "slopes", "reflectance"]
 
 
-# -- finite differences and their adjoints (column axis; rows via transposes) --
+# -- finite differences (numpy.gradient convention) and their adjoints --
 
-def _d1(z: np.ndarray) -> np.ndarray:
+def _d1(z: np.ndarray, axis: int) -> np.ndarray:
     g = np.empty_like(z)
-    g[:, 1:-1] = 0.5 * (z[:, 2:] - z[:, :-2])
-    g[:, 0] = z[:, 1] - z[:, 0]
-    g[:, -1] = z[:, -1] - z[:, -2]
+    zm = np.moveaxis(z, axis, 0)
+    gm = np.moveaxis(g, axis, 0)
+    gm[1:-1] = 0.5 * (zm[2:] - zm[:-2])
+    gm[0] = zm[1] - zm[0]
+    gm[-1] = zm[-1] - zm[-2]
     return g
 
 
-def _d1_t(g: np.ndarray) -> np.ndarray:
-    out = np.zeros_like(g)
-    out[:, 2:] += 0.5 * g[:, 1:-1]
-    out[:, :-2] -= 0.5 * g[:, 1:-1]
-    out[:, 1] += g[:, 0]
-    out[:, 0] -= g[:, 0]
-    out[:, -1] += g[:, -1]
-    out[:, -2] -= g[:, -1]
+def _d1_t(g: np.ndarray, axis: int, out: np.ndarray) -> np.ndarray:
+    """Add the adjoint of :func:`_d1` applied to ``g`` into ``out``."""
+    gm = np.moveaxis(g, axis, 0)
+    om = np.moveaxis(out, axis, 0)
+    om[2:] += 0.5 * gm[1:-1]
+    om[:-2] -= 0.5 * gm[1:-1]
+    om[1] += gm[0]
+    om[0] -= gm[0]
+    om[-1] += gm[-1]
+    om[-2] -= gm[-1]
     return out
 
 
-def _d2(z: np.ndarray) -> np.ndarray:
-    return z[:, 2:] - 2.0 * z[:, 1:-1] + z[:, :-2]
-
-
-def _d2_t(g: np.ndarray, shape) -> np.ndarray:
-    out = np.zeros(shape)
-    out[:, 2:] += g
-    out[:, 1:-1] -= 2.0 * g
-    out[:, :-2] += g
-    return out
+def _curvature_energy(f: np.ndarray, weight: np.ndarray) -> tuple[float, np.ndarray]:
+    """``Σ weight (f_xx² + f_yy²)`` (weights at the centre pixel) and its gradient."""
+    g = np.zeros_like(f)
+    e = 0.0
+    fx = f[:, 2:] - 2.0 * f[:, 1:-1] + f[:, :-2]
+    wx = weight[:, 1:-1] * fx
+    e += np.einsum("ij,ij->", wx, fx)
+    wx *= 2.0
+    g[:, 2:] += wx
+    g[:, :-2] += wx
+    g[:, 1:-1] -= 2.0 * wx
+    fy = f[2:] - 2.0 * f[1:-1] + f[:-2]
+    wy = weight[1:-1] * fy
+    e += np.einsum("ij,ij->", wy, fy)
+    wy *= 2.0
+    g[2:] += wy
+    g[:-2] += wy
+    g[1:-1] -= 2.0 * wy
+    return float(e), g
 
 
 def slopes(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(p, q) = (∂z/∂x, ∂z/∂y)`` of heights ``(H, W)`` in the material frame (dimensionless)."""
-    return _d1(z), -_d1(z.T).T
+    return _d1(z, 1), -_d1(z, 0)
 
 
 def reflectance(p: np.ndarray, q: np.ndarray, lights: np.ndarray) -> np.ndarray:
@@ -96,8 +113,8 @@ class HFSProblem:
         Per-image, per-pixel data weights (0 outside the mask).
     lam : ndarray, shape ``(H, W)``
         Smoothness weight ``λ(i, j)`` of the height's second differences.
-    mu : float
-        Weight of the albedo's second differences.
+    mu : float or ndarray ``(H, W)``
+        Weight of the albedo's second differences (a map or one value).
     constant_albedo : bool
         One albedo for the whole patch (the original Leclerc–Bobick energy).
     """
@@ -106,12 +123,16 @@ class HFSProblem:
     lights: np.ndarray
     alpha: np.ndarray
     lam: np.ndarray
-    mu: float = 0.0
+    mu: float | np.ndarray = 0.0
     constant_albedo: bool = False
 
     @property
     def shape(self) -> tuple[int, int]:
         return self.images.shape[1:]
+
+    @property
+    def mu_map(self) -> np.ndarray:
+        return np.broadcast_to(np.asarray(self.mu, dtype=np.float64), self.shape)
 
     def pack(self, z: np.ndarray, rho) -> np.ndarray:
         r = np.atleast_1d(np.mean(rho)) if self.constant_albedo else np.ravel(rho)
@@ -130,9 +151,8 @@ def energy_terms(problem: HFSProblem, z: np.ndarray, rho: np.ndarray) -> dict:
     p, q = slopes(z)
     R = reflectance(p, q, problem.lights)
     r = rho[None] * R - problem.images
-    lam = problem.lam
-    ez = np.sum(lam[:, 1:-1] * _d2(z) ** 2) + np.sum(lam[1:-1, :] * _d2(z.T).T ** 2)
-    er = 0.0 if problem.constant_albedo else problem.mu * (np.sum(_d2(rho) ** 2) + np.sum(_d2(rho.T) ** 2))
+    ez = _curvature_energy(z, problem.lam)[0]
+    er = 0.0 if problem.constant_albedo else _curvature_energy(rho, problem.mu_map)[0]
     return {"data": float(np.sum(problem.alpha * r * r)) / n, "smooth": float(ez) / n, "albedo": float(er) / n}
 
 
@@ -144,44 +164,47 @@ def energy_and_gradient(x: np.ndarray, problem: HFSProblem) -> tuple[float, np.n
     energy : float
     gradient : ndarray, same shape as ``x``
     """
+    # float64 throughout: a float32 variant runs ~25% faster, but the energy differences of
+    # small CG steps drown in its rounding and the solver ends in other (higher) minima.
     z, rho = problem.unpack(x)
     H, W = z.shape
     n = z.size
     L = problem.lights
     K = len(L)
     p, q = slopes(z)
-    w = np.sqrt(1.0 + p * p + q * q)
-    # Per-image loops over (H, W) planes: K is small, and BLAS threads on tiny
-    # products cost more than they save on a shared machine.
+    inv_w = 1.0 / np.sqrt(1.0 + p * p + q * q)
+    pw, qw = p * inv_w, q * inv_w
+    # Per-image loops over (H, W) planes (in place): K is small, and BLAS threads on
+    # tiny products cost more than they save on a shared machine.
     R = np.empty_like(problem.images)
+    ar = np.empty_like(problem.images)
     for k in range(K):
-        R[k] = (L[k, 2] - L[k, 0] * p - L[k, 1] * q) / w
-    r = rho * R - problem.images
-    ar = problem.alpha * r
-    e_data = np.einsum("khw,khw->", ar, r)
+        np.multiply(pw, -L[k, 0], out=R[k])
+        R[k] -= L[k, 1] * qw
+        R[k] += L[k, 2] * inv_w
+        np.multiply(R[k], rho, out=ar[k])
+    ar -= problem.images  # the residual r
+    e_data = np.einsum("khw,khw,khw->", problem.alpha, ar, ar)
+    ar *= problem.alpha
     # dR_k/dp = (−x_k − R_k p / w) / w (and alike for q), so the data gradient needs only
     # Σ_k α r x_k, Σ_k α r y_k and Σ_k α r R_k.
     sx = np.einsum("k,khw->hw", L[:, 0], ar)
     sy = np.einsum("k,khw->hw", L[:, 1], ar)
     arR = np.einsum("khw,khw->hw", ar, R)
-    f = 2.0 * rho / w
-    gp = f * (-sx - arR * (p / w))
-    gq = f * (-sy - arR * (q / w))
-    gz = _d1_t(gp) - _d1_t(gq.T).T
-    lam = problem.lam
-    ux, uy = _d2(z), _d2(z.T).T
-    lx, ly = lam[:, 1:-1] * ux, lam[1:-1, :] * uy
-    e_smooth = np.sum(lx * ux) + np.sum(ly * uy)
-    gz += 2.0 * (_d2_t(lx, (H, W)) + _d2_t(ly.T, (W, H)).T)
+    f = 2.0 * rho * inv_w
+    gp = f * (-sx - arR * pw)
+    gq = f * (sy + arR * qw)  # the sign of q = −∂z/∂row folded in
+    gz = _d1_t(gp, 1, np.zeros_like(z))
+    _d1_t(gq, 0, gz)
+    e_smooth, g_smooth = _curvature_energy(z, problem.lam)
+    gz += g_smooth
     grho = 2.0 * arR
     if problem.constant_albedo:
         e_alb = 0.0
         grho = np.atleast_1d(grho.sum())
     else:
-        sx, sy = _d2(rho), _d2(rho.T).T
-        e_alb = problem.mu * (np.sum(sx * sx) + np.sum(sy * sy))
-        grho = grho + 2.0 * problem.mu * (_d2_t(sx, (H, W)) + _d2_t(sy.T, (W, H)).T)
-        grho = grho.ravel()
+        e_alb, g_alb = _curvature_energy(rho, problem.mu_map)
+        grho = (grho + g_alb).ravel()
     e = (e_data + e_smooth + e_alb) / n
     return float(e), np.concatenate([gz.ravel(), grho]) / n
 
@@ -195,14 +218,14 @@ class ContinuationSchedule:
     factors : tuple of float
         Multipliers of ``λ(i, j)``, applied in order (the last should be 1).
     maxiter : int
-        Conjugate-gradient iterations per step.
-    gtol : float
-        Gradient-norm tolerance per step.
+        Conjugate-gradient iterations per step (at most).
+    ftol : float
+        A step ends when three iterations in a row lower the energy by less than this (relative).
     """
 
     factors: tuple = (16.0, 4.0, 1.0)
-    maxiter: int = 150
-    gtol: float = 1e-7
+    maxiter: int = 60
+    ftol: float = 1e-4
 
 
 @dataclass
@@ -212,9 +235,37 @@ class SolveLog:
     steps: list = field(default_factory=list)
 
 
+def preconditioner(problem: HFSProblem, x: np.ndarray) -> np.ndarray:
+    """Inverse diagonal of the Gauss–Newton Hessian of Eq. 5 at ``x`` (for :func:`cg.minimize_pcg`)."""
+    z, rho = problem.unpack(x)
+    H, W = z.shape
+    L = problem.lights
+    p, q = slopes(z)
+    w = np.sqrt(1.0 + p * p + q * q)
+    R = reflectance(p, q, L)
+    rp = (-L[:, 0, None, None] - R * (p / w)) / w
+    rq = (-L[:, 1, None, None] - R * (q / w)) / w
+    jp = 2.0 * rho ** 2 * np.einsum("khw,khw->hw", problem.alpha, rp * rp)
+    jq = 2.0 * rho ** 2 * np.einsum("khw,khw->hw", problem.alpha, rq * rq)
+    # z_ij enters p of its row neighbours and q of its column neighbours with weight 1/2.
+    dz = np.zeros((H, W))
+    dz[:, 1:] += 0.25 * jp[:, :-1]
+    dz[:, :-1] += 0.25 * jp[:, 1:]
+    dz[1:, :] += 0.25 * jq[:-1, :]
+    dz[:-1, :] += 0.25 * jq[1:, :]
+    dz += 24.0 * problem.lam
+    drho = 2.0 * np.einsum("khw,khw->hw", problem.alpha, R * R)
+    if problem.constant_albedo:
+        drho = np.atleast_1d(drho.sum())
+    else:
+        drho = (drho + 24.0 * problem.mu_map).ravel()
+    d = np.concatenate([dz.ravel(), drho]) / z.size
+    return 1.0 / np.maximum(d, 1e-12 * max(float(d.max()), 1e-300))
+
+
 def solve(problem: HFSProblem, z0: np.ndarray, rho0, schedule: ContinuationSchedule | None = None,
           log: SolveLog | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Minimize Eq. 5 by nonlinear conjugate gradients (Polak–Ribière, scipy ``CG``) with continuation on λ.
+    """Minimize Eq. 5 by preconditioned nonlinear conjugate gradients with continuation on λ.
 
     Parameters
     ----------
@@ -225,7 +276,7 @@ def solve(problem: HFSProblem, z0: np.ndarray, rho0, schedule: ContinuationSched
         Initial albedo in the images' scale.
     schedule : ContinuationSchedule, optional
     log : SolveLog, optional
-        Receives, per continuation step, ``{"lambda_factor", "energies", "iterations"}``.
+        Receives, per continuation step, ``{"lambda_factor", "iterations", "evaluations", "energies"}``.
 
     Returns
     -------
@@ -237,25 +288,12 @@ def solve(problem: HFSProblem, z0: np.ndarray, rho0, schedule: ContinuationSched
     try:
         for f in schedule.factors:
             problem.lam = base_lam * f
-            energies = []
-            last = {}
-
-            def fun(xk):
-                e, g = energy_and_gradient(xk, problem)
-                last["x"], last["e"] = xk, e
-                return e, g
-
-            def record(xk):
-                # The accepted iterate is almost always the line search's last evaluation.
-                same = "x" in last and np.array_equal(last["x"], xk)
-                energies.append(last["e"] if same else energy_and_gradient(xk, problem)[0])
-
-            res = minimize(fun, x, jac=True, method="CG", callback=record,
-                           options={"maxiter": schedule.maxiter, "gtol": schedule.gtol})
+            res = minimize_pcg(lambda xk: energy_and_gradient(xk, problem), x, preconditioner(problem, x),
+                               maxiter=schedule.maxiter, ftol=schedule.ftol)
             x = res.x
             if log is not None:
-                log.steps.append({"lambda_factor": float(f), "iterations": int(res.nit),
-                                  "energies": [float(e) for e in energies] or [float(res.fun)]})
+                log.steps.append({"lambda_factor": float(f), "iterations": res.nit, "evaluations": res.nfev,
+                                  "energies": res.energies or [res.fun]})
     finally:
         problem.lam = base_lam
     return problem.unpack(x)

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.fft import dctn, idctn
 
-__all__ = ["integrate_slopes", "integrate_normals"]
+__all__ = ["integrate_slopes", "integrate_normals", "remove_plane"]
 
 
 def integrate_slopes(p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -64,3 +64,19 @@ def integrate_normals(normals: np.ndarray, mask: np.ndarray | None = None, max_s
         q = np.where(mask, q, 0.0)
     z = integrate_slopes(p, q)
     return z - (z[mask].mean() if mask is not None and mask.any() else z.mean())
+
+
+def remove_plane(z: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """Heights minus their least-squares plane ``a x + b y + c`` (fitted over ``mask``).
+
+    The material frame's mean plane is ``z = 0``; a recovered field can carry
+    a tilt from a small bias of its mean slope, which matters wherever the
+    absolute height is used (parallax).
+    """
+    z = np.asarray(z, dtype=np.float64)
+    H, W = z.shape
+    y, x = np.mgrid[0:H, 0:W].astype(np.float64)
+    A = np.stack([x.ravel(), y.ravel(), np.ones(z.size)], axis=1)
+    sel = np.ones(z.size, bool) if mask is None else np.asarray(mask, bool).ravel()
+    c = np.linalg.lstsq(A[sel], z.ravel()[sel], rcond=None)[0]
+    return z - (A @ c).reshape(H, W)

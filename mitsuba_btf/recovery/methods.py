@@ -1,33 +1,34 @@
 """The three recovery methods on registered image arrays: ``hfs``, ``hfs-basic`` and ``ps``.
 
 ``hfs`` (the paper's modified height from shading, Eq. 5)
-    1. First shadow guess from the images (:func:`weights.dark_pixels`).
-    2. Initial guess (``init="ps"``, the default): robust photometric stereo
-       — Woodham least squares with the outlier weights, re-classified twice
-       — integrated to heights (DCT-Poisson).  This is *not* the paper's
-       start (it starts from a flat surface, ``init="flat"``), but converges
-       in a fraction of the iterations; the height-from-shading energy alone
-       decides the result.
-    3. ``rounds`` times: minimise Eq. 5 by conjugate gradients (the first
-       round with the Leclerc–Bobick continuation on λ, later rounds at the
-       final λ), then re-classify every pixel against the fit and re-weight.
-    λ(i, j) is edge-adaptive, ρ a map with its own regulariser.
+    1. First shadow guess from the images alone (:func:`weights.dark_pixels`).
+    2. Start, as the paper does, from a flat surface (``init="flat"``, the
+       default) with the least-squares albedo of a flat texel, solved coarse
+       to fine over ``levels`` pyramid levels (2× each; the coarse result,
+       upsampled, starts the next level).  The coarsest level runs the
+       Leclerc–Bobick continuation on λ (λ·16, λ·4, λ), finer levels the final λ.
+       ``init="ps"`` starts instead from robust photometric stereo
+       (weighted Woodham, re-classified twice) integrated to heights.
+    3. ``rounds`` times: re-register the images with the current heights
+       (parallax, see ``HFSParams.parallax``), re-classify every pixel against
+       the fit (normal / shadow / highlight, robust statistics, a threshold
+       tightening from ``kappa_start`` to ``kappa``) and re-weight, then —
+       except after the last classification — minimise Eq. 5 again by
+       conjugate gradients at the final λ.
+    λ(i, j) is edge-adaptive, ρ a map with its own regulariser.  Defaults
+    were tuned on seed-0 captures of the four built-in materials (see
+    ``scripts/bench_recover.py``).
 
 ``hfs-basic`` (the original Leclerc–Bobick energy, the paper's Fig. 3b)
     Eq. 3 summed over the same images: one constant albedo, every pixel
-    weighted 1, one constant λ, the same continuation and solver.  Its
-    ``init="ps"`` start is plain (unweighted) Woodham, so no part of the
-    modified method leaks into it.
+    weighted 1, one constant λ, no re-registration, the same start,
+    continuation and solver.  (Its ``init="ps"`` start is plain Woodham, so
+    no part of the modified method leaks into it.)
 
 ``ps`` (baseline)
     Woodham least-squares photometric stereo (all pixels weighted 1), then
     DCT-Poisson integration of the normals.  The reported normals are the
-    photometric-stereo normals themselves (the integrated height's normals
-    are smoother but no more accurate on average).
-
-``init="flat"`` starts from ``z = 0`` and a least-squares albedo for the
-flat surface and solves coarse to fine (``levels`` pyramid levels, 2× each):
-each level's result, upsampled, starts the next.
+    photometric-stereo normals themselves, not those of the integrated heights.
 """
 
 from __future__ import annotations
@@ -39,9 +40,10 @@ from scipy.ndimage import zoom
 
 from ..surface import normals_from_height
 from . import weights as W
-from .hfs import ContinuationSchedule, HFSProblem, SolveLog, solve
-from .integrate import integrate_normals
+from .hfs import ContinuationSchedule, HFSProblem, SolveLog, energy_terms, solve
+from .integrate import integrate_normals, remove_plane
 from .photometric_stereo import woodham
+from .registration import parallax_offsets, undo_parallax
 
 __all__ = ["HFSParams", "Fit", "fit", "METHODS"]
 
@@ -61,17 +63,30 @@ class HFSParams:
     outlier_weight : float
         α of shadow and highlight pixels (normal pixels: 1).
     kappa : float
-        Outlier threshold, robust standard deviations.
+        Outlier threshold, robust standard deviations (of the last round).
+    kappa_start : float
+        Threshold of the first round; the rounds' thresholds run
+        geometrically from it to ``kappa``.
     dilate : int
         Pixels by which outlier regions are grown.
+    shadow_ratio, highlight_ratio : float
+        Outliers must also be this far below / above the Lambertian prediction
+        (see :func:`weights.classify_pixels`).
     rounds : int
-        Fit / classify / re-weight rounds.
+        Classification rounds after the first solve; each but the last is
+        followed by a solve with the new weights (fit, find outliers, re-weight).
     edge_scale, edge_floor : float
-        Edge-adaptive λ (see :func:`weights.smoothness_weights`); ``hfs`` only.
+        Edge-adaptive λ (see :func:`weights.edge_weights`); ``hfs`` only.
+    parallax : bool
+        Between rounds, re-register the images with the current height
+        field (:func:`registration.undo_parallax`); ``hfs`` only, needs the
+        views (an extension of the paper, which assumes minimal parallax).
     schedule : ContinuationSchedule
-        λ continuation and CG iterations of the first round.
+        λ continuation and CG iterations of the first solve (with
+        ``init="flat"``: of the finest level; each coarser level gets twice
+        the iterations).
     refine_iter : int
-        CG iterations of each later round.
+        CG iterations of each re-weighted round.
     init : str
         ``"ps"`` or ``"flat"``.
     levels : int
@@ -79,17 +94,21 @@ class HFSParams:
     """
 
     lam: float = 0.002
-    mu: float = 0.01
+    mu: float = 0.03
     outlier_weight: float = 0.02
-    kappa: float = 2.5
-    dilate: int = 1
-    rounds: int = 3
+    kappa: float = 2.0
+    kappa_start: float = 8.0
+    dilate: int = 0
+    shadow_ratio: float = 0.6
+    highlight_ratio: float = 1.25
+    rounds: int = 4
     edge_scale: float = 2.0
     edge_floor: float = 0.1
+    parallax: bool = True
     schedule: ContinuationSchedule = field(default_factory=ContinuationSchedule)
     refine_iter: int = 100
-    init: str = "ps"
-    levels: int = 4
+    init: str = "flat"
+    levels: int = 2
 
     def as_dict(self) -> dict:
         d = dict(self.__dict__)
@@ -143,13 +162,19 @@ def _up_to(a: np.ndarray, shape) -> np.ndarray:
 
 def _solve_pyramid(problem: HFSProblem, mask: np.ndarray, levels: int, schedule: ContinuationSchedule,
                    log: SolveLog) -> tuple[np.ndarray, np.ndarray]:
-    """Flat start, coarse to fine; heights double at each upsampling (pixel units)."""
+    """Flat start, coarse to fine.
+
+    At half resolution heights (pixel units) halve and second differences
+    double, so λ is divided by 4 to keep the balance of Eq. 5; an iteration
+    costs a quarter, so a level gets twice the iterations of the next finer one.
+    """
     probs = [problem]
     masks = [mask.astype(np.float64)]
     while len(probs) < levels and min(probs[-1].shape) >= 32:
         p = probs[-1]
+        mu = p.mu if np.ndim(p.mu) == 0 else _down2(p.mu_map)
         probs.append(HFSProblem(_down2(p.images), p.lights, _down2(p.alpha), 0.25 * _down2(p.lam),
-                                p.mu, p.constant_albedo))
+                                mu, p.constant_albedo))
         masks.append(_down2(masks[-1]))
     z = rho = None
     for lev in range(len(probs) - 1, -1, -1):
@@ -160,16 +185,17 @@ def _solve_pyramid(problem: HFSProblem, mask: np.ndarray, levels: int, schedule:
             rho = np.sum(p.alpha * p.images * Lz[:, None, None], 0) / np.maximum(
                 np.sum(p.alpha * Lz[:, None, None] ** 2, 0), 1e-9)
             rho = _fill_albedo(rho, masks[lev] > 0.5)
+            sched = ContinuationSchedule(schedule.factors, schedule.maxiter * 2 ** lev, schedule.ftol)
         else:
             z = 2.0 * _up_to(z, p.shape)
             rho = _up_to(rho, p.shape)
-        z, rho = solve(p, z, rho, schedule if lev == len(probs) - 1 else
-                       ContinuationSchedule((1.0,), schedule.maxiter, schedule.gtol), log)
+            sched = ContinuationSchedule((1.0,), schedule.maxiter * 2 ** lev, schedule.ftol)
+        z, rho = solve(p, z, rho, sched, log)
     return z, rho
 
 
 def fit(images: np.ndarray, lights: np.ndarray, mask: np.ndarray | None = None, method: str = "hfs",
-        params: HFSParams | None = None) -> Fit:
+        params: HFSParams | None = None, views: np.ndarray | None = None) -> Fit:
     """Recover heights, albedo and normals from registered images.
 
     Parameters
@@ -184,6 +210,8 @@ def fit(images: np.ndarray, lights: np.ndarray, mask: np.ndarray | None = None, 
     method : str
         One of :data:`METHODS`.
     params : HFSParams, optional
+    views : ndarray, shape ``(K, 2)``, optional
+        View ``(θ, φ)`` of each image, degrees, for ``params.parallax``.
 
     Returns
     -------
@@ -195,50 +223,76 @@ def fit(images: np.ndarray, lights: np.ndarray, mask: np.ndarray | None = None, 
     K, H, Wd = I.shape
     mask = np.ones((H, Wd), bool) if mask is None else np.asarray(mask, bool)
     log = {"method": method, "rounds": []}
-    ones = np.ones((K, H, Wd), dtype=np.uint8) * W.NORMAL
+    all_normal = np.full((K, H, Wd), W.NORMAL, dtype=np.uint8)
 
     if method == "ps":
         n, rho = woodham(I, L)
         z = integrate_normals(n, mask)
-        return Fit(z, rho, n.astype(np.float32), ones, W.pixel_weights(ones, mask), log)
+        return Fit(z, rho, n.astype(np.float32), all_normal, W.pixel_weights(all_normal, mask), log)
 
     robust = method == "hfs"
+    I_obs = I
+    offsets = None
+    if robust and params.parallax and views is not None:
+        offsets = parallax_offsets(views)
+        if not np.any(offsets):
+            offsets = None
+
+    def register(z):
+        # Height-aware registration: each image resampled so its pixels show their own texels.
+        return I_obs if offsets is None else undo_parallax(I_obs, remove_plane(z, mask), offsets)
+
+    def classify(I, n, rho, kappa):
+        labels = W.classify_pixels(I, L, n, rho, mask, kappa, params.dilate,
+                                   params.shadow_ratio, params.highlight_ratio)
+        return labels, W.pixel_weights(labels, mask, params.outlier_weight)
+
     if robust:
         labels = np.where(W.dark_pixels(I, L, mask), W.SHADOW, W.NORMAL).astype(np.uint8)
-        lam = params.lam * W.smoothness_weights(I, mask, edge_scale=params.edge_scale, floor=params.edge_floor)
+        lam = params.lam * W.edge_weights(W.intensity_edges(I), mask, params.edge_scale, params.edge_floor)
+        mu = params.mu
     else:
-        labels = ones
+        labels = all_normal
         lam = np.full((H, Wd), params.lam)
+        mu = 0.0
     alpha = W.pixel_weights(labels, mask, params.outlier_weight)
-    problem = HFSProblem(I, L, alpha, lam, params.mu, constant_albedo=not robust)
     slog = SolveLog()
+
+    def make_problem(I, alpha):
+        return HFSProblem(I, L, alpha, lam, mu, constant_albedo=not robust)
 
     if params.init == "ps":
         n, rho = woodham(I, L, alpha if robust else None)
         for _ in range(2 if robust else 0):
-            labels = W.classify_pixels(I, L, n, rho, mask, params.kappa, params.dilate)
-            problem.alpha = alpha = W.pixel_weights(labels, mask, params.outlier_weight)
+            if offsets is not None:
+                I = register(integrate_normals(n, mask))
+            labels, alpha = classify(I, n, rho, params.kappa)
             n, rho = woodham(I, L, alpha)
         z = integrate_normals(n, mask)
-        rho = _fill_albedo(rho, mask)
-        if not robust:
-            rho = float(np.median(rho[mask]))
+        rho = _fill_albedo(rho, mask) if robust else float(np.median(rho[mask]))
+        problem = make_problem(I, alpha)
         z, rho = solve(problem, z, rho, params.schedule, slog)
     elif params.init == "flat":
+        problem = make_problem(I, alpha)
         z, rho = _solve_pyramid(problem, mask, params.levels, params.schedule, slog)
     else:
         raise ValueError(f"init must be 'ps' or 'flat', got {params.init!r}")
 
-    refine = ContinuationSchedule((1.0,), params.refine_iter, params.schedule.gtol)
-    for r in range(params.rounds if robust else 0):
-        n = normals_from_height(z, periodic=False)
-        labels = W.classify_pixels(I, L, n, rho, mask, params.kappa, params.dilate)
-        problem.alpha = alpha = W.pixel_weights(labels, mask, params.outlier_weight)
-        log["rounds"].append({"shadow_fraction": float(np.mean(labels[:, mask] == W.SHADOW)),
+    refine = ContinuationSchedule((1.0,), params.refine_iter, params.schedule.ftol)
+    # Fit, find outliers, re-weight.  The threshold starts loose and tightens, so that an early,
+    # still wrong fit cannot declare the pixels that contradict it outliers and lock itself in.
+    kappas = np.geomspace(params.kappa_start, params.kappa, params.rounds) if params.rounds > 1 else [params.kappa]
+    for r, kappa in enumerate(kappas if robust else []):
+        I = register(z)
+        labels, alpha = classify(I, normals_from_height(z, periodic=False), rho, kappa)
+        problem = make_problem(I, alpha)
+        log["rounds"].append({"kappa": float(kappa),
+                              "shadow_fraction": float(np.mean(labels[:, mask] == W.SHADOW)),
                               "highlight_fraction": float(np.mean(labels[:, mask] == W.HIGHLIGHT))})
         if r < params.rounds - 1:
             z, rho = solve(problem, z, rho, refine, slog)
     log["steps"] = slog.steps
+    log["final_terms"] = energy_terms(problem, z, np.broadcast_to(rho, (H, Wd)))
     n = normals_from_height(z, periodic=False)
     rho = np.broadcast_to(rho, (H, Wd)).copy()
     return Fit(z, rho, n, labels, alpha, log)

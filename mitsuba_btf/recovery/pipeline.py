@@ -97,7 +97,12 @@ def choose_images(sample_set: SampleSet, images="auto", n: int = 4) -> list[int]
             raise InputError(None, f"images must be 'auto', 'all' or a list of indices, got {images!r}")
         L = lights_of(sample_set.settings)
         m = sample_set.mask() if sample_set.rectified else None
-        stats = image_stats([to_gray(sample_set.image(i)) for i in range(N)], L, m)
+        grays = [to_gray(sample_set.image(i)) for i in range(N)]
+        for i, g in enumerate(grays):
+            if g.shape != grays[0].shape:
+                raise InputError(sample_set.files[i], f"size {g.shape[1]}x{g.shape[0]} differs from "
+                                 f"{grays[0].shape[1]}x{grays[0].shape[0]} of {sample_set.files[0].name}")
+        stats = image_stats(grays, L, m)
         return pick_images(sample_set.settings, stats, n=n, where=where)
     idx = [int(i) for i in images]
     bad = [i for i in idx if not 0 <= i < N]
@@ -179,7 +184,7 @@ def recover(samples, images="auto", method: str = "hfs", size: int | None = None
     if not scale > 0:
         raise InputError(where, f"images {idx} are black inside the mask")
     params = params or HFSParams()
-    f = fit(I / scale, L, valid, method, params)
+    f = fit(I / scale, L, valid, method, params, views=s.settings[idx, :2])
 
     h = f.height - float(f.height[valid].mean())
     rho = math.pi * scale * f.albedo
@@ -203,6 +208,7 @@ def recover(samples, images="auto", method: str = "hfs", size: int | None = None
         "init": params.init if method != "ps" else None,
         "params": params.as_dict() if method != "ps" else None,
         "energies": f.log.get("steps", []),
+        "final_energy_terms": f.log.get("final_terms"),
         "classification": f.log.get("rounds", []),
         "time_s": time.perf_counter() - t0,
     }

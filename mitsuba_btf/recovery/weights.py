@@ -9,12 +9,16 @@ highlight pixels are outliers of the Lambertian model: given the current fit
 scale, ``σ = 1.4826 · median |e − median e|`` over all pixels and images
 (the MAD, which is unaffected by up to half of the pixels being outliers).
 ``e < −κσ`` (darker than Lambertian: a cast shadow) is a shadow pixel,
-``e > κσ`` (brighter: a highlight) a highlight pixel; where the fit itself
+``e > κσ`` (brighter: a highlight) a highlight pixel, provided the pixel is
+also clearly darker (brighter) than predicted in ratio; where the fit itself
 predicts ``n · L ≤ 0`` (an attached shadow) and the pixel is dark, it is a
 shadow pixel too, because the unclamped reflectance of Eq. 4 cannot model
 it.  Outliers get the weight ``outlier_weight`` (small, not zero, so that
 every pixel still pulls a little).  Fitting and classifying alternate
-(fit, find outliers, re-weight).
+(fit, find outliers, re-weight) with a threshold κ that starts loose and
+tightens over the rounds (:class:`~mitsuba_btf.recovery.methods.HFSParams`),
+so that an early, still wrong fit cannot brand the pixels that contradict
+it as outliers and so lock itself in.
 
 Before any fit, :func:`dark_pixels` gives a first guess of the shadow pixels
 from the images alone.
@@ -32,7 +36,7 @@ import numpy as np
 from scipy.ndimage import binary_dilation, gaussian_gradient_magnitude
 
 __all__ = ["NORMAL", "SHADOW", "HIGHLIGHT", "dark_pixels", "classify_pixels", "pixel_weights",
-           "smoothness_weights", "robust_scale"]
+           "intensity_edges", "edge_weights", "robust_scale"]
 
 NORMAL, SHADOW, HIGHLIGHT = 0, 1, 2
 
@@ -75,7 +79,9 @@ def dark_pixels(images: np.ndarray, lights: np.ndarray, mask: np.ndarray | None 
 
 
 def classify_pixels(images: np.ndarray, lights: np.ndarray, normals: np.ndarray, albedo: np.ndarray,
-                    mask: np.ndarray | None = None, kappa: float = 2.5, dilate: int = 1) -> np.ndarray:
+                    mask: np.ndarray | None = None, kappa: float = 3.0, dilate: int = 0,
+                    shadow_ratio: float = 0.6, highlight_ratio: float = 1.5,
+                    min_sigma: float = 0.02) -> np.ndarray:
     """Label every pixel of every image NORMAL, SHADOW or HIGHLIGHT against a Lambertian fit.
 
     Parameters
@@ -91,8 +97,15 @@ def classify_pixels(images: np.ndarray, lights: np.ndarray, normals: np.ndarray,
     kappa : float
         Outlier threshold in robust standard deviations.
     dilate : int
-        Grow outlier regions by this many pixels: shadow and highlight
-        borders are soft, and their half-dark pixels are not Lambertian either.
+        Grow shadow and highlight regions by this many pixels (their soft
+        borders are not Lambertian either).
+    shadow_ratio, highlight_ratio : float
+        An outlier must also be below ``shadow_ratio`` (above
+        ``highlight_ratio``) times the Lambertian prediction: with a few
+        images the fit nearly interpolates them, the residuals' spread is
+        small, and a residual test alone would flag ordinary model error.
+    min_sigma : float
+        Floor of the robust scale (cosine units), for the same reason.
 
     Returns
     -------
@@ -101,50 +114,58 @@ def classify_pixels(images: np.ndarray, lights: np.ndarray, normals: np.ndarray,
     I = np.asarray(images, dtype=np.float64)
     R = np.einsum("hwc,kc->khw", np.asarray(normals, dtype=np.float64), np.asarray(lights, dtype=np.float64))
     rho = np.maximum(np.asarray(albedo, dtype=np.float64), 1e-6)
-    e = I / rho[None] - R
+    rel = I / rho[None]
+    e = rel - R
     inside = np.ones(I.shape[1:], bool) if mask is None else np.asarray(mask, bool)
     lit = (R > 0) & inside[None]
-    sigma = max(robust_scale(e[lit]), 1e-4)
-    labels = np.zeros(I.shape, dtype=np.uint8)
-    shadow = (lit & (e < -kappa * sigma)) | ((R <= 0) & inside[None] & (I / rho[None] < kappa * sigma))
-    high = lit & (e > kappa * sigma)
+    sigma = max(robust_scale(e[lit]), min_sigma)
+    shadow = (lit & (e < -kappa * sigma) & (rel < shadow_ratio * R)) | \
+             ((R <= 0) & inside[None] & (rel < kappa * sigma))
+    high = lit & (e > kappa * sigma) & (rel > highlight_ratio * R)
     if dilate > 0:
         st = np.ones((3, 3), bool)
-        shadow = np.stack([binary_dilation(s, st, iterations=dilate) for s in shadow]) & inside[None]
-        high = np.stack([binary_dilation(h, st, iterations=dilate) for h in high]) & inside[None] & ~shadow
-    labels[shadow] = SHADOW
+        shadow = np.stack([binary_dilation(a, st, iterations=dilate) for a in shadow]) & inside[None]
+        high = np.stack([binary_dilation(a, st, iterations=dilate) for a in high]) & inside[None]
+    labels = np.zeros(I.shape, dtype=np.uint8)
     labels[high] = HIGHLIGHT
+    labels[shadow] = SHADOW
     return labels
 
 
 def pixel_weights(labels: np.ndarray, mask: np.ndarray | None = None, outlier_weight: float = 0.02) -> np.ndarray:
-    """α_k(i, j) of Eq. 5: 1 for NORMAL pixels, ``outlier_weight`` for SHADOW/HIGHLIGHT, 0 outside ``mask``."""
+    """α_k(i, j) of Eq. 5: 1 for NORMAL pixels, ``outlier_weight`` for the others, 0 outside ``mask``."""
     a = np.where(np.asarray(labels) == NORMAL, 1.0, float(outlier_weight))
     if mask is not None:
         a = a * np.asarray(mask, bool)[None]
     return a
 
 
-def smoothness_weights(images: np.ndarray, mask: np.ndarray | None = None, sigma: float = 1.0,
-                       edge_scale: float = 2.0, floor: float = 0.1) -> np.ndarray:
-    """Relative smoothness weight ``λ(i, j) / λ`` in ``[floor, 1]``, ``(H, W)``: small on intensity edges.
+def _log_images(images: np.ndarray) -> np.ndarray:
+    I = np.asarray(images, dtype=np.float64)
+    return np.log(np.maximum(I, 1e-3 * max(float(I.max()), 1e-12)))
+
+
+def intensity_edges(images: np.ndarray, sigma: float = 1.0) -> np.ndarray:
+    """Mean over the images of the log-intensity gradient magnitude, ``(H, W)`` (per pixel)."""
+    return np.mean([gaussian_gradient_magnitude(g, sigma, mode="nearest") for g in _log_images(images)], axis=0)
+
+
+def edge_weights(edges: np.ndarray, mask: np.ndarray | None = None, edge_scale: float = 2.0,
+                 floor: float = 0.1) -> np.ndarray:
+    """Relative regularisation weight in ``[floor, 1]``, ``(H, W)``: ``max(floor, 1 / (1 + (g / g₀)²))``.
 
     Parameters
     ----------
-    images : ndarray, shape ``(K, H, W)``
+    edges : ndarray ``(H, W)``
+        Edge strength ``g`` (:func:`intensity_edges`).
     mask : ndarray of bool ``(H, W)``, optional
         The median edge strength is taken inside it.
-    sigma : float
-        Gaussian derivative scale, pixels.
     edge_scale : float
-        Edges ``edge_scale`` times stronger than the median halve λ.
+        ``g₀ = edge_scale · median g``: edges that strong halve the weight.
     floor : float
         Smallest relative weight.
     """
-    I = np.asarray(images, dtype=np.float64)
-    top = max(float(I.max()), 1e-12)
-    g = np.mean([gaussian_gradient_magnitude(np.log(np.maximum(im, 1e-3 * top)), sigma, mode="nearest")
-                 for im in I], axis=0)
-    ref = float(np.median(g[mask] if mask is not None and mask.any() else g))
+    g = np.asarray(edges, dtype=np.float64)
+    ref = float(np.median(g[mask] if mask is not None and np.any(mask) else g))
     g0 = max(edge_scale * ref, 1e-12)
     return np.maximum(floor, 1.0 / (1.0 + (g / g0) ** 2))

@@ -1,0 +1,248 @@
+"""Benchmark of geometry recovery (paper Sec. 4): ``hfs`` vs ``hfs-basic`` vs ``ps``.
+
+Prints every figure it measures:
+
+1. Ground-truth captures (``mitsuba_btf.render.capture``: Mitsuba, cast
+   shadows, interreflection, GGX highlights for rough plastic) of four
+   materials, 200² patches, under the 205 CUReT conditions (rectified).
+   The same 4 auto-picked images go to every method.  Mean normal angular
+   error (3-pixel border left out) and height RMSE after removing the best
+   least-squares scale and plane.  The parameters of ``hfs`` were tuned on
+   seed 0 only; seeds 1 and 2 (default) are the report.  Two reference rows
+   separate what the energy does from what re-registration does:
+   ``hfs-noplx`` (hfs without the height-aware parallax correction) and
+   ``ps+plx`` (Woodham with the same parallax correction, iterated).
+2. Real photographs (/work/shared/data/psm): the gray sphere (true normals
+   from the fitted circle of its mask) and a 200² patch of the rock, with a
+   shaded relief of the recovered height and the albedo next to an input.
+3. Time: median of 3 recoveries of a 200² patch from 4 images.
+
+Usage::
+
+    .venv/bin/python scripts/bench_recover.py [OUT] [--seeds 1,2] [--tune-seed 0] [--spp 16]
+
+OUT (default /tmp/bench_recover) holds the captures (cached between runs)
+and the PNGs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.ndimage import binary_erosion, gaussian_filter
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from mitsuba_btf.directions import angles_to_vector, curet_conditions  # noqa: E402
+from mitsuba_btf.io.images import read_image, to_gray, write_png  # noqa: E402
+from mitsuba_btf.io.samples import import_light_list, load_sample_set  # noqa: E402
+from mitsuba_btf.recovery import HFSParams, choose_images, recover  # noqa: E402
+from mitsuba_btf.recovery.integrate import integrate_normals, remove_plane  # noqa: E402
+from mitsuba_btf.recovery.photometric_stereo import woodham  # noqa: E402
+from mitsuba_btf.recovery.registration import parallax_offsets, undo_parallax  # noqa: E402
+from mitsuba_btf.recovery.select import lights_of  # noqa: E402
+from mitsuba_btf.surface import angular_error_deg, normals_from_height  # noqa: E402
+
+MATERIALS = ("pebbles", "roughplastic", "plaster", "terrycloth")
+PSM = ROOT.parent / "shared" / "data" / "psm"
+BORDER = 3
+
+
+def height_rmse(truth: np.ndarray, rec: np.ndarray, mask=None) -> float:
+    """RMSE of ``truth`` against ``s · rec + a x + b y + c`` (best s, a, b, c), pixel units."""
+    H, W = truth.shape
+    y, x = np.mgrid[0:H, 0:W].astype(float)
+    sel = np.ones((H, W), bool) if mask is None else mask
+    A = np.stack([rec[sel], x[sel], y[sel], np.ones(sel.sum())], 1).astype(float)
+    c = np.linalg.lstsq(A, truth[sel].astype(float), rcond=None)[0]
+    return float(np.sqrt(np.mean((truth[sel] - A @ c) ** 2)))
+
+
+def ps_with_parallax(s, idx, rounds: int = 3) -> np.ndarray:
+    """Reference: Woodham normals with the hfs method's height-aware re-registration, iterated."""
+    I = np.stack([to_gray(s.image(i)) for i in idx]).astype(float)
+    L = lights_of(s.settings[idx])
+    t = parallax_offsets(s.settings[idx, :2])
+    n, _ = woodham(I, L)
+    for _ in range(rounds):
+        n, _ = woodham(undo_parallax(I, remove_plane(integrate_normals(n)), t), L)
+    return n
+
+
+def ensure_capture(out: Path, material: str, seed: int, spp: int) -> Path:
+    folder = out / "captures" / f"{material}_s{seed}"
+    if not (folder / "samples.json").is_file():
+        from mitsuba_btf.render.capture import capture
+        t = time.perf_counter()
+        capture(material, folder, curet_conditions(), size=200, seed=seed, spp=spp, progress=False, overwrite=True)
+        print(f"  (captured {material} seed {seed}: 205 images, {time.perf_counter() - t:.0f} s)", flush=True)
+    return folder
+
+
+def bench_captures(out: Path, seeds, tune_seed: int, spp: int) -> dict:
+    print("\n== 1. Ground-truth captures: 200² patches, 205 CUReT conditions, rectified, "
+          f"spp {spp}; 4 auto-picked images, the same for every method ==")
+    print(f"   hfs parameters were tuned on seed {tune_seed} only; seeds {list(seeds)} are held out.")
+    inner = np.s_[BORDER:-BORDER, BORDER:-BORDER]
+    rows = {}
+    hdr = f"{'seed':>4} {'material':12s} {'method':10s} {'normal err °':>12s} {'height RMSE':>11s} {'÷ ps':>6s}"
+    for seed in [tune_seed] + [s for s in seeds if s != tune_seed]:
+        tag = "tuning" if seed == tune_seed else "held out"
+        print(f"\n-- seed {seed} ({tag}) --\n{hdr}")
+        for m in MATERIALS:
+            folder = ensure_capture(out, m, seed, spp)
+            s = load_sample_set(folder)
+            nt = read_image(folder / "truth" / "normals.exr")
+            ht = read_image(folder / "truth" / "height.exr")
+            idx = choose_images(s, "auto")
+            res = {}
+            for name, meth, params in (("ps", "ps", None), ("hfs-basic", "hfs-basic", None), ("hfs", "hfs", None),
+                                       ("hfs-noplx", "hfs", HFSParams(parallax=False))):
+                r = recover(s, images=idx, method=meth, params=params)
+                res[name] = (angular_error_deg(r.normals[inner], nt[inner]), height_rmse(ht[inner], r.height[inner]))
+            n = ps_with_parallax(s, idx)
+            res["ps+plx"] = (angular_error_deg(n[inner], nt[inner]),
+                             height_rmse(ht[inner], integrate_normals(n)[inner]))
+            for name, (e, h) in res.items():
+                print(f"{seed:>4} {m:12s} {name:10s} {e:12.2f} {h:11.3f} {e / res['ps'][0]:6.2f}")
+            # What losing sub-pixel relief costs: the true heights blurred by a 1-pixel Gaussian.
+            blur = normals_from_height(gaussian_filter(ht.astype(float), 1.0, mode="wrap"))
+            print(f"{'':>4} {'':12s} (truth blurred σ=1 px: {angular_error_deg(blur[inner], nt[inner]):.2f}°)")
+            print(f"{'':>4} {'':12s} images {idx}: " + ", ".join(
+                f"v({c[0]:.0f},{c[1]:.0f}) l({c[2]:.0f},{c[3]:.0f})" for c in s.settings[idx]), flush=True)
+            rows[(seed, m)] = res
+    held = [k for k in rows if k[0] != tune_seed]
+    print("\n-- summary over held-out seeds: mean normal error (°) and hfs / ps --")
+    for m in MATERIALS:
+        ks = [k for k in held if k[1] == m]
+        if not ks:
+            continue
+        mean = {n: np.mean([rows[k][n][0] for k in ks]) for n in rows[ks[0]]}
+        rms = {n: np.mean([rows[k][n][1] for k in ks]) for n in rows[ks[0]]}
+        worst = max(rows[k]["hfs"][0] / rows[k]["ps"][0] for k in ks)
+        print(f"   {m:12s} ps {mean['ps']:5.2f}  hfs-basic {mean['hfs-basic']:5.2f}  hfs {mean['hfs']:5.2f}  "
+              f"(ratio mean {mean['hfs'] / mean['ps']:.2f}, worst seed {worst:.2f}; target ≤ 0.70)   "
+              f"height RMSE ps {rms['ps']:.3f} hfs-basic {rms['hfs-basic']:.3f} hfs {rms['hfs']:.3f}")
+    return rows
+
+
+def sphere_truth(mask: np.ndarray):
+    """Circle fitted (algebraic least squares) to the mask's boundary; normals of that sphere."""
+    ys, xs = np.nonzero(mask ^ binary_erosion(mask))
+    px, py = xs + 0.5, ys + 0.5
+    A = np.stack([px, py, np.ones_like(px)], 1)
+    c = np.linalg.lstsq(A, px ** 2 + py ** 2, rcond=None)[0]
+    cx, cy = c[0] / 2, c[1] / 2
+    r = float(np.sqrt(c[2] + cx ** 2 + cy ** 2))
+    return cx, cy, r
+
+
+def bench_sphere(out: Path) -> None:
+    print("\n== 2a. Real photographs: matte gray sphere (psm/gray), 4 auto-picked images ==")
+    for enc in ("linear", "srgb"):
+        folder = import_light_list(PSM / "gray", out=out / f"psm_gray_{enc}", encoding=enc)
+        s = load_sample_set(folder)
+        cx, cy, r = sphere_truth(s.mask())
+        x0, y0, w = int(cx - r - 10), int(cy - r - 10), int(2 * r + 20)
+        rr, cc = np.mgrid[0:w, 0:w]
+        X = (cc + x0 + 0.5 - cx) / r
+        Y = (cy - (rr + y0 + 0.5)) / r
+        nt = np.dstack([X, Y, np.sqrt(np.clip(1 - X ** 2 - Y ** 2, 0, 1))])
+        idx = choose_images(s, "auto")
+        print(f"   encoding {enc}: circle centre ({cx:.1f}, {cy:.1f}) radius {r:.1f} px; images {idx}")
+        for m in ("ps", "hfs-basic", "hfs"):
+            res = recover(s, images=idx, method=m, crop=(x0, y0, w, w))
+            inside = res.mask & (X ** 2 + Y ** 2 < 1)
+            core = inside & (X ** 2 + Y ** 2 < 0.9 ** 2)
+            print(f"      {m:10s} mean angular error {angular_error_deg(res.normals, nt, inside):6.2f}°  "
+                  f"(inner 90% radius {angular_error_deg(res.normals, nt, core):6.2f}°)  {res.info['time_s']:.1f} s")
+    print("   (The photos fit a Lambertian sphere far better read as linear values than sRGB-decoded;\n"
+          "    import_light_list's default is srgb, so the linear rows are the calibrated ones.)")
+
+
+def shaded_relief(h: np.ndarray) -> np.ndarray:
+    """Lambertian shading of the height minus its best plane, light from the upper left (45°, 135°)."""
+    n = normals_from_height(remove_plane(h), periodic=False)
+    return np.clip(n @ angles_to_vector(45.0, 135.0), 0, 1)
+
+
+def best_window(mask: np.ndarray, size: int):
+    """Top-left (x, y) of the size² window with the most mask pixels."""
+    c = np.pad(np.cumsum(np.cumsum(mask.astype(np.int64), 0), 1), ((1, 0), (1, 0)))
+    cover = c[size:, size:] - c[:-size, size:] - c[size:, :-size] + c[:-size, :-size]
+    y, x = np.unravel_index(np.argmax(cover), cover.shape)
+    return int(x), int(y), float(cover[y, x]) / size ** 2
+
+
+def bench_rock(out: Path) -> None:
+    print("\n== 2b. Real photographs: rock (psm/rock), 200² patch ==")
+    folder = import_light_list(PSM / "rock", out=out / "psm_rock", encoding="linear")
+    s = load_sample_set(folder)
+    x, y, cover = best_window(binary_erosion(s.mask(), iterations=3), 200)
+    res = recover(s, images="auto", method="hfs", crop=(x, y, 200, 200))
+    idx = res.info["images"]
+    inp = s.image(idx[0])[y:y + 200, x:x + 200]
+    g = lambda a: np.repeat(np.asarray(a, float)[..., None], 3, 2) if a.ndim == 2 else np.asarray(a, float)
+    rel = shaded_relief(res.height)
+    alb = res.albedo / max(float(np.percentile(res.albedo, 99)), 1e-9)
+    inp_n = inp / max(float(np.percentile(inp, 99)), 1e-9)
+    sheet = np.concatenate([g(inp_n), g(rel), g(alb)], 1)
+    write_png(out / "rock_input_relief_albedo.png", np.clip(sheet, 0, 1), linear=False)
+    write_png(out / "rock_relief.png", rel, linear=False)
+    write_png(out / "rock_albedo.png", np.clip(alb, 0, 1), linear=False)
+    print(f"   crop x={x} y={y} 200x200 ({100 * cover:.0f}% inside the eroded mask), images {idx}, "
+          f"height range {np.ptp(res.height[res.mask]):.1f} px, {res.info['time_s']:.1f} s")
+    print(f"   wrote {out / 'rock_input_relief_albedo.png'} (input | shaded relief of the height minus its best plane | albedo), "
+          f"{out / 'rock_relief.png'}, {out / 'rock_albedo.png'}")
+
+
+def bench_time(out: Path, seed: int, spp: int) -> None:
+    print("\n== 3. Time: 200² from 4 images (this machine: 2 cores, shared), median of 3 ==")
+    s = load_sample_set(ensure_capture(out, "pebbles", seed, spp))
+    idx = choose_images(s, "auto")
+    for m in ("hfs", "hfs-basic", "ps"):
+        wall, cpu = [], []
+        for _ in range(3):
+            t, c = time.perf_counter(), time.process_time()
+            recover(s, images=idx, method=m)
+            wall.append(time.perf_counter() - t)
+            cpu.append(time.process_time() - c)
+        print(f"   {m:10s} wall median {statistics.median(wall):5.2f} s  (runs {', '.join(f'{w:.2f}' for w in wall)}; "
+              f"cpu median {statistics.median(cpu):.2f} s)  target ≤ 5 s")
+    t = time.perf_counter()
+    choose_images(s, "auto")
+    print(f"   (auto-pick over all 205 images, not included above: {time.perf_counter() - t:.2f} s)")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out", nargs="?", default="/tmp/bench_recover")
+    ap.add_argument("--seeds", default="1,2", help="held-out capture seeds (default 1,2)")
+    ap.add_argument("--tune-seed", type=int, default=0, help="the seed the parameters were tuned on")
+    ap.add_argument("--spp", type=int, default=16)
+    ap.add_argument("--skip", default="", help="comma list of sections to skip: captures,photos,time")
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    skip = set(filter(None, a.skip.split(",")))
+    seeds = [int(v) for v in a.seeds.split(",") if v]
+    t0 = time.perf_counter()
+    if "captures" not in skip:
+        bench_captures(out, seeds, a.tune_seed, a.spp)
+    if "photos" not in skip:
+        bench_sphere(out)
+        bench_rock(out)
+    if "time" not in skip:
+        bench_time(out, seeds[0] if seeds else a.tune_seed, a.spp)
+    print(f"\n(total {time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

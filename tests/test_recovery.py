@@ -1,0 +1,361 @@
+"""Geometry recovery (paper Sec. 4): energy, solver, pixel classes, image choice, registration, CLI."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy.ndimage import map_coordinates
+
+from conftest import run_cli
+from mitsuba_btf.directions import angles_to_vector
+from mitsuba_btf.errors import InputError
+from mitsuba_btf.io.images import read_image
+from mitsuba_btf.io.samples import load_sample_set, write_sample_set
+from mitsuba_btf.recovery import HFSParams, fit, recover, rectify_and_register
+from mitsuba_btf.recovery import weights as W
+from mitsuba_btf.recovery.hfs import HFSProblem, energy_and_gradient
+from mitsuba_btf.recovery.integrate import integrate_slopes, remove_plane
+from mitsuba_btf.recovery.registration import parallax_offsets, undo_parallax
+from mitsuba_btf.recovery.select import image_stats, pick_images
+from mitsuba_btf.surface import angular_error_deg, height_gradients, normals_from_height
+from mitsuba_btf.warp import project_to_view
+
+
+# --- analytic scenes, rendered with Eq. 4 in numpy -------------------------------------------
+
+def bumps(n=48, seed=0, count=7, amp=4.0):
+    """A sum of Gaussian bumps (pixel units) and a smooth albedo pattern in [0.3, 0.8]."""
+    rng = np.random.default_rng(seed)
+    y, x = np.mgrid[0:n, 0:n] + 0.5
+    h = np.zeros((n, n))
+    for _ in range(count):
+        cx, cy = rng.uniform(0, n, 2)
+        s = rng.uniform(4.0, 7.0)
+        h += rng.uniform(-amp, amp) * np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * s * s))
+    rho = 0.55 + 0.25 * np.sin(x / 5.0) * np.cos(y / 7.0)
+    return h, rho
+
+
+def cast_shadow(h, light):
+    """True where the height field shadows itself from a directional light (horizon marching)."""
+    H, W = h.shape
+    lxy = np.hypot(light[0], light[1])
+    dx, dy = light[0] / lxy, light[1] / lxy
+    rise = light[2] / lxy  # height gained per pixel travelled toward the light
+    rr, cc = np.mgrid[0:H, 0:W].astype(float)
+    shadow = np.zeros((H, W), bool)
+    for s in np.arange(0.5, 2 * max(H, W), 0.5):
+        above = map_coordinates(h, [rr - s * dy, cc + s * dx], order=1, mode="nearest")
+        shadow |= above > h + s * rise + 1e-6
+    return shadow
+
+
+def render(h, rho, lights, shadow_level=0.0):
+    """``ρ/π · max(n·L, 0)``; cast-shadowed pixels keep ``shadow_level`` of it (ambient)."""
+    n = normals_from_height(h, periodic=False).astype(float)
+    imgs = []
+    for L in lights:
+        img = rho / np.pi * np.maximum(n @ L, 0.0)
+        sh = cast_shadow(h, L)
+        imgs.append(np.where(sh, shadow_level * img, img))
+    return np.stack(imgs)
+
+
+LIGHTS4 = angles_to_vector([35, 35, 40, 30], [0, 90, 200, 290])
+
+
+def write_set(folder, imgs, lights_deg, views=None, rectified=True):
+    views = np.zeros((len(imgs), 2)) if views is None else np.asarray(views, float)
+    settings = np.column_stack([views, np.asarray(lights_deg, float)])
+    return write_sample_set(folder, [np.asarray(i, np.float32) for i in imgs], settings, rectified=rectified)
+
+
+# --- the energy ------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("constant_albedo", [False, True])
+def test_energy_gradient_matches_finite_differences(constant_albedo):
+    rng = np.random.default_rng(1)
+    K, H, Wd = 3, 7, 9
+    L = rng.normal(size=(K, 3))
+    L[:, 2] = np.abs(L[:, 2]) + 1.0
+    L /= np.linalg.norm(L, axis=1, keepdims=True)
+    prob = HFSProblem(rng.random((K, H, Wd)), L, rng.random((K, H, Wd)), rng.random((H, Wd)),
+                      mu=rng.random((H, Wd)), constant_albedo=constant_albedo)
+    x = prob.pack(rng.normal(size=(H, Wd)), 0.5 + rng.random((H, Wd)))
+    e, g = energy_and_gradient(x, prob)
+    num = np.empty_like(x)
+    eps = 1e-6
+    for i in range(len(x)):
+        d = np.zeros_like(x)
+        d[i] = eps
+        num[i] = (energy_and_gradient(x + d, prob)[0] - energy_and_gradient(x - d, prob)[0]) / (2 * eps)
+    assert np.isfinite(e)
+    np.testing.assert_allclose(g, num, rtol=1e-5, atol=1e-8 * np.abs(num).max())
+
+
+def test_energy_is_zero_at_the_truth_of_a_noise_free_scene():
+    h, rho = bumps(24)
+    I = render(h, rho, LIGHTS4)
+    prob = HFSProblem(I, LIGHTS4, np.ones_like(I), np.zeros(h.shape), mu=0.0)
+    e, g = energy_and_gradient(prob.pack(h, rho / np.pi), prob)
+    assert e < 1e-12 and np.abs(g).max() < 1e-6  # float32 normals in the rendering
+
+
+# --- recovery of analytic surfaces -----------------------------------------------------------
+
+def test_hfs_recovers_analytic_surface_with_albedo_pattern():
+    h, rho = bumps(48)
+    I = render(h, rho, LIGHTS4)
+    I *= 1.0 + 0.01 * np.random.default_rng(0).normal(size=I.shape)  # 1% image noise
+    nt = normals_from_height(h, periodic=False)
+    res = fit(I / I.max(), LIGHTS4, method="hfs")
+    assert angular_error_deg(res.normals, nt) < 2.0
+    assert angular_error_deg(res.normals, nt) < angular_error_deg(fit(I / I.max(), LIGHTS4, method="ps").normals, nt)
+    # The constant-albedo original cannot explain the albedo pattern.
+    basic = fit(I / I.max(), LIGHTS4, method="hfs-basic")
+    assert angular_error_deg(basic.normals, nt) > 2.0 * angular_error_deg(res.normals, nt)
+
+
+def test_recover_from_a_sample_set_gives_reflectance_and_mean_free_height(tmp_path):
+    h, rho = bumps(40, seed=3)
+    I = render(h, rho, LIGHTS4)
+    th, ph = np.array([35, 35, 40, 30.0]), np.array([0, 90, 200, 290.0])
+    folder = write_set(tmp_path / "set", I, np.column_stack([th, ph]))
+    res = recover(folder, images="all", method="hfs")
+    nt = normals_from_height(h, periodic=False)
+    assert angular_error_deg(res.normals, nt) < 2.0
+    assert abs(float(res.height.mean())) < 1e-4
+    # Albedo is the reflectance ρ (the 1/π of the radiometry taken out).
+    assert np.median(np.abs(res.albedo - rho) / rho) < 0.03
+    assert res.info["images"] == [0, 1, 2, 3] and res.info["time_s"] > 0
+
+
+def test_outlier_weights_mark_cast_shadows():
+    n = 48
+    y, x = np.mgrid[0:n, 0:n] + 0.5
+    # A tall ridge along y: a grazing light from +x throws its shadow onto the floor beside it.
+    h = 7.0 * np.exp(-((x - 16) ** 2) / (2 * 3.0 ** 2)) + 0.8 * np.sin(y / 6.0)
+    rho = np.full((n, n), 0.6)
+    lights = angles_to_vector([30, 30, 68, 30], [100, 200, 180, 290])
+    I = render(h, rho, lights, shadow_level=0.1)
+    shadow = cast_shadow(h, lights[2]) & ~(normals_from_height(h, periodic=False) @ lights[2] <= 0)
+    assert shadow.mean() > 0.1  # the scene really has a cast shadow
+    res = fit(I / I.max(), lights, method="hfs")
+    found = res.labels[2] == W.SHADOW
+    assert found[shadow].mean() > 0.9
+    assert found[~cast_shadow(h, lights[2])].mean() < 0.05
+    assert np.all(res.weights[2][shadow & found] < 0.1)
+    # Without the pixel classes, the shadow drags the geometry.
+    nt = normals_from_height(h, periodic=False)
+    plain = fit(I / I.max(), lights, method="ps")
+    assert angular_error_deg(res.normals, nt) < 0.5 * angular_error_deg(plain.normals, nt)
+
+
+def test_classify_pixels_flags_highlights_and_keeps_normal_pixels():
+    h, rho = bumps(32, seed=4)
+    I = render(h, rho, LIGHTS4)
+    n = normals_from_height(h, periodic=False)
+    I_hl = I.copy()
+    I_hl[1, 10:14, 10:14] *= 3.0
+    labels = W.classify_pixels(I_hl, LIGHTS4, n, rho / np.pi)
+    assert np.all(labels[1, 10:14, 10:14] == W.HIGHLIGHT)
+    assert np.mean(labels == W.NORMAL) > 0.98
+
+
+def test_edge_weights_are_small_on_intensity_edges():
+    img = np.full((3, 32, 32), 0.5)
+    img[:, :, 16:] = 0.1
+    lam = W.edge_weights(W.intensity_edges(img))
+    assert lam[:, 15:17].max() < 0.2 and lam[:, :10].min() == 1.0
+
+
+# --- photometric stereo, integration, parallax -----------------------------------------------
+
+def test_integrate_slopes_reproduces_a_non_periodic_height():
+    y, x = np.mgrid[0:40, 0:56] + 0.5
+    h = 3 * np.exp(-((x - 20) ** 2 + (y - 15) ** 2) / 60) + 0.04 * x + 0.001 * y ** 2
+    p, q = height_gradients(h, periodic=False)
+    z = integrate_slopes(p, q)
+    assert np.abs((z - z.mean()) - (h - h.mean())).max() < 0.1
+
+
+def test_remove_plane_removes_exactly_a_plane():
+    y, x = np.mgrid[0:20, 0:30]
+    bump = np.exp(-((x - 15) ** 2 + (y - 10) ** 2) / 20.0)
+    z = remove_plane(bump + 0.3 * x - 0.2 * y + 5)
+    np.testing.assert_allclose(z, remove_plane(bump), atol=1e-9)
+
+
+def test_undo_parallax_moves_texels_by_height_times_tan_view():
+    rng = np.random.default_rng(0)
+    img = rng.random((1, 32, 32))
+    t = parallax_offsets([[45.0, 0.0]])  # tan 45° = 1: a texel at height 2 shows 2 px to the left
+    np.testing.assert_allclose(t, [[1.0, 0.0]], atol=1e-12)
+    out = undo_parallax(img, np.full((32, 32), 2.0), t)
+    np.testing.assert_allclose(out[0, :, 2:], img[0, :, :-2], atol=1e-9)
+
+
+# --- image choice and bad input --------------------------------------------------------------
+
+def test_pick_images_prefers_spread_lights_and_unshadowed_images():
+    h, rho = bumps(32, seed=5)
+    th = np.array([30, 30, 30, 30, 30, 30, 5.0])
+    ph = np.array([0, 90, 180, 270, 10, 100, 0.0])
+    L = angles_to_vector(th, ph)
+    imgs = list(render(h, rho, L))
+    imgs[1] = imgs[1] * 0.0 + 1e-6 * (np.arange(32)[None] > 30)  # almost entirely black
+    settings = np.column_stack([np.zeros(7), np.zeros(7), th, ph])
+    stats = image_stats(imgs, L)
+    assert stats.shadow[1] > 0.9
+    chosen = pick_images(settings, stats, n=4)
+    assert 1 not in chosen and len(chosen) == 4
+    # the three remaining azimuth quadrants are all used
+    assert {0, 2, 3} <= set(chosen) or {4, 2, 3} <= set(chosen)
+
+
+def test_too_few_images_raise_input_error(tmp_path):
+    h, rho = bumps(24)
+    I = render(h, rho, LIGHTS4[:2])
+    folder = write_set(tmp_path / "two", I, [[35, 0], [35, 90]])
+    with pytest.raises(InputError, match="at least 3"):
+        recover(folder)
+    folder4 = write_set(tmp_path / "four", render(h, rho, LIGHTS4), [[35, 0], [35, 90], [40, 200], [30, 290]])
+    with pytest.raises(InputError, match="at least 3"):
+        recover(folder4, images=[0, 1])
+    with pytest.raises(InputError, match="out of range"):
+        recover(folder4, images=[0, 1, 7])
+
+
+def test_all_shadow_image_raises_input_error_naming_it(tmp_path):
+    h, rho = bumps(24)
+    I = render(h, rho, LIGHTS4)
+    I[2] = 0.0
+    folder = write_set(tmp_path / "dark", I, [[35, 0], [35, 90], [40, 200], [30, 290]])
+    with pytest.raises(InputError, match=r"s002\.exr.*shadow"):
+        recover(folder, images=[0, 1, 2])
+    # "auto" leaves the black image out and recovers from the other three.
+    assert recover(folder, images="auto").info["images"] == [0, 1, 3]
+    I[[0, 1]] = 0.0
+    folder2 = write_set(tmp_path / "darker", I, [[35, 0], [35, 90], [40, 200], [30, 290]])
+    with pytest.raises(InputError, match="only 1 of 4 images"):
+        recover(folder2, images="auto")
+
+
+def test_collinear_lights_raise_input_error(tmp_path):
+    h, rho = bumps(24)
+    deg = [[20, 0], [40, 0], [60, 180]]  # all in the x-z plane: the y slope is undetermined
+    I = render(h, rho, angles_to_vector(*np.array(deg, float).T))
+    folder = write_set(tmp_path / "planar", I, deg)
+    with pytest.raises(InputError, match="coplanar or collinear"):
+        recover(folder, images="all")
+
+
+# --- registration ----------------------------------------------------------------------------
+
+def test_rectify_and_register_undoes_foreshortening_and_shift(tmp_path):
+    rng = np.random.default_rng(2)
+    from scipy.ndimage import gaussian_filter, shift
+    tex = gaussian_filter(rng.random((64, 64)), 1.5)
+    tex = 0.2 + (tex - tex.min()) / np.ptp(tex)
+    views = [[0.0, 0.0], [30.0, 0.0], [40.0, 90.0]]
+    imgs = [project_to_view(tex, *v) for v in views]
+    imgs[1] = shift(imgs[1], (1.5, -2.25), order=3, mode="reflect")
+    folder = write_set(tmp_path / "views", imgs, [[30, 0], [30, 120], [30, 240]], views=views, rectified=False)
+    reg = rectify_and_register(load_sample_set(folder), [0, 1, 2])
+    # Shift found in the (rectified) surface plane: rows unchanged by a φ = 0 view, columns stretched 1/cos 30°.
+    np.testing.assert_allclose(reg.shifts[1], [-1.5, 2.25 / np.cos(np.radians(30))], atol=0.15)
+    inner = np.s_[12:-12, 12:-12]
+    for img in reg.images:
+        assert np.corrcoef(img[inner].ravel(), tex[inner].ravel())[0, 1] > 0.95
+    assert reg.valid[32, 32] and not reg.valid.all()
+
+
+# --- CLI ---------------------------------------------------------------------------------------
+
+def test_cli_recover_writes_all_outputs(tmp_path):
+    h, rho = bumps(32, seed=6)
+    folder = write_set(tmp_path / "set", render(h, rho, LIGHTS4), [[35, 0], [35, 90], [40, 200], [30, 290]])
+    out = tmp_path / "out"
+    r = run_cli("recover", folder, out, "--images", "0,1,2,3", "--method", "hfs")
+    assert r.returncode == 0, r.stderr
+    for name in ("height.exr", "albedo.exr", "normals.exr", "recover.json",
+                 "weights_0.png", "weights_1.png", "weights_2.png", "weights_3.png"):
+        assert (out / name).is_file(), name
+    info = json.loads((out / "recover.json").read_text())
+    assert info["images"] == [0, 1, 2, 3] and info["time_s"] > 0 and info["energies"]
+    n = read_image(out / "normals.exr")
+    assert n.shape == (32, 32, 3)
+    assert angular_error_deg(n, normals_from_height(h, periodic=False)) < 3.0
+    hgt = read_image(out / "height.exr")
+    assert hgt.dtype == np.float32 and abs(float(hgt.mean())) < 1e-3
+
+
+def test_cli_recover_bad_input_exits_2_and_writes_nothing(tmp_path):
+    h, rho = bumps(24)
+    deg = [[20, 0], [40, 0], [60, 180]]
+    folder = write_set(tmp_path / "planar", render(h, rho, angles_to_vector(*np.array(deg, float).T)), deg)
+    out = tmp_path / "out"
+    r = run_cli("recover", folder, out, "--images", "all")
+    assert r.returncode == 2
+    assert "coplanar" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
+
+
+# --- end to end on a (tiny) Mitsuba capture ---------------------------------------------------
+
+def test_recover_a_tiny_mitsuba_capture(tmp_path):
+    pytest.importorskip("mitsuba")
+    from mitsuba_btf.render.capture import capture, load_truth
+    settings = np.array([[0, 0, 35, 0], [0, 0, 35, 90], [0, 0, 40, 200], [0, 0, 30, 290], [0, 0, 75, 45.0]])
+    folder = capture("plaster", tmp_path / "cap", settings, size=40, seed=0, spp=8, progress=False)
+    nt = load_truth(folder)["normals"]
+    chosen = recover(folder, method="ps").info["images"]
+    assert 4 not in chosen  # the grazing, shadow-heavy light is left out
+    errs = {m: angular_error_deg(recover(folder, images=chosen, method=m).normals[2:-2, 2:-2], nt[2:-2, 2:-2])
+            for m in ("ps", "hfs")}
+    assert errs["hfs"] < errs["ps"]
+
+
+def test_height_aware_registration_undoes_parallax_of_oblique_views():
+    h, rho = bumps(48, seed=7, amp=5.0)
+    views = np.array([[30.0, 0.0], [30.0, 120.0], [0.0, 0.0], [30.0, 240.0]])
+    I = render(h, rho, LIGHTS4)
+    # A rectified oblique view shows at pixel x the texel x' with x = x' − h(x') t (found by fixed point).
+    rr, cc = np.mgrid[0:48, 0:48].astype(float)
+    seen = []
+    for img, (tx, ty) in zip(I, parallax_offsets(views)):
+        r, c = rr.copy(), cc.copy()
+        for _ in range(10):
+            hz = map_coordinates(h, [r, c], order=1, mode="nearest")
+            r, c = rr - hz * ty, cc + hz * tx
+        seen.append(map_coordinates(img, [r, c], order=1, mode="nearest"))
+    I = np.stack(seen) / np.max(seen)
+    nt = normals_from_height(h, periodic=False)
+    inner = np.s_[6:-6, 6:-6]
+    with_plx = fit(I, LIGHTS4, method="hfs", views=views)
+    without = fit(I, LIGHTS4, method="hfs", views=views, params=HFSParams(parallax=False))
+    e1 = angular_error_deg(with_plx.normals[inner], nt[inner])
+    e0 = angular_error_deg(without.normals[inner], nt[inner])
+    assert e1 < 0.6 * e0
+
+
+def test_crop_and_size_set_the_working_grid(tmp_path):
+    h, rho = bumps(48, seed=8)
+    folder = write_set(tmp_path / "set", render(h, rho, LIGHTS4), [[35, 0], [35, 90], [40, 200], [30, 290]])
+    res = recover(folder, images="all", crop=(4, 8, 40, 32), size=20)
+    assert res.height.shape == (16, 20) and res.normals.shape == (16, 20, 3)
+    assert res.info["crop"] == [4, 8, 40, 32] and res.info["size"] == [20, 16]
+    with pytest.raises(InputError, match="crop"):
+        recover(folder, images="all", crop=(40, 0, 20, 20))
+
+
+def test_pcg_minimises_an_ill_conditioned_quadratic():
+    from mitsuba_btf.recovery.cg import minimize_pcg
+    rng = np.random.default_rng(3)
+    d = np.geomspace(1e-2, 1e2, 200)
+    b = rng.normal(size=200)
+    res = minimize_pcg(lambda x: (0.5 * np.sum(d * x * x) - b @ x, d * x - b), np.zeros(200),
+                       precond=1.0 / d, maxiter=50, ftol=1e-14)
+    np.testing.assert_allclose(res.x, b / d, rtol=1e-6, atol=1e-8)
+    assert res.nfev <= 2 * res.nit + 2
