@@ -57,11 +57,19 @@ def main():
     results = {k: (statistics.median(v),) for k, v in times.items()}
     for name, v in times.items():
         print(f"{name}: median {results[name][0]:.2f} s over {len(v)} renders ({', '.join(f'{x:.2f}' for x in v)})")
+    seen, texel_total = set(), 0
     for shape in scenes["fig10_still_life"].shapes():
         b = shape.bsdf()
-        if hasattr(b, "texel_bytes"):
+        if hasattr(b, "texel_bytes") and id(b) not in seen:
+            seen.add(id(b))
+            texel_total += b.texel_bytes
             print(f"  {b.btf.path.name}: {b.N} images {b.Wt}x{b.Ht}x{b.C}, texels {b.texel_bytes / 2**20:.2f} MiB "
                   f"(half), lookup table {b.table_bytes() / 2**20:.2f} MiB")
+    # Both scenes share meshes and textures except the materials: the difference of their
+    # load-time RSS growth is what the loaded BTFs occupy.
+    btf_rss = loaded["fig10_still_life"] - loaded["fig10_diffuse"]
+    print(f"loaded BTFs: resident {btf_rss / 2**20:.1f} MiB for {texel_total / 2**20:.1f} MiB of texels "
+          f"= {btf_rss / texel_total:.2f} x (target <= 1.1)")
     ratio = results["fig10_still_life"][0] / results["fig10_diffuse"][0]
     print(f"BTF / diffuse render time: {ratio:.2f}  (target <= 1.5: {'PASS' if ratio <= 1.5 else 'FAIL'})")
 

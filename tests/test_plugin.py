@@ -264,3 +264,22 @@ def test_stochastic_filtering_converges_to_deterministic(textured_btf):
     assert np.all(np.isfinite(v)) and (v.std(1) > 0).any()  # it is random per query
     again = _eval(sto, uvs[:50], np.repeat(wi, k, 0)[:50], np.repeat(wo, k, 0)[:50])
     assert np.array_equal(again, v.reshape(-1, 3)[:50])     # and deterministic per call
+
+
+def test_mono_variant(textured_btf):
+    if "llvm_ad_mono" not in mi.variants():
+        pytest.skip("llvm_ad_mono is not built in this Mitsuba")
+    code = f"""
+import mitsuba_btf, mitsuba as mi, numpy as np, drjit as dr
+mitsuba_btf.set_variant('llvm_ad_mono')
+b = mi.load_dict({{'type': 'btf', 'filename': '{textured_btf}'}})
+si = dr.zeros(mi.SurfaceInteraction3f, 2)
+si.uv = mi.Point2f([0.2, 0.7], [0.4, 0.9]); si.wi = mi.Vector3f(0, 0, 1); si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+v = np.array(b.eval(mi.BSDFContext(), si, mi.Vector3f(0.3, 0.2, 0.933)))
+assert v.size == 2 and np.all(np.isfinite(v)) and np.all(v > 0), v
+mitsuba_btf.set_variant('{mi.variant()}')
+b = mi.load_dict({{'type': 'btf', 'filename': '{textured_btf}'}})
+print('ok')
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "ok" in r.stdout, r.stderr[-2000:]
