@@ -39,7 +39,7 @@ import warnings
 import numpy as np
 from scipy import signal, stats
 
-__all__ = ["texture_stats", "texture_distances", "verbatim_patch_fraction", "autocorr_peak",
+__all__ = ["texture_stats", "texture_distances", "describe", "verbatim_patch_fraction", "autocorr_peak",
            "autocorrelation", "gabor_energies", "lbp_histograms", "glcm_matrices", "psnr", "ssim",
            "STATISTICS"]
 
@@ -262,6 +262,35 @@ def texture_stats(img, min_lag: int = 24, glcm_levels: int = 16) -> dict:
     return out
 
 
+def describe(img, min_lag: int = 24, max_lag: int | None = None, autocorr: bool = True) -> dict:
+    """Per-image part of :func:`texture_distances`, to compare one image with many.
+
+    Parameters
+    ----------
+    img : array_like, shape (H, W)
+    min_lag, max_lag : int
+        For :func:`autocorr_peak`; the peak is ``nan`` if the image is too
+        small for ``min_lag``.
+    autocorr : bool
+        Compute the autocorrelation peak (else ``nan``: saves an FFT when
+        only the other statistics are wanted).
+
+    Returns
+    -------
+    dict
+        ``image`` (float64 copy), ``lbp`` (two histograms), ``gabor``
+        (20 energies), ``autocorr_peak`` (float).
+    """
+    a = _as_image(img)
+    m = min(a.shape) // 2 if max_lag is None else min(int(max_lag), min(a.shape) - 1)
+    return {
+        "image": a,
+        "lbp": lbp_histograms(a),
+        "gabor": gabor_energies(a),
+        "autocorr_peak": autocorr_peak(a, min_lag, max_lag) if autocorr and m >= min_lag else float("nan"),
+    }
+
+
 def texture_distances(a, b, min_lag: int = 24, glcm_levels: int = 16) -> dict:
     """Distances between the texture statistics of two float images.
 
@@ -271,7 +300,8 @@ def texture_distances(a, b, min_lag: int = 24, glcm_levels: int = 16) -> dict:
 
     Parameters
     ----------
-    a, b : array_like, shape (H, W) and (H', W')
+    a, b : array_like, shape (H, W) and (H', W'), or dicts from :func:`describe`
+        (then ``min_lag`` is the one given to :func:`describe`).
     min_lag : int
         Smallest lag of the autocorrelation peak, pixels.
     glcm_levels : int
@@ -285,19 +315,21 @@ def texture_distances(a, b, min_lag: int = 24, glcm_levels: int = 16) -> dict:
         ``glcm`` — mean total variation between co-occurrence matrices, [0, 1];
         ``lbp`` — mean total variation between LBP histograms, [0, 1];
         ``gabor`` — RMS log-ratio of Gabor energies;
-        ``autocorr`` — ``|autocorr_peak(a) - autocorr_peak(b)|``.
+        ``autocorr`` — ``|autocorr_peak(a) - autocorr_peak(b)|`` (``nan`` if
+        an image is smaller than ``2 * min_lag``).
     """
-    A, B = _as_image(a, "a"), _as_image(b, "b")
+    da = a if isinstance(a, dict) else describe(a, min_lag)
+    db = b if isinstance(b, dict) else describe(b, min_lag)
+    A, B = da["image"], db["image"]
     out = {"histogram": float(stats.wasserstein_distance(A.ravel(), B.ravel()))}
     (qa, qb), _ = _quantize([A, B], glcm_levels)
     Pa, Pb = glcm_matrices(qa, glcm_levels), glcm_matrices(qb, glcm_levels)
     out["glcm"] = float(0.5 * np.abs(Pa - Pb).sum(axis=(0, 1)).mean())
-    la, lb = lbp_histograms(A), lbp_histograms(B)
-    out["lbp"] = float(np.mean([0.5 * np.abs(x - y).sum() for x, y in zip(la, lb)]))
-    ga, gb = gabor_energies(A), gabor_energies(B)
+    out["lbp"] = float(np.mean([0.5 * np.abs(x - y).sum() for x, y in zip(da["lbp"], db["lbp"])]))
+    ga, gb = da["gabor"], db["gabor"]
     tiny = 1e-12 * max(ga.max(), gb.max(), 1e-30)
     out["gabor"] = float(np.sqrt(np.mean(np.log((ga + tiny) / (gb + tiny)) ** 2)))
-    out["autocorr"] = float(abs(autocorr_peak(A, min_lag) - autocorr_peak(B, min_lag)))
+    out["autocorr"] = float(abs(da["autocorr_peak"] - db["autocorr_peak"]))
     return out
 
 

@@ -1,36 +1,41 @@
 #!/usr/bin/env python
 """Benchmark of height-field synthesis (issue 5): quality and speed.
 
-Quality protocol (per material, per trial t):
+Quality protocol, per material and trial t (3 trials by default):
 
-* exemplar: a 200² crop of a 256² ground-truth instance (seed A_t) — cropped
-  so that, like a recovered height field, it does *not* wrap at its borders;
-* ours: ``synthesize_height(exemplar, 512, seed=t)``;
-* held-out: a fresh 512² instance (seed D_t);
-* reference: two more fresh 512² instances (seeds B_t, C_t).
+* exemplar: a 200² crop (centre) of a fresh 512² ground-truth instance
+  (seed A_t).  Cropped, so that, like a recovered height field, it does not
+  wrap at its borders; taken from a 512² instance because the material
+  generators' statistics depend slightly on the generated size, and the
+  ground truth below is 512².
+* ours: ``synthesize_height(exemplar, 512, seed=t)`` (default options).
+* ground truth: three more fresh 512² instances (seeds B_t, C_t, D_t).
 
-The same crop windows (side = exemplar side, 200 px, at the four corners of
-the 512² images) are cut from every image; each statistic's distance is
-measured ours-crop vs held-out-crop and B-crop vs C-crop, and the medians over
-all crops and trials are compared: ratio = median(ours) / median(reference),
-target ≤ 1.5.  The verbatim 7×7-patch fraction is reported for our output
-against its exemplar (and, as a floor, a fresh instance against the same
-exemplar).
+Crop statistics (histogram, GLCM, LBP, Gabor) are measured on the four
+200² corner windows (side = exemplar side) of every image; distances are
+ours-vs-each-GT-instance (same window), the reference is each pair of GT
+instances (same window), so both sides see exactly the same ground truth and
+crop sizes.  The autocorrelation peak (lags >= 24 px) is measured on the full
+512² images with lags up to 200 px, so that an exemplar-period tiling would
+show.  Reported: median(ours) / median(reference) per statistic, target
+<= 1.5, and the verbatim 7×7-patch fraction against the exemplar.
 
-Speed: median of 3 runs of 200² → 512² (same exemplar, different seeds).
+Speed: median of 3 runs of 200² -> 512² (wall clock, default options).
 
-Optionally compares with EmbarkStudios' ``texture-synthesis`` CLI (if it is on
-PATH or in ~/.cargo/bin) on 8-bit quantized exemplars.
+``--embark`` also runs EmbarkStudios' texture-synthesis CLI (if on PATH or in
+~/.cargo/bin) on 8-bit quantized exemplars, 1 trial per material (it takes
+~30-40 s per 512² image here).
 
 Usage::
 
-    .venv/bin/python scripts/bench_synth_height.py [--trials 3] [--quick]
-        [--materials pebbles,plaster] [--opts '{"k": 3}'] [--no-embark]
+    .venv/bin/python scripts/bench_synth_height.py [--trials 3] [--materials a,b]
+        [--opts '{"k": 3}'] [--embark] [--no-copy-table]
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import shutil
@@ -43,122 +48,180 @@ import numpy as np
 
 from mitsuba_btf.heightsynth import synthesize_height
 from mitsuba_btf.materials import generate
-from mitsuba_btf.metrics import STATISTICS, texture_distances, verbatim_patch_fraction
+from mitsuba_btf.metrics import STATISTICS, autocorr_peak, describe, texture_distances, verbatim_patch_fraction
 
 MATERIALS = ("roughplastic", "plaster", "pebbles", "terrycloth")
 EX = 200          # exemplar side
 OUT = 512         # output side
 CROP = EX         # comparison crop side (= exemplar side)
-SRC = 512         # side of the instance the exemplar is cropped from (= OUT: the generators depend on size)
+SRC = OUT         # side of the instance the exemplar is cropped from (the generators depend on size)
 TOL = 1.5
+FULL_LAG = EX     # autocorrelation of the full images up to this lag: an exemplar-period tiling shows up
 
 
 def crops(img: np.ndarray, side: int = CROP) -> list[np.ndarray]:
-    """The four corner windows of an image (non-overlapping for 512² and side 200)."""
+    """The four corner windows (non-overlapping for 512² and side 200)."""
     H, W = img.shape
     return [img[r:r + side, c:c + side] for r in (0, H - side) for c in (0, W - side)]
 
 
-def exemplar_of(name: str, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    m = generate(name, SRC, seed)
-    o = (SRC - EX) // 2
-    return m.height[o:o + EX, o:o + EX], m.albedo[o:o + EX, o:o + EX]
+@functools.lru_cache(maxsize=64)
+def gt_height(name: str, size: int, seed: int) -> np.ndarray:
+    """Ground-truth heights (cached: some generators take seconds at 512²)."""
+    h = generate(name, size, seed).height
+    h.setflags(write=False)
+    return h
 
 
 def seeds(t: int) -> dict:
     return {"A": 1000 + t, "B": 2000 + t, "C": 3000 + t, "D": 4000 + t}
 
 
+def exemplar_of(name: str, seed: int) -> np.ndarray:
+    """The 200² exemplar: centre crop of a fresh instance."""
+    o = (SRC - EX) // 2
+    return np.array(gt_height(name, SRC, seed)[o:o + EX, o:o + EX])
+
+
+def describe_image(img: np.ndarray) -> dict:
+    return {"crops": [describe(c, autocorr=False) for c in crops(img)],
+            "full": {"autocorr_peak": autocorr_peak(img, 24, FULL_LAG)}}
+
+
+def gt_set(name: str, t: int) -> dict:
+    s = seeds(t)
+    return {k: describe_image(gt_height(name, OUT, s[k])) for k in ("B", "C", "D")}
+
+
+def distances(desc: dict, gt: dict) -> tuple[list, list, list, list]:
+    """(ours-vs-GT crop distances, GT-vs-GT crop distances, same for the full-image autocorr peak)."""
+    keys = sorted(gt)
+    pairs = [(a, b) for i, a in enumerate(keys) for b in keys[i + 1:]]
+    ours_c = [texture_distances(oc, gc) for k in keys for oc, gc in zip(desc["crops"], gt[k]["crops"])]
+    ref_c = [texture_distances(ac, bc) for a, b in pairs for ac, bc in zip(gt[a]["crops"], gt[b]["crops"])]
+    ours_f = [abs(desc["full"]["autocorr_peak"] - gt[k]["full"]["autocorr_peak"]) for k in keys]
+    ref_f = [abs(gt[a]["full"]["autocorr_peak"] - gt[b]["full"]["autocorr_peak"]) for a, b in pairs]
+    return ours_c, ref_c, ours_f, ref_f
+
+
+def summarize(ours_c, ref_c, ours_f, ref_f) -> tuple[dict, dict]:
+    """Medians per statistic; ``autocorr`` from the full images."""
+    o = {k: float(np.median([d[k] for d in ours_c])) for k in STATISTICS if k != "autocorr"}
+    r = {k: float(np.median([d[k] for d in ref_c])) for k in STATISTICS if k != "autocorr"}
+    o["autocorr"], r["autocorr"] = float(np.median(ours_f)), float(np.median(ref_f))
+    return o, r
+
+
+# ---------------------------------------------------------------------- Embark CLI
 def find_embark() -> str | None:
     exe = shutil.which("texture-synthesis")
-    if exe is None:
-        cand = os.path.expanduser("~/.cargo/bin/texture-synthesis")
-        exe = cand if os.path.exists(cand) else None
-    return exe
+    cand = os.path.expanduser("~/.cargo/bin/texture-synthesis")
+    return exe or (cand if os.path.exists(cand) else None)
 
 
-def run_embark(exe: str, exemplar: np.ndarray, out: int, seed: int) -> tuple[np.ndarray, float, tuple]:
-    """Run the Embark CLI on an 8-bit quantization of ``exemplar``; returns heights, seconds, (lo, hi)."""
+def _dequant(q: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """8-bit codes back to height units (one formula for exemplar and output, so copies match)."""
+    return (np.float32(lo) + q.astype(np.float32) * np.float32((hi - lo) / 255.0)).astype(np.float32)
+
+
+def run_embark(exe: str, exemplar: np.ndarray, out: int, seed: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """Embark CLI on the 8-bit quantized exemplar; returns (output, quantized exemplar) in height units, seconds."""
     import imageio.v3 as iio
 
     lo, hi = float(exemplar.min()), float(exemplar.max())
     q = np.rint((exemplar - lo) / max(hi - lo, 1e-12) * 255).astype(np.uint8)
     with tempfile.TemporaryDirectory() as d:
         src, dst = os.path.join(d, "ex.png"), os.path.join(d, "out.png")
-        iio.imwrite(src, np.repeat(q[..., None], 3, axis=2))
+        iio.imwrite(src, q)
         t0 = time.perf_counter()
-        subprocess.run([exe, "--out-size", str(out), "--seed", str(seed), "-o", dst,
+        subprocess.run([exe, "--out-size", str(out), "--seed", str(seed), "--no-progress", "-o", dst,
                         "generate", src], check=True, capture_output=True)
         el = time.perf_counter() - t0
         o = iio.imread(dst)
     o = o[..., 0] if o.ndim == 3 else o
-    return lo + o.astype(np.float32) / 255.0 * (hi - lo), el, (lo, hi)
+    return _dequant(o, lo, hi), _dequant(q, lo, hi), el
 
 
-def evaluate(names, trials: int, opts: dict, embark: str | None):
+# ---------------------------------------------------------------------- runs
+def _crop_medians(ds: list) -> dict:
+    """Median per statistic of crop distances (``nan`` for autocorr, which needs full images)."""
+    return {k: float(np.median([d[k] for d in ds])) if ds and k != "autocorr" else float("nan")
+            for k in STATISTICS}
+
+
+def evaluate(names, trials: int, opts: dict, embark: str | None, copy_table: bool):
     rows = {}
     for name in names:
-        d_ours, d_ref, d_emb = [], [], []
-        verb, verb_floor, verb_emb, times, emb_times = [], [], [], [], []
+        acc, acc_copy, acc_e = ([], [], [], []), ([], [], [], []), ([], [], [], [])
+        verb, verb_copy, verb_floor, verb_emb, times, emb_times = [], [], [], [], [], []
+        ex_d, exq_d = [], []
         for t in range(trials):
             s = seeds(t)
-            ex, _ = exemplar_of(name, s["A"])
+            ex = exemplar_of(name, s["A"])
             res = synthesize_height(ex, OUT, seed=t, **opts)
             times.append(res.info["timings"]["total"])
-            held = generate(name, OUT, s["D"]).height
-            b, c = generate(name, OUT, s["B"]).height, generate(name, OUT, s["C"]).height
-            for oc, hc, bc, cc in zip(crops(res.height), crops(held), crops(b), crops(c)):
-                d_ours.append(texture_distances(oc, hc))
-                d_ref.append(texture_distances(bc, cc))
+            copies = ex[res.coords[..., 0], res.coords[..., 1]]
+            gt = gt_set(name, t)
+            # Floor of the protocol: the exemplar itself (a real 200² sample) vs the GT crops.
+            exd = describe(ex, autocorr=False)
+            ex_d.extend(texture_distances(exd, gc) for k in sorted(gt) for gc in gt[k]["crops"])
+            for a, b in zip(acc, distances(describe_image(res.height), gt)):
+                a.extend(b)
+            if copy_table:
+                for a, b in zip(acc_copy, distances(describe_image(copies), gt)):
+                    a.extend(b)
             verb.append(verbatim_patch_fraction(res.height, ex, 7))
-            verb_floor.append(verbatim_patch_fraction(held, ex, 7))
-            if embark is not None:
-                eo, el, _ = run_embark(embark, ex, OUT, t)
+            verb_copy.append(verbatim_patch_fraction(copies, ex, 7))
+            verb_floor.append(verbatim_patch_fraction(gt_height(name, OUT, s["D"]), ex, 7))
+            if embark is not None and t == 0:
+                eo, exq, el = run_embark(embark, ex, OUT, t)
                 emb_times.append(el)
-                for oc, hc in zip(crops(eo), crops(held)):
-                    d_emb.append(texture_distances(oc, hc))
-                # Embark's pixels are 8-bit re-quantized values: compare against
-                # the exemplar quantized the same way, else nothing matches.
-                lo, hi = float(ex.min()), float(ex.max())
-                exq = lo + np.rint((ex - lo) / max(hi - lo, 1e-12) * 255).astype(np.float32) / 255.0 * (hi - lo)
-                verb_emb.append(verbatim_patch_fraction(eo, exq.astype(np.float32), 7))
-        med = lambda ds, k: float(np.median([d[k] for d in ds]))  # noqa: E731
+                for a, b in zip(acc_e, distances(describe_image(eo), gt)):
+                    a.extend(b)
+                verb_emb.append(verbatim_patch_fraction(eo, exq, 7))
+                exqd = describe(exq, autocorr=False)
+                exq_d.extend(texture_distances(exqd, gc) for k in sorted(gt) for gc in gt[k]["crops"])
+        ours, ref = summarize(*acc)
         rows[name] = {
-            "ours": {k: med(d_ours, k) for k in STATISTICS},
-            "ref": {k: med(d_ref, k) for k in STATISTICS},
-            "embark": {k: med(d_emb, k) for k in STATISTICS} if d_emb else None,
-            "verbatim": float(np.median(verb)),
+            "ours": ours, "ref": ref, "exemplar": _crop_medians(ex_d), "exemplar8": _crop_medians(exq_d),
+            "copy": summarize(*acc_copy)[0] if acc_copy[0] else None,
+            "embark": summarize(*acc_e)[0] if acc_e[0] else None,
+            "verbatim": float(np.median(verb)), "verbatim_copy": float(np.median(verb_copy)),
             "verbatim_floor": float(np.median(verb_floor)),
             "verbatim_embark": float(np.median(verb_emb)) if verb_emb else None,
             "time": float(np.median(times)),
             "time_embark": float(np.median(emb_times)) if emb_times else None,
-            "n": len(d_ours),
         }
     return rows
 
 
-def print_table(rows) -> bool:
-    ok_all = True
-    print(f"\nQuality: median distance to a held-out fresh instance, {CROP}² crops "
-          f"(ratio = ours / reference(B vs C); pass if <= {TOL})")
-    head = f"{'material':13s} {'statistic':10s} {'ours':>10s} {'ref':>10s} {'ratio':>7s}  ok"
+def _ratio(o: float, f: float) -> float:
+    return o / f if f > 0 else (1.0 if o == 0 else float("inf"))
+
+
+def print_table(rows, key: str, title: str) -> tuple[int, int]:
+    print(f"\n{title}")
+    head = (f"{'material':13s} {'statistic':10s} {'ours':>10s} {'reference':>10s} {'ratio':>7s}  <= {TOL}"
+            f"   {'exemplar/ref':>12s}")
     print(head)
     print("-" * len(head))
+    n_ok = n = 0
     for name, r in rows.items():
         for k in STATISTICS:
-            o, f = r["ours"][k], r["ref"][k]
-            ratio = o / f if f > 0 else (1.0 if o == 0 else float("inf"))
+            o, f = r[key][k], r["ref"][k]
+            ratio = _ratio(o, f)
             ok = ratio <= TOL
-            ok_all &= ok
-            print(f"{name:13s} {k:10s} {o:10.4g} {f:10.4g} {ratio:7.2f}  {'yes' if ok else 'NO'}")
-    print("\nVerbatim 7x7 patches copied from the exemplar (median over trials):")
-    for name, r in rows.items():
-        print(f"  {name:13s} ours {r['verbatim']:.3f}   (fresh instance vs exemplar: {r['verbatim_floor']:.3f})")
-    return ok_all
+            n_ok += ok
+            n += 1
+            e = r["exemplar"][k]
+            es = f"{_ratio(e, f):12.2f}" if np.isfinite(e) else f"{'-':>12s}"
+            print(f"{name:13s} {k:10s} {o:10.4g} {f:10.4g} {ratio:7.2f}  {'yes' if ok else 'NO ':4s} {es}")
+    print(f"{n_ok}/{n} ratios <= {TOL}")
+    return n_ok, n
 
 
 def speed(opts: dict, name: str = "pebbles", runs: int = 3) -> list[float]:
-    ex, _ = exemplar_of(name, 1000)
+    ex = exemplar_of(name, 1000)
     synthesize_height(ex, 64, seed=0, **opts)  # warm-up: imports, faiss/BLAS initialization
     out = []
     for r in range(runs):
@@ -169,47 +232,55 @@ def speed(opts: dict, name: str = "pebbles", runs: int = 3) -> list[float]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(description="Height-field synthesis benchmark (quality and speed).")
     ap.add_argument("--trials", type=int, default=3)
     ap.add_argument("--materials", default=",".join(MATERIALS))
     ap.add_argument("--opts", default="{}", help="JSON dict of synthesize_height options")
-    ap.add_argument("--quick", action="store_true", help="1 trial, no speed runs, no Embark")
-    ap.add_argument("--no-embark", action="store_true")
+    ap.add_argument("--embark", action="store_true", help="also run the Embark texture-synthesis CLI")
+    ap.add_argument("--no-copy-table", action="store_true", help="skip the seam_blend=0 (pure copies) table")
     args = ap.parse_args(argv)
     opts = json.loads(args.opts)
     names = [n for n in args.materials.split(",") if n]
-    trials = 1 if args.quick else args.trials
-    embark = None if (args.quick or args.no_embark) else find_embark()
+    embark = find_embark() if args.embark else None
     t_all = time.perf_counter()
-    print(f"height synthesis benchmark: exemplar {EX}² (crop of a {SRC}² instance, non-periodic) -> {OUT}², "
-          f"{trials} trial(s) x 4 crops per material; options {opts or 'default'}")
-    if not args.quick:
-        ts = speed(opts)
-        med = float(np.median(ts))
-        print(f"\nSpeed {EX}² -> {OUT}² (pebbles): runs {', '.join(f'{t:.3f}' for t in ts)} s; "
-              f"median {med:.3f} s ({'<=' if med <= 1.5 else '>'} 1.5 s target: {'yes' if med <= 1.5 else 'NO'}); "
-              f"cores: {os.cpu_count()}")
-    rows = evaluate(names, trials, opts, embark)
-    ok = print_table(rows)
+    print(f"height synthesis benchmark: exemplar {EX}² (centre crop of a {SRC}² instance, not periodic) "
+          f"-> {OUT}²; {args.trials} trial(s) per material; options {opts or 'default'}")
+    ts = speed(opts)
+    med = float(np.median(ts))
+    print(f"\nSpeed {EX}² -> {OUT}² (pebbles exemplar), wall clock: runs {', '.join(f'{t:.3f}' for t in ts)} s; "
+          f"median {med:.3f} s; target <= 1.5 s: {'yes' if med <= 1.5 else 'NO'}  "
+          f"({os.cpu_count()} cores, machine shared: see load) load avg {os.getloadavg()[0]:.1f}")
+    rows = evaluate(names, args.trials, opts, embark, not args.no_copy_table)
+    n_ok, n = print_table(rows, "ours", f"Quality (default output): median distance to fresh GT instances, "
+                                        f"{CROP}² crops (autocorr: full {OUT}² images), ratio = ours / GT-vs-GT")
+    if not args.no_copy_table:
+        print_table(rows, "copy", "Same coordinate maps, heights as pure copies (seam_blend=0):")
+    print("\nVerbatim 7x7 patches of the exemplar in the output (median over trials):")
+    for name, r in rows.items():
+        print(f"  {name:13s} output {r['verbatim']:.3f}   pure copies {r['verbatim_copy']:.3f}   "
+              f"(a fresh GT instance: {r['verbatim_floor']:.3f})")
     print("\nSynthesis time in the quality runs (median per material): "
-          + ", ".join(f"{n} {r['time']:.3f} s" for n, r in rows.items()))
+          + ", ".join(f"{n_} {r['time']:.3f} s" for n_, r in rows.items()))
     if embark is None:
-        print("\nEmbark texture-synthesis CLI: skipped ("
-              + ("--quick/--no-embark" if (args.quick or args.no_embark)
-                 else "not installed; `cargo install --locked texture-synthesis-cli` to enable") + ")")
+        why = ("not requested (--embark)" if not args.embark else
+               "texture-synthesis not found; `cargo install --locked texture-synthesis-cli`")
+        print(f"\nEmbark texture-synthesis CLI: skipped ({why})")
     else:
-        print("\nEmbark texture-synthesis CLI (8-bit quantized exemplar), same protocol:")
-        print(f"{'material':13s} {'statistic':10s} {'embark':>10s} {'ref':>10s} {'ratio':>7s} {'ours':>10s}")
+        print("\nEmbark texture-synthesis CLI on the 8-bit quantized exemplar (its trial 0 only; ours: all "
+              "trials), same protocol.  'ex8/ref': the 8-bit exemplar itself vs GT, i.e. what the quantization "
+              "alone costs:")
+        print(f"{'material':13s} {'statistic':10s} {'embark':>10s} {'reference':>10s} {'ratio':>7s} "
+              f"{'ours':>10s} {'ratio':>7s} {'ex8/ref':>8s}")
         for name, r in rows.items():
             for k in STATISTICS:
-                e, f = r["embark"][k], r["ref"][k]
-                print(f"{name:13s} {k:10s} {e:10.4g} {f:10.4g} {e / f if f > 0 else float('inf'):7.2f} "
-                      f"{r['ours'][k]:10.4g}")
-            print(f"{name:13s} time embark {r['time_embark']:.3f} s vs ours {r['time']:.3f} s "
-                  f"(embark/ours = {r['time_embark'] / r['time']:.1f}x); verbatim 7x7 embark "
-                  f"{r['verbatim_embark']:.3f} vs ours {r['verbatim']:.3f}")
-    print(f"\nall quality ratios <= {TOL}: {'yes' if ok else 'NO'}; benchmark wall time "
-          f"{time.perf_counter() - t_all:.0f} s")
+                e, f, o, q = r["embark"][k], r["ref"][k], r["ours"][k], r["exemplar8"][k]
+                qs = f"{_ratio(q, f):8.2f}" if np.isfinite(q) else f"{'-':>8s}"
+                print(f"{name:13s} {k:10s} {e:10.4g} {f:10.4g} {_ratio(e, f):7.2f} {o:10.4g} {_ratio(o, f):7.2f} {qs}")
+            print(f"{name:13s} time: embark {r['time_embark']:.2f} s, ours {r['time']:.3f} s "
+                  f"(embark / ours = {r['time_embark'] / r['time']:.0f}x); verbatim 7x7: embark "
+                  f"{r['verbatim_embark']:.3f}, ours {r['verbatim']:.3f}")
+    print(f"\nsummary: speed median {med:.3f} s (target 1.5 s); {n_ok}/{n} quality ratios <= {TOL}; "
+          f"benchmark wall time {time.perf_counter() - t_all:.0f} s")
     return 0
 
 

@@ -4,46 +4,60 @@ Liu, Yu & Shum (2001, Sec. 5) treat the recovered height field as a gray
 image and synthesize it with "an accelerated version of the non-parametric
 sampling method [Efros & Leung 1999], much similar to the multi-resolution
 algorithm in [Wei & Levoy 2000]", the patch matching sped up by a k-d tree.
-We keep that model — an MRF texture, pixels copied from the exemplar position
-whose multi-resolution neighbourhood matches best — but choose a *parallel*
-synthesis order so that numpy can batch the work; a sequential scan-line
-order with one query per pixel cannot reach the speed target (512² = 262k
-dependent queries; ~35 µs each even for faiss' exact search).
+We keep that model — an MRF texture whose pixels are copied from the
+exemplar position whose multi-resolution neighbourhood matches best — but
+choose a *parallel* synthesis order, so that numpy can batch the work: a
+sequential scan-line order needs 512² = 262k dependent queries (~35 µs each
+even with faiss' exact search, i.e. ~9 s), far from the 1.5 s target.
 
-Algorithm (coordinate synthesis, after Lefebvre & Hoppe, "Parallel
-controllable texture synthesis", SIGGRAPH 2005, with the k-coherence search
-of Tong et al., "Synthesis of bidirectional texture functions on arbitrary
-surfaces", SIGGRAPH 2002):
+Algorithm — coordinate synthesis after Lefebvre & Hoppe, "Parallel
+controllable texture synthesis" (SIGGRAPH 2005), with the k-coherence
+candidates of Tong et al., "Synthesis of bidirectional texture functions on
+arbitrary surfaces" (SIGGRAPH 2002):
 
-1. Gaussian pyramids of the (normalized, float) exemplar; the number of
-   levels is chosen so the coarsest exemplar keeps ~24 px (default: 4 levels
-   for a 200² exemplar).
-2. Each exemplar position gets a neighbourhood vector (Wei & Levoy 2000):
-   the 5×5 window of its level plus a 3×3 window (step 2) of the coarser
-   level upsampled to this level — so a neighbourhood spans the current and
-   the coarser level.  Vectors are PCA-reduced to ≤ 8 dimensions (≥ 97 %
-   of the variance), as in L&H's and Hertzmann's use of PCA for search.
-3. The output is a map of exemplar *coordinates*.  Coarsest level: a random
-   patchwork of exemplar blocks.  Each finer level: every pixel inherits its
-   parent's coordinate ×2 plus its child offset (coherent upsampling, L&H
-   Sec. 3.1), then correction passes (L&H Sec. 3.3) update the pixels in 4
-   interleaved sub-passes; each pixel picks, among the k-coherence
-   candidates proposed by its 3×3 neighbours (each neighbour's position, and
-   its k−1 most similar exemplar positions, shifted back by the neighbour's
-   offset), the one whose exemplar neighbourhood is nearest to the output's
-   current neighbourhood.
-4. The similarity sets are exact k-nearest neighbours of the PCA vectors,
-   found with faiss' flat (BLAS) search on all but the finest level; the
-   finest level inherits its parent's sets (refined ×2), which avoids the
-   one large all-pairs search.  With ``k`` candidates per neighbour the
-   per-pixel cost is a 9k-candidate comparison instead of a tree query —
-   the role the paper's k-d tree plays, batched.
+1. Gaussian pyramid of the normalized float exemplar (3 levels for 200²:
+   the coarsest exemplar keeps >= 32 px).
+2. Neighbourhood vectors (Wei & Levoy 2000) of every exemplar position: the
+   5×5 window of its level (7×7 on the coarsest) plus a 3×3, step-2 window
+   of the coarser level upsampled to this one — a neighbourhood spans the
+   current and the coarser level.  PCA keeps 99 % of the variance (at most
+   16 dimensions).
+3. The output is a map of exemplar *coordinates*.  Coarsest level: image
+   quilting without the cut (Efros & Freeman 2001) gives a coherent start.
+   Each finer level: every pixel inherits its parent's coordinate ×2 plus its
+   child offset (coherent upsampling, L&H Sec. 3.1).
+4. On every level, correction passes (L&H Sec. 3.3), each in 4 interleaved
+   sub-passes: a pixel picks, among the candidates proposed by its 3×3
+   neighbours — each neighbour's own patch continued, and its k−1 most
+   similar exemplar positions, shifted back by the neighbour's offset — the
+   one whose neighbourhood is nearest, with penalties for candidates that
+   continue few neighbours' patches (coherence, as in Hertzmann et al.'s
+   image analogies) and for over-used exemplar positions (keeps the
+   histogram and avoids repetition).  Pixels inside a coherent patch that
+   already match are skipped.
+5. Similarity sets are exact k-nearest neighbours (faiss flat search) on the
+   coarsest level and are refined ×2 to the finer levels; on the finest level
+   only the neighbours' own patches are candidates (they win ~99 % there).
+   This batched candidate evaluation plays the role of the paper's k-d tree.
+6. Seams: the final heights are an edge-preserving vote of the overlapping
+   patches (Kwatra et al. 2005's averaging step, range-weighted), which only
+   changes pixels on seams; ``seam_blend=0`` keeps pure copies.
 
-Heights are never quantized: values are copied from the float exemplar, so
-the output is in the exemplar's units and ``height[i, j] ==
-exemplar[coords[i, j]]`` exactly.  Extra channels (albedo, ...) are gathered
-through the same coordinate map.  With ``tileable=True`` every output-side
-neighbourhood wraps around the borders, so the result repeats without seams.
+Cost: ~0.6 s for 200² → 512² on 2 cores (numpy + faiss, single-threaded
+numpy), linear in the output area.
+
+Limitation: seams between copied patches remain visible to pixel-level
+statistics of very smooth height fields (LBP histograms stay 2.5–4× further
+from ground truth than two real instances are, see
+``scripts/bench_synth_height.py``); larger patches would hide them but then
+repeat exemplar content at long lags.
+
+Heights are never quantized: values come from the float exemplar, so the
+output is in the exemplar's units, and away from seams (and everywhere with
+``seam_blend=0``) ``height[i, j] == exemplar[coords[i, j]]`` exactly.  Extra
+channels (albedo, ...) are gathered through the same coordinate map, always
+exactly.  With ``tileable=True`` every output-side neighbourhood wraps around
+the borders, so the result repeats without seams.
 """
 
 from __future__ import annotations
@@ -54,34 +68,39 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._core import Synthesizer, synthesize_coords
+from ._core import ExemplarPyramid, Params, seam_blend, synthesize
 
 __all__ = ["synthesize_height", "HeightSynthResult", "DEFAULT_OPTIONS"]
 
 #: Defaults of the tuning options of :func:`synthesize_height`.
 DEFAULT_OPTIONS: dict = {
-    "levels": None,          # pyramid levels; None: coarsest exemplar >= min_coarse px
-    "min_coarse": 24,        # smallest coarsest-level exemplar side, px (when levels is None)
+    "levels": None,          # pyramid levels; None: as many as keep the coarsest exemplar >= min_coarse
+    "min_coarse": 32,        # px; see levels
     "max_levels": 4,
     "radius": 2,             # current-level window radius (5×5) on the finer levels
     "coarse_radius": 3,      # window radius on the coarsest level (7×7)
-    "guide_radius": 1,       # coarser-level window radius (3×3, step 2)
+    "guide_radius": 1,       # coarser-level window radius (3×3 at step 2)
     "guide_weight": 1.0,     # weight of the coarser-level window
-    "k": 2,                  # k-coherence: self + (k-1) similar positions per neighbour
-    "passes": (0, 2, 2, 1),  # correction passes per level (coarsest first; last value repeats)
-    "coarse_passes": 2,      # correction passes at the coarsest level
-    "block": 12,             # block size of the coarsest level's random patchwork, px
-    "n_random": 0,           # random candidates per pixel at the coarsest level
-    "jitter": (0.0,),        # coordinate jitter amplitude per level after upsampling, px
-    "eps_quilt": 0.3,        # tolerance of the coarsest level's block choice
-    "eps_coarse": 0.0,       # Efros-Leung tolerance of the coarsest level's correction
-    "coherence": 1.0,        # penalty factor for candidates that continue few neighbours' patches
-    "eps": 0.0,              # ... at the finer levels (0: always the best match)
-    "pca_var": 0.97,         # PCA variance kept
-    "pca_max": 8,            # PCA dimensions at most
+    "k": 2,                  # k-coherence: each neighbour proposes its patch + (k-1) similar positions
+    "finest_k": 1,           # k on the finest level (1: only the neighbours' own patches)
+    "passes": (2, 2, 1),     # correction passes per level: coarsest, intermediate levels, finest
+    "block": 12,             # quilting block on the coarsest level, coarsest-level px (48 px at 200²→3 levels)
+    "eps_quilt": 0.3,        # tolerance of the quilting block choice
+    "eps": 0.0,              # Efros-Leung tolerance of the per-pixel choice (0: best match)
+    "n_random": 0,           # extra random candidates per pixel on the coarsest level
+    "coherence": 3.0,        # penalty factor for candidates continuing few neighbours' patches
+    "usage": 1.0,            # penalty factor for over-used exemplar positions
+    "pca_var": 0.99,         # PCA variance kept
+    "pca_max": 16,           # PCA dimensions at most
     "knn_exclude": 3,        # similar positions closer than this (px) are not new candidates
-    "exemplar_periodic": False,  # True if the exemplar itself wraps at its borders
-    "chunk": 4096,           # pixels per vectorized candidate-evaluation chunk
+    "inherit_from": 1,       # levels >= this refine their parent's similarity sets (None: search each)
+    "exemplar_periodic": False,  # the exemplar itself wraps at its borders
+    "margin": 0,             # exemplar border (px per level) excluded from the candidates
+    "window_sigma": None,    # Gaussian fall-off of the current-level window (None: flat)
+    "seam_blend": 2,         # seam-vote radius, px (0: output heights are pure copies)
+    "seam_range": 0.5,       # range sigma of the seam vote, in exemplar standard deviations
+    "tol": 1e-3,             # skip threshold of the correction, relative to the mean feature energy
+    "chunk": 4096,           # pixels per vectorized candidate-evaluation chunk (memory vs. overhead)
 }
 
 _MIN_EXEMPLAR = 16
@@ -96,15 +115,17 @@ class HeightSynthResult:
     height : ndarray, shape (h, w), float32
         Synthesized height field, in the exemplar's units.
     coords : ndarray, shape (h, w, 2), int32
-        ``(row, col)`` into the exemplar of every output pixel:
-        ``height[i, j] == exemplar[coords[i, j, 0], coords[i, j, 1]]``.
+        ``(row, col)`` into the exemplar of every output pixel.
     extra : list of ndarray or None
-        The ``extra`` arrays gathered through ``coords``: each of shape
-        ``(h, w) + e.shape[2:]``, dtype of the input.
+        The ``extra`` arrays gathered through ``coords``:
+        ``extra[n][i, j] == extra_in[n][coords[i, j, 0], coords[i, j, 1]]``,
+        shape ``(h, w) + e.shape[2:]``, dtype of the input.
     info : dict
-        ``timings`` (seconds per stage and ``total``), ``levels``, ``seed``,
-        ``tileable``, ``size``, ``exemplar_shape``, ``pca_dims`` and the
-        resolved ``options``.
+        ``timings`` (seconds per stage and ``total``; ``activity`` lists, per
+        pass, the level and the fractions of pixels evaluated and changed),
+        ``levels``, ``exemplar_level_shapes`` (coarsest first), ``passes``
+        (per level), ``seed``, ``tileable``, ``size``, ``exemplar_shape``,
+        ``pca_dims`` (per level) and the resolved ``options``.
     """
 
     height: np.ndarray
@@ -113,11 +134,14 @@ class HeightSynthResult:
     info: dict = field(default_factory=dict)
 
 
+def _is_int(v) -> bool:
+    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
+
+
 def _check_size(size) -> tuple[int, int]:
-    if isinstance(size, (int, np.integer)) and not isinstance(size, bool):
+    if _is_int(size):
         hw = (int(size), int(size))
-    elif isinstance(size, Sequence) and len(size) == 2 and all(
-            isinstance(s, (int, np.integer)) and not isinstance(s, bool) for s in size):
+    elif isinstance(size, (Sequence, np.ndarray)) and len(size) == 2 and all(_is_int(s) for s in size):
         hw = (int(size[0]), int(size[1]))
     else:
         raise ValueError(f"size must be a positive int or a (height, width) pair of ints, got {size!r}")
@@ -131,7 +155,7 @@ def _check_height(height) -> np.ndarray:
     if a.ndim != 2:
         raise ValueError(f"height must be a 2-D array (H, W), got shape {a.shape}")
     if a.dtype == bool or not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
-        raise ValueError(f"height must be a real float (or integer) array, got dtype {a.dtype}")
+        raise ValueError(f"height must be a real-valued (float) array, got dtype {a.dtype}")
     if min(a.shape) < _MIN_EXEMPLAR:
         raise ValueError(f"height exemplar must be at least {_MIN_EXEMPLAR}x{_MIN_EXEMPLAR} pixels, "
                          f"got {a.shape[0]}x{a.shape[1]}")
@@ -148,13 +172,14 @@ def _check_extra(extra, shape) -> list | None:
     for n, e in enumerate(items):
         e = np.asarray(e)
         if e.ndim < 2 or e.shape[:2] != tuple(shape):
-            raise ValueError(f"extra[{n}] must have shape {tuple(shape)} + (...), like the height "
+            raise ValueError(f"extra[{n}] must have shape {tuple(shape)} + (...), aligned with the height "
                              f"exemplar, got {e.shape}")
         out.append(e)
     return out
 
 
-def _auto_levels(ex_shape, out_shape, opts) -> int:
+def _resolve(ex_shape, out_shape, opts: dict) -> Params:
+    """Check the options and turn them into the core's :class:`Params`."""
     if opts["levels"] is not None:
         L = int(opts["levels"])
         if L < 1:
@@ -167,7 +192,28 @@ def _auto_levels(ex_shape, out_shape, opts) -> int:
     # A coarse exemplar must still hold a few whole neighbourhoods.
     while L > 1 and min(ex_shape) / 2 ** (L - 1) < 12:
         L -= 1
-    return L
+    pas = [int(v) for v in np.atleast_1d(opts["passes"])]
+    if not pas or min(pas) < 0:
+        raise ValueError(f"passes must be non-negative ints, got {opts['passes']!r}")
+    if L == 1:
+        per_level = (pas[0],)
+    else:
+        mid = pas[1:-1] or [pas[0] if len(pas) == 1 else pas[-1]]
+        per_level = tuple([pas[0]] + [mid[min(i, len(mid) - 1)] for i in range(L - 2)] + [pas[-1]])
+    for name in ("k", "finest_k", "radius", "coarse_radius", "guide_radius", "block", "pca_max", "chunk"):
+        if int(opts[name]) < 1:
+            raise ValueError(f"{name} must be >= 1, got {opts[name]!r}")
+    inh = opts["inherit_from"]
+    return Params(
+        levels=L, passes=per_level, radius=int(opts["radius"]), coarse_radius=int(opts["coarse_radius"]),
+        guide_radius=int(opts["guide_radius"]), guide_weight=float(opts["guide_weight"]), k=int(opts["k"]),
+        block=int(opts["block"]), eps_quilt=float(opts["eps_quilt"]), eps=float(opts["eps"]),
+        n_random=int(opts["n_random"]), coherence=float(opts["coherence"]), usage=float(opts["usage"]),
+        pca_var=float(opts["pca_var"]), pca_max=int(opts["pca_max"]), knn_exclude=int(opts["knn_exclude"]),
+        inherit_from=None if inh is None else int(inh), exemplar_periodic=bool(opts["exemplar_periodic"]),
+        margin=None if opts["margin"] is None else int(opts["margin"]),
+        window_sigma=None if opts["window_sigma"] is None else float(opts["window_sigma"]),
+        tol=float(opts["tol"]), chunk=int(opts["chunk"]), finest_k=int(opts["finest_k"]))
 
 
 def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = False,
@@ -177,15 +223,15 @@ def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = 
     Parameters
     ----------
     height : array_like, shape (H, W)
-        Exemplar height field (e.g. recovered by height-from-shading), float,
-        any units; at least 16×16, finite.  Not assumed periodic (set option
+        Exemplar height field (e.g. recovered by height-from-shading), real
+        valued, any units; at least 16×16, finite.  Not assumed periodic (set
         ``exemplar_periodic=True`` if it is).
     size : int or (int, int)
-        Output side in pixels, or ``(h, w)``.
+        Output side in pixels, or ``(h, w)``; any positive size.
     seed : int
         Random seed; the same inputs and seed give the same output.
     tileable : bool
-        Make the output periodic: it can be repeated without seams.
+        Make the output periodic, so that it repeats without seams.
     extra : ndarray or sequence of ndarray, optional
         Arrays of shape ``(H, W, ...)`` aligned with ``height`` (e.g. albedo
         ``(H, W, 3)``), carried along through the coordinate map.
@@ -196,13 +242,15 @@ def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = 
     -------
     HeightSynthResult
         ``height`` float32 ``(h, w)`` in the exemplar's units, ``coords``
-        int32 ``(h, w, 2)``, ``extra`` (list or None), ``info`` (dict).
+        int32 ``(h, w, 2)`` as ``(row, col)`` into the exemplar, ``extra``
+        (list or None), ``info`` (dict).
 
     Raises
     ------
     ValueError
-        For a non-2-D, non-finite or too small exemplar, a bad ``size``,
-        mis-shaped ``extra`` arrays, or unknown options.
+        For a non-2-D, non-real, non-finite or too small exemplar, a bad
+        ``size``, a non-integer ``seed``, mis-shaped ``extra`` arrays, or
+        unknown or invalid options.
     """
     t_start = time.perf_counter()
     ex = _check_height(height)
@@ -211,48 +259,46 @@ def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = 
     unknown = set(options) - set(DEFAULT_OPTIONS)
     if unknown:
         raise ValueError(f"unknown option(s) {sorted(unknown)}; known: {sorted(DEFAULT_OPTIONS)}")
+    if not _is_int(seed):
+        raise ValueError(f"seed must be an integer, got {seed!r}")
     opts = {**DEFAULT_OPTIONS, **options}
-    if int(opts["k"]) < 1:
-        raise ValueError(f"k must be >= 1, got {opts['k']}")
-    try:
-        seed_i = int(seed)
-    except (TypeError, ValueError):
-        raise ValueError(f"seed must be an integer, got {seed!r}") from None
+    params = _resolve(ex.shape, out_shape, opts)
 
-    # Normalize so that the tuning (weights, tolerances) is unit-free; the
-    # output copies the original values, so no precision is lost.
+    # Normalize so that weights and tolerances are unit-free; the output
+    # copies the original values, so nothing is lost.
     x = ex.astype(np.float64)
     mu, sd = float(x.mean()), float(x.std())
-    xn = ((x - mu) / (sd if sd > 1e-12 * max(1.0, abs(mu)) else 1.0)).astype(np.float32)
+    flat = sd <= 1e-12 * max(1.0, abs(mu))
+    xn = ((x - mu) / (1.0 if flat else sd)).astype(np.float32)
 
-    L = _auto_levels(ex.shape, out_shape, opts)
-    syn = Synthesizer(xn, levels=L, radius=int(opts["radius"]), coarse_radius=int(opts["coarse_radius"]),
-                      guide_radius=int(opts["guide_radius"]), guide_weight=float(opts["guide_weight"]),
-                      k=int(opts["k"]), pca_var=float(opts["pca_var"]), pca_max=int(opts["pca_max"]),
-                      exemplar_periodic=bool(opts["exemplar_periodic"]), knn_exclude=int(opts["knn_exclude"]))
-    timings = dict(syn.timings)
-    passes = list(np.atleast_1d(opts["passes"]).astype(int))
-    jitter = list(np.atleast_1d(opts["jitter"]).astype(float))
-    rng = np.random.default_rng(seed_i)
-    S = synthesize_coords(syn, out_shape, rng, tileable=bool(tileable), passes=passes,
-                          coarse_passes=int(opts["coarse_passes"]), jitter=jitter,
-                          eps_coarse=float(opts["eps_coarse"]), eps=float(opts["eps"]),
-                          chunk=int(opts["chunk"]), timings=timings, block=int(opts["block"]),
-                          n_random=int(opts["n_random"]), eps_quilt=float(opts["eps_quilt"]),
-                          coherence=float(opts["coherence"]))
+    timings: dict = {}
+    t0 = time.perf_counter()
+    pyr = ExemplarPyramid(xn, params)
+    timings["exemplar"] = time.perf_counter() - t0
+    rng = np.random.default_rng(int(seed))
+    S = synthesize(pyr, out_shape, rng, bool(tileable), timings)
     rows, cols = np.divmod(S.astype(np.int64), ex.shape[1])
     coords = np.stack([rows, cols], axis=-1).astype(np.int32)
-    out_h = ex[rows, cols].astype(np.float32)
+    t0 = time.perf_counter()
+    radius = int(opts["seam_blend"])
+    if radius > 0 and not flat:
+        out_h = seam_blend(x, coords, radius, float(opts["seam_range"]) * sd, bool(tileable),
+                           params.exemplar_periodic)
+    else:
+        out_h = ex[rows, cols].astype(np.float32)
+    timings["seam_blend"] = time.perf_counter() - t0
     extra_out = None if extra_l is None else [e[rows, cols] for e in extra_l]
     timings["total"] = time.perf_counter() - t_start
     info = {
         "timings": timings,
-        "levels": L,
-        "seed": seed_i,
+        "levels": params.levels,
+        "exemplar_level_shapes": [lv.E.shape for lv in pyr.levels],
+        "passes": list(params.passes),
+        "seed": int(seed),
         "tileable": bool(tileable),
         "size": out_shape,
         "exemplar_shape": tuple(ex.shape),
-        "pca_dims": [lv.F.shape[1] for lv in syn.levels],
+        "pca_dims": [lv.F.shape[1] for lv in pyr.levels],
         "options": opts,
     }
     return HeightSynthResult(height=out_h, coords=coords, extra=extra_out, info=info)

@@ -1,8 +1,9 @@
 """Numerical core of the height-field synthesizer (see the package docstring).
 
-Everything here works on *normalized* exemplars (zero mean, unit std) and on
+Everything here works on a *normalized* exemplar (zero mean, unit std) and on
 flat exemplar indices ``u = row * n_cols + col``; the public wrapper in
 :mod:`mitsuba_btf.heightsynth` validates input and maps back to exemplar units.
+Level 0 is the coarsest pyramid level throughout.
 """
 
 from __future__ import annotations
@@ -14,10 +15,40 @@ import faiss
 import numpy as np
 from scipy import ndimage
 
-# Binomial 5-tap kernel (Burt & Adelson): the usual Gaussian-pyramid filter.
+# Binomial 5-tap kernel (Burt & Adelson 1983): the usual Gaussian-pyramid filter.
 _BINOMIAL5 = np.array([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0
 
 
+@dataclass(frozen=True)
+class Params:
+    """Resolved tuning parameters (see ``DEFAULT_OPTIONS`` in the package)."""
+
+    levels: int
+    passes: tuple[int, ...]   # correction passes per level, coarsest first (len == levels)
+    radius: int = 2
+    coarse_radius: int = 3
+    guide_radius: int = 1
+    guide_weight: float = 1.0
+    k: int = 2
+    block: int = 12
+    eps_quilt: float = 0.3
+    eps: float = 0.0
+    n_random: int = 0
+    coherence: float = 3.0
+    usage: float = 1.0
+    pca_var: float = 0.99
+    pca_max: int = 16
+    knn_exclude: int = 3
+    inherit_from: int | None = 1
+    exemplar_periodic: bool = False
+    margin: int | None = 0
+    window_sigma: float | None = None
+    tol: float = 1e-3
+    chunk: int = 4096
+    finest_k: int = 1         # k on the finest level (1: coherent candidates only)
+
+
+# ---------------------------------------------------------------------- image helpers
 def pyramid_down(img: np.ndarray, periodic: bool) -> np.ndarray:
     """One Gaussian-pyramid step: blur with the binomial kernel, keep even pixels.
 
@@ -33,27 +64,22 @@ def pyramid_down(img: np.ndarray, periodic: bool) -> np.ndarray:
 def upsample2(img: np.ndarray, shape: tuple[int, int], periodic: bool) -> np.ndarray:
     """Linear ×2 upsampling onto ``shape`` with coarse pixel ``i`` at fine ``2 i``.
 
-    The same operator is applied to the exemplar's coarse level and to the
-    synthesized coarse level, so the two "guide" images are comparable.
+    The same operator makes the exemplar's and the output's "guide" (coarser
+    level seen at this level's resolution), so the two are comparable.
     """
-    h, w = shape
     out = img
-    for axis, n in ((0, h), (1, w)):
+    for axis, n in ((0, shape[0]), (1, shape[1])):
         m = out.shape[axis]
         x = np.arange(n) / 2.0
         i0 = np.floor(x).astype(np.intp)
         t = (x - i0).astype(np.float32)
         i1 = i0 + 1
         if periodic:
-            i0 %= m
-            i1 %= m
+            i0, i1 = i0 % m, i1 % m
         else:
-            i0 = np.clip(i0, 0, m - 1)
-            i1 = np.clip(i1, 0, m - 1)
-        a = np.take(out, i0, axis=axis)
-        b = np.take(out, i1, axis=axis)
-        tt = t[:, None] if axis == 0 else t[None, :]
-        out = a + (b - a) * tt
+            i0, i1 = np.clip(i0, 0, m - 1), np.clip(i1, 0, m - 1)
+        a, b = np.take(out, i0, axis=axis), np.take(out, i1, axis=axis)
+        out = a + (b - a) * (t[:, None] if axis == 0 else t[None, :])
     return np.ascontiguousarray(out, dtype=np.float32)
 
 
@@ -63,7 +89,7 @@ def window_offsets(radius: int, step: int = 1) -> list[tuple[int, int]]:
     return [(dy * step, dx * step) for dy in r for dx in r]
 
 
-def _shifted_stack(img: np.ndarray, offsets, pad: int, mode: str, parity=None, out=None) -> np.ndarray:
+def _shifted_stack(img: np.ndarray, offsets, pad: int, mode: str, parity=None) -> np.ndarray:
     """Stack ``img[p + δ]`` for every offset δ: shape ``(len(offsets), h', w')``.
 
     With ``parity=(a, b)`` only pixels with ``row % 2 == a`` and ``col % 2 == b``
@@ -72,198 +98,15 @@ def _shifted_stack(img: np.ndarray, offsets, pad: int, mode: str, parity=None, o
     h, w = img.shape
     P = np.pad(img, pad, mode=mode)
     if parity is None:
-        a, b, s = 0, 0, 1
-        hh, ww = h, w
+        a, b, s, hh, ww = 0, 0, 1, h, w
     else:
         a, b = parity
-        s = 2
-        hh, ww = (h - a + 1) // 2, (w - b + 1) // 2
-    if out is None:
-        out = np.empty((len(offsets), hh, ww), dtype=np.float32)
+        s, hh, ww = 2, (h - a + 1) // 2, (w - b + 1) // 2
+    out = np.empty((len(offsets), hh, ww), dtype=np.float32)
     for k, (dy, dx) in enumerate(offsets):
         r0, c0 = pad + a + dy, pad + b + dx
         out[k] = P[r0:r0 + s * (hh - 1) + 1:s, c0:c0 + s * (ww - 1) + 1:s]
     return out
-
-
-@dataclass
-class Level:
-    """Exemplar-side data of one pyramid level."""
-
-    E: np.ndarray            # (n_r, n_c) float32 exemplar values at this level
-    guide: np.ndarray | None  # (n_r, n_c) upsampled coarser level, or None at the coarsest
-    valid_lo: int            # first valid row/col (the neighbourhood fits inside)
-    valid_hi_r: int          # last valid row
-    valid_hi_c: int          # last valid col
-    F: np.ndarray = None     # (n_r * n_c, d) PCA features
-    F2: np.ndarray = None    # (n_r * n_c,) squared norms of F
-    Pc: np.ndarray = None    # (n_cur, d) projection of the current-level window
-    Pg: np.ndarray = None    # (n_guide, d) projection of the guide window
-    mu_p: np.ndarray = None  # (d,) mean @ projection
-    valid_idx: np.ndarray = None  # flat indices of valid positions
-    K: np.ndarray = None     # (n_r * n_c, k) k-coherence table, column 0 = self
-
-
-def clamp_flat(rows, cols, lv: Level, periodic: bool, n_r: int, n_c: int):
-    """Flat index of (rows, cols), wrapped (periodic exemplar) or clamped to the valid region."""
-    if periodic:
-        return (rows % n_r) * n_c + (cols % n_c)
-    rows = np.clip(rows, lv.valid_lo, lv.valid_hi_r)
-    cols = np.clip(cols, lv.valid_lo, lv.valid_hi_c)
-    return rows * n_c + cols
-
-
-class Synthesizer:
-    """Multi-resolution coordinate synthesis with k-coherence correction passes.
-
-    Parameters are documented in :func:`mitsuba_btf.heightsynth.synthesize_height`.
-    """
-
-    def __init__(self, exemplar: np.ndarray, *, levels: int, radius: int, coarse_radius: int,
-                 guide_radius: int, guide_weight: float, k: int, pca_var: float, pca_max: int,
-                 exemplar_periodic: bool, knn_exclude: int):
-        self.periodic_ex = exemplar_periodic
-        self.radius = radius
-        self.coarse_radius = coarse_radius
-        self.guide_radius = guide_radius
-        self.guide_weight = guide_weight
-        self.k = k
-        self.pca_var = pca_var
-        self.pca_max = pca_max
-        self.knn_exclude = knn_exclude
-        self.timings: dict[str, float] = {}
-        t0 = time.perf_counter()
-        pyr = [np.ascontiguousarray(exemplar, dtype=np.float32)]
-        for _ in range(levels - 1):
-            pyr.append(pyramid_down(pyr[-1], exemplar_periodic))
-        pyr = pyr[::-1]  # coarsest first
-        self.levels: list[Level] = []
-        for l, E in enumerate(pyr):
-            guide = None if l == 0 else upsample2(pyr[l - 1], E.shape, exemplar_periodic)
-            r = self._cur_radius(l)
-            reach = max(r, 2 * guide_radius if guide is not None else 0)
-            n_r, n_c = E.shape
-            if exemplar_periodic:
-                lo, hr, hc = 0, n_r - 1, n_c - 1
-            else:
-                # Keep at least a few valid positions even for tiny exemplars.
-                reach = min(reach, (min(n_r, n_c) - 2) // 2)
-                lo, hr, hc = reach, n_r - 1 - reach, n_c - 1 - reach
-            self.levels.append(Level(E=E, guide=guide, valid_lo=lo, valid_hi_r=hr, valid_hi_c=hc))
-        self.timings["pyramid"] = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        for l in range(len(self.levels)):
-            self._features(l)
-        self.timings["features"] = time.perf_counter() - t0
-
-    def _cur_radius(self, l: int) -> int:
-        return self.coarse_radius if l == 0 else self.radius
-
-    def _offsets(self, l: int):
-        cur = window_offsets(self._cur_radius(l))
-        g = window_offsets(self.guide_radius, 2) if l > 0 else []
-        return cur, g
-
-    def _features(self, l: int) -> None:
-        """PCA-projected neighbourhood vectors of every exemplar position at level ``l``."""
-        lv = self.levels[l]
-        mode = "wrap" if self.periodic_ex else "reflect"
-        cur, g = self._offsets(l)
-        n_r, n_c = lv.E.shape
-        pad = max([abs(v) for o in cur + g for v in o] + [1])
-        raw_c = _shifted_stack(lv.E, cur, pad, mode).reshape(len(cur), -1)
-        blocks = [raw_c]
-        if g:
-            raw_g = _shifted_stack(lv.guide, g, pad, mode).reshape(len(g), -1) * self.guide_weight
-            blocks.append(raw_g)
-        raw = np.concatenate(blocks, axis=0)  # (D, n)
-        rr, cc = np.meshgrid(np.arange(lv.valid_lo, lv.valid_hi_r + 1),
-                             np.arange(lv.valid_lo, lv.valid_hi_c + 1), indexing="ij")
-        lv.valid_idx = (rr * n_c + cc).ravel()
-        X = raw[:, lv.valid_idx].astype(np.float64)
-        mu = X.mean(axis=1)
-        Xc = X - mu[:, None]
-        cov = Xc @ Xc.T / max(X.shape[1] - 1, 1)
-        evals, evecs = np.linalg.eigh(cov)
-        evals, evecs = evals[::-1], evecs[:, ::-1]
-        tot = max(evals.sum(), 1e-30)
-        d = int(np.searchsorted(np.cumsum(evals) / tot, self.pca_var) + 1)
-        d = max(1, min(d, self.pca_max, raw.shape[0]))
-        P = evecs[:, :d].astype(np.float32)  # (D, d)
-        F = (P.T @ raw).T  # (n, d)
-        mu_p = (mu @ P).astype(np.float32)
-        F -= mu_p
-        lv.F = np.ascontiguousarray(F, dtype=np.float32)
-        lv.F2 = np.einsum("nd,nd->n", lv.F, lv.F)
-        lv.Pc = P[:len(cur)]
-        # The guide rows of P act on *weighted* guide values; fold the weight in.
-        lv.Pg = P[len(cur):] * self.guide_weight if g else None
-        lv.mu_p = mu_p
-
-    # ------------------------------------------------------------------ kNN
-    def knn_table(self, l: int) -> None:
-        """k-coherence table (Tong et al. 2002): each position's k-1 most similar others.
-
-        Matches closer than ``knn_exclude`` pixels are dropped: they are the
-        position's own shifted copies and add no new candidate.
-        """
-        lv = self.levels[l]
-        n = lv.E.size
-        K = np.repeat(np.arange(n, dtype=np.int32)[:, None], self.k, axis=1)
-        if self.k > 1:
-            vi = lv.valid_idx
-            Fv = np.ascontiguousarray(lv.F[vi])
-            index = faiss.IndexFlatL2(Fv.shape[1])
-            index.add(Fv)
-            kk = min(len(vi), 4 * self.k + 8)
-            _, I = index.search(Fv, kk)
-            n_c = lv.E.shape[1]
-            cand = vi[np.clip(I, 0, None)]
-            dr = np.abs(cand // n_c - (vi // n_c)[:, None])
-            dc = np.abs(cand % n_c - (vi % n_c)[:, None])
-            if self.periodic_ex:
-                n_r = lv.E.shape[0]
-                dr = np.minimum(dr, n_r - dr)
-                dc = np.minimum(dc, n_c - dc)
-            ok = (np.maximum(dr, dc) > self.knn_exclude) & (I >= 0)
-            # Take the first (k-1) acceptable matches per row; fall back to self.
-            rank = np.cumsum(ok, axis=1)
-            for j in range(1, self.k):
-                sel = ok & (rank == j)
-                has = sel.any(axis=1)
-                col = np.argmax(sel, axis=1)
-                K[vi[has], j] = cand[has, col[has]]
-        lv.K = K
-
-    def inherit_table(self, l: int) -> None:
-        """k-coherence table of level ``l`` refined from level ``l-1`` (no search).
-
-        The similar positions of a pixel's parent, moved to the same child
-        offset, are good candidates for the pixel itself; this saves the
-        costliest kNN search, on the finest level.
-        """
-        lv, pc = self.levels[l], self.levels[l - 1]
-        n_r, n_c = lv.E.shape
-        pn_r, pn_c = pc.E.shape
-        rr, cc = np.divmod(np.arange(n_r * n_c), n_c)
-        pr, pcol = np.minimum(rr // 2, pn_r - 1), np.minimum(cc // 2, pn_c - 1)
-        par = pc.K[pr * pn_c + pcol]  # (n, k)
-        qr, qc = np.divmod(par, pn_c)
-        K = clamp_flat(2 * qr + (rr % 2)[:, None], 2 * qc + (cc % 2)[:, None], lv, self.periodic_ex, n_r, n_c)
-        K[:, 0] = np.arange(n_r * n_c)
-        lv.K = K.astype(np.int32)
-
-    def shifted_tables(self, l: int, nbr):
-        """``T[j][u, i]`` = flat index of ``K[u, i] - nbr[j]`` (the candidate a neighbour proposes)."""
-        lv = self.levels[l]
-        n_r, n_c = lv.E.shape
-        kr, kc = np.divmod(lv.K, n_c)
-        return [clamp_flat(kr - dy, kc - dx, lv, self.periodic_ex, n_r, n_c).astype(np.int32)
-                for dy, dx in nbr]
-
-
-# 3×3 neighbours whose coherent / k-coherent matches become candidates.
-_NBR3 = window_offsets(1)
 
 
 def level_shapes(out_shape: tuple[int, int], levels: int) -> list[tuple[int, int]]:
@@ -275,190 +118,503 @@ def level_shapes(out_shape: tuple[int, int], levels: int) -> list[tuple[int, int
     return shapes[::-1]
 
 
-def _subpass_query(syn: Synthesizer, l: int, cur_img: np.ndarray, Gq, parity, mode, buf):
+# ---------------------------------------------------------------------- exemplar side
+@dataclass
+class Level:
+    """Exemplar-side data of one pyramid level."""
+
+    E: np.ndarray              # (n_r, n_c) float32 exemplar values
+    guide: np.ndarray | None   # (n_r, n_c) coarser level upsampled to this one; None at level 0
+    lo: int                    # valid positions: rows lo..hi_r, cols lo..hi_c
+    hi_r: int
+    hi_c: int
+    valid_idx: np.ndarray = None  # flat indices of the valid positions
+    F: np.ndarray = None       # (n_r * n_c, d) PCA features of every position
+    F2: np.ndarray = None      # (n_r * n_c,) their squared norms
+    Pc: np.ndarray = None      # (n_cur, d) projection of the raw current-level window
+    Pg: np.ndarray = None      # (n_guide, d) projection of the raw guide window
+    mu_p: np.ndarray = None    # (d,) projected mean, subtracted from every feature
+    K: np.ndarray = None       # (n_r * n_c, k) int32 k-coherence table, column 0 = self
+
+
+class ExemplarPyramid:
+    """Gaussian pyramid of the exemplar with neighbourhood features and similarity sets."""
+
+    def __init__(self, exemplar: np.ndarray, p: Params):
+        self.p = p
+        per = p.exemplar_periodic
+        pyr = [np.ascontiguousarray(exemplar, dtype=np.float32)]
+        for _ in range(p.levels - 1):
+            pyr.append(pyramid_down(pyr[-1], per))
+        pyr = pyr[::-1]
+        self.levels: list[Level] = []
+        for l, E in enumerate(pyr):
+            guide = None if l == 0 else upsample2(pyr[l - 1], E.shape, per)
+            n_r, n_c = E.shape
+            if per:
+                lo, hr, hc = 0, n_r - 1, n_c - 1
+            else:
+                # By default every position is a candidate (features near the
+                # border see a mirrored neighbourhood): excluding a border ring
+                # at each level would leave the exemplar's rim unused and bias
+                # the output histogram.
+                reach = max(self.cur_radius(l), 2 * p.guide_radius if l else 0)
+                if p.margin is not None:
+                    reach = min(reach, int(p.margin))
+                reach = max(0, min(reach, (min(n_r, n_c) - 2) // 2))
+                lo, hr, hc = reach, n_r - 1 - reach, n_c - 1 - reach
+            self.levels.append(Level(E=E, guide=guide, lo=lo, hi_r=hr, hi_c=hc))
+        for l in range(len(self.levels)):
+            self._features(l)
+
+    def cur_radius(self, l: int) -> int:
+        return self.p.coarse_radius if l == 0 else self.p.radius
+
+    def offsets(self, l: int):
+        """(current-level window, guide window) offsets at level ``l``."""
+        cur = window_offsets(self.cur_radius(l))
+        g = window_offsets(self.p.guide_radius, 2) if l > 0 else []
+        return cur, g
+
+    def clamp(self, l: int, rows, cols) -> np.ndarray:
+        """Flat index of (rows, cols): wrapped for a periodic exemplar, else clamped to the valid region."""
+        lv = self.levels[l]
+        n_r, n_c = lv.E.shape
+        if self.p.exemplar_periodic:
+            return (rows % n_r) * n_c + (cols % n_c)
+        return np.clip(rows, lv.lo, lv.hi_r) * n_c + np.clip(cols, lv.lo, lv.hi_c)
+
+    def _features(self, l: int) -> None:
+        """PCA-projected neighbourhood vectors (Wei & Levoy 2000) of every position at level ``l``.
+
+        The vector is the current level's window plus the coarser level's
+        (upsampled, step-2) window, so a match agrees on both scales.
+        """
+        p, lv = self.p, self.levels[l]
+        mode = "wrap" if p.exemplar_periodic else "reflect"
+        cur, g = self.offsets(l)
+        n_c = lv.E.shape[1]
+        pad = max([abs(v) for o in cur + g for v in o] + [1])
+        wc = np.ones(len(cur))
+        if p.window_sigma:
+            # Efros & Leung's Gaussian fall-off: pixels near the centre count most.
+            wc = np.exp(-np.array([dy * dy + dx * dx for dy, dx in cur]) / (2.0 * p.window_sigma ** 2))
+            wc *= len(cur) / wc.sum()
+        sw = np.sqrt(np.concatenate([wc, np.full(len(g), p.guide_weight ** 2)])).astype(np.float32)[:, None]
+        blocks = [_shifted_stack(lv.E, cur, pad, mode).reshape(len(cur), -1)]
+        if g:
+            blocks.append(_shifted_stack(lv.guide, g, pad, mode).reshape(len(g), -1))
+        raw = np.concatenate(blocks, axis=0) * sw  # (D, n), weighted
+        rr, cc = np.meshgrid(np.arange(lv.lo, lv.hi_r + 1), np.arange(lv.lo, lv.hi_c + 1), indexing="ij")
+        lv.valid_idx = (rr * n_c + cc).ravel()
+        # A few thousand positions pin down a <= 50×50 covariance; all of them
+        # would only make the (BLAS-thread-bound) product slower.
+        sub = lv.valid_idx[::max(1, len(lv.valid_idx) // 8192)]
+        X = raw[:, sub].astype(np.float64)
+        mu = X.mean(axis=1)
+        Xc = X - mu[:, None]
+        cov = np.einsum("in,jn->ij", Xc, Xc) / max(X.shape[1] - 1, 1)
+        evals, evecs = np.linalg.eigh(cov)
+        evals, evecs = evals[::-1], evecs[:, ::-1]
+        frac = np.cumsum(evals) / max(float(evals.sum()), 1e-30)
+        d = int(np.searchsorted(frac, p.pca_var) + 1)
+        d = max(1, min(d, p.pca_max, raw.shape[0]))
+        P = evecs[:, :d].astype(np.float32)  # (D, d)
+        mu_p = (mu @ P).astype(np.float32)
+        lv.F = np.ascontiguousarray(np.einsum("Dd,Dn->nd", P, raw) - mu_p, dtype=np.float32)
+        lv.F2 = np.einsum("nd,nd->n", lv.F, lv.F)
+        # P acts on *weighted* values; fold the weights in so that the output
+        # side can project raw values.
+        Pw = P * sw
+        lv.Pc = np.ascontiguousarray(Pw[:len(cur)])
+        lv.Pg = np.ascontiguousarray(Pw[len(cur):]) if g else None
+        lv.mu_p = mu_p
+
+    def knn_table(self, l: int) -> None:
+        """k-coherence table (Tong et al. 2002): each position's k-1 most similar others.
+
+        Exact nearest neighbours of the PCA features (faiss flat search — on
+        the coarse level this runs on, brute force beats any tree).  Matches
+        within ``knn_exclude`` px of the position are its own shifted copies,
+        not new candidates, and are skipped.
+        """
+        p, lv = self.p, self.levels[l]
+        n = lv.E.size
+        K = np.repeat(np.arange(n, dtype=np.int32)[:, None], p.k, axis=1)
+        if p.k > 1 and len(lv.valid_idx) > 1:
+            vi = lv.valid_idx
+            Fv = np.ascontiguousarray(lv.F[vi])
+            index = faiss.IndexFlatL2(Fv.shape[1])
+            index.add(Fv)
+            kk = min(len(vi), 4 * p.k + 8)
+            nthreads = faiss.omp_get_max_threads()
+            faiss.omp_set_num_threads(1)  # tiny search: threads only add contention
+            try:
+                _, I = index.search(Fv, kk)
+            finally:
+                faiss.omp_set_num_threads(nthreads)
+            n_r, n_c = lv.E.shape
+            cand = vi[np.clip(I, 0, None)]
+            dr = np.abs(cand // n_c - (vi // n_c)[:, None])
+            dc = np.abs(cand % n_c - (vi % n_c)[:, None])
+            if p.exemplar_periodic:
+                dr, dc = np.minimum(dr, n_r - dr), np.minimum(dc, n_c - dc)
+            ok = (np.maximum(dr, dc) > p.knn_exclude) & (I >= 0)
+            rank = np.cumsum(ok, axis=1)
+            for j in range(1, p.k):
+                sel = ok & (rank == j)
+                has = sel.any(axis=1)
+                K[vi[has], j] = cand[has, np.argmax(sel, axis=1)[has]]
+        lv.K = K
+
+    def inherit_table(self, l: int) -> None:
+        """k-coherence table of level ``l`` refined from level ``l-1`` without a search.
+
+        A parent's similar positions, moved ×2 plus the child's offset, are good
+        candidates for the child; this replaces the costly all-pairs searches
+        on the large levels.
+        """
+        lv, pc = self.levels[l], self.levels[l - 1]
+        n_r, n_c = lv.E.shape
+        pn_r, pn_c = pc.E.shape
+        rr, cc = np.divmod(np.arange(n_r * n_c), n_c)
+        par = pc.K[np.minimum(rr // 2, pn_r - 1) * pn_c + np.minimum(cc // 2, pn_c - 1)]  # (n, k)
+        qr, qc = np.divmod(par, pn_c)
+        K = self.clamp(l, 2 * qr + (rr % 2)[:, None], 2 * qc + (cc % 2)[:, None])
+        K[:, 0] = np.arange(n_r * n_c)
+        lv.K = K.astype(np.int32)
+
+    def shifted_tables(self, l: int, nbr) -> list[np.ndarray]:
+        """``T[j][u, i]`` = flat index of ``K[u, i] - nbr[j]``: what neighbour ``j`` proposes."""
+        lv = self.levels[l]
+        kr, kc = np.divmod(lv.K, lv.E.shape[1])
+        return [self.clamp(l, kr - dy, kc - dx).astype(np.int32) for dy, dx in nbr]
+
+
+# ---------------------------------------------------------------------- output side
+# 3×3 neighbours whose coherent / k-coherent matches become candidates.
+_NBR3 = window_offsets(1)
+
+
+def _subpass_query(pyr: ExemplarPyramid, l: int, cur_img: np.ndarray, Gq, parity, mode: str) -> np.ndarray:
     """PCA features of the output pixels of one sub-pass, ``(n_sub, d)`` float32."""
-    lv = syn.levels[l]
-    cur, _ = syn._offsets(l)
-    r = syn._cur_radius(l)
-    stack = _shifted_stack(cur_img, cur, r, mode, parity=parity, out=buf)
-    d = lv.Pc.shape[1]
-    q = lv.Pc.T @ stack.reshape(len(cur), -1)
+    lv = pyr.levels[l]
+    cur, _ = pyr.offsets(l)
+    stack = _shifted_stack(cur_img, cur, pyr.cur_radius(l), mode, parity=parity)
+    q = np.einsum("Dd,Dn->dn", lv.Pc, stack.reshape(len(cur), -1))
     if Gq is not None:
         a, b = parity
-        q += Gq[:, a::2, b::2].reshape(d, -1)
+        q += Gq[:, a::2, b::2].reshape(q.shape[0], -1)
     else:
         q -= lv.mu_p[:, None]
     return np.ascontiguousarray(q.T)
 
 
-def _pick(dist: np.ndarray, rng, eps: float) -> np.ndarray:
+def _pick(dist: np.ndarray, rng: np.random.Generator, eps: float) -> np.ndarray:
     """Column of the best candidate per row; with ``eps > 0`` a uniformly random one
     among those within ``(1 + eps)`` of the best (Efros & Leung 1999)."""
     if eps <= 0:
         return np.argmin(dist, axis=1)
     best = dist.min(axis=1, keepdims=True)
     ok = dist <= best + eps * np.abs(best) + 1e-6
-    score = rng.random(dist.shape, dtype=np.float32) * ok
-    return np.argmax(score, axis=1)
+    return np.argmax(rng.random(dist.shape, dtype=np.float32) * ok, axis=1)
 
 
-def _correct(syn: Synthesizer, l: int, S: np.ndarray, Gq, T, rng, mode: str, eps: float, chunk: int,
-             n_random: int, coherence: float = 0.0) -> None:
+def correct_pass(pyr: ExemplarPyramid, l: int, S: np.ndarray, Gq, T, rng: np.random.Generator,
+                 mode: str, n_random: int = 0) -> dict:
     """One correction pass (4 interleaved sub-passes, Lefebvre & Hoppe 2005), in place on ``S``.
 
     Each pixel picks, among the k-coherence candidates proposed by its 3×3
-    neighbours (plus ``n_random`` uniformly random positions), the one whose
-    exemplar neighbourhood best matches the pixel's current neighbourhood.
+    neighbours (plus ``n_random`` random positions), the one whose exemplar
+    neighbourhood is nearest to the pixel's current neighbourhood, with
+    multiplicative penalties:
+
+    * coherence (after Hertzmann et al.'s image analogies, counted per
+      candidate): a candidate that continues the patches of fewer of the 9
+      neighbours costs more, so seam zones collapse to clean seams instead of
+      a mosaic of single pixels;
+    * usage: exemplar positions already used more than their uniform share
+      (smoothed over 5×5) cost more, which keeps the output histogram close to
+      the exemplar's and discourages copying one region over and over.
+
+    Pixels whose 3×3 neighbours all continue their patch and whose
+    neighbourhood already matches (squared distance <= ``tol`` × mean feature
+    energy) are skipped: they would pick themselves.
+
+    Returns
+    -------
+    dict
+        ``pixels``, ``active`` (evaluated) and ``changed`` counts.
     """
-    lv = syn.levels[l]
+    p, lv = pyr.p, pyr.levels[l]
     h, w = S.shape
+    # On the finest level the coherent candidates win ~99 % of the time, so the
+    # similar-set ones may be skipped there (half the candidate evaluations).
+    k = min(p.k, p.finest_k) if l == len(pyr.levels) - 1 and len(pyr.levels) > 1 else p.k
+    n_nb = len(_NBR3)
+    tau = p.tol * float(lv.F2.mean())
+    share = S.size / max(len(lv.valid_idx), 1)
+    stats = {"active": 0, "changed": 0, "pixels": 0}
     for parity in rng.permutation(4):
         a, b = int(parity) // 2, int(parity) % 2
-        cur_img = lv.E.ravel()[S]
-        q = _subpass_query(syn, l, cur_img, Gq, (a, b), mode, None)
-        Sp = np.pad(S, 1, mode=mode)
         hh, ww = (h - a + 1) // 2, (w - b + 1) // 2
-        cands = []
+        if hh <= 0 or ww <= 0:
+            continue
+        q = _subpass_query(pyr, l, lv.E.ravel()[S], Gq, (a, b), mode)
+        Sp = np.pad(S, 1, mode=mode)
+        cur = S[a::2, b::2].ravel()
+        nbr = np.empty((n_nb, len(cur)), dtype=np.int32)
+        coh = np.empty((n_nb, len(cur)), dtype=np.int32)
         for j, (dy, dx) in enumerate(_NBR3):
             r0, c0 = 1 + a + dy, 1 + b + dx
-            Sn = Sp[r0:r0 + 2 * (hh - 1) + 1:2, c0:c0 + 2 * (ww - 1) + 1:2].ravel()
-            cands.append(T[j][Sn])
+            nbr[j] = Sp[r0:r0 + 2 * (hh - 1) + 1:2, c0:c0 + 2 * (ww - 1) + 1:2].ravel()
+            coh[j] = T[j][nbr[j], 0]
+        diff = lv.F[cur] - q
+        ds = np.einsum("nd,nd->n", diff, diff)
+        act = np.flatnonzero(~(coh == cur).all(axis=0) | (ds > tau))
+        stats["pixels"] += len(cur)
+        stats["active"] += len(act)
+        if len(act) == 0:
+            continue
+        nbr_a = nbr[:, act]
+        cand = np.concatenate([T[j][nbr_a[j], :k] for j in range(n_nb)], axis=1)  # (n_act, 9k)
         if n_random > 0:
-            cands.append(rng.choice(lv.valid_idx, size=(hh * ww, n_random)).astype(np.int32))
-        cand = np.concatenate(cands, axis=1)  # (n_sub, 9k [+ n_random])
-        new = np.empty(len(cand), dtype=np.int32)
-        k = syn.k
-        for s in range(0, len(cand), chunk):
-            cc_ = cand[s:s + chunk]
-            qq = q[s:s + chunk]
-            G = lv.F[cc_]  # (c, M, d)
-            dist = lv.F2[cc_] - 2.0 * np.einsum("cmd,cd->cm", G, qq)
-            if coherence > 0:
-                # Image-analogies-style coherence (Hertzmann et al. 2001), counted
-                # per candidate: a candidate that continues the patches of more
-                # neighbours is preferred, so seam zones collapse to clean seams.
+            rnd = rng.choice(lv.valid_idx, size=(len(act), n_random)).astype(np.int32)
+            cand = np.concatenate([cand, rnd], axis=1)
+        qa = q[act]
+        pen = None
+        if p.coherence > 0:
+            ca = coh[:, act].T  # (n_act, 9)
+            agree = (ca[:, :, None] == ca[:, None, :]).sum(axis=2, dtype=np.int16)
+            # Similar-set and random candidates continue no neighbour: full penalty.
+            pen = np.full(cand.shape, 1.0 + p.coherence, dtype=np.float32)
+            pen[:, 0:n_nb * k:k] = 1.0 + p.coherence * (n_nb - agree) / n_nb
+        over = None
+        if p.usage > 0:
+            cnt = np.bincount(S.ravel(), minlength=lv.E.size).reshape(lv.E.shape).astype(np.float32)
+            cnt = ndimage.uniform_filter(cnt, 5, mode="constant")
+            over = (1.0 + p.usage * np.maximum(cnt.ravel() / share - 1.0, 0.0)).astype(np.float32)
+        new = np.empty(len(act), dtype=np.int32)
+        for s0 in range(0, len(act), p.chunk):
+            cc_ = cand[s0:s0 + p.chunk]
+            qq = qa[s0:s0 + p.chunk]
+            # ||F - q||^2 = |F|^2 - 2 F.q + |q|^2; the last term matters only
+            # for the multiplicative penalties below.
+            dist = lv.F2[cc_] - 2.0 * np.einsum("cmd,cd->cm", lv.F[cc_], qq)
+            if pen is not None or over is not None:
                 dist += np.einsum("cd,cd->c", qq, qq)[:, None]
                 np.maximum(dist, 0.0, out=dist)
-                coh = cc_[:, 0::k]
-                agree = (cc_[:, :, None] == coh[:, None, :]).sum(axis=2)
-                dist *= 1.0 + coherence * (len(_NBR3) - agree) / len(_NBR3)
-            col = _pick(dist, rng, eps)
-            new[s:s + chunk] = cc_[np.arange(len(cc_)), col]
-        S[a::2, b::2] = new.reshape(hh, ww)
+                if pen is not None:
+                    dist *= pen[s0:s0 + p.chunk]
+                if over is not None:
+                    dist *= over[cc_]
+            col = _pick(dist, rng, p.eps)
+            new[s0:s0 + p.chunk] = cc_[np.arange(len(cc_)), col]
+        stats["changed"] += int(np.count_nonzero(new != cur[act]))
+        cur[act] = new
+        S[a::2, b::2] = cur.reshape(hh, ww)
+    return stats
 
 
-def quilt_init(lv: Level, shape, rng, *, block: int, overlap: int, tileable: bool, periodic_ex: bool,
-               eps: float) -> np.ndarray:
-    """Coarse coordinate map tiled with exemplar blocks chosen to agree on their overlaps.
+def quilt_init(pyr: ExemplarPyramid, shape, rng: np.random.Generator, tileable: bool) -> np.ndarray:
+    """Coarsest-level map tiled with exemplar blocks that agree on their overlaps.
 
-    Blocks are placed in raster order; each is drawn at random among the
-    exemplar blocks whose sum of squared differences over the already-filled
-    part of its footprint is within ``(1 + eps)`` of the best, and fills only
-    the still-empty pixels.  With ``tileable`` the footprints wrap, so the
-    last blocks of a row/column are matched against the first ones too.
+    Image quilting without the cut (Efros & Freeman 2001): blocks are placed
+    in raster order; each is drawn at random among the exemplar blocks whose
+    squared difference over the already-filled part of its footprint is
+    within ``(1 + eps_quilt)`` of the best, and fills only the empty pixels.
+    With ``tileable`` the footprints wrap, so the last blocks of a row/column
+    are matched against the first ones too.  This gives the coarse map the
+    coherent patches that Lefebvre & Hoppe get from jittered upsampling of a
+    Gaussian *stack*, which a pyramid's tiny coarsest exemplar cannot offer.
     """
+    p, lv = pyr.p, pyr.levels[0]
     E = lv.E
     n_r, n_c = E.shape
     h, w = shape
-    B = int(max(2, min(block, n_r - 2 * lv.valid_lo if not periodic_ex else n_r,
-                       n_c - 2 * lv.valid_lo if not periodic_ex else n_c)))
-    O = int(min(overlap, B - 1))
+    per = p.exemplar_periodic
+    span_r = n_r if per else lv.hi_r - lv.lo + 1
+    span_c = n_c if per else lv.hi_c - lv.lo + 1
+    B = int(max(2, min(p.block, span_r, span_c)))
+    O = int(min(max(1, B // 4), B - 1))
     step = B - O
-    if periodic_ex:
+    if per:
         orr, occ = np.meshgrid(np.arange(n_r), np.arange(n_c), indexing="ij")
     else:
-        orr, occ = np.meshgrid(np.arange(lv.valid_lo, max(lv.valid_lo, lv.valid_hi_r - B + 1) + 1),
-                               np.arange(lv.valid_lo, max(lv.valid_lo, lv.valid_hi_c - B + 1) + 1),
-                               indexing="ij")
+        orr, occ = np.meshgrid(np.arange(lv.lo, lv.hi_r - B + 2), np.arange(lv.lo, lv.hi_c - B + 2), indexing="ij")
     orr, occ = orr.ravel(), occ.ravel()
     d = np.arange(B)
-    pr = orr[:, None, None] + d[None, :, None]
-    pc = occ[:, None, None] + d[None, None, :]
-    pidx = clamp_flat(pr, pc, lv, periodic_ex, n_r, n_c)  # (n_cand, B, B) flat exemplar indices
-    pval = E.ravel()[pidx]
+    pidx = pyr.clamp(0, orr[:, None, None] + d[None, :, None], occ[:, None, None] + d[None, None, :])
+    pval = E.ravel()[pidx]  # (n_cand, B, B)
     S = np.zeros((h, w), dtype=np.int64)
     filled = np.zeros((h, w), dtype=bool)
-    ys = range(0, h, step) if tileable else range(0, max(h - O, 1), step)
-    xs = range(0, w, step) if tileable else range(0, max(w - O, 1), step)
-    for y0 in ys:
-        for x0 in xs:
+    ys = list(range(0, h, step)) if tileable else list(range(0, max(h - O, 1), step))
+    xs = list(range(0, w, step)) if tileable else list(range(0, max(w - O, 1), step))
+    placed: dict[tuple[int, int], int] = {}
+    for bi, y0 in enumerate(ys):
+        for bj, x0 in enumerate(xs):
             if tileable:
                 rows, cols = (y0 + d) % h, (x0 + d) % w
             else:
-                rows, cols = d[d + y0 < h] + y0, d[d + x0 < w] + x0
+                rows, cols = y0 + d[d + y0 < h], x0 + d[d + x0 < w]
             bh, bw = len(rows), len(cols)
-            m = filled[np.ix_(rows, cols)]
+            ix = np.ix_(rows, cols)
+            m = filled[ix]
+            # The best overlap match is usually the exemplar's own continuation
+            # of a neighbouring block; always taking it would re-assemble the
+            # exemplar (verbatim tiling), so blocks near such continuations are
+            # excluded.
+            allowed = np.ones(len(orr), dtype=bool)
+            for di, dj in ((0, -1), (-1, 0), (0, 1), (1, 0)):
+                key = (bi + di, bj + dj)
+                if tileable:
+                    key = (key[0] % len(ys), key[1] % len(xs))
+                if key in placed and key != (bi, bj):
+                    nb = placed[key]
+                    dr = np.abs(orr - (orr[nb] - di * step))
+                    dc = np.abs(occ - (occ[nb] - dj * step))
+                    if per:
+                        dr, dc = np.minimum(dr, n_r - dr), np.minimum(dc, n_c - dc)
+                    allowed &= np.maximum(dr, dc) >= B // 2
+            if not allowed.any():
+                allowed[:] = True
             if m.any():
-                tgt = E.ravel()[S[np.ix_(rows, cols)][m]]
+                tgt = E.ravel()[S[ix][m]]
                 err = ((pval[:, :bh, :bw][:, m] - tgt) ** 2).sum(axis=1)
-                best = err.min()
-                ok = np.flatnonzero(err <= best * (1.0 + eps) + 1e-9)
-                pick = ok[rng.integers(len(ok))]
+                err[~allowed] = np.inf
+                ok = np.flatnonzero(err <= err.min() * (1.0 + p.eps_quilt) + 1e-9)
             else:
-                pick = rng.integers(len(orr))
-            sub = S[np.ix_(rows, cols)]
+                ok = np.flatnonzero(allowed)
+            pick = int(ok[rng.integers(len(ok))])
+            placed[(bi, bj)] = pick
+            sub = S[ix]
             sub[~m] = pidx[pick, :bh, :bw][~m]
-            S[np.ix_(rows, cols)] = sub
-            filled[np.ix_(rows, cols)] = True
+            S[ix] = sub
+            filled[ix] = True
     return S.astype(np.int32)
 
 
-def synthesize_coords(syn: Synthesizer, out_shape, rng: np.random.Generator, *, tileable: bool,
-                      passes, coarse_passes: int, jitter, eps_coarse: float, eps: float,
-                      chunk: int, timings: dict, block: int = 12, n_random: int = 2, eps_quilt: float = 0.3, coherence: float = 0.0, debug=None) -> np.ndarray:
-    """Synthesize the flat exemplar index of every output pixel at the finest level."""
-    L = len(syn.levels)
+def upsample_coords(pyr: ExemplarPyramid, l: int, S: np.ndarray, shape) -> np.ndarray:
+    """Coherent coordinate upsampling (Lefebvre & Hoppe 2005, Sec. 3.1), pyramid form.
+
+    Child ``(2i + a, 2j + b)`` of coarse pixel ``(i, j)`` takes the parent's
+    exemplar coordinate ×2 plus the same offset, so patches stay patches.
+    """
+    pr, pc = np.divmod(S, pyr.levels[l - 1].E.shape[1])
+    ii, jj = np.arange(shape[0]), np.arange(shape[1])
+    R = 2 * pr[ii // 2][:, jj // 2] + (ii % 2)[:, None]
+    C = 2 * pc[ii // 2][:, jj // 2] + (jj % 2)[None, :]
+    return pyr.clamp(l, R, C).astype(np.int32)
+
+
+def synthesize(pyr: ExemplarPyramid, out_shape, rng: np.random.Generator, tileable: bool,
+               timings: dict) -> np.ndarray:
+    """Flat exemplar index of every output pixel at the finest level, ``(h, w)`` int32."""
+    p = pyr.p
+    L = len(pyr.levels)
     shapes = level_shapes(out_shape, L)
     mode = "wrap" if tileable else "reflect"
-    periodic_ex = syn.periodic_ex
-    # ---- coarsest level: a patch-based start (image quilting without the
-    # cut, Efros & Freeman 2001) so that the map is coherent from the start,
-    # then the same correction as on the finer levels.
-    t0 = time.perf_counter()
-    lv = syn.levels[0]
-    S = quilt_init(lv, shapes[0], rng, block=block, overlap=max(1, block // 4), tileable=tileable,
-                   periodic_ex=periodic_ex, eps=eps_quilt)
-    syn.knn_table(0)
-    T = syn.shifted_tables(0, _NBR3)
-    for _ in range(coarse_passes):
-        _correct(syn, 0, S, None, T, rng, mode, eps_coarse, chunk, n_random, coherence)
-    timings["level0"] = time.perf_counter() - t0
-    if debug is not None:
-        debug.append((lv.E.ravel()[S].copy(), S.copy(), lv.E.shape))
-    # ---- finer levels: coordinate upsampling, then k-coherence correction.
-    for l in range(1, L):
+    activity = []
+    S = None
+    for l in range(L):
         t0 = time.perf_counter()
-        lv, pc = syn.levels[l], syn.levels[l - 1]
-        n_r, n_c = lv.E.shape
+        lv = pyr.levels[l]
         h, w = shapes[l]
-        pr, pcc = np.divmod(S, pc.E.shape[1])
-        ii, jj = np.arange(h), np.arange(w)
-        # Child (2i+a, 2j+b) of coarse pixel (i, j) copies its parent's exemplar
-        # coordinate scaled ×2 plus the same offset: patches stay coherent.
-        R = 2 * pr[ii // 2][:, jj // 2] + (ii % 2)[:, None]
-        C = 2 * pcc[ii // 2][:, jj // 2] + (jj % 2)[None, :]
-        amp = jitter[l] if l < len(jitter) else 0
-        if amp > 0:
-            R = R + np.rint(rng.uniform(-amp, amp, size=R.shape)).astype(R.dtype)
-            C = C + np.rint(rng.uniform(-amp, amp, size=C.shape)).astype(C.dtype)
-        coarse_img = pc.E.ravel()[S]
-        S = clamp_flat(R, C, lv, periodic_ex, n_r, n_c).astype(np.int32)
-        Gs = upsample2(coarse_img, (h, w), tileable)
-        g = window_offsets(syn.guide_radius, 2)
-        gstack = _shifted_stack(Gs, g, 2 * syn.guide_radius, mode).reshape(len(g), -1)
-        d = lv.Pc.shape[1]
-        Gq = (lv.Pg.T @ gstack).reshape(d, h, w) - lv.mu_p[:, None, None]
-        t1 = time.perf_counter()
-        if l == L - 1 and L > 2:
-            syn.inherit_table(l)
+        if l == 0:
+            S = quilt_init(pyr, (h, w), rng, tileable)
+            Gq = None
         else:
-            syn.knn_table(l)
-        T = syn.shifted_tables(l, _NBR3)
-        timings[f"level{l}_knn"] = time.perf_counter() - t1
-        n_pass = passes[l] if l < len(passes) else passes[-1]
-        for _ in range(n_pass):
-            _correct(syn, l, S, Gq, T, rng, mode, eps, chunk, 0, coherence)
+            coarse_img = pyr.levels[l - 1].E.ravel()[S]
+            S = upsample_coords(pyr, l, S, (h, w))
+            # The coarser level's *result* guides this level; its projection
+            # is fixed during the level's passes, so it is computed once.
+            g = window_offsets(p.guide_radius, 2)
+            Gs = upsample2(coarse_img, (h, w), tileable)
+            gstack = _shifted_stack(Gs, g, 2 * p.guide_radius, mode).reshape(len(g), -1)
+            Gq = np.einsum("Dd,Dn->dn", lv.Pg, gstack).reshape(-1, h, w) - lv.mu_p[:, None, None]
+        t1 = time.perf_counter()
+        if l > 0 and p.inherit_from is not None and l >= p.inherit_from:
+            pyr.inherit_table(l)
+        else:
+            pyr.knn_table(l)
+        T = pyr.shifted_tables(l, _NBR3)
+        timings[f"level{l}_tables"] = time.perf_counter() - t1
+        for _ in range(p.passes[l]):
+            st = correct_pass(pyr, l, S, Gq, T, rng, mode, n_random=p.n_random if l == 0 else 0)
+            activity.append((l, st["active"] / max(st["pixels"], 1), st["changed"] / max(st["pixels"], 1)))
         timings[f"level{l}"] = time.perf_counter() - t0
-        if debug is not None:
-            debug.append((lv.E.ravel()[S].copy(), S.copy(), lv.E.shape))
+    timings["activity"] = activity
     return S
+
+
+def seam_blend(ex: np.ndarray, coords: np.ndarray, radius: int, range_sigma: float,
+               tileable: bool, periodic_ex: bool = False) -> np.ndarray:
+    """Heights with seams softened by a range-weighted vote of the overlapping patches.
+
+    Each pixel's value becomes a weighted mean, over its ``(2 r + 1)²``
+    neighbours ``q = p + δ``, of the value that ``q``'s patch predicts at
+    ``p`` — ``ex[coords[q] - δ]`` — with weights
+    ``exp(-(v - ex[coords[p]])² / (2 range_sigma²))`` (the averaging step of
+    Kwatra et al.'s texture optimization, made edge-preserving like a
+    bilateral filter).  Inside a patch every prediction equals the copied
+    value, so only seam pixels change.
+
+    Parameters
+    ----------
+    ex : ndarray (H, W), exemplar in its own units
+    coords : ndarray (h, w, 2) int, ``(row, col)`` into ``ex``
+    radius : int, vote window radius, px
+    range_sigma : float, in the units of ``ex``
+    tileable : bool, wrap the vote window around the output borders
+    periodic_ex : bool, wrap predictions around the exemplar borders (else clamp)
+
+    Returns
+    -------
+    ndarray (h, w) float32
+    """
+    h, w = coords.shape[:2]
+    n_r, n_c = ex.shape
+    mode = "wrap" if tileable else "edge"
+    R = np.pad(coords[..., 0].astype(np.int64), radius, mode=mode)
+    C = np.pad(coords[..., 1].astype(np.int64), radius, mode=mode)
+    x = ex.astype(np.float32)
+    out = x[coords[..., 0], coords[..., 1]]
+    # Only pixels within ``radius`` of a seam (a neighbour pair that does not
+    # continue one patch) can change; the vote runs on those alone.
+    Rp, Cp = np.pad(coords[..., 0], 1, mode=mode), np.pad(coords[..., 1], 1, mode=mode)
+    seam = np.zeros((h + 2, w + 2), dtype=bool)
+    brk_h = (Rp[:, 1:] != Rp[:, :-1]) | (Cp[:, 1:] != Cp[:, :-1] + 1)
+    brk_v = (Rp[1:, :] != Rp[:-1, :] + 1) | (Cp[1:, :] != Cp[:-1, :])
+    seam[:, 1:] |= brk_h
+    seam[:, :-1] |= brk_h
+    seam[1:, :] |= brk_v
+    seam[:-1, :] |= brk_v
+    seam = ndimage.maximum_filter(seam, size=2 * radius + 1, mode="wrap" if tileable else "constant")
+    ii, jj = np.nonzero(seam[1:-1, 1:-1])
+    if len(ii) == 0:
+        return out
+    v0 = out[ii, jj]
+    inv = np.float32(1.0 / (2.0 * range_sigma ** 2)) if range_sigma > 0 else np.float32(0.0)
+    acc = np.zeros(len(ii), dtype=np.float32)
+    wsum = np.zeros(len(ii), dtype=np.float32)
+    Wp = w + 2 * radius
+    base = (ii + radius) * Wp + (jj + radius)
+    Rf, Cf, xf = R.ravel(), C.ravel(), x.ravel()
+    for dy in range(-radius, radius + 1):
+        for dx in range(-radius, radius + 1):
+            f = base + (dy * Wp + dx)
+            rr, cc = Rf[f] - dy, Cf[f] - dx
+            if periodic_ex:
+                rr, cc = rr % n_r, cc % n_c
+            else:
+                np.clip(rr, 0, n_r - 1, out=rr)
+                np.clip(cc, 0, n_c - 1, out=cc)
+            v = xf[rr * n_c + cc]
+            dv = v - v0
+            wt = np.exp(-np.square(dv) * inv)
+            # Accumulate offsets from the copied value, so a pixel whose
+            # predictions all agree keeps it bit for bit.
+            acc += wt * dv
+            wsum += wt
+    out[ii, jj] = v0 + acc / wsum
+    return out

@@ -1,0 +1,230 @@
+"""Tests of mitsuba_btf.heightsynth (paper Sec. 5): small sizes, self-made exemplars."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mitsuba_btf.heightsynth import DEFAULT_OPTIONS, HeightSynthResult, synthesize_height
+
+
+def smooth_field(n: int, sigma: float, seed: int, periodic: bool = False) -> np.ndarray:
+    """Gaussian-blurred white noise, unit std; a crop of a larger field unless ``periodic``."""
+    rng = np.random.default_rng(seed)
+    m = n if periodic else 2 * n
+    f = np.hypot(*np.meshgrid(np.fft.fftfreq(m), np.fft.fftfreq(m), indexing="ij"))
+    x = np.real(np.fft.ifft2(np.fft.fft2(rng.normal(size=(m, m))) * np.exp(-2 * (np.pi * f * sigma) ** 2)))
+    x = x[:n, :n]
+    return ((x - x.mean()) / x.std()).astype(np.float32)
+
+
+def stripes(n: int, period: float, seed: int = 0, noise: float = 0.0) -> np.ndarray:
+    x = np.arange(n)
+    img = np.sin(2 * np.pi * x / period)[None, :].repeat(n, axis=0)
+    if noise:
+        img = img + noise * np.random.default_rng(seed).normal(size=img.shape)
+    return img.astype(np.float32)
+
+
+# ------------------------------------------------------------------ API and shapes
+def test_result_types_and_shapes():
+    ex = smooth_field(40, 2.0, 1)
+    r = synthesize_height(ex, 48, seed=3)
+    assert isinstance(r, HeightSynthResult)
+    assert r.height.shape == (48, 48) and r.height.dtype == np.float32
+    assert r.coords.shape == (48, 48, 2) and r.coords.dtype == np.int32
+    assert r.coords[..., 0].min() >= 0 and r.coords[..., 0].max() < 40
+    assert r.coords[..., 1].min() >= 0 and r.coords[..., 1].max() < 40
+    assert r.extra is None
+    assert r.info["timings"]["total"] > 0 and r.info["levels"] >= 1
+    assert r.info["seed"] == 3 and r.info["size"] == (48, 48)
+
+
+@pytest.mark.parametrize("size", [(40, 56), (33, 17), (1, 1), (5, 3)])
+def test_non_square_odd_and_tiny_sizes(size):
+    ex = smooth_field(32, 2.0, 2)
+    r = synthesize_height(ex, size, seed=0)
+    assert r.height.shape == size
+    assert r.coords.shape == size + (2,)
+    assert np.all(np.isfinite(r.height))
+
+
+def test_output_in_exemplar_units_and_range():
+    # Heights are copied (and, on seams, convexly blended) from the exemplar:
+    # never outside its range, and in its units (here ~1e3 offset, 1e-2 scale).
+    ex = 1000.0 + 0.01 * smooth_field(40, 2.0, 5).astype(np.float64)
+    r = synthesize_height(ex, 48, seed=1)
+    assert ex.min() - 1e-3 <= r.height.min() and r.height.max() <= ex.max() + 1e-3
+    assert abs(float(r.height.mean()) - 1000.0) < 0.01
+
+
+def test_pure_copies_without_seam_blend():
+    ex = smooth_field(40, 2.0, 6)
+    r = synthesize_height(ex, 48, seed=2, seam_blend=0)
+    np.testing.assert_array_equal(r.height, ex[r.coords[..., 0], r.coords[..., 1]])
+
+
+def test_seam_blend_only_touches_seams():
+    ex = smooth_field(40, 2.0, 6)
+    a = synthesize_height(ex, 48, seed=2, seam_blend=0)
+    b = synthesize_height(ex, 48, seed=2)
+    np.testing.assert_array_equal(a.coords, b.coords)
+    rr, cc = a.coords[..., 0].astype(int), a.coords[..., 1].astype(int)
+    coherent = np.zeros((48, 48), dtype=bool)
+    # Pixels whose whole 5×5 window continues their patch must be untouched.
+    ok_h = (rr[:, 1:] == rr[:, :-1]) & (cc[:, 1:] == cc[:, :-1] + 1)
+    ok_v = (rr[1:, :] == rr[:-1, :] + 1) & (cc[1:, :] == cc[:-1, :])
+    for i in range(2, 46):
+        for j in range(2, 46):
+            coherent[i, j] = ok_h[i - 2:i + 3, j - 2:j + 2].all() and ok_v[i - 2:i + 2, j - 2:j + 3].all()
+    assert coherent.any()
+    np.testing.assert_array_equal(a.height[coherent], b.height[coherent])
+
+
+# ------------------------------------------------------------------ determinism
+def test_deterministic_by_seed():
+    ex = smooth_field(40, 2.0, 7)
+    a = synthesize_height(ex, 48, seed=11)
+    b = synthesize_height(ex, 48, seed=11)
+    c = synthesize_height(ex, 48, seed=12)
+    np.testing.assert_array_equal(a.coords, b.coords)
+    np.testing.assert_array_equal(a.height, b.height)
+    assert not np.array_equal(a.coords, c.coords)
+
+
+# ------------------------------------------------------------------ tiling
+def _wrap_vs_interior(h: np.ndarray) -> float:
+    """Mean |difference| across the wrap seam over the mean |difference| of interior neighbours."""
+    inner = np.concatenate([np.abs(np.diff(h, axis=1)).ravel(), np.abs(np.diff(h, axis=0)).ravel()])
+    wrap = np.concatenate([np.abs(h[:, 0] - h[:, -1]), np.abs(h[0, :] - h[-1, :])])
+    return float(wrap.mean() / inner.mean())
+
+
+@pytest.mark.parametrize("levels", [1, 2])
+def test_tileable_output_has_no_seam(levels):
+    ex = smooth_field(48, 2.5, 8)  # not periodic itself
+    ratios_tiled = [_wrap_vs_interior(synthesize_height(ex, 64, seed=s, tileable=True, levels=levels).height)
+                    for s in range(3)]
+    ratios_free = [_wrap_vs_interior(synthesize_height(ex, 64, seed=s, levels=levels).height) for s in range(3)]
+    # Across the wrap seam a tileable output is as smooth as inside ...
+    assert max(ratios_tiled) < 1.6, ratios_tiled
+    # ... while a free output is not (so the statistic can detect a seam).
+    assert min(ratios_free) > 2.5, ratios_free
+
+
+def test_tileable_coordinates_wrap_coherently():
+    # Under tiling, the pixel after the last column is the first column: a
+    # good fraction of wrap-around neighbours continue the same patch.
+    ex = smooth_field(48, 2.5, 9)
+    r = synthesize_height(ex, 64, seed=0, tileable=True, seam_blend=0)
+    rr, cc = r.coords[..., 0].astype(int), r.coords[..., 1].astype(int)
+    wrap_coh = np.mean((rr[:, 0] == rr[:, -1]) & (cc[:, 0] == cc[:, -1] + 1))
+    inner_coh = np.mean((rr[:, 1:] == rr[:, :-1]) & (cc[:, 1:] == cc[:, :-1] + 1))
+    assert wrap_coh > 0.5 * inner_coh
+
+
+# ------------------------------------------------------------------ periodic and constant exemplars
+def _dominant_period(h: np.ndarray) -> tuple[float, float]:
+    """Period (px) of the strongest horizontal frequency, and its share of the non-DC power."""
+    spec = np.abs(np.fft.rfft(h - h.mean(axis=1, keepdims=True), axis=1)) ** 2
+    p = spec.mean(axis=0)
+    p[0] = 0.0
+    k = int(np.argmax(p))
+    return h.shape[1] / k, float(p[k] / p.sum())
+
+
+@pytest.mark.parametrize("tileable, levels", [(False, 1), (True, 1), (False, 2), (True, 2)])
+def test_periodic_exemplar_stays_periodic(tileable, levels):
+    period = 8.0
+    ex = stripes(48, period, noise=0.05)
+    r = synthesize_height(ex, 64, seed=4, tileable=tileable, levels=levels)
+    per, share = _dominant_period(r.height)
+    assert abs(per - period) < 0.5
+    assert share > 0.8, share
+    # The stripes keep their phase across the whole width (not only locally):
+    # each row correlates with a pure sinusoid of the same period.
+    x = np.arange(64)
+    for row in r.height[::16]:
+        c = abs(np.corrcoef(row, np.sin(2 * np.pi * x / period))[0, 1])
+        s = abs(np.corrcoef(row, np.cos(2 * np.pi * x / period))[0, 1])
+        assert np.hypot(c, s) > 0.9
+
+
+def test_constant_exemplar_gives_constant_output():
+    ex = np.full((24, 30), 3.25, dtype=np.float64)
+    r = synthesize_height(ex, (40, 20), seed=0)
+    assert np.all(r.height == np.float32(3.25))
+
+
+# ------------------------------------------------------------------ extra channels
+def test_extra_channels_follow_coordinates_exactly():
+    ex = smooth_field(40, 2.0, 10)
+    rng = np.random.default_rng(0)
+    albedo = rng.random((40, 40, 3)).astype(np.float32)
+    labels = rng.integers(0, 1000, size=(40, 40))
+    r = synthesize_height(ex, 56, seed=5, extra=[albedo, labels])
+    assert len(r.extra) == 2
+    rows, cols = r.coords[..., 0], r.coords[..., 1]
+    assert r.extra[0].shape == (56, 56, 3) and r.extra[0].dtype == albedo.dtype
+    np.testing.assert_array_equal(r.extra[0], albedo[rows, cols])
+    np.testing.assert_array_equal(r.extra[1], labels[rows, cols])
+    # A single array is accepted too.
+    r1 = synthesize_height(ex, 56, seed=5, extra=albedo)
+    np.testing.assert_array_equal(r1.extra[0], r.extra[0])
+
+
+# ------------------------------------------------------------------ validation
+@pytest.mark.parametrize("bad, msg", [
+    (np.zeros(64), "2-D"),
+    (np.zeros((32, 32, 3)), "2-D"),
+    (np.zeros((15, 40)), "at least 16x16"),
+    (np.full((32, 32), np.nan), "NaN or infinite"),
+    (np.where(np.eye(32) > 0, np.inf, 0.0), "NaN or infinite"),
+    (np.zeros((32, 32), dtype=complex), "real-valued"),
+    (np.zeros((32, 32), dtype=bool), "real-valued"),
+    (np.array([["a"] * 32] * 32), "real-valued"),
+])
+def test_bad_exemplar_raises(bad, msg):
+    with pytest.raises(ValueError, match=msg):
+        synthesize_height(bad, 32)
+
+
+@pytest.mark.parametrize("size", [0, -4, (0, 8), (8, -1), 8.0, (8, 8, 8), "64", True, (8.5, 8)])
+def test_bad_size_raises(size):
+    with pytest.raises(ValueError, match="size"):
+        synthesize_height(smooth_field(32, 2.0, 0), size)
+
+
+def test_bad_extra_seed_and_options_raise():
+    ex = smooth_field(32, 2.0, 0)
+    with pytest.raises(ValueError, match="extra"):
+        synthesize_height(ex, 32, extra=np.zeros((31, 32, 3)))
+    with pytest.raises(ValueError, match="extra"):
+        synthesize_height(ex, 32, extra=[np.zeros((32, 32)), np.zeros(32)])
+    with pytest.raises(ValueError, match="seed"):
+        synthesize_height(ex, 32, seed=1.5)
+    with pytest.raises(ValueError, match="unknown option"):
+        synthesize_height(ex, 32, radious=3)
+    with pytest.raises(ValueError, match="k must be"):
+        synthesize_height(ex, 32, k=0)
+    with pytest.raises(ValueError, match="levels"):
+        synthesize_height(ex, 32, levels=0)
+
+
+def test_default_options_are_all_accepted():
+    ex = smooth_field(32, 2.0, 0)
+    r = synthesize_height(ex, 32, **DEFAULT_OPTIONS)
+    assert r.info["options"] == DEFAULT_OPTIONS
+
+
+def test_integer_exemplar_is_accepted():
+    ex = (smooth_field(32, 2.0, 3) * 100).astype(np.int16)
+    r = synthesize_height(ex, 24, seed=0, seam_blend=0)
+    np.testing.assert_array_equal(r.height, ex[r.coords[..., 0], r.coords[..., 1]].astype(np.float32))
+
+
+def test_multilevel_and_periodic_exemplar_options():
+    ex = smooth_field(64, 2.0, 4, periodic=True)
+    r = synthesize_height(ex, 64, seed=0, levels=2, exemplar_periodic=True)
+    assert r.info["levels"] == 2 and r.height.shape == (64, 64)
+    assert r.info["exemplar_level_shapes"] == [(32, 32), (64, 64)]
