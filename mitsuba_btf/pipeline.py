@@ -62,6 +62,8 @@ class Pipeline:
         self.cfg = cfg
         self.source = None if source is None else Path(source)
         self.progress = progress
+        if not cfg.demo and (self.source is None or not self.source.is_dir()):
+            raise InputError(self.source, "sample folder not found")
         self.state_path = self.out / "pipeline.json"
         self.state = {"config": self._cfg_json(), "stages": {}}
         if self.state_path.is_file():
@@ -119,9 +121,10 @@ class Pipeline:
                     spp=self.cfg.capture_spp, progress=False)
             return {"images": 205, "material": self.cfg.material}
         s = import_any(self.source, self.out / "import")
-        box = self.cfg.crop or auto_crop(s)
-        write_cropped(s, box, dst)
-        return {"images": len(s), "crop": list(box), "source": str(self.source)}
+        images, valid = surface_plane_images(s)
+        box = self.cfg.crop or auto_crop(valid)
+        write_cropped(s, images, box, dst)
+        return {"images": len(s), "crop": list(box), "source": str(self.source), "rectified_input": s.rectified}
 
     def stage_recover(self) -> dict:
         from .recovery import recover_to_folder
@@ -208,37 +211,49 @@ def import_any(src: Path, work: Path):
     raise InputError(src, "no samples.json, CUReT images (NN-kkk.bmp) or light-list photos (NAME.NN.png)")
 
 
-def auto_crop(s, max_side: int = 256) -> tuple:
-    """The largest centred square inside the set's mask (the whole image without a mask), ``x, y, w, h``."""
-    img = s.image(0)
-    H, W = img.shape[:2]
-    m = s.mask()
-    if m is None:
-        side = min(H, W, max_side)
-        return ((W - side) // 2, (H - side) // 2, side, side)
-    ys, xs = np.nonzero(m)
+def surface_plane_images(s) -> tuple[list, np.ndarray]:
+    """All images of a set on one surface-plane grid and the pixels all of them (and the mask) cover.
+
+    Rectified sets pass through; view-plane sets (e.g. CUReT) are back-projected
+    with their view angles and registered (:func:`mitsuba_btf.recovery.rectify_and_register`).
+    """
+    if s.rectified:
+        m = s.mask()
+        imgs = [s.image(i) for i in range(len(s))]
+        return imgs, (np.ones(imgs[0].shape[:2], bool) if m is None else m)
+    from .recovery import rectify_and_register
+    reg = rectify_and_register(s, list(range(len(s))))
+    order = np.argsort(reg.indices)
+    return [reg.images[k] for k in order], reg.valid
+
+
+def auto_crop(valid: np.ndarray, max_side: int = 256) -> tuple:
+    """The largest square, centred on the covered region, inside ``valid``: ``x, y, w, h``."""
+    H, W = valid.shape
+    ys, xs = np.nonzero(valid)
+    if len(ys) == 0:
+        raise InputError(None, "no pixel is covered by every image and the mask")
     cy, cx = int(np.median(ys)), int(np.median(xs))
-    best = 16
+    best = 0
     for side in range(16, min(H, W, max_side) + 1, 4):
         y0, x0 = cy - side // 2, cx - side // 2
-        if y0 < 0 or x0 < 0 or y0 + side > H or x0 + side > W or not m[y0:y0 + side, x0:x0 + side].all():
+        if y0 < 0 or x0 < 0 or y0 + side > H or x0 + side > W or not valid[y0:y0 + side, x0:x0 + side].all():
             break
         best = side
+    if best == 0:
+        raise InputError(None, "the material region is smaller than 16x16 pixels; pass --crop")
     return (cx - best // 2, cy - best // 2, best, best)
 
 
-def write_cropped(s, box, dst: Path) -> None:
-    """Write a rectified sample set cropped to ``box = x, y, w, h`` (pixels) as linear EXRs."""
+def write_cropped(s, images: list, box, dst: Path) -> None:
+    """Write surface-plane ``images`` of set ``s`` cropped to ``box = x, y, w, h`` (pixels) as a rectified set."""
     x, y, w, h = (int(v) for v in box)
-    if not s.rectified:
-        raise InputError(s.root / SAMPLES_JSON, "cropping needs rectified images (this set is view-plane)")
-    H, W = s.image(0).shape[:2]
+    H, W = images[0].shape[:2]
     if w < 16 or h < 16 or x < 0 or y < 0 or x + w > W or y + h > H:
-        raise InputError(s.root / SAMPLES_JSON, f"crop {box} outside the {W}x{H} images or smaller than 16 px")
-    imgs = [s.image(i)[y:y + h, x:x + w] for i in range(len(s))]
+        raise InputError(s.root / SAMPLES_JSON, f"crop {list(box)} outside the {W}x{H} images or smaller than 16 px")
     if dst.exists():
         shutil.rmtree(dst)
-    write_sample_set(dst, imgs, s.settings, rectified=True, material=s.material,
+    write_sample_set(dst, [im[y:y + h, x:x + w] for im in images], s.settings, rectified=True, material=s.material,
                      extra={"cropped_from": str(s.root), "crop": [x, y, w, h]})
 
 

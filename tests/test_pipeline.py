@@ -1,0 +1,39 @@
+import json
+
+import numpy as np
+
+from conftest import run_cli
+
+
+def test_run_on_view_plane_capture_end_to_end_and_resume(tmp_path):
+    cap = tmp_path / "cap"
+    r = run_cli("capture", "plaster", cap, "--size", "64", "--conditions", "curet92", "--spp", "2",
+                "--unrectified", "--quiet")
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "out"
+    r = run_cli("run", cap, out, "--grid", "2x4", "--quiet")
+    assert r.returncode == 0, r.stderr[-3000:]
+    state = json.loads((out / "pipeline.json").read_text())
+    assert all(state["stages"][k]["done"] for k in ("samples", "recover", "heightsynth", "btf", "scenes", "report"))
+    assert state["stages"]["samples"]["rectified_input"] is False
+    for f in ("index.html", "scenes/fig9.png", "scenes/fig10.png", "figures/fig5_stages.png",
+              "figures/fig8_plate.png", "material.btf/btf.json", "viewer/viewer.js"):
+        assert (out / f).is_file(), f
+    html = (out / "index.html").read_text()
+    assert "Fig. 10" in html and "btf-viewer" in html
+    # A second run finds every stage done and redoes nothing.
+    before = {p: p.stat().st_mtime_ns for p in (out / "material.btf" / "images").iterdir()}
+    r = run_cli("run", cap, out, "--grid", "2x4", "--quiet")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert {p: p.stat().st_mtime_ns for p in (out / "material.btf" / "images").iterdir()} == before
+    # Other options on the same folder are refused, not mixed in.
+    r = run_cli("run", cap, out, "--grid", "3x4", "--quiet")
+    assert r.returncode == 2 and "other options" in r.stderr
+
+
+def test_run_bad_input(tmp_path):
+    r = run_cli("run", tmp_path / "nope", tmp_path / "out", "--quiet")
+    assert r.returncode == 2 and "nope" in r.stderr and not (tmp_path / "out").exists()
+    (tmp_path / "empty").mkdir()
+    r = run_cli("run", tmp_path / "empty", tmp_path / "out2", "--quiet")
+    assert r.returncode == 2 and "no samples.json" in r.stderr
