@@ -190,6 +190,26 @@ def _cmd_run(args) -> int:
     return _pipeline(args, demo=False)
 
 
+def _cmd_compress(args) -> int:
+    from .compress import compress_btf
+    from .io.btf import BTF
+    b = compress_btf(BTF.open(args.src), args.dst, args.components, progress=not args.quiet)
+    c = b.meta["compression"]
+    size = sum(f.stat().st_size for f in Path(args.dst).iterdir())
+    print(f"wrote {args.dst}: {c['components']} components, {c['variance_kept']:.4%} of the variance, "
+          f"{size / 2**20:.1f} MiB")
+    return 0
+
+
+def _cmd_calibrate(args) -> int:
+    from .compress import calibrate_btf, read_brdf_table
+    from .io.btf import BTF
+    ts, tv = read_brdf_table(args.brdf)
+    calibrate_btf(BTF.open(args.src), ts, tv, args.dst, progress=not args.quiet)
+    print(f"wrote {args.dst}")
+    return 0
+
+
 def render_scene(scene_path, out, spp: int | None = None, defines: dict | None = None, passes: int = 8,
                  progress: bool = True):
     """Render an XML scene to EXR + tone-mapped PNG, in passes so progress can be shown."""
@@ -361,6 +381,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, default=1)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_run)
+
+    s = sub.add_parser("compress", help="compact BTF: truncated PCA of the texel x setting matrix")
+    s.add_argument("src")
+    s.add_argument("dst")
+    s.add_argument("--components", type=int, default=32)
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=_cmd_compress)
+
+    s = sub.add_parser("calibrate", help="scale BTF images so the mean follows a measured average BRDF")
+    s.add_argument("src")
+    s.add_argument("--brdf", required=True, help="curet:N (CUReT sample N's abrdf row) or a table file")
+    s.add_argument("dst")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=_cmd_calibrate)
 
     s = sub.add_parser("render", help="render an XML scene (EXR + tone-mapped PNG)")
     s.add_argument("scene")

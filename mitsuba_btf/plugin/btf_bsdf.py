@@ -194,7 +194,8 @@ def make_btf_class():
             model = self.btf.model()
             self.pca = model
             self.pca_k = model.k
-            self.pca_basis = as_array(model.basis.reshape(-1), np.float16 if not scalar else np.float32)
+            half = model.basis.dtype == np.float16 and not scalar
+            self.pca_basis = as_array(np.asarray(model.basis).reshape(-1), np.float16 if half else np.float32)
             self.pca_mean = as_array(model.mean.reshape(-1))
             self.pca_coef = as_array(model.coef.reshape(-1))
             self.texel_bytes = int(model.basis.nbytes + model.mean.nbytes + model.coef.nbytes)

@@ -1,0 +1,75 @@
+import numpy as np
+import pytest
+
+import mitsuba_btf  # noqa: F401
+import mitsuba as mi
+import drjit as dr
+from mitsuba_btf.compress import calibrate_btf, compress_btf, curet_abrdf, read_brdf_table
+from mitsuba_btf.directions import angles_to_vector, curet_conditions, regular_grid
+from mitsuba_btf.errors import InputError
+from mitsuba_btf.io.btf import BTF
+from mitsuba_btf.render.capture import capture_btf
+from conftest import run_cli
+
+
+@pytest.fixture(scope="module")
+def small_btf(tmp_path_factory):
+    p = tmp_path_factory.mktemp("c") / "p.btf"
+    return capture_btf("pebbles", p, regular_grid(2, 4), size=16, spp=2)
+
+
+def test_full_rank_round_trip_is_exact(small_btf, tmp_path):
+    c = compress_btf(small_btf, tmp_path / "full.btf", components=len(small_btf), half_basis=False)
+    assert c.layout == "pca" and c.meta["compression"]["components"] == len(small_btf)
+    err = max(np.abs(c.image_at(i) - small_btf.image_at(i)).max() for i in range(len(small_btf)))
+    assert err < 1e-5, err
+
+
+def test_truncation_error_falls_with_components(small_btf, tmp_path):
+    errs = []
+    for k in (2, 8, 32):
+        c = compress_btf(small_btf, tmp_path / f"k{k}.btf", components=k)
+        errs.append(np.mean([np.mean((c.image_at(i) - small_btf.image_at(i)) ** 2) for i in range(len(c))]))
+    assert errs[0] > errs[1] > errs[2]
+
+
+def test_plugin_renders_compressed_like_uncompressed(small_btf, tmp_path):
+    c = compress_btf(small_btf, tmp_path / "c.btf", components=len(small_btf), half_basis=False)
+    a = mi.load_dict({"type": "btf", "filename": str(small_btf.path)})
+    b = mi.load_dict({"type": "btf", "filename": str(c.path)})
+    rng = np.random.default_rng(0)
+    n = 200
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    si.uv = mi.Point2f(rng.uniform(0, 1, n), rng.uniform(0, 1, n))
+    wi = angles_to_vector(rng.uniform(0, 80, n), rng.uniform(-180, 180, n))
+    wo = angles_to_vector(rng.uniform(0, 80, n), rng.uniform(-180, 180, n))
+    si.wi = mi.Vector3f(wi[:, 0], wi[:, 1], wi[:, 2])
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+    W = mi.Vector3f(wo[:, 0], wo[:, 1], wo[:, 2])
+    va, vb = np.array(a.eval(mi.BSDFContext(), si, W)), np.array(b.eval(mi.BSDFContext(), si, W))
+    assert np.allclose(va, vb, rtol=2e-3, atol=1e-5)
+
+
+def test_calibration_follows_table_and_keeps_contrast(small_btf, tmp_path):
+    ts, tv = read_brdf_table("curet:4")
+    assert ts.shape == (205, 4) and tv.shape == (205,) and np.allclose(tv, curet_abrdf(4))
+    out = calibrate_btf(small_btf, ts, tv, tmp_path / "cal.btf")
+    from mitsuba_btf.directions import eq8_weights
+    idx, w, _ = eq8_weights(small_btf.settings, curet_conditions(), 4, isotropic=True)
+    target = (w * np.clip(tv, 0, None)[idx]).sum(1) * np.cos(np.radians(small_btf.settings[:, 2]))
+    means = np.array([out.image_at(i).mean() for i in range(len(out))])
+    assert np.corrcoef(means, target)[0, 1] >= 0.99
+    for i in (0, 7, 30):
+        a, b = small_btf.image_at(i), out.image_at(i)
+        assert np.isclose(a.std() / a.mean(), b.std() / b.mean(), rtol=5e-3)
+
+
+def test_cli_and_bad_input(small_btf, tmp_path):
+    r = run_cli("compress", small_btf.path, tmp_path / "k4.btf", "--components", "4", "--quiet")
+    assert r.returncode == 0 and "4 components" in r.stdout, r.stderr
+    r = run_cli("calibrate", small_btf.path, "--brdf", "curet:99", tmp_path / "x.btf", "--quiet")
+    assert r.returncode == 2 and "CUReT sample 99" in r.stderr and not (tmp_path / "x.btf").exists()
+    r = run_cli("compress", small_btf.path, tmp_path / "y.btf", "--components", "0")
+    assert r.returncode == 2
+    with pytest.raises(InputError):
+        read_brdf_table(str(tmp_path / "none.txt"))
