@@ -1,0 +1,84 @@
+#!/usr/bin/env python
+"""Compressed BTFs: file size and PSNR for several K, plugin memory, and the Fig. 10 render time
+from the compressed vs the uncompressed BTF (interleaved, same run) with the PSNR between the renders.
+
+Targets (issue): a 3600 x 256² RGB BTF from the synthesis stage compresses to <= 150 MB at mean
+PSNR >= 36 dB; loaded plugin <= 250 MB; render time <= 1.5 x uncompressed.
+
+    .venv/bin/python scripts/bench_compress.py BTF [--components 8,16,32,64] [--assets DIR] [--spp 16]
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+import mitsuba_btf
+import mitsuba as mi
+from mitsuba_btf.compress import compress_btf
+from mitsuba_btf.io.btf import BTF
+from mitsuba_btf.scenes import prepare_assets, scenes_dir
+
+
+def psnr(a, b, peak):
+    mse = float(np.mean((a - b) ** 2))
+    return float("inf") if mse == 0 else 10 * np.log10(peak ** 2 / mse)
+
+
+def folder_mb(p: Path) -> float:
+    return sum(f.stat().st_size for f in p.rglob("*") if f.is_file()) / 1e6
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("btf")
+    ap.add_argument("--components", default="8,16,32,64")
+    ap.add_argument("--assets", default="/tmp/mitsuba_btf_bench_assets")
+    ap.add_argument("--spp", type=int, default=16)
+    ap.add_argument("--res", type=int, default=256)
+    ap.add_argument("--repeats", type=int, default=3)
+    a = ap.parse_args()
+    src = BTF.open(a.btf)
+    peak = max(float(np.percentile(src.image_at(i), 99.9)) for i in range(0, len(src), max(1, len(src) // 20)))
+    print(f"{src.path.name}: {len(src)} settings, {src.shape}, {folder_mb(src.path):.1f} MB on disk")
+    work = Path(tempfile.mkdtemp(prefix="bench_compress."))
+    best = None
+    for k in (int(x) for x in a.components.split(",")):
+        t = time.perf_counter()
+        c = compress_btf(src, work / f"k{k}.btf", k)
+        dt = time.perf_counter() - t
+        ps = [psnr(c.image_at(i), src.image_at(i), peak) for i in range(len(src))]
+        print(f"K={k:3d}: {folder_mb(c.path):8.1f} MB, mean PSNR {np.mean(ps):.2f} dB (min {np.min(ps):.2f}), "
+              f"variance kept {c.meta['compression']['variance_kept']:.4f}, {dt:.1f} s")
+        best = c
+    prepare_assets(a.assets, progress=False, materials=())
+    defs = {"assets": a.assets, "width": str(a.res), "height": str(a.res), "spp": str(a.spp)}
+    scenes = {}
+    for name, path in (("uncompressed", src.path), (f"compressed K={best.header['meta']['compression']['components']}", best.path)):
+        p = str(Path(path).resolve())
+        scenes[name] = mi.load_file(str(scenes_dir() / "fig10_still_life.xml"), torus_btf=p, vase_btf=p, cylinder_btf=p, **defs)
+        bs = [s.bsdf() for s in scenes[name].shapes() if hasattr(s.bsdf(), "texel_bytes")]
+        print(f"{name}: loaded plugin data {bs[0].texel_bytes / 2**20:.1f} MiB per BTF")
+        np.array(mi.render(scenes[name]))  # compile
+    times = {k: [] for k in scenes}
+    imgs = {}
+    for r in range(a.repeats):
+        for name, sc in scenes.items():
+            t = time.perf_counter()
+            imgs[name] = np.array(mi.render(sc, seed=r))
+            times[name].append(time.perf_counter() - t)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    (u, cname) = list(med)
+    print(f"render: uncompressed {med[u]:.2f} s, {cname} {med[cname]:.2f} s, ratio {med[cname] / med[u]:.2f} "
+          f"(target <= 1.5); PSNR between the renders {psnr(imgs[cname], imgs[u], float(np.percentile(imgs[u], 99.9))):.2f} dB")
+    shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
