@@ -71,6 +71,7 @@ class Pipeline:
             if old.get("config") != self.state["config"]:
                 raise InputError(self.state_path, "was written with other options; use a new OUT folder")
             self.state = old
+        self._created = not self.out.exists()
         self.out.mkdir(parents=True, exist_ok=True)
 
     def _cfg_json(self) -> dict:
@@ -96,7 +97,12 @@ class Pipeline:
             if self.done(stage):
                 continue
             t = time.perf_counter()
-            info = getattr(self, f"stage_{stage}")() or {}
+            try:
+                info = getattr(self, f"stage_{stage}")() or {}
+            except InputError:
+                if self._created and not self.state["stages"]:
+                    shutil.rmtree(self.out, ignore_errors=True)  # bad input: leave nothing behind
+                raise
             info.update(done=True, time_s=round(time.perf_counter() - t, 2))
             self.state["stages"][stage] = info
             self._save()

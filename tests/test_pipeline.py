@@ -36,4 +36,4 @@ def test_run_bad_input(tmp_path):
     assert r.returncode == 2 and "nope" in r.stderr and not (tmp_path / "out").exists()
     (tmp_path / "empty").mkdir()
     r = run_cli("run", tmp_path / "empty", tmp_path / "out2", "--quiet")
-    assert r.returncode == 2 and "no samples.json" in r.stderr
+    assert r.returncode == 2 and "no samples.json" in r.stderr and not (tmp_path / "out2").exists()
