@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
-from .io.images import read_image, write_image, write_png
+from .io.images import read_image, write_image
 from .io.samples import SAMPLES_JSON, import_curet, import_light_list, load_sample_set, write_sample_set
 
 STAGES = ("samples", "recover", "heightsynth", "btf", "scenes", "report")
@@ -262,8 +262,3 @@ def write_cropped(s, images: list, box, dst: Path) -> None:
     write_sample_set(dst, [im[y:y + h, x:x + w] for im in images], s.settings, rectified=True, material=s.material,
                      extra={"cropped_from": str(s.root), "crop": [x, y, w, h]})
 
-
-def write_gray_png(path, img) -> None:
-    a = np.asarray(img, dtype=np.float32)
-    lo, hi = np.percentile(a, [1, 99])
-    write_png(path, np.clip((a - lo) / max(hi - lo, 1e-9), 0, 1), linear=False)

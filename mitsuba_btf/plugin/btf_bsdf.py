@@ -192,7 +192,6 @@ def make_btf_class():
 
         def _load_compressed(self):
             model = self.btf.model()
-            self.pca = model
             self.pca_k = model.k
             half = model.basis.dtype == np.float16 and not scalar
             self.pca_basis = as_array(np.asarray(model.basis).reshape(-1), np.float16 if half else np.float32)
