@@ -146,7 +146,8 @@ def _cmd_synthesize(args) -> int:
     btf = synthesize_btf(args.samples, args.height, args.out, albedo=args.albedo, settings=settings, size=args.size,
                          refs=args.refs, workers=args.workers, resume=args.resume, seed=args.seed,
                          progress=not args.quiet, isotropic=not args.anisotropic,
-                         template_albedo=args.template_albedo)
+                         template_albedo=args.template_albedo, method=args.method, coords=args.coords,
+                         recovered=args.recovered)
     print(f"wrote {args.out}: {len(btf)} settings, {btf.shape[1]}x{btf.shape[0]}")
     return 0
 
@@ -360,6 +361,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--anisotropic", action="store_true", help="Eq. 6 instead of the isotropic Eq. 7")
     s.add_argument("--template-albedo", action="store_true", help="render templates with the albedo (needs --albedo)")
+    s.add_argument("--method", choices=("blockcopy", "coherent"), default="blockcopy",
+                   help="blockcopy: the paper's template-guided block copy (default); coherent: every setting "
+                        "read through one coordinate map (needs --coords; compresses well)")
+    s.add_argument("--coords", help="coherent: EXR of synth-height --coords-out")
+    s.add_argument("--recovered", help="coherent: recovery folder the coords point into (its crop and size)")
     s.add_argument("--resume", action="store_true", help="continue an interrupted run")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_synthesize)

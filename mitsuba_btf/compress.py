@@ -1,8 +1,8 @@
 """Compact BTFs (paper Sec. 6.4) and global BRDF enforcement (paper Sec. 8).
 
 - :func:`compress_btf`: the truncated principal-component factorization of
-  the texel × setting matrix (:mod:`mitsuba_btf.io.btf_pca`), rendered
-  directly by the ``btf`` plugin.
+  the per-texel ABRDFs (:mod:`mitsuba_btf.io.btf_pca`), rendered directly by
+  the ``btf`` plugin.
 - :func:`calibrate_btf`: scale each image so that the material's mean
   reflectance per setting follows a measured average BRDF (e.g. a CUReT row
   of ``abrdf.dat``, shipped in the package), interpolated to the BTF's
@@ -28,8 +28,10 @@ from .io.images import to_gray
 def compress_btf(src: BTF, out, components: int = 32, progress: bool = False, half_basis: bool = True) -> BTF:
     """Write ``out`` as the ``components``-term factorization of ``src``; returns it opened.
 
-    ``half_basis=False`` stores the basis as float32 (then a full-rank
-    factorization reproduces the images to float precision).
+    ``components`` is clipped to the rank bound ``min(H·W, N·C)``, where the
+    factorization is exact.  ``half_basis=False`` stores the per-texel
+    coefficients as float32 (then a full-rank factorization reproduces the
+    images to float precision).
     """
     if components < 1:
         raise InputError(None, f"--components must be >= 1, got {components}")
@@ -37,13 +39,12 @@ def compress_btf(src: BTF, out, components: int = 32, progress: bool = False, ha
         raise InputError(src.path, "already compressed")
     if src.missing(verify=False):
         raise InputError(src.path, f"{len(src.missing(verify=False))} images not written yet")
-    data = src.load_all(np.float16).reshape(len(src), -1)
-    basis, mean, coef, kept = factorize(data, components, progress=progress)
+    coef, basis, mean, kept = factorize(src.load_all(np.float16), components, progress=progress)
     header = dict(src.header)
-    header["meta"] = dict(src.meta, compression={"method": "global PCA of the texel x setting matrix",
-                                                 "components": int(basis.shape[1]),
+    header["meta"] = dict(src.meta, compression={"method": "PCA of the per-texel ABRDFs (randomized SVD)",
+                                                 "components": int(coef.shape[1]),
                                                  "variance_kept": kept, "source": str(src.path)})
-    write_pca_btf(out, header, basis, mean, coef, half=half_basis)
+    write_pca_btf(out, header, coef, basis, mean, half=half_basis)
     return BTF.open(out)
 
 

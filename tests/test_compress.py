@@ -19,8 +19,10 @@ def small_btf(tmp_path_factory):
 
 
 def test_full_rank_round_trip_is_exact(small_btf, tmp_path):
-    c = compress_btf(small_btf, tmp_path / "full.btf", components=len(small_btf), half_basis=False)
-    assert c.layout == "pca" and c.meta["compression"]["components"] == len(small_btf)
+    c = compress_btf(small_btf, tmp_path / "full.btf", components=10 ** 6, half_basis=False)
+    H, W, C = small_btf.shape
+    # Clipped to the rank bound min(texels, settings x channels).
+    assert c.layout == "pca" and c.meta["compression"]["components"] == min(H * W, len(small_btf) * C)
     err = max(np.abs(c.image_at(i) - small_btf.image_at(i)).max() for i in range(len(small_btf)))
     assert err < 1e-5, err
 
@@ -34,7 +36,7 @@ def test_truncation_error_falls_with_components(small_btf, tmp_path):
 
 
 def test_plugin_renders_compressed_like_uncompressed(small_btf, tmp_path):
-    c = compress_btf(small_btf, tmp_path / "c.btf", components=len(small_btf), half_basis=False)
+    c = compress_btf(small_btf, tmp_path / "c.btf", components=10 ** 6, half_basis=False)
     a = mi.load_dict({"type": "btf", "filename": str(small_btf.path)})
     b = mi.load_dict({"type": "btf", "filename": str(c.path)})
     rng = np.random.default_rng(0)

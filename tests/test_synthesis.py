@@ -336,3 +336,55 @@ def test_detect_regular_grid():
     assert detect_regular_grid(g[::-1]) == (3, 4)
     assert detect_regular_grid(g[1:]) is None
     assert detect_regular_grid(curet_conditions()) is None
+
+
+# ----------------------------------------------------------------------------- coherent method
+def test_coherent_synthesis_reads_samples_through_the_map_and_is_low_rank(capture_set, tmp_path):
+    from mitsuba_btf.compress import compress_btf
+    from mitsuba_btf.heightsynth import synthesize_height
+    from mitsuba_btf.io.images import read_image
+    s = load_sample_set(capture_set)
+    h = read_image(capture_set / "truth" / "height.exr")
+    h = h[..., 0] if h.ndim == 3 else h
+    res = synthesize_height(h, 40, seed=1, tileable=True)
+    targets = np.concatenate([s.settings[:3], [[30.0, 10.0, 50.0, -100.0], [70.0, 0.0, 20.0, 90.0]]])
+    btf = synthesize_btf(s, res.height, tmp_path / "coh.btf", settings=targets, refs=3, method="coherent",
+                         coords=res.coords, progress=False)
+    assert len(btf.missing()) == 0 and btf.shape[:2] == (40, 40) and btf.meta["params"]["method"] == "coherent"
+    r, c = res.coords[..., 0], res.coords[..., 1]
+    for i in range(len(targets)):
+        ch = choose_references(targets[i], s.settings, 3, isotropic=False)
+        want = sum(ch_.weight * s.image(ch_.index)[r, c] for ch_ in ch)
+        assert np.allclose(btf.image_at(i), want, atol=2e-3 * max(1e-3, float(want.max())))  # half floats
+    # A texel's values over the settings blend one sample point's: rank <= samples x channels.
+    n_rank = len(s) * btf.shape[2]
+    full = compress_btf(btf, tmp_path / "k.btf", components=n_rank, half_basis=False)
+    err = max(np.abs(full.image_at(i) - btf.image_at(i)).max() for i in range(len(btf)))
+    assert err < 1e-4 * float(max(btf.image_at(i).max() for i in range(len(btf))))
+
+
+def test_coherent_coordinate_frames_and_bad_maps(capture_set, tmp_path):
+    from mitsuba_btf.synthesis.coherent import exemplar_to_sample_coords
+    # A 2x downsized exemplar of the whole image: centres map to centres.
+    m = exemplar_to_sample_coords(np.array([[[0, 0], [15, 15]]]), (16, 16), (0, 0, 32, 32))
+    assert np.allclose(m, [[[0.5, 0.5], [30.5, 30.5]]])
+    m = exemplar_to_sample_coords(np.array([[[0, 0]]]), (8, 8), (4, 2, 8, 8))
+    assert np.allclose(m, [[[2, 4]]])
+    s = load_sample_set(capture_set)
+    h = np.zeros((16, 16), np.float32)
+    bad = np.full((16, 16, 2), 40.0)
+    with pytest.raises(InputError, match="outside"):
+        synthesize_btf(s, h, tmp_path / "x.btf", settings=s.settings[:1], method="coherent", coords=bad,
+                       progress=False)
+    with pytest.raises(InputError, match="differs"):
+        synthesize_btf(s, h, tmp_path / "x.btf", settings=s.settings[:1], method="coherent",
+                       coords=np.zeros((8, 8, 2)), progress=False)
+    assert not (tmp_path / "x.btf").exists()
+    from conftest import run_cli
+    from mitsuba_btf.io.images import write_image
+    write_image(tmp_path / "h.exr", h)
+    write_image(tmp_path / "c.exr", np.concatenate([bad, np.zeros((16, 16, 1))], -1).astype(np.float32))
+    r = run_cli("synthesize", capture_set, "--height", tmp_path / "h.exr", tmp_path / "y.btf", "--method",
+                "coherent", "--coords", tmp_path / "c.exr", "--conditions", "curet", "--quiet")
+    assert r.returncode == 2 and "c.exr" in r.stderr and "outside" in r.stderr, r.stderr
+    assert not (tmp_path / "y.btf").exists()

@@ -1,19 +1,32 @@
-"""The compressed BTF layout ``pca``: a linear factorization of the texel × setting matrix.
+"""The compressed BTF layout ``pca``: a principal-component factorization of the per-texel ABRDFs.
 
-Every image ``x_i`` (flattened texels × channels, length D) is stored as
-``x_i ≈ mean + sum_k coef[i, k] basis[:, k]``, the truncated principal
-component decomposition of the N × D matrix of all images (the "global
-PCA" / eigen-texture family of BTF compression reviewed by Müller et al.,
-"Acquisition, Synthesis and Rendering of Bidirectional Texture Functions",
-Computer Graphics Forum 24(1), 2005; per-view PCA is Sattler et al. 2003).
-Files beside ``btf.json`` (``layout: "pca"``)::
+Each texel's apparent BRDF — its values over all N settings and C channels,
+a vector of length N·C — is approximated by the mean ABRDF plus K
+eigen-ABRDFs (the "ABRDF" arrangement of the BTF matrix, whose local-PCA
+form is Müller et al., "Compression and real-time rendering of measured
+BTFs using local PCA", VMV 2003; survey: Müller et al., Computer Graphics
+Forum 24(1), 2005)::
 
-    basis.npy   (D, K) float16   orthonormal eigen-images
-    mean.npy    (D,)   float32   mean image
-    coef.npy    (N, K) float32   per-setting coefficients
+    value(texel p, setting i, channel c) ≈ mean[i, c] + Σ_k coef[p, k] · basis[i, c, k]
 
-One setting decompresses on demand from one row of ``coef`` and the
-(memory-mapped) basis; the ``btf`` plugin reconstructs texels inside ``eval``.
+Why this arrangement: a render-time lookup reads K coefficients of one
+texel (one contiguous row, shared by the channels) and a row of a table
+small enough to stay in cache (N × C × K), so the plugin reconstructs a
+texel inside ``eval`` at about the memory traffic of one uncompressed
+texel fetch.  (The transposed "eigen-image" arrangement reads C·K scattered
+values per texel; it measured 4–6× slower to render.)
+
+The factorization is a randomized truncated SVD (Halko, Martinsson & Tropp,
+"Finding structure with randomness", SIAM Review 53, 2011; 3 power
+iterations, a fixed seed), so it never forms the N·C × N·C Gram matrix of a
+3600-setting BTF.  Files beside ``btf.json`` (``layout: "pca"``)::
+
+    coef.npy    (H·W, K)   float16 (or float32)  per-texel coefficients, unit RMS per component
+    basis.npy   (N, C, K)  float32               per-setting eigen-ABRDF values
+    mean.npy    (N, C)     float32               mean over the texels of each setting and channel
+
+One setting decompresses on demand from one row of ``basis`` and the
+memory-mapped ``coef``.
 """
 
 from __future__ import annotations
@@ -28,69 +41,94 @@ from .atomic import atomic_folder, write_json_atomic
 
 @dataclass
 class PCAModel:
-    """A loaded ``pca`` BTF: ``basis (D, K)``, ``mean (D,)``, ``coef (N, K)`` and the image shape."""
+    """A loaded ``pca`` BTF: ``coef (P, K)``, ``basis (N, C, K)``, ``mean (N, C)``, image shape ``(H, W, C)``."""
 
+    coef: np.ndarray
     basis: np.ndarray
     mean: np.ndarray
-    coef: np.ndarray
     shape: tuple
 
     @property
     def k(self) -> int:
-        return int(self.basis.shape[1])
+        return int(self.coef.shape[1])
 
     def image(self, i: int) -> np.ndarray:
         """Decompress setting ``i`` → float32 ``(H, W, C)``."""
-        x = self.mean + self.basis.astype(np.float32) @ self.coef[i]
+        x = self.coef.astype(np.float32) @ self.basis[i].T + self.mean[i][None, :]
         return x.reshape(self.shape).astype(np.float32)
 
 
 def load_model(btf) -> PCAModel:
-    """Read the factors of a ``pca`` BTF (the basis memory-mapped)."""
+    """Read the factors of a ``pca`` BTF (the per-texel coefficients memory-mapped)."""
     p = Path(btf.path)
-    return PCAModel(np.load(p / "basis.npy", mmap_mode="r"), np.load(p / "mean.npy"), np.load(p / "coef.npy"),
+    return PCAModel(np.load(p / "coef.npy", mmap_mode="r"), np.load(p / "basis.npy"), np.load(p / "mean.npy"),
                     tuple(btf.shape))
 
 
-def factorize(images: np.ndarray, k: int, progress: bool = False, chunk: int = 1 << 16):
-    """Truncated PCA of ``images`` ``(N, D)`` through the N × N Gram matrix (N ≪ D).
+def factorize(images: np.ndarray, k: int, progress: bool = False, power_iterations: int = 3, seed: int = 0):
+    """Truncated PCA of the per-texel ABRDFs of ``images`` ``(N, H, W, C)``.
 
-    Returns ``basis (D, K)``, ``mean (D,)``, ``coef (N, K)`` and the fraction
-    of variance kept.
+    Parameters
+    ----------
+    images : ndarray ``(N, H, W, C)``
+        All images of a BTF (any float dtype).
+    k : int
+        Components; clipped to the rank bound ``min(H·W, N·C)``, where the
+        factorization is exact.
+    progress : bool
+        tqdm bar over the passes through the data.
+    power_iterations : int
+        Subspace iterations of the randomized SVD.
+    seed : int
+        Seed of the random test matrix (the result is deterministic).
+
+    Returns
+    -------
+    coef ``(H·W, K)`` float32, basis ``(N, C, K)`` float32, mean ``(N, C)``
+    float32, and the fraction of the variance kept.
     """
-    X = images
-    n, d = X.shape
-    k = int(min(k, n))
-    mean = np.zeros(d, dtype=np.float64)
-    for a in range(0, d, chunk):
-        mean[a:a + chunk] = X[:, a:a + chunk].astype(np.float64).mean(0)
-    G = np.zeros((n, n), dtype=np.float64)
-    it = range(0, d, chunk)
+    n, h, w, c = images.shape
+    P, D = h * w, n * c
+    # Texels as rows, (setting, channel) as columns.
+    X = np.ascontiguousarray(np.moveaxis(np.asarray(images), 0, 2).reshape(P, D), dtype=np.float32)
+    mean = X.mean(0, dtype=np.float64).astype(np.float32)
+    X -= mean[None, :]
+    k = int(max(1, min(k, P, D)))
+    ell = min(k + 16, P, D)
+    rng = np.random.default_rng(seed)
+    bar = None
     if progress:
         from tqdm import tqdm
-        it = tqdm(it, desc="gram", unit="chunk")
-    for a in it:
-        c = X[:, a:a + chunk].astype(np.float32) - mean[a:a + chunk].astype(np.float32)
-        G += (c @ c.T).astype(np.float64)
-    w, V = np.linalg.eigh(G)
-    order = np.argsort(w)[::-1][:k]
-    w, V = np.maximum(w[order], 1e-30), V[:, order]
-    basis = np.empty((d, k), dtype=np.float32)
-    for a in range(0, d, chunk):
-        c = X[:, a:a + chunk].astype(np.float32) - mean[a:a + chunk].astype(np.float32)
-        basis[a:a + chunk] = (c.T @ V) / np.sqrt(w)[None, :]
-    coef = (V * np.sqrt(w)[None, :]).astype(np.float32)
-    total = max(float(np.trace(G)), 1e-30)
-    return basis, mean.astype(np.float32), coef, float(w.sum() / total)
+        bar = tqdm(total=2 * power_iterations + 2, desc="factorize", unit="pass")
+    step = (lambda: bar.update(1)) if bar is not None else (lambda: None)
+    Q, _ = np.linalg.qr(X @ rng.standard_normal((D, ell)).astype(np.float32))
+    step()
+    for _ in range(power_iterations):
+        Z, _ = np.linalg.qr(X.T @ Q)
+        step()
+        Q, _ = np.linalg.qr(X @ Z)
+        step()
+    B = (Q.T @ X).astype(np.float64)  # (ell, D)
+    step()
+    if bar is not None:
+        bar.close()
+    Ub, S, Vt = np.linalg.svd(B, full_matrices=False)
+    Ub, S, Vt = Ub[:, :k], S[:k], Vt[:k]
+    # Unit-RMS coefficients (they are stored as half floats), the scale in the basis.
+    scale = np.sqrt(P)
+    coef = (Q @ Ub.astype(np.float32)) * np.float32(scale)
+    basis = (S[:, None] * Vt / scale).T.reshape(n, c, k).astype(np.float32)
+    total = max(float(np.einsum("ij,ij->", X, X, dtype=np.float64)), 1e-30)
+    return coef.astype(np.float32), basis, mean.reshape(n, c), float(np.sum(S ** 2) / total)
 
 
-def write_pca_btf(out, header: dict, basis: np.ndarray, mean: np.ndarray, coef: np.ndarray,
+def write_pca_btf(out, header: dict, coef: np.ndarray, basis: np.ndarray, mean: np.ndarray,
                   half: bool = True) -> Path:
     """Write a ``pca`` BTF folder atomically (header copied from the source, layout changed)."""
     out = Path(out)
     with atomic_folder(out) as tmp:
-        np.save(tmp / "basis.npy", basis.astype(np.float16 if half else np.float32))
+        np.save(tmp / "coef.npy", coef.astype(np.float16 if half else np.float32))
+        np.save(tmp / "basis.npy", basis.astype(np.float32))
         np.save(tmp / "mean.npy", mean.astype(np.float32))
-        np.save(tmp / "coef.npy", coef.astype(np.float32))
         write_json_atomic(tmp / "btf.json", dict(header, layout="pca"))
     return out

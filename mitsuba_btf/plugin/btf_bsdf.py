@@ -191,13 +191,68 @@ def make_btf_class():
             del data
 
         def _load_compressed(self):
+            # Per texel its K coefficients padded to whole 4-packets (K4 = 4·ceil(K/4)); per
+            # setting and channel the K basis values, same padding, and the mean.  One texel's
+            # channel is K4/4 dot products: one packet gather from the (large) texel table and
+            # one from the (small, cached) setting table each.
             model = self.btf.model()
-            self.pca_k = model.k
-            half = model.basis.dtype == np.float16 and not scalar
-            self.pca_basis = as_array(np.asarray(model.basis).reshape(-1), np.float16 if half else np.float32)
-            self.pca_mean = as_array(model.mean.reshape(-1))
-            self.pca_coef = as_array(model.coef.reshape(-1))
-            self.texel_bytes = int(model.basis.nbytes + model.mean.nbytes + model.coef.nbytes)
+            K = model.k
+            P, C = self.Ht * self.Wt, self.C
+            self.pca_k = K
+            self.pca_q = -(-K // 4)
+            K4 = 4 * self.pca_q
+            half = model.coef.dtype == np.float16 and not scalar
+            U = np.zeros((P, K4), np.float16 if half else np.float32)
+            U[:, :K] = model.coef
+            V = np.zeros((self.N, C, K4), np.float32)
+            V[..., :K] = model.basis
+            if scalar:
+                self.pca_U, self.pca_V, self.pca_mean = U.astype(np.float32), V, model.mean.astype(np.float32)
+            else:
+                self.pca_U = as_array(U.reshape(-1), np.float16 if half else np.float32)
+                self.pca_V = as_array(V.reshape(-1))
+                self.pca_mean = as_array(model.mean.reshape(-1))
+                mod = getattr(dr, "cuda" if mi.variant().startswith("cuda") else "llvm").ad
+                self.pca_utype = mod.Array4f16 if half else mod.Array4f
+            self.texel_bytes = int(U.nbytes + V.nbytes + model.mean.nbytes)
+
+        def _pca_setting(self, weighted):
+            """Σ w_i · (basis, mean) of the settings ``weighted`` = [(j, w), ...]: Eq. 8
+            applied before reconstruction, so all images share one reconstruction."""
+            C, Q = self.C, self.pca_q
+            basis, mean = None, None
+            for j, w in weighted:
+                if scalar:
+                    b, m = self.pca_V[int(j)] * w, self.pca_mean[int(j)] * w
+                    basis, mean = (b, m) if basis is None else (basis + b, mean + m)
+                    continue
+                b = [[dr.gather(mi.Vector4f, self.pca_V, (j * C + c) * Q + q) * w for q in range(Q)]
+                     for c in range(C)]
+                m = [gather(self.pca_mean, j * C + c) * w for c in range(C)]
+                if basis is None:
+                    basis, mean = b, m
+                else:
+                    basis = [[x + y for x, y in zip(bc, ac)] for bc, ac in zip(b, basis)]
+                    mean = [x + y for x, y in zip(m, mean)]
+            return basis, mean
+
+        def _pca_reconstruct(self, setting, taps):
+            """Colour (list of C values) of the filtered texels ``taps`` for a blended setting."""
+            basis, mean = setting
+            C, Q = self.C, self.pca_q
+            acc = [mean[c] for c in range(C)]
+            for pix, tw in taps:
+                if scalar:
+                    val = basis @ self.pca_U[int(pix)]
+                    acc = [acc[c] + tw * float(val[c]) for c in range(C)]
+                    continue
+                u = [mi.Vector4f(dr.gather(self.pca_utype, self.pca_U, pix * Q + q)) for q in range(Q)]
+                for c in range(C):
+                    val = dr.dot(u[0], basis[c][0])
+                    for q in range(1, Q):
+                        val = val + dr.dot(u[q], basis[c][q])
+                    acc[c] = acc[c] + tw * val
+            return acc
 
         def _build_lookup(self, n_theta, n_phi):
             s = self.btf.settings
@@ -357,11 +412,11 @@ def make_btf_class():
         def _fetch(self, j, taps):
             """Colour (list of C values) of image ``j`` filtered with ``taps``."""
             H, W, C = self.Ht, self.Wt, self.C
+            if self.compressed:
+                return self._pca_reconstruct(self._pca_setting([(j, 1.0)]), taps)
             acc = [0.0] * C
             for pix, tw in taps:
-                if self.compressed:
-                    vals = self._pca_texel(j, pix)
-                elif C == 3 and not scalar:
+                if C == 3 and not scalar:
                     # One packet gather of the three half-float channels of a texel.
                     px = dr.gather(self.texel3_type, self.texels, j * (H * W) + pix)
                     vals = [mi.Float(px.x), mi.Float(px.y), mi.Float(px.z)]
@@ -371,17 +426,6 @@ def make_btf_class():
                 for c in range(C):
                     acc[c] = acc[c] + tw * vals[c]
             return acc
-
-        def _pca_texel(self, j, pix):
-            C, K = self.C, self.pca_k
-            vals = []
-            for c in range(C):
-                row = pix * C + c
-                val = gather(self.pca_mean, row)
-                for k in range(K):
-                    val = val + gather(self.pca_coef, j * K + k) * gather(self.pca_basis, row * K + k)
-                vals.append(val)
-            return vals
 
         def _lookup(self, si, wv, wl, active):
             u, v = self._uv(si)
@@ -394,7 +438,11 @@ def make_btf_class():
                 return self._lookup_stochastic(si, u, v, wv, wl)
             acc = [0.0] * self.C
             shared = None
+            pca_shared = []
             for j, w, xf in self._neighbours(wv, wl):
+                if xf is None and self.compressed:
+                    pca_shared.append((j, w * gather(self.inv_cos, j)))
+                    continue
                 if xf is None:
                     shared = shared or self._taps(u, v)
                     taps = shared
@@ -405,6 +453,9 @@ def make_btf_class():
                 w = w * gather(self.inv_cos, j)
                 for c in range(self.C):
                     acc[c] = acc[c] + w * vals[c]
+            if pca_shared:
+                vals = self._pca_reconstruct(self._pca_setting(pca_shared), self._taps(u, v))
+                acc = [a + b for a, b in zip(acc, vals)]
             return self._colour(acc, dr.maximum(wl.z, 0.0))
 
         def _colour(self, acc, scale):

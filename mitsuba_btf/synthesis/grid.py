@@ -45,6 +45,7 @@ from ..io.images import read_image
 from ..io.samples import SampleSet, load_sample_set
 from .blend import ImageResult, detect_regular_grid, quadrilinear_choices, synthesize_image
 from .blockcopy import BlockCopyParams, ReferenceIndex
+from .coherent import check_coords, coherent_image, exemplar_to_sample_coords
 from .reference import ReferenceChoice, choose_references, warp_reference
 from .template import TemplateRenderer, template_seed
 
@@ -91,6 +92,11 @@ class SynthesisConfig:
         Interpolation of the reference rotation (:func:`.reference.warp_reference`).
     irradiance : bool
         ``cos θ_lT / cos θ_lS`` scaling of the references (off in the paper).
+    method : ``"blockcopy"`` | ``"coherent"``
+        The paper's template-guided block copy, or the coherent gather of
+        :mod:`.coherent` (needs ``coords``; no templates).
+    coords : ndarray ``(h, w, 2)`` or None
+        ``coherent``: sample-image ``(row, col)`` of every output texel.
     """
 
     samples: str
@@ -111,6 +117,8 @@ class SynthesisConfig:
     cache_size: int = 8
     resample: str = "nearest"
     irradiance: bool = False
+    method: str = "blockcopy"
+    coords: np.ndarray | None = None
 
     def describe(self) -> dict:
         """The parameters that determine the images (stored in the BTF header)."""
@@ -121,6 +129,7 @@ class SynthesisConfig:
                 "registered_spatial_weight": REGISTERED_SPATIAL_WEIGHT if self.registered else 0.0,
                 "periodic_samples": bool(self.periodic), "seed": int(self.seed),
                 "resample": self.resample, "irradiance": bool(self.irradiance),
+                "method": self.method, "coords_sha1": None if self.coords is None else _sha1(self.coords),
                 "height_sha1": _sha1(self.height),
                 "albedo_sha1": None if self.albedo is None else _sha1(self.albedo)}
 
@@ -143,9 +152,16 @@ class Synthesizer:
         self.cfg = cfg
         self.samples = samples if samples is not None else load_sample_set(cfg.samples)
         self.mask = self.samples.mask()
-        maxt = float(np.max(cfg.settings[:, [0, 2]])) if len(cfg.settings) else 81.0
-        self.templates = TemplateRenderer(cfg.height, cfg.albedo, cfg.template_albedo, cfg.template_spp,
-                                          max_theta_deg=max(maxt, 1.0))
+        if cfg.method not in ("blockcopy", "coherent"):
+            raise ValueError(f"method must be 'blockcopy' or 'coherent', got {cfg.method!r}")
+        self.templates = None
+        if cfg.method == "coherent":
+            if cfg.coords is None or cfg.isotropic:
+                raise ValueError("coherent synthesis needs coords and Eq. 6 references (isotropic=False)")
+        else:
+            maxt = float(np.max(cfg.settings[:, [0, 2]])) if len(cfg.settings) else 81.0
+            self.templates = TemplateRenderer(cfg.height, cfg.albedo, cfg.template_albedo, cfg.template_spp,
+                                              max_theta_deg=max(maxt, 1.0))
         self.grid = detect_regular_grid(self.samples.settings) if cfg.interpolation == "quadrilinear" else None
         if cfg.interpolation == "quadrilinear" and self.grid is None:
             raise InputError(self.samples.root / "samples.json",
@@ -189,6 +205,19 @@ class Synthesizer:
             self._cache.popitem(last=False)
         return ri
 
+    def surface_image(self, index: int) -> np.ndarray:
+        """Sample ``index`` in the surface plane, unrotated (cached; the coherent method's reference)."""
+        key = ("surface", int(index))
+        if key not in self._cache:
+            s = self.samples
+            ident = ReferenceChoice(int(index), 1.0, 0.0)
+            self._cache[key] = warp_reference(s.image(index), s.settings[index], s.settings[index], ident,
+                                              rectified=s.rectified, irradiance=False).image
+            while len(self._cache) > max(1, self.cfg.cache_size):
+                self._cache.popitem(last=False)
+        self._cache.move_to_end(key)
+        return self._cache[key]
+
     def template(self, i: int) -> np.ndarray:
         """Gray template of target ``i``."""
         return self.templates.render(self.cfg.settings[i], seed=template_seed(self.cfg.seed, i))
@@ -197,6 +226,13 @@ class Synthesizer:
         """Synthesize target ``i``: ``(result, template, choices)``."""
         t = self.cfg.settings[i]
         ch = self.choices(i)
+        if self.cfg.method == "coherent":
+            w = np.array([c.weight for c in ch])
+            scale = w
+            if self.cfg.irradiance:  # the cos θ_lT / cos θ_lS of warp_reference, folded into the weights
+                scale = w * np.cos(np.radians(t[2])) / np.cos(np.radians(self.samples.settings[[c.index for c in ch], 2]))
+            img = coherent_image([self.surface_image(c.index) for c in ch], scale, self.cfg.coords)
+            return ImageResult(image=img, weights=w), None, ch
         tpl = self.template(i)
         refs = [self.reference(c, t) for c in ch]
         res = synthesize_image(tpl, refs, [c.weight for c in ch], seed=[self.cfg.seed, i], trace=trace)
@@ -275,7 +311,8 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
                    template_albedo: bool = False, template_spp: int = 8, block: BlockCopyParams | dict | None = None,
                    registered: bool = False, periodic: bool | None = None, resample: str = "nearest",
                    irradiance: bool = False, pixel_type: str = "half",
-                   height_source: str | None = None, limit: int | None = None, callback=None) -> BTF:
+                   height_source: str | None = None, limit: int | None = None, callback=None,
+                   method: str = "blockcopy", coords=None, recovered=None) -> BTF:
     """Synthesize a BTF (paper Sec. 6) and write it to ``out``.
 
     Parameters
@@ -334,6 +371,19 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
         Synthesize at most this many missing images now (benchmarks; resume later).
     callback : callable, optional
         Called as ``callback(index)`` after each image is written.
+    method : ``"blockcopy"`` | ``"coherent"``
+        The paper's template-guided block copy (default), or the coherent
+        gather of :mod:`.coherent`: all settings read through one coordinate
+        map, Eq. 6 references (``isotropic`` is ignored), no templates, a
+        BTF of low rank (it compresses).
+    coords : ndarray ``(h, w, 2)`` or path-like, optional
+        ``coherent``: the source map, ``(row, col)`` per output texel — an
+        array or the EXR of ``synth-height --coords-out``.  The output has
+        its size (``height`` must have it too; ``size`` is not allowed).
+    recovered : path-like, optional
+        ``coherent``: the recovery folder (or its ``recover.json``) of the
+        exemplar ``coords`` points into; its crop and size map the positions
+        onto the sample images.  Default: ``coords`` are sample-image pixels.
 
     Returns
     -------
@@ -350,6 +400,16 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
                              f"albedo {a.shape[1]}x{a.shape[0]} differs from the height field {h.shape[1]}x{h.shape[0]}")
     if template_albedo and a is None:
         raise InputError(None, "template_albedo needs an albedo map")
+    src_map = None
+    if method == "coherent":
+        if size is not None:
+            raise InputError(None, "coherent synthesis keeps the coordinate map's size: do not pass size")
+        src_map = _source_map(coords, recovered, s, h.shape)
+        isotropic = False
+    elif method != "blockcopy":
+        raise InputError(None, f"method must be 'blockcopy' or 'coherent', got {method!r}")
+    elif coords is not None:
+        raise InputError(None, "coords are used by method='coherent' only")
     if size is not None:
         if registered and int(size) != h.shape[0]:
             raise InputError(None, "registered synthesis keeps the samples' grid: do not resample (size)")
@@ -362,7 +422,7 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
                           gamma=gamma, isotropic=bool(isotropic), interpolation=interpolation,
                           template_albedo=bool(template_albedo), template_spp=int(template_spp), block=bp,
                           registered=bool(registered), periodic=bool(periodic), seed=int(seed),
-                          resample=resample, irradiance=bool(irradiance))
+                          resample=resample, irradiance=bool(irradiance), method=method, coords=src_map)
     channels = s.image(0).shape[2] if s.image(0).ndim == 3 else 1
     params = cfg.describe()
     meta = {"material": s.material, "source_samples": str(s.root),
@@ -371,7 +431,9 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
             "radiometry": ("pixels are copied from the sample images, so values keep their radiometric convention"
                            + (" (linear radiance under a unit-irradiance directional light, the capture simulator's)"
                               if "capture" in s.meta else f" ({s.encoding} decoded to linear)")),
-            "isotropic": bool(isotropic), "synthesis": "Liu, Yu & Shum 2001, Sec. 6 (mitsuba_btf.synthesis)",
+            "isotropic": bool(isotropic),
+            "synthesis": ("Liu, Yu & Shum 2001, Sec. 6 (mitsuba_btf.synthesis)" if method == "blockcopy" else
+                          "coherent gather through the geometry-synthesis coordinate map (mitsuba_btf.synthesis.coherent)"),
             "params": params}
     btf = BTF.create(out, tset, h.shape + (channels,), meta, pixel_type=pixel_type, resume=resume)
     if resume and btf.meta.get("params") not in (None, params):
@@ -394,6 +456,33 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
         if bar is not None:
             bar.close()
     return btf
+
+
+def _source_map(coords, recovered, samples: SampleSet, height_shape) -> np.ndarray:
+    """The coherent method's map onto the sample images, validated (float32 ``(h, w, 2)``)."""
+    import json
+    where = coords if isinstance(coords, (str, os.PathLike)) else None
+    if coords is None:
+        raise InputError(None, "method='coherent' needs coords (synth-height --coords-out)")
+    c = read_image(coords) if where is not None else np.asarray(coords)
+    if c.ndim != 3 or c.shape[2] < 2:
+        raise InputError(where, f"coordinate map must have (row, col) channels, got shape {c.shape}")
+    if c.shape[:2] != tuple(height_shape):
+        raise InputError(where, f"coordinate map {c.shape[1]}x{c.shape[0]} differs from the height field "
+                                f"{height_shape[1]}x{height_shape[0]}")
+    c = c[..., :2]
+    ref = samples.image(0)
+    if recovered is not None:
+        rj = Path(recovered)
+        rj = rj / "recover.json" if rj.is_dir() else rj
+        try:
+            info = json.loads(rj.read_text())
+            ex_shape = tuple(int(v) for v in info["size"])
+            crop = info.get("crop") or (0, 0, ref.shape[1], ref.shape[0])
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            raise InputError(rj, f"cannot read the recovery's size and crop ({e})") from None
+        c = exemplar_to_sample_coords(c, ex_shape, crop)
+    return check_coords(c, ref.shape, where)
 
 
 def _run(cfg: SynthesisConfig, samples: SampleSet, todo: list, workers: int):
