@@ -5,7 +5,20 @@ from the compressed vs the uncompressed BTF (interleaved, same run) with the PSN
 Targets (issue): a 3600 x 256² RGB BTF from the synthesis stage compresses to <= 150 MB at mean
 PSNR >= 36 dB; loaded plugin <= 250 MB; render time <= 1.5 x uncompressed.
 
-    .venv/bin/python scripts/bench_compress.py BTF [--components 8,16,32,64] [--assets DIR] [--spp 16]
+The render comparison uses the smallest K that reaches 36 dB (else the largest), or
+``--render-components``.  PSNR peak: the largest 99.9th percentile of 20 source images.
+
+    .venv/bin/python scripts/bench_compress.py BTF [--components 16,32,64,128] [--render-components K]
+        [--assets DIR] [--spp 16] [--res 256] [--repeats 5]
+
+The 3600 x 256² BTF of the README (about 3 minutes here)::
+
+    B=.venv/bin/mitsuba-btf; T=/tmp/b
+    $B capture pebbles $T/samples --conditions curet --size 256 --spp 16
+    $B recover $T/samples $T/rec
+    $B synth-height $T/rec/height.exr $T/h.exr --size 256 --tileable --coords-out $T/c.exr
+    $B synthesize $T/samples --height $T/h.exr --method coherent --coords $T/c.exr --recovered $T/rec \
+        $T/coh.btf --grid 5x12 --refs 4
 """
 
 from __future__ import annotations
@@ -38,7 +51,8 @@ def folder_mb(p: Path) -> float:
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("btf")
-    ap.add_argument("--components", default="8,16,32,64")
+    ap.add_argument("--components", default="16,32,64,128")
+    ap.add_argument("--render-components", type=int, help="K of the render comparison")
     ap.add_argument("--assets", default="/tmp/mitsuba_btf_bench_assets")
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--res", type=int, default=256)
@@ -48,15 +62,25 @@ def main():
     peak = max(float(np.percentile(src.image_at(i), 99.9)) for i in range(0, len(src), max(1, len(src) // 20)))
     print(f"{src.path.name}: {len(src)} settings, {src.shape}, {folder_mb(src.path):.1f} MB on disk")
     work = Path(tempfile.mkdtemp(prefix="bench_compress."))
-    best = None
-    for k in (int(x) for x in a.components.split(",")):
+    ks = [int(x) for x in a.components.split(",")]
+    if a.render_components and a.render_components not in ks:
+        ks.append(a.render_components)
+    ref = src.load_all(np.float16)  # read once: 3600 x 256² RGB is 1.4 GB as half floats
+    results = []
+    for k in ks:
         t = time.perf_counter()
         c = compress_btf(src, work / f"k{k}.btf", k)
         dt = time.perf_counter() - t
-        ps = [psnr(c.image_at(i), src.image_at(i), peak) for i in range(len(src))]
+        ps = [psnr(c.image_at(i), ref[i].astype(np.float32), peak) for i in range(len(src))]
+        results.append((k, c, float(np.mean(ps))))
         print(f"K={k:3d}: {folder_mb(c.path):8.1f} MB, mean PSNR {np.mean(ps):.2f} dB (min {np.min(ps):.2f}), "
-              f"variance kept {c.meta['compression']['variance_kept']:.4f}, {dt:.1f} s")
-        best = c
+              f"variance kept {c.meta['compression']['variance_kept']:.4f}, {dt:.1f} s", flush=True)
+    del ref
+    if a.render_components:
+        best = next(c for k, c, _ in results if k == a.render_components)
+    else:
+        ok = [r for r in results if r[2] >= 36.0]
+        best = min(ok, key=lambda r: r[0])[1] if ok else max(results, key=lambda r: r[0])[1]
     prepare_assets(a.assets, progress=False, materials=())
     defs = {"assets": a.assets, "width": str(a.res), "height": str(a.res), "spp": str(a.spp)}
     scenes = {}

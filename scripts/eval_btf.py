@@ -199,7 +199,7 @@ def synthesized_geometry(work: Path, material: str, size: int):
     from mitsuba_btf.heightsynth import synthesize_height
     truth = load_truth(work / f"capture_{material}_{size}")
     r = synthesize_height(truth["height"], size, seed=SEED, tileable=True, extra=[truth["albedo"]])
-    return r.height, r.extra[0]
+    return r.height, r.extra[0], r.coords  # coords: on the sample grid (the capture's own height field)
 
 
 def woodham_error(images, settings, normals) -> float:
@@ -219,7 +219,7 @@ def consistency(work: Path, materials, size, refs, out: Path) -> dict:
     res = {}
     for m in materials:
         samples, _, _ = make_capture(work, m, size, 16)
-        h, a = synthesized_geometry(work, m, size)
+        h, a, coords = synthesized_geometry(work, m, size)
         nrm = normals_from_height(h)
         btf = synthesize_btf(samples, h, work / f"consistency_{m}.btf", albedo=a, settings=sets, refs=refs,
                              template_albedo=True, resume=True, progress=False, pixel_type="float", periodic=True)
@@ -232,8 +232,10 @@ def consistency(work: Path, materials, size, refs, out: Path) -> dict:
         indep = [quilt(nearest_sample(samples, c, isotropic=True, periodic=True), (size, size),
                        block=max(8, size // 6), overlap=max(2, size // 24), rng=np.random.default_rng([SEED, k]))
                  for k, c in enumerate(sets)]
+        coh, _ = synth_images(samples, h, a, sets, refs, method="coherent", coords=coords, isotropic=False)
         e = {"reference (simulator renders)": woodham_error(truth_imgs, sets, nrm),
              "ours (template-guided)": woodham_error(ours, sets, nrm),
+             "ours, coherent method": woodham_error(coh, sets, nrm),
              "Fig. 4 baseline (independent quilting)": woodham_error(indep, sets, nrm)}
         ref = e["reference (simulator renders)"]
         for k, v in e.items():
@@ -266,7 +268,7 @@ def statistics(work: Path, materials, size, refs, out: Path) -> dict:
     res = {}
     for m in materials:
         samples, _, _ = make_capture(work, m, size, 16)
-        h, a = synthesized_geometry(work, m, size)
+        h, a, coords = synthesized_geometry(work, m, size)
         res[m] = {}
         for kind, sets in kinds.items():
             fresh = []
@@ -275,8 +277,9 @@ def statistics(work: Path, materials, size, refs, out: Path) -> dict:
                 if not (d / "samples.json").is_file():
                     capture(m, d, sets, size=size, seed=seed, spp=32, progress=False)
                 fresh.append(load_sample_set(d))
-            for M in sorted({1, refs}):
-                imgs, _ = synth_images(samples, h, a, sets, M)
+            for method, M in [("blockcopy", M) for M in sorted({1, refs})] + [("coherent", refs)]:
+                kw = {} if method == "blockcopy" else {"method": method, "coords": coords, "isotropic": False}
+                imgs, _ = synth_images(samples, h, a, sets, M, **kw)
                 ours_d = {k: [] for k in STATISTICS}
                 ref_d = {k: [] for k in STATISTICS}
                 for i in range(len(sets)):
@@ -287,9 +290,10 @@ def statistics(work: Path, materials, size, refs, out: Path) -> dict:
                         ours_d[k].append(o[k])
                         ref_d[k].append(r[k])
                 ratio = {k: float(np.mean(ours_d[k]) / max(np.mean(ref_d[k]), 1e-12)) for k in STATISTICS}
-                res[m][f"{kind}, M={M}"] = ratio
+                label = f"{kind}, M={M}" + ("" if method == "blockcopy" else ", coherent")
+                res[m][label] = ratio
                 bad = [k for k, v in ratio.items() if v > 1.5]
-                print(f"  {m:12s} {kind + f', M={M}':22s} " + "  ".join(f"{k} {v:.2f}x" for k, v in ratio.items())
+                print(f"  {m:12s} {label:32s} " + "  ".join(f"{k} {v:.2f}x" for k, v in ratio.items())
                       + f"  -> {'PASS' if not bad else 'FAIL (' + ', '.join(bad) + ')'}")
     (out / "statistics.json").write_text(json.dumps(res, indent=1))
     return res

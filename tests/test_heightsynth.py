@@ -60,14 +60,14 @@ def test_output_in_exemplar_units_and_range():
 
 def test_pure_copies_without_seam_blend():
     ex = smooth_field(40, 2.0, 6)
-    r = synthesize_height(ex, 48, seed=2, seam_blend=0)
+    r = synthesize_height(ex, 48, seed=2, seam_blend=0, seam_poisson=None)
     np.testing.assert_array_equal(r.height, ex[r.coords[..., 0], r.coords[..., 1]])
 
 
 def test_seam_blend_only_touches_seams():
     ex = smooth_field(40, 2.0, 6)
-    a = synthesize_height(ex, 48, seed=2, seam_blend=0)
-    b = synthesize_height(ex, 48, seed=2)
+    a = synthesize_height(ex, 48, seed=2, seam_blend=0, seam_poisson=None)
+    b = synthesize_height(ex, 48, seed=2, seam_poisson=None)
     np.testing.assert_array_equal(a.coords, b.coords)
     rr, cc = a.coords[..., 0].astype(int), a.coords[..., 1].astype(int)
     coherent = np.zeros((48, 48), dtype=bool)
@@ -219,7 +219,7 @@ def test_default_options_are_all_accepted():
 
 def test_integer_exemplar_is_accepted():
     ex = (smooth_field(32, 2.0, 3) * 100).astype(np.int16)
-    r = synthesize_height(ex, 24, seed=0, seam_blend=0)
+    r = synthesize_height(ex, 24, seed=0, seam_blend=0, seam_poisson=None)
     np.testing.assert_array_equal(r.height, ex[r.coords[..., 0], r.coords[..., 1]].astype(np.float32))
 
 
@@ -228,3 +228,35 @@ def test_multilevel_and_periodic_exemplar_options():
     r = synthesize_height(ex, 64, seed=0, levels=2, exemplar_periodic=True)
     assert r.info["levels"] == 2 and r.height.shape == (64, 64)
     assert r.info["exemplar_level_shapes"] == [(32, 32), (64, 64)]
+
+
+@pytest.mark.parametrize("tileable", [False, True])
+def test_seam_gradient_fix_keeps_patches_and_removes_steps(tileable):
+    from mitsuba_btf.heightsynth._core import seam_gradient_fix
+    ex = smooth_field(64, 2.0, 4).astype(np.float64)
+    n = 40
+    rr, cc = np.mgrid[0:n, 0:n]
+    one = np.stack([rr + 3, cc + 5], -1)
+    h = ex[one[..., 0], one[..., 1]]
+    # One coherent patch: nothing to fix (the differences already agree).
+    out = seam_gradient_fix(ex, one, h, 0.01, tileable=False)
+    assert np.allclose(out, h, atol=1e-5)
+    # Two patches side by side, the right one from elsewhere: a step between them.
+    two = one.copy()
+    two[:, n // 2:, 0] += 11
+    h2 = ex[two[..., 0], two[..., 1]]
+    out = seam_gradient_fix(ex, two, h2, 0.01, tileable=tileable)
+    step_before = np.abs(h2[:, n // 2] - h2[:, n // 2 - 1]).mean()
+    step_after = np.abs(out[:, n // 2] - out[:, n // 2 - 1]).mean()
+    want = np.abs(0.5 * ((ex[two[:, n // 2 - 1, 0], two[:, n // 2 - 1, 1] + 1] - ex[two[:, n // 2 - 1, 0], two[:, n // 2 - 1, 1]])
+                         + (ex[two[:, n // 2, 0], two[:, n // 2, 1]] - ex[two[:, n // 2, 0], two[:, n // 2, 1] - 1]))).mean()
+    assert step_after < 0.5 * step_before and step_after < want + 0.25 * step_before
+    if not tileable:  # (tiled, this map also has seams all along the wrap-around borders)
+        # Far from the seam the patches keep their shape.
+        far = out[:, n // 4] - h2[:, n // 4]
+        assert np.ptp(far) < 0.2 * step_before
+
+
+def test_seam_poisson_option_is_validated():
+    with pytest.raises(ValueError, match="seam_poisson"):
+        synthesize_height(smooth_field(32, 2.0, 0), 24, seam_poisson=-1.0)

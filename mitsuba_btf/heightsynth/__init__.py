@@ -41,20 +41,26 @@ arbitrary surfaces" (SIGGRAPH 2002):
    This batched candidate evaluation plays the role of the paper's k-d tree.
 6. Seams: the final heights are an edge-preserving vote of the overlapping
    patches (Kwatra et al. 2005's averaging step, range-weighted), which only
-   changes pixels on seams; ``seam_blend=0`` keeps pure copies.
+   changes pixels on seams, followed by a screened-Poisson fix
+   (gradient-domain stitching, Pérez et al. 2003): the height differences
+   across a seam become the mean of what the two patches' own slopes say,
+   instead of a step between unrelated patches.  ``seam_blend=0,
+   seam_poisson=None`` keeps pure copies.
 
 Cost: ~0.6 s for 200² → 512² on 2 cores (numpy + faiss, single-threaded
 numpy), linear in the output area.
 
 Limitation: seams between copied patches remain visible to pixel-level
-statistics of very smooth height fields (LBP histograms stay 2.5–4× further
+statistics of very smooth height fields (LBP histograms stay 2–3× further
 from ground truth than two real instances are, see
 ``scripts/bench_synth_height.py``); larger patches would hide them but then
 repeat exemplar content at long lags.
 
 Heights are never quantized: values come from the float exemplar, so the
-output is in the exemplar's units, and away from seams (and everywhere with
-``seam_blend=0``) ``height[i, j] == exemplar[coords[i, j]]`` exactly.  Extra
+output is in the exemplar's units; with ``seam_blend=0, seam_poisson=None``
+``height[i, j] == exemplar[coords[i, j]]`` exactly (the seam fixes change
+heights near seams, by amounts that decay within ~``1/sqrt(seam_poisson)``
+pixels of them).  Extra
 channels (albedo, ...) are gathered through the same coordinate map, always
 exactly.  With ``tileable=True`` every output-side neighbourhood wraps around
 the borders, so the result repeats without seams.
@@ -68,7 +74,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._core import ExemplarPyramid, Params, seam_blend, synthesize
+from ._core import ExemplarPyramid, Params, seam_blend, seam_gradient_fix, synthesize
 
 __all__ = ["synthesize_height", "HeightSynthResult", "DEFAULT_OPTIONS"]
 
@@ -99,6 +105,7 @@ DEFAULT_OPTIONS: dict = {
     "window_sigma": None,    # Gaussian fall-off of the current-level window (None: flat)
     "seam_blend": 2,         # seam-vote radius, px (0: output heights are pure copies)
     "seam_range": 0.5,       # range sigma of the seam vote, in exemplar standard deviations
+    "seam_poisson": 0.01,    # screened-Poisson seam fix, weight per pixel (None: off)
     "tol": 1e-3,             # skip threshold of the correction, relative to the mean feature energy
     "chunk": 4096,           # pixels per vectorized candidate-evaluation chunk (memory vs. overhead)
 }
@@ -262,6 +269,8 @@ def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = 
     if not _is_int(seed):
         raise ValueError(f"seed must be an integer, got {seed!r}")
     opts = {**DEFAULT_OPTIONS, **options}
+    if opts["seam_poisson"] is not None and not float(opts["seam_poisson"]) > 0:
+        raise ValueError(f"seam_poisson must be > 0 or None, got {opts['seam_poisson']!r}")
     params = _resolve(ex.shape, out_shape, opts)
 
     # Normalize so that weights and tolerances are unit-free; the output
@@ -286,6 +295,9 @@ def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = 
                            params.exemplar_periodic)
     else:
         out_h = ex[rows, cols].astype(np.float32)
+    if opts["seam_poisson"] is not None and not flat:
+        out_h = seam_gradient_fix(x, coords, out_h, float(opts["seam_poisson"]), bool(tileable),
+                                  params.exemplar_periodic)
     timings["seam_blend"] = time.perf_counter() - t0
     extra_out = None if extra_l is None else [e[rows, cols] for e in extra_l]
     timings["total"] = time.perf_counter() - t_start

@@ -618,3 +618,75 @@ def seam_blend(ex: np.ndarray, coords: np.ndarray, radius: int, range_sigma: flo
             wsum += wt
     out[ii, jj] = v0 + acc / wsum
     return out
+
+
+def seam_gradient_fix(ex: np.ndarray, coords: np.ndarray, height: np.ndarray, mu: float, tileable: bool,
+                      periodic_ex: bool = False) -> np.ndarray:
+    """Heights whose differences follow the copied patches' own, seams included (screened Poisson).
+
+    Every pair of adjacent output pixels gets a target difference: the mean of
+    what the two pixels' source patches say it is (``ex`` differenced at each
+    pixel's source, towards the other pixel).  Inside a patch both agree with
+    the copy; across a seam they continue each side's slope instead of the
+    step between unrelated patches.  The result minimizes
+    ``Σ (h_q - h_p - g_pq)² + μ Σ (h - height)²`` (gradient-domain stitching,
+    Pérez et al. 2003, screened so the low frequencies stay those of
+    ``height``); solved exactly with a DCT (Neumann borders) or, for tileable
+    output, an FFT (periodic).
+
+    Parameters
+    ----------
+    ex : ndarray (H, W), exemplar, its own units
+    coords : ndarray (h, w, 2) int, ``(row, col)`` into ``ex``
+    height : ndarray (h, w), the heights to correct (copies, or seam-voted)
+    mu : float, screening weight per pixel (larger: closer to ``height``)
+    tileable : bool, output wraps around
+    periodic_ex : bool, exemplar wraps around (else differences are clamped at its border)
+
+    Returns
+    -------
+    ndarray (h, w) float32, clipped to the exemplar's range (integration may
+    otherwise overshoot it slightly).
+    """
+    from scipy import fft
+
+    n_r, n_c = ex.shape
+    x = ex.astype(np.float64)
+    r, c = coords[..., 0].astype(np.int64), coords[..., 1].astype(np.int64)
+
+    def source_diff(rr, cc, dr, dc):
+        # ex[s + d] - ex[s] at source s; at a non-periodic border the one-sided difference inward.
+        if periodic_ex:
+            return x[(rr + dr) % n_r, (cc + dc) % n_c] - x[rr % n_r, cc % n_c]
+        r1, c1 = np.clip(rr, 0, n_r - 1 - dr), np.clip(cc, 0, n_c - 1 - dc)
+        return x[r1 + dr, c1 + dc] - x[r1, c1]
+
+    h0 = height.astype(np.float64)
+    if tileable:
+        def roll(a, ax):
+            return np.roll(a, -1, axis=ax)
+
+        # Edge p → p + 1 for every p (wrapping): the last column/row pairs with the first.
+        gx = 0.5 * (source_diff(r, c, 0, 1) + source_diff(roll(r, 1), roll(c, 1) - 1, 0, 1))
+        gy = 0.5 * (source_diff(r, c, 1, 0) + source_diff(roll(r, 0) - 1, roll(c, 0), 1, 0))
+        rx = gx - (roll(h0, 1) - h0)
+        ry = gy - (roll(h0, 0) - h0)
+        b = np.roll(rx, 1, axis=1) - rx + np.roll(ry, 1, axis=0) - ry
+        ky = 2 - 2 * np.cos(2 * np.pi * np.fft.fftfreq(h0.shape[0]))
+        kx = 2 - 2 * np.cos(2 * np.pi * np.fft.rfftfreq(h0.shape[1]))
+        d = np.fft.irfft2(np.fft.rfft2(b) / (mu + ky[:, None] + kx[None, :]), s=h0.shape)
+    else:
+        gx = 0.5 * (source_diff(r[:, :-1], c[:, :-1], 0, 1) + source_diff(r[:, 1:], c[:, 1:] - 1, 0, 1))
+        gy = 0.5 * (source_diff(r[:-1], c[:-1], 1, 0) + source_diff(r[1:] - 1, c[1:], 1, 0))
+        rx = gx - np.diff(h0, axis=1)
+        ry = gy - np.diff(h0, axis=0)
+        b = np.zeros_like(h0)
+        b[:, 1:] += rx
+        b[:, :-1] -= rx
+        b[1:] += ry
+        b[:-1] -= ry
+        H, W = h0.shape
+        ky = 2 - 2 * np.cos(np.pi * np.arange(H) / H)
+        kx = 2 - 2 * np.cos(np.pi * np.arange(W) / W)
+        d = fft.idctn(fft.dctn(b, type=2, norm="ortho") / (mu + ky[:, None] + kx[None, :]), type=2, norm="ortho")
+    return np.clip(h0 + d, x.min(), x.max()).astype(np.float32)

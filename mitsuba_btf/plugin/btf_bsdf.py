@@ -60,6 +60,12 @@ Mitsuba's ``diffuse``: zero when ``wi`` or ``wo`` is below the surface
 (wrap it in ``twosided`` for two-sided use).  ``sample`` draws ``wo`` from the
 cosine-weighted hemisphere; ``pdf`` and ``eval_pdf`` agree with it.
 
+Compressed BTFs (``layout: "pca"``, :mod:`mitsuba_btf.io.btf_pca`) are
+rendered from their factors: the Eq. 8 weights are applied to the M
+settings' rows of the small per-setting table first, then one texel's K
+coefficients (one contiguous row) are read and dotted with the blend — the
+images are never decompressed in memory.
+
 XML::
 
     <bsdf type="btf">
