@@ -160,7 +160,7 @@ def _pipeline(args, demo: bool) -> int:
         grid = parse_grid(args.grid)
     except ValueError as e:
         raise InputError(None, str(e)) from None
-    cfg = PipelineConfig(grid=grid, workers=args.workers, demo=demo)
+    cfg = PipelineConfig(grid=grid, workers=args.workers, demo=demo, method=args.method)
     if demo:
         from .materials import MATERIALS
         if args.material not in MATERIALS:
@@ -374,6 +374,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("out", nargs="?", default="demo_out")
     s.add_argument("--material", default="pebbles")
     s.add_argument("--grid", default="3x8", help="BTF grid NTxNP per hemisphere (default 3x8: 576 settings)")
+    s.add_argument("--method", choices=("blockcopy", "coherent"), default="blockcopy",
+                   help="BTF synthesis method (see `synthesize --help`)")
     s.add_argument("--workers", type=int, default=1)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_demo)
@@ -382,6 +384,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("samples", help="samples.json folder, CUReT folder or light-list photo folder")
     s.add_argument("out")
     s.add_argument("--grid", default="3x8", help="BTF grid NTxNP per hemisphere (default 3x8)")
+    s.add_argument("--method", choices=("blockcopy", "coherent"), default="blockcopy",
+                   help="BTF synthesis method (see `synthesize --help`)")
     s.add_argument("--size", type=int, help="working size of the recovered height field (pixels)")
     s.add_argument("--crop", help="x,y,w,h of the material in the images (default: largest square in the mask)")
     s.add_argument("--workers", type=int, default=1)

@@ -45,6 +45,7 @@ class PipelineConfig:
     synth_size: int = 192
     grid: tuple = (3, 8)
     refs: int = 2
+    method: str = "blockcopy"
     workers: int = 1
     scene_spp: int = 32
     scene_width: int = 384
@@ -156,6 +157,8 @@ class Pipeline:
         d.mkdir(exist_ok=True)
         write_image(d / "height.exr", res.height)
         write_image(d / "albedo.exr", res.extra[0])
+        c = res.coords.astype(np.float32)
+        write_image(d / "coords.exr", np.stack([c[..., 0], c[..., 1], np.zeros_like(c[..., 0])], -1))
         return {"figures": {"synth_time_s": round(res.info["timings"]["total"], 2)}}
 
     def stage_btf(self) -> dict:
@@ -164,7 +167,10 @@ class Pipeline:
         btf = synthesize_btf(self.out / "samples", self.out / "heightsynth" / "height.exr", self.btf_path,
                              albedo=self.out / "heightsynth" / "albedo.exr", settings=f"grid:{g[0]}x{g[1]}",
                              refs=self.cfg.refs, workers=self.cfg.workers, resume=True, seed=self.cfg.seed,
-                             progress=self.progress, height_source=str(self.out / "heightsynth" / "height.exr"))
+                             progress=self.progress, height_source=str(self.out / "heightsynth" / "height.exr"),
+                             method=self.cfg.method,
+                             coords=self.out / "heightsynth" / "coords.exr" if self.cfg.method == "coherent" else None,
+                             recovered=self.out / "recovered" if self.cfg.method == "coherent" else None)
         btf.update_meta(height_file=str((self.out / "heightsynth" / "height.exr").resolve()),
                         material=self.cfg.material if self.cfg.demo else str(self.source))
         return {"settings": len(btf)}

@@ -277,7 +277,7 @@ def statistics(work: Path, materials, size, refs, out: Path) -> dict:
                 if not (d / "samples.json").is_file():
                     capture(m, d, sets, size=size, seed=seed, spp=32, progress=False)
                 fresh.append(load_sample_set(d))
-            for method, M in [("blockcopy", M) for M in sorted({1, refs})] + [("coherent", refs)]:
+            for method, M in [(meth, M) for meth in ("blockcopy", "coherent") for M in sorted({1, refs})]:
                 kw = {} if method == "blockcopy" else {"method": method, "coords": coords, "isotropic": False}
                 imgs, _ = synth_images(samples, h, a, sets, M, **kw)
                 ours_d = {k: [] for k in STATISTICS}

@@ -31,6 +31,18 @@ def test_run_on_view_plane_capture_end_to_end_and_resume(tmp_path):
     assert r.returncode == 2 and "other options" in r.stderr
 
 
+def test_run_with_the_coherent_method(tmp_path):
+    cap = tmp_path / "cap"
+    r = run_cli("capture", "pebbles", cap, "--size", "48", "--conditions", "curet92", "--spp", "2", "--quiet")
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "out"
+    r = run_cli("run", cap, out, "--grid", "2x4", "--size", "32", "--method", "coherent", "--quiet")
+    assert r.returncode == 0, r.stderr[-3000:]
+    meta = json.loads((out / "material.btf" / "btf.json").read_text())["meta"]
+    assert meta["params"]["method"] == "coherent" and meta["isotropic"] is False
+    assert (out / "heightsynth" / "coords.exr").is_file() and (out / "index.html").is_file()
+
+
 def test_run_bad_input(tmp_path):
     r = run_cli("run", tmp_path / "nope", tmp_path / "out", "--quiet")
     assert r.returncode == 2 and "nope" in r.stderr and not (tmp_path / "out").exists()
