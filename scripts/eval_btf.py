@@ -172,6 +172,9 @@ def fidelity(work: Path, materials, size, held, refs, out: Path) -> dict:
             row[f"ours [{gname}]"] = scores(gts, synth_images(samples, h, a, tset, refs)[0])
             row[f"ours registered [{gname}]"] = scores(gts, synth_images(samples, h, a, tset, refs, isotropic=False,
                                                                          registered=True)[0])
+            ident = np.stack(np.mgrid[0:h.shape[0], 0:h.shape[1]], -1)  # this geometry is on the sample grid
+            row[f"coherent [{gname}]"] = scores(gts, synth_images(samples, h, a, tset, refs, isotropic=False,
+                                                                  method="coherent", coords=ident)[0])
             print(f"  {m} [{gname}] synthesized in {time.perf_counter() - t:.0f} s")
         rows[m] = row
         for k, (p, s) in row.items():
@@ -186,7 +189,7 @@ def fidelity(work: Path, materials, size, held, refs, out: Path) -> dict:
         if f"ours [{gname}]" not in mean:
             continue
         best_b = max(mean["(b) eq8 blend eq7"][0], mean["(b) eq8 blend eq6"][0])
-        for v in ("ours", "ours registered"):
+        for v in ("ours", "ours registered", "coherent"):
             gain = mean[f"{v} [{gname}]"][0] - best_b
             gain7 = mean[f"{v} [{gname}]"][0] - mean["(b) eq8 blend eq7"][0]
             print(f"  {v} [{gname}]: {gain:+.2f} dB over the stronger (b); {gain7:+.2f} dB over (b) with the Eq. 7 "

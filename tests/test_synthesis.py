@@ -349,7 +349,7 @@ def test_coherent_synthesis_reads_samples_through_the_map_and_is_low_rank(captur
     res = synthesize_height(h, 40, seed=1, tileable=True)
     targets = np.concatenate([s.settings[:3], [[30.0, 10.0, 50.0, -100.0], [70.0, 0.0, 20.0, 90.0]]])
     btf = synthesize_btf(s, res.height, tmp_path / "coh.btf", settings=targets, refs=3, method="coherent",
-                         coords=res.coords, progress=False)
+                         coords=res.coords, progress=False, relight=False)
     assert len(btf.missing()) == 0 and btf.shape[:2] == (40, 40) and btf.meta["params"]["method"] == "coherent"
     r, c = res.coords[..., 0], res.coords[..., 1]
     for i in range(len(targets)):
@@ -361,6 +361,35 @@ def test_coherent_synthesis_reads_samples_through_the_map_and_is_low_rank(captur
     full = compress_btf(btf, tmp_path / "k.btf", components=n_rank, half_basis=False)
     err = max(np.abs(full.image_at(i) - btf.image_at(i)).max() for i in range(len(btf)))
     assert err < 1e-4 * float(max(btf.image_at(i).max() for i in range(len(btf))))
+
+
+def test_coherent_relighting_moves_the_light_and_is_exact_at_a_sample_setting(capture_set, tmp_path):
+    from mitsuba_btf.heightsynth import synthesize_height
+    from mitsuba_btf.io.images import read_image
+    from mitsuba_btf.render.capture import capture
+    s = load_sample_set(capture_set)
+    h = read_image(capture_set / "truth" / "height.exr")
+    h = h[..., 0] if h.ndim == 3 else h
+    res = synthesize_height(h, 32, seed=2, tileable=True, extra=[read_image(capture_set / "truth" / "albedo.exr")])
+    j = int(np.argmin(s.settings[:, 2]))  # the sample lit from nearest the zenith
+    far = s.settings[j].copy()
+    far[2], far[3] = 60.0, far[3] + 180.0  # the same view, the light moved far away
+    kw = dict(refs=1, method="coherent", coords=res.coords, progress=False)
+    one = synthesize_btf(s, res.height, tmp_path / "r1.btf", settings=s.settings[j:j + 1], **kw)
+    raw1 = synthesize_btf(s, res.height, tmp_path / "p1.btf", settings=s.settings[j:j + 1], relight=False, **kw)
+    # At a sample's own setting the ratio is 1: the sample itself, read through the map.
+    assert np.array_equal(one.image_at(0), raw1.image_at(0)) and one.meta["params"]["relight"] is True
+    # Away from the samples, relit references are closer to the simulator's render of this very
+    # height field and albedo than the unrelit ones, in brightness and in pattern.
+    kw["refs"] = 4
+    lit = synthesize_btf(s, res.height, tmp_path / "r.btf", settings=far[None], **kw).image_at(0)
+    raw = synthesize_btf(s, res.height, tmp_path / "p.btf", settings=far[None], relight=False, **kw).image_at(0)
+    capture("plaster", tmp_path / "gt", far[None], size=32, seed=9, spp=64, height=res.height,
+            albedo=res.extra[0], progress=False)
+    gt = to_gray(load_sample_set(tmp_path / "gt").image(0))
+    corr = lambda img: np.corrcoef(to_gray(img).ravel(), gt.ravel())[0, 1]  # noqa: E731
+    assert corr(lit) > corr(raw) + 0.03
+    assert abs(to_gray(lit).mean() - gt.mean()) < abs(to_gray(raw).mean() - gt.mean())
 
 
 def test_coherent_coordinate_frames_and_bad_maps(capture_set, tmp_path):

@@ -37,7 +37,15 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["exemplar_to_sample_coords", "gather", "coherent_image", "check_coords"]
+__all__ = ["exemplar_to_sample_coords", "gather", "coherent_image", "check_coords", "relight_ratio"]
+
+#: Ratio floor, as a fraction of the sample template's mean: keeps shadowed template pixels from
+#: amplifying noise (a shadowed sample pixel is dark in the sample too).
+RATIO_FLOOR = 0.1
+#: Largest relighting gain.
+RATIO_MAX = 4.0
+#: Half-confidence template level, as a fraction of its mean (see :func:`relight_confidence`).
+CONFIDENCE_LEVEL = 0.5
 
 
 def exemplar_to_sample_coords(coords: np.ndarray, exemplar_shape, crop=None) -> np.ndarray:
@@ -106,7 +114,40 @@ def gather(image: np.ndarray, coords: np.ndarray) -> np.ndarray:
     return (top * (1 - fr) + bot * fr).astype(np.float32)
 
 
-def coherent_image(references, weights, coords: np.ndarray) -> np.ndarray:
+def relight_ratio(target_template: np.ndarray, sample_template: np.ndarray) -> np.ndarray:
+    """Shading ratio that moves a reference from its sample's setting to the target's, ``(h, w)``.
+
+    Both templates are gray renders of the *output* height field (constant
+    albedo): the reference read at ``coords[p]`` shows the exemplar point
+    whose neighbourhood the output copies at ``p``, so its shading under the
+    sample's light is what ``sample_template[p]`` predicts, and
+    ``target_template[p] / sample_template[p]`` carries it to the target's
+    light and view — shadows included — while the measured pixel keeps its
+    own albedo, texture and highlights (a quotient-image relighting,
+    Shashua & Riklin-Raviv, IEEE PAMI 23(2), 2001).  The denominator is
+    floored at :data:`RATIO_FLOOR` × its mean and the ratio capped at
+    :data:`RATIO_MAX`.
+    """
+    t = np.asarray(target_template, dtype=np.float32)
+    s = np.asarray(sample_template, dtype=np.float32)
+    floor = np.float32(RATIO_FLOOR * max(float(s.mean()), 1e-12))
+    return np.minimum((t + floor) / (s + floor), np.float32(RATIO_MAX))
+
+
+def relight_confidence(sample_template: np.ndarray) -> np.ndarray:
+    """How far a reference pixel can be trusted to relight, ``(h, w)`` in (0, 1).
+
+    A pixel in shadow (or facing away) under the sample's light carries
+    little of its lit appearance, and its ratio is large and noisy; with
+    several references, each pixel's blend leans on those that saw it lit:
+    ``c = T / (T + CONFIDENCE_LEVEL · mean T)``.
+    """
+    s = np.asarray(sample_template, dtype=np.float32)
+    level = np.float32(CONFIDENCE_LEVEL * max(float(s.mean()), 1e-12))
+    return np.maximum(s, 0) / (np.maximum(s, 0) + level)
+
+
+def coherent_image(references, weights, coords: np.ndarray, ratios=None, confidences=None) -> np.ndarray:
     """Eq. 8 blend of surface-plane ``references`` read through ``coords``.
 
     Parameters
@@ -117,13 +158,27 @@ def coherent_image(references, weights, coords: np.ndarray) -> np.ndarray:
         Eq. 8 weights (sum 1).
     coords : ndarray ``(h, w, 2)``
         Sample-image ``(row, col)`` of every output texel.
+    ratios : sequence of ndarray ``(h, w)``, optional
+        Per-reference relighting gains (:func:`relight_ratio`), output grid.
+    confidences : sequence of ndarray ``(h, w)``, optional
+        Per-reference pixel confidences (:func:`relight_confidence`): the
+        weights become ``w_m c_m(p) / Σ_n w_n c_n(p)`` per pixel.
 
     Returns
     -------
     ndarray ``(h, w, C)`` float32.
     """
     out = None
-    for ref, w in zip(references, weights):
-        v = gather(ref, coords) * np.float32(w)
+    if confidences is not None:
+        wc = [np.float32(w) * c for w, c in zip(weights, confidences)]
+        total = sum(wc)
+        norm = sum(np.float32(w) for w in weights)
+        # Where every reference is unsure, the plain weights.
+        weights = [np.where(total > 1e-6, x / np.maximum(total, 1e-12) * norm, np.float32(w))
+                   for x, w in zip(wc, weights)]
+    for n, (ref, w) in enumerate(zip(references, weights)):
+        v = gather(ref, coords) * (np.asarray(w, np.float32)[..., None] if np.ndim(w) else np.float32(w))
+        if ratios is not None:
+            v = v * ratios[n][..., None]
         out = v if out is None else out + v
     return out

@@ -45,7 +45,7 @@ from ..io.images import read_image
 from ..io.samples import SampleSet, load_sample_set
 from .blend import ImageResult, detect_regular_grid, quadrilinear_choices, synthesize_image
 from .blockcopy import BlockCopyParams, ReferenceIndex
-from .coherent import check_coords, coherent_image, exemplar_to_sample_coords
+from .coherent import check_coords, coherent_image, exemplar_to_sample_coords, relight_confidence, relight_ratio
 from .reference import ReferenceChoice, choose_references, warp_reference
 from .template import TemplateRenderer, template_seed
 
@@ -97,6 +97,9 @@ class SynthesisConfig:
         :mod:`.coherent` (needs ``coords``; no templates).
     coords : ndarray ``(h, w, 2)`` or None
         ``coherent``: sample-image ``(row, col)`` of every output texel.
+    relight : bool
+        ``coherent``: scale each reference by the template shading ratio
+        (:func:`.coherent.relight_ratio`), so its light direction becomes the target's.
     """
 
     samples: str
@@ -119,6 +122,7 @@ class SynthesisConfig:
     irradiance: bool = False
     method: str = "blockcopy"
     coords: np.ndarray | None = None
+    relight: bool = True
 
     def describe(self) -> dict:
         """The parameters that determine the images (stored in the BTF header)."""
@@ -129,7 +133,8 @@ class SynthesisConfig:
                 "registered_spatial_weight": REGISTERED_SPATIAL_WEIGHT if self.registered else 0.0,
                 "periodic_samples": bool(self.periodic), "seed": int(self.seed),
                 "resample": self.resample, "irradiance": bool(self.irradiance),
-                "method": self.method, "coords_sha1": None if self.coords is None else _sha1(self.coords),
+                "method": self.method, "relight": bool(self.relight) if self.method == "coherent" else None,
+                "coords_sha1": None if self.coords is None else _sha1(self.coords),
                 "height_sha1": _sha1(self.height),
                 "albedo_sha1": None if self.albedo is None else _sha1(self.albedo)}
 
@@ -155,10 +160,9 @@ class Synthesizer:
         if cfg.method not in ("blockcopy", "coherent"):
             raise ValueError(f"method must be 'blockcopy' or 'coherent', got {cfg.method!r}")
         self.templates = None
-        if cfg.method == "coherent":
-            if cfg.coords is None or cfg.isotropic:
-                raise ValueError("coherent synthesis needs coords and Eq. 6 references (isotropic=False)")
-        else:
+        if cfg.method == "coherent" and (cfg.coords is None or cfg.isotropic):
+            raise ValueError("coherent synthesis needs coords and Eq. 6 references (isotropic=False)")
+        if cfg.method == "blockcopy" or cfg.relight:
             maxt = float(np.max(cfg.settings[:, [0, 2]])) if len(cfg.settings) else 81.0
             self.templates = TemplateRenderer(cfg.height, cfg.albedo, cfg.template_albedo, cfg.template_spp,
                                               max_theta_deg=max(maxt, 1.0))
@@ -169,6 +173,7 @@ class Synthesizer:
         if cfg.interpolation not in ("eq8", "quadrilinear"):
             raise ValueError(f"interpolation must be 'eq8' or 'quadrilinear', got {cfg.interpolation!r}")
         self._cache: OrderedDict = OrderedDict()
+        self._tpl_cache: dict = {}
 
     def choices(self, i: int) -> list[ReferenceChoice]:
         """References of target ``i`` with their weights."""
@@ -218,6 +223,14 @@ class Synthesizer:
         self._cache.move_to_end(key)
         return self._cache[key]
 
+    def sample_template(self, index: int) -> np.ndarray:
+        """Template of the height field at sample ``index``'s setting (cached; coherent relighting)."""
+        key = ("template", int(index))
+        if key not in self._tpl_cache:
+            self._tpl_cache[key] = self.templates.render(self.samples.settings[index],
+                                                         seed=template_seed(self.cfg.seed, 0, stream=0x5A))
+        return self._tpl_cache[key]
+
     def template(self, i: int) -> np.ndarray:
         """Gray template of target ``i``."""
         return self.templates.render(self.cfg.settings[i], seed=template_seed(self.cfg.seed, i))
@@ -231,8 +244,16 @@ class Synthesizer:
             scale = w
             if self.cfg.irradiance:  # the cos θ_lT / cos θ_lS of warp_reference, folded into the weights
                 scale = w * np.cos(np.radians(t[2])) / np.cos(np.radians(self.samples.settings[[c.index for c in ch], 2]))
-            img = coherent_image([self.surface_image(c.index) for c in ch], scale, self.cfg.coords)
-            return ImageResult(image=img, weights=w), None, ch
+            ratios = conf = None
+            tpl = None
+            if self.cfg.relight:
+                # One sampler seed for all relighting templates: their noise is correlated, so
+                # it largely cancels in the ratios (and the BTF stays low rank).
+                tpl = self.templates.render(t, seed=template_seed(self.cfg.seed, 0, stream=0x5A))
+                ratios = [relight_ratio(tpl, self.sample_template(c.index)) for c in ch]
+                conf = [relight_confidence(self.sample_template(c.index)) for c in ch] if len(ch) > 1 else None
+            img = coherent_image([self.surface_image(c.index) for c in ch], scale, self.cfg.coords, ratios, conf)
+            return ImageResult(image=img, weights=w), tpl, ch
         tpl = self.template(i)
         refs = [self.reference(c, t) for c in ch]
         res = synthesize_image(tpl, refs, [c.weight for c in ch], seed=[self.cfg.seed, i], trace=trace)
@@ -312,7 +333,7 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
                    registered: bool = False, periodic: bool | None = None, resample: str = "nearest",
                    irradiance: bool = False, pixel_type: str = "half",
                    height_source: str | None = None, limit: int | None = None, callback=None,
-                   method: str = "blockcopy", coords=None, recovered=None) -> BTF:
+                   method: str = "blockcopy", coords=None, recovered=None, relight: bool = True) -> BTF:
     """Synthesize a BTF (paper Sec. 6) and write it to ``out``.
 
     Parameters
@@ -384,6 +405,8 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
         ``coherent``: the recovery folder (or its ``recover.json``) of the
         exemplar ``coords`` points into; its crop and size map the positions
         onto the sample images.  Default: ``coords`` are sample-image pixels.
+    relight : bool
+        ``coherent``: template shading ratio per reference (default on).
 
     Returns
     -------
@@ -422,7 +445,8 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
                           gamma=gamma, isotropic=bool(isotropic), interpolation=interpolation,
                           template_albedo=bool(template_albedo), template_spp=int(template_spp), block=bp,
                           registered=bool(registered), periodic=bool(periodic), seed=int(seed),
-                          resample=resample, irradiance=bool(irradiance), method=method, coords=src_map)
+                          resample=resample, irradiance=bool(irradiance), method=method, coords=src_map,
+                          relight=bool(relight))
     channels = s.image(0).shape[2] if s.image(0).ndim == 3 else 1
     params = cfg.describe()
     meta = {"material": s.material, "source_samples": str(s.root),

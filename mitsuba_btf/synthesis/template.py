@@ -20,9 +20,13 @@ __all__ = ["TemplateRenderer", "template_seed"]
 CONSTANT_ALBEDO = 0.5
 
 
-def template_seed(seed: int, index: int) -> int:
-    """Sampler seed of the template of setting ``index``: a function of ``(seed, index)`` only."""
-    return int(np.random.SeedSequence([int(seed), int(index), 0x7E]).generate_state(1)[0])
+def template_seed(seed: int, index: int, stream: int = 0x7E) -> int:
+    """Sampler seed of the template of setting ``index``: a function of ``(seed, index, stream)`` only.
+
+    ``stream`` separates kinds of templates (targets: the default; the
+    coherent method's sample-setting templates: another) so none share noise.
+    """
+    return int(np.random.SeedSequence([int(seed), int(index), int(stream)]).generate_state(1)[0])
 
 
 class TemplateRenderer:
