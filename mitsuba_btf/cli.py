@@ -194,7 +194,7 @@ def _cmd_run(args) -> int:
 def _cmd_compress(args) -> int:
     from .compress import compress_btf
     from .io.btf import BTF
-    b = compress_btf(BTF.open(args.src), args.dst, args.components, progress=not args.quiet)
+    b = compress_btf(BTF.open(args.src), args.dst, args.components, progress=not args.quiet, per_view=args.per_view)
     c = b.meta["compression"]
     size = sum(f.stat().st_size for f in Path(args.dst).iterdir())
     print(f"wrote {args.dst}: {c['components']} components, {c['variance_kept']:.4%} of the variance, "
@@ -392,10 +392,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_run)
 
-    s = sub.add_parser("compress", help="compact BTF: truncated PCA of the texel x setting matrix")
+    s = sub.add_parser("compress", help="compact BTF: truncated PCA of the per-texel ABRDFs")
     s.add_argument("src")
     s.add_argument("dst")
     s.add_argument("--components", type=int, default=32)
+    s.add_argument("--per-view", action="store_true", help="one factorization per view (Sattler et al. 2003)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_compress)
 

@@ -21,17 +21,20 @@ import numpy as np
 from .directions import curet_conditions, eq8_weights
 from .errors import InputError
 from .io.btf import BTF
-from .io.btf_pca import factorize, write_pca_btf
+from .io.btf_pca import factorize_groups, view_groups, write_pca_btf
 from .io.images import to_gray
 
 
-def compress_btf(src: BTF, out, components: int = 32, progress: bool = False, half_basis: bool = True) -> BTF:
+def compress_btf(src: BTF, out, components: int = 32, progress: bool = False, half_basis: bool = True,
+                 per_view: bool = False) -> BTF:
     """Write ``out`` as the ``components``-term factorization of ``src``; returns it opened.
 
     ``components`` is clipped to the rank bound ``min(H·W, N·C)``, where the
     factorization is exact.  ``half_basis=False`` stores the per-texel
     coefficients as float32 (then a full-rank factorization reproduces the
-    images to float precision).
+    images to float precision).  ``per_view`` factorizes the settings of
+    each view on their own (Sattler et al. 2003): more storage (one set of
+    per-texel coefficients per view), a better fit for the same K.
     """
     if components < 1:
         raise InputError(None, f"--components must be >= 1, got {components}")
@@ -39,12 +42,14 @@ def compress_btf(src: BTF, out, components: int = 32, progress: bool = False, ha
         raise InputError(src.path, "already compressed")
     if src.missing(verify=False):
         raise InputError(src.path, f"{len(src.missing(verify=False))} images not written yet")
-    coef, basis, mean, kept = factorize(src.load_all(np.float16), components, progress=progress)
+    groups = view_groups(src.settings) if per_view else None
+    coef, basis, mean, group, kept = factorize_groups(src.load_all(np.float16), groups, components, progress=progress)
     header = dict(src.header)
-    header["meta"] = dict(src.meta, compression={"method": "PCA of the per-texel ABRDFs (randomized SVD)",
-                                                 "components": int(coef.shape[1]),
+    method = "PCA of the per-texel ABRDFs (randomized SVD)" + (", per view" if per_view else "")
+    header["meta"] = dict(src.meta, compression={"method": method, "components": int(coef.shape[2]),
+                                                 "groups": int(coef.shape[0]),
                                                  "variance_kept": kept, "source": str(src.path)})
-    write_pca_btf(out, header, coef, basis, mean, half=half_basis)
+    write_pca_btf(out, header, coef, basis, mean, group, half=half_basis)
     return BTF.open(out)
 
 

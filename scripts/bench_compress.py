@@ -8,7 +8,7 @@ PSNR >= 36 dB; loaded plugin <= 250 MB; render time <= 1.5 x uncompressed.
 The render comparison uses the smallest K that reaches 36 dB (else the largest), or
 ``--render-components``.  PSNR peak: the largest 99.9th percentile of 20 source images.
 
-    .venv/bin/python scripts/bench_compress.py BTF [--components 16,32,64,128] [--render-components K]
+    .venv/bin/python scripts/bench_compress.py BTF [--components 16,32,64,128] [--render-components K] [--per-view]
         [--assets DIR] [--spp 16] [--res 256] [--repeats 5]
 
 The 3600 x 256² BTF of the README (about 3 minutes here)::
@@ -53,6 +53,7 @@ def main():
     ap.add_argument("btf")
     ap.add_argument("--components", default="16,32,64,128")
     ap.add_argument("--render-components", type=int, help="K of the render comparison")
+    ap.add_argument("--per-view", action="store_true", help="per-view factorization (compress --per-view)")
     ap.add_argument("--assets", default="/tmp/mitsuba_btf_bench_assets")
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--res", type=int, default=256)
@@ -69,7 +70,7 @@ def main():
     results = []
     for k in ks:
         t = time.perf_counter()
-        c = compress_btf(src, work / f"k{k}.btf", k)
+        c = compress_btf(src, work / f"k{k}.btf", k, per_view=a.per_view)
         dt = time.perf_counter() - t
         ps = [psnr(c.image_at(i), ref[i].astype(np.float32), peak) for i in range(len(src))]
         results.append((k, c, float(np.mean(ps))))

@@ -27,6 +27,23 @@ def test_full_rank_round_trip_is_exact(small_btf, tmp_path):
     assert err < 1e-5, err
 
 
+def test_per_view_factorization_round_trip_and_plugin(small_btf, tmp_path):
+    from mitsuba_btf.io.btf_pca import view_groups
+    g = view_groups(small_btf.settings)
+    assert g.max() + 1 == len(np.unique(np.round(small_btf.settings[:, :2], 6), axis=0))
+    c = compress_btf(small_btf, tmp_path / "pv.btf", components=10 ** 6, half_basis=False, per_view=True)
+    assert c.meta["compression"]["groups"] == g.max() + 1
+    err = max(np.abs(c.image_at(i) - small_btf.image_at(i)).max() for i in range(len(small_btf)))
+    assert err < 1e-5, err
+    # Per view, a few components fit better than as many global ones.
+    e = {}
+    for pv in (False, True):
+        k = compress_btf(small_btf, tmp_path / f"k{pv}.btf", components=3, per_view=pv)
+        e[pv] = np.mean([np.mean((k.image_at(i) - small_btf.image_at(i)) ** 2) for i in range(len(k))])
+    assert e[True] < e[False]
+    _plugin_matches(small_btf, c)
+
+
 def test_truncation_error_falls_with_components(small_btf, tmp_path):
     errs = []
     for k in (2, 8, 32):
@@ -36,7 +53,10 @@ def test_truncation_error_falls_with_components(small_btf, tmp_path):
 
 
 def test_plugin_renders_compressed_like_uncompressed(small_btf, tmp_path):
-    c = compress_btf(small_btf, tmp_path / "c.btf", components=10 ** 6, half_basis=False)
+    _plugin_matches(small_btf, compress_btf(small_btf, tmp_path / "c.btf", components=10 ** 6, half_basis=False))
+
+
+def _plugin_matches(small_btf, c):
     a = mi.load_dict({"type": "btf", "filename": str(small_btf.path)})
     b = mi.load_dict({"type": "btf", "filename": str(c.path)})
     rng = np.random.default_rng(0)

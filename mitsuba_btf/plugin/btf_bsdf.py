@@ -204,14 +204,16 @@ def make_btf_class():
             model = self.btf.model()
             K = model.k
             P, C = self.Ht * self.Wt, self.C
-            self.pca_k = K
+            G = model.groups
+            self.pca_k, self.pca_groups = K, G
             self.pca_q = -(-K // 4)
             K4 = 4 * self.pca_q
             half = model.coef.dtype == np.float16 and not scalar
-            U = np.zeros((P, K4), np.float16 if half else np.float32)
-            U[:, :K] = model.coef
+            U = np.zeros((G * P, K4), np.float16 if half else np.float32)
+            U[:, :K] = np.asarray(model.coef).reshape(G * P, K)
             V = np.zeros((self.N, C, K4), np.float32)
             V[..., :K] = model.basis
+            self.pca_group = as_array(model.group.astype(np.int32), np.int32)
             if scalar:
                 self.pca_U, self.pca_V, self.pca_mean = U.astype(np.float32), V, model.mean.astype(np.float32)
             else:
@@ -242,17 +244,22 @@ def make_btf_class():
                     mean = [x + y for x, y in zip(m, mean)]
             return basis, mean
 
-        def _pca_reconstruct(self, setting, taps):
-            """Colour (list of C values) of the filtered texels ``taps`` for a blended setting."""
+        def _pca_reconstruct(self, setting, taps, j=None):
+            """Colour (list of C values) of the filtered texels ``taps`` for a blended setting;
+            ``j``: a setting of the blend's group (per-view factors), None for global ones."""
             basis, mean = setting
             C, Q = self.C, self.pca_q
+            P = self.Ht * self.Wt
             acc = [mean[c] for c in range(C)]
+            base = 0 if j is None else (int(self.pca_group[int(j)]) if scalar else
+                                        dr.gather(mi.UInt32, self.pca_group, j)) * P
             for pix, tw in taps:
                 if scalar:
-                    val = basis @ self.pca_U[int(pix)]
+                    val = basis @ self.pca_U[int(base + pix)]
                     acc = [acc[c] + tw * float(val[c]) for c in range(C)]
                     continue
-                u = [mi.Vector4f(dr.gather(self.pca_utype, self.pca_U, pix * Q + q)) for q in range(Q)]
+                row = (base + pix) * Q
+                u = [mi.Vector4f(dr.gather(self.pca_utype, self.pca_U, row + q)) for q in range(Q)]
                 for c in range(C):
                     val = dr.dot(u[0], basis[c][0])
                     for q in range(1, Q):
@@ -419,7 +426,7 @@ def make_btf_class():
             """Colour (list of C values) of image ``j`` filtered with ``taps``."""
             H, W, C = self.Ht, self.Wt, self.C
             if self.compressed:
-                return self._pca_reconstruct(self._pca_setting([(j, 1.0)]), taps)
+                return self._pca_reconstruct(self._pca_setting([(j, 1.0)]), taps, j if self.pca_groups > 1 else None)
             acc = [0.0] * C
             for pix, tw in taps:
                 if C == 3 and not scalar:
@@ -446,7 +453,7 @@ def make_btf_class():
             shared = None
             pca_shared = []
             for j, w, xf in self._neighbours(wv, wl):
-                if xf is None and self.compressed:
+                if xf is None and self.compressed and self.pca_groups == 1:
                     pca_shared.append((j, w * gather(self.inv_cos, j)))
                     continue
                 if xf is None:
