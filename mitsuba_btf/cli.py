@@ -147,7 +147,7 @@ def _cmd_synthesize(args) -> int:
                          refs=args.refs, workers=args.workers, resume=args.resume, seed=args.seed,
                          progress=not args.quiet, isotropic=not args.anisotropic,
                          template_albedo=args.template_albedo, method=args.method, coords=args.coords,
-                         recovered=args.recovered)
+                         recovered=args.recovered, relight=not args.no_relight)
     print(f"wrote {args.out}: {len(btf)} settings, {btf.shape[1]}x{btf.shape[0]}")
     return 0
 
@@ -366,6 +366,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "read through one coordinate map (needs --coords; compresses well)")
     s.add_argument("--coords", help="coherent: EXR of synth-height --coords-out")
     s.add_argument("--recovered", help="coherent: recovery folder the coords point into (its crop and size)")
+    s.add_argument("--no-relight", action="store_true",
+                   help="coherent: no template-ratio relighting (exactly low rank, but each setting keeps its "
+                        "nearest samples' lighting)")
     s.add_argument("--resume", action="store_true", help="continue an interrupted run")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_synthesize)

@@ -11,14 +11,16 @@ The render comparison uses the smallest K that reaches 36 dB (else the largest),
     .venv/bin/python scripts/bench_compress.py BTF [--components 16,32,64,128] [--render-components K] [--per-view]
         [--assets DIR] [--spp 16] [--res 256] [--repeats 5]
 
-The 3600 x 256² BTF of the README (about 3 minutes here)::
+The 3600 x 256² BTFs of the README (coherent, relit: about 8 minutes here with
+``--workers 2``; add ``--no-relight`` for the exactly low-rank variant, 1 minute)::
 
     B=.venv/bin/mitsuba-btf; T=/tmp/b
     $B capture pebbles $T/samples --conditions curet --size 256 --spp 16
     $B recover $T/samples $T/rec
     $B synth-height $T/rec/height.exr $T/h.exr --size 256 --tileable --coords-out $T/c.exr
     $B synthesize $T/samples --height $T/h.exr --method coherent --coords $T/c.exr --recovered $T/rec \
-        $T/coh.btf --grid 5x12 --refs 4
+        $T/cohr.btf --grid 5x12 --refs 4 --workers 2
+    .venv/bin/python scripts/bench_compress.py $T/cohr.btf --per-view --components 8,16,18
 """
 
 from __future__ import annotations
