@@ -10,6 +10,9 @@ Modules, one concern each:
 - :mod:`.blend` — Sec. 6.3, several references per image (Eq. 8, or
   quadrilinear on regular sample grids) and :func:`synthesize_image`;
 - :mod:`.template` — the gray Mitsuba templates;
+- :mod:`.coherent` — the alternative ``method="coherent"``: every setting read
+  through the geometry-synthesis coordinate map, relit by template ratios
+  (a low-rank, compressible BTF);
 - :mod:`.grid` — :func:`synthesize_btf`, the driver over a list of settings
   writing a resumable BTF file;
 - :mod:`.baselines` — what the paper compares against (Fig. 4: independent

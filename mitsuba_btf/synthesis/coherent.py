@@ -13,22 +13,25 @@ stage returns, for every synthesized texel, the exemplar position it copied
 exemplar is the height field recovered from these very samples.  Every BTF
 image is then the Eq. 8 blend of the ``M`` nearest samples (Eq. 6, no
 rotation: a rotated reference would show other sample points) read at those
-positions:
+positions, each relit from its own setting to the target's by a ratio of
+two templates of the output height field (:func:`relight_ratio`, with the
+per-pixel confidences of :func:`relight_confidence`)::
 
-    ``btf_T[p] = Σ_m w_m(T) · sample_m[coords[p]]``
+    btf_T[p] = Σ_m ŵ_m(p) · sample_m[coords[p]] · T_T[p] / T_m[p]
 
-Every pixel still comes from real sample images, height, albedo and all
-settings share one coordinate map (the synthesized height *is* the exemplar
-read at ``coords``), and each texel's values over the settings are a linear
-blend of one sample point's measured values — so the BTF has rank at most
-the number of samples, and it compresses the way measured BTFs do.  The same
-principle — synthesize coordinates once, then copy whole per-texel
+Every pixel still comes from real sample images (scaled by a shading
+ratio), height, albedo and all settings share one coordinate map (the
+synthesized height *is* the exemplar read at ``coords``, up to the seam
+fix), and each texel's values over the settings come from one sample
+point's measurements — so the BTF is close to low rank and compresses
+(exactly low rank without relighting: rank ≤ samples × channels).  The
+same principle — synthesize coordinates once, then copy whole per-texel
 reflectance vectors — is that of Tong et al., "Synthesis of bidirectional
 texture functions on arbitrary surfaces" (SIGGRAPH 2002) and of Koudelka et
 al., "Acquisition, compression and synthesis of bidirectional texture
 functions" (Texture 2003).  What it gives up: the per-setting template
-match, so a target far from every sample (in Eq. 6 distance) is only as
-good as the blend of its neighbours — ``scripts/eval_btf.py`` measures both.
+match of the block copy, and Eq. 7 rotations; ``scripts/eval_btf.py``
+measures both methods.
 """
 
 from __future__ import annotations
