@@ -452,7 +452,9 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     meta = {"material": s.material, "source_samples": str(s.root),
             "height_field": height_source or (str(height) if isinstance(height, (str, os.PathLike)) else "array"),
             "albedo": (str(albedo) if isinstance(albedo, (str, os.PathLike)) else ("array" if a is not None else None)),
-            "radiometry": ("pixels are copied from the sample images, so values keep their radiometric convention"
+            "radiometry": (("pixels are copied from the sample images" if method == "blockcopy" or not relight else
+                            "pixels are sample pixels times template shading ratios")
+                           + ", so values keep their radiometric convention"
                            + (" (linear radiance under a unit-irradiance directional light, the capture simulator's)"
                               if "capture" in s.meta else f" ({s.encoding} decoded to linear)")),
             "isotropic": bool(isotropic),
