@@ -95,3 +95,25 @@ def test_cli_and_bad_input(small_btf, tmp_path):
     assert r.returncode == 2
     with pytest.raises(InputError):
         read_brdf_table(str(tmp_path / "none.txt"))
+
+
+def test_compressed_plugin_scalar_and_vectorized_agree(small_btf, tmp_path):
+    import subprocess
+    import sys
+    c = compress_btf(small_btf, tmp_path / "pv.btf", components=3, per_view=True)
+    code = f"""
+import mitsuba_btf, mitsuba as mi, numpy as np, drjit as dr
+for v in ('scalar_rgb', '{mi.variant()}'):
+    mitsuba_btf.set_variant(v)
+    b = mi.load_dict({{'type': 'btf', 'filename': '{c.path}'}})
+    si = dr.zeros(mi.SurfaceInteraction3f)
+    si.uv = mi.Point2f(0.3, 0.6)
+    si.wi = mi.Vector3f(0.3, 0.1, 0.9487)
+    si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+    print(v, np.array(b.eval(mi.BSDFContext(), si, mi.Vector3f(-0.2, 0.4, 0.894))).ravel()[:3].tolist())
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    vals = [np.array(eval(l.split(" ", 1)[1])) for l in r.stdout.splitlines() if l.startswith(("scalar", "llvm", "cuda"))]
+    assert len(vals) == 2 and vals[0].max() > 0
+    assert np.allclose(vals[0], vals[1], rtol=1e-3, atol=1e-6)
