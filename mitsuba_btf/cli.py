@@ -98,8 +98,7 @@ def _cmd_recover(args) -> int:
 
 
 def _cmd_synth_height(args) -> int:
-    import numpy as np
-    from .heightsynth import synthesize_height
+    from .heightsynth import synthesize_height, write_coords
     from .io.images import read_image, write_image
     if (args.albedo is None) != (args.albedo_out is None):
         raise InputError(args.albedo or args.albedo_out, "--albedo and --albedo-out go together")
@@ -122,8 +121,7 @@ def _cmd_synth_height(args) -> int:
     if args.albedo_out:
         write_image(args.albedo_out, res.extra[0])
     if args.coords_out:
-        c = res.coords.astype(np.float32)
-        write_image(args.coords_out, np.stack([c[..., 0], c[..., 1], np.zeros_like(c[..., 0])], -1))
+        write_coords(args.coords_out, res.coords)
     print(f"wrote {args.out} ({args.size}x{args.size}, {res.info.get('timings', {}).get('total', 0):.2f} s)")
     return 0
 

@@ -149,7 +149,7 @@ class Pipeline:
         return {"figures": fig}
 
     def stage_heightsynth(self) -> dict:
-        from .heightsynth import synthesize_height
+        from .heightsynth import synthesize_height, write_coords
         h = read_image(self.out / "recovered" / "height.exr")
         a = read_image(self.out / "recovered" / "albedo.exr")
         res = synthesize_height(h, self.cfg.synth_size, seed=self.cfg.seed, tileable=True, extra=[a])
@@ -157,8 +157,7 @@ class Pipeline:
         d.mkdir(exist_ok=True)
         write_image(d / "height.exr", res.height)
         write_image(d / "albedo.exr", res.extra[0])
-        c = res.coords.astype(np.float32)
-        write_image(d / "coords.exr", np.stack([c[..., 0], c[..., 1], np.zeros_like(c[..., 0])], -1))
+        write_coords(d / "coords.exr", res.coords)
         return {"figures": {"synth_time_s": round(res.info["timings"]["total"], 2)}}
 
     def stage_btf(self) -> dict:

@@ -76,7 +76,7 @@ import numpy as np
 
 from ._core import ExemplarPyramid, Params, seam_blend, seam_gradient_fix, synthesize
 
-__all__ = ["synthesize_height", "HeightSynthResult", "DEFAULT_OPTIONS"]
+__all__ = ["synthesize_height", "HeightSynthResult", "DEFAULT_OPTIONS", "write_coords"]
 
 #: Defaults of the tuning options of :func:`synthesize_height`.
 DEFAULT_OPTIONS: dict = {
@@ -314,3 +314,10 @@ def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = 
         "options": opts,
     }
     return HeightSynthResult(height=out_h, coords=coords, extra=extra_out, info=info)
+
+
+def write_coords(path, coords: np.ndarray) -> None:
+    """Write a coordinate map ``(h, w, 2)`` as an EXR with channels (row, col, 0), float32 pixels."""
+    from ..io.images import write_image
+    c = np.asarray(coords, dtype=np.float32)
+    write_image(path, np.stack([c[..., 0], c[..., 1], np.zeros_like(c[..., 0])], -1))

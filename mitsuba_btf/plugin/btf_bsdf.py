@@ -205,7 +205,7 @@ def make_btf_class():
             K = model.k
             P, C = self.Ht * self.Wt, self.C
             G = model.groups
-            self.pca_k, self.pca_groups = K, G
+            self.pca_groups = G
             self.pca_q = -(-K // 4)
             K4 = 4 * self.pca_q
             half = model.coef.dtype == np.float16 and not scalar

@@ -94,7 +94,7 @@ class SynthesisConfig:
         ``cos θ_lT / cos θ_lS`` scaling of the references (off in the paper).
     method : ``"blockcopy"`` | ``"coherent"``
         The paper's template-guided block copy, or the coherent gather of
-        :mod:`.coherent` (needs ``coords``; no templates).
+        :mod:`.coherent` (needs ``coords``; templates only for relighting).
     coords : ndarray ``(h, w, 2)`` or None
         ``coherent``: sample-image ``(row, col)`` of every output texel.
     relight : bool
@@ -223,13 +223,20 @@ class Synthesizer:
         self._cache.move_to_end(key)
         return self._cache[key]
 
+    def relight_template(self, setting) -> np.ndarray:
+        """Template of the height field at ``setting`` for coherent relighting.
+
+        All relighting templates share one sampler seed: their noise is
+        correlated, so it largely cancels in the ratios (and the BTF stays
+        close to low rank).
+        """
+        return self.templates.render(setting, seed=template_seed(self.cfg.seed, 0, stream=0x5A))
+
     def sample_template(self, index: int) -> np.ndarray:
-        """Template of the height field at sample ``index``'s setting (cached; coherent relighting)."""
-        key = ("template", int(index))
-        if key not in self._tpl_cache:
-            self._tpl_cache[key] = self.templates.render(self.samples.settings[index],
-                                                         seed=template_seed(self.cfg.seed, 0, stream=0x5A))
-        return self._tpl_cache[key]
+        """:meth:`relight_template` at sample ``index``'s setting (cached)."""
+        if index not in self._tpl_cache:
+            self._tpl_cache[index] = self.relight_template(self.samples.settings[index])
+        return self._tpl_cache[index]
 
     def template(self, i: int) -> np.ndarray:
         """Gray template of target ``i``."""
@@ -247,11 +254,10 @@ class Synthesizer:
             ratios = conf = None
             tpl = None
             if self.cfg.relight:
-                # One sampler seed for all relighting templates: their noise is correlated, so
-                # it largely cancels in the ratios (and the BTF stays low rank).
-                tpl = self.templates.render(t, seed=template_seed(self.cfg.seed, 0, stream=0x5A))
-                ratios = [relight_ratio(tpl, self.sample_template(c.index)) for c in ch]
-                conf = [relight_confidence(self.sample_template(c.index)) for c in ch] if len(ch) > 1 else None
+                tpl = self.relight_template(t)
+                stpl = [self.sample_template(c.index) for c in ch]
+                ratios = [relight_ratio(tpl, st) for st in stpl]
+                conf = [relight_confidence(st) for st in stpl] if len(ch) > 1 else None
             img = coherent_image([self.surface_image(c.index) for c in ch], scale, self.cfg.coords, ratios, conf)
             return ImageResult(image=img, weights=w), tpl, ch
         tpl = self.template(i)
@@ -395,8 +401,8 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     method : ``"blockcopy"`` | ``"coherent"``
         The paper's template-guided block copy (default), or the coherent
         gather of :mod:`.coherent`: all settings read through one coordinate
-        map, Eq. 6 references (``isotropic`` is ignored), no templates, a
-        BTF of low rank (it compresses).
+        map, Eq. 6 references (``isotropic`` is ignored), relit by template
+        ratios (``relight``): a BTF close to low rank (it compresses).
     coords : ndarray ``(h, w, 2)`` or path-like, optional
         ``coherent``: the source map, ``(row, col)`` per output texel — an
         array or the EXR of ``synth-height --coords-out``.  The output has

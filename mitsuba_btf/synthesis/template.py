@@ -23,8 +23,9 @@ CONSTANT_ALBEDO = 0.5
 def template_seed(seed: int, index: int, stream: int = 0x7E) -> int:
     """Sampler seed of the template of setting ``index``: a function of ``(seed, index, stream)`` only.
 
-    ``stream`` separates kinds of templates (targets: the default; the
-    coherent method's sample-setting templates: another) so none share noise.
+    ``stream`` separates kinds of templates: the block copy's per-target
+    templates use the default; the coherent method's relighting templates
+    use their own stream (and share one seed on purpose).
     """
     return int(np.random.SeedSequence([int(seed), int(index), int(stream)]).generate_state(1)[0])
 
