@@ -60,14 +60,14 @@ def test_output_in_exemplar_units_and_range():
 
 def test_pure_copies_without_seam_blend():
     ex = smooth_field(40, 2.0, 6)
-    r = synthesize_height(ex, 48, seed=2, seam_blend=0, seam_poisson=None)
+    r = synthesize_height(ex, 48, seed=2, seam_blend=0, seam_poisson=None, match_histogram=False)
     np.testing.assert_array_equal(r.height, ex[r.coords[..., 0], r.coords[..., 1]])
 
 
 def test_seam_blend_only_touches_seams():
     ex = smooth_field(40, 2.0, 6)
-    a = synthesize_height(ex, 48, seed=2, seam_blend=0, seam_poisson=None)
-    b = synthesize_height(ex, 48, seed=2, seam_poisson=None)
+    a = synthesize_height(ex, 48, seed=2, seam_blend=0, seam_poisson=None, match_histogram=False)
+    b = synthesize_height(ex, 48, seed=2, seam_poisson=None, match_histogram=False)
     np.testing.assert_array_equal(a.coords, b.coords)
     rr, cc = a.coords[..., 0].astype(int), a.coords[..., 1].astype(int)
     coherent = np.zeros((48, 48), dtype=bool)
@@ -219,7 +219,7 @@ def test_default_options_are_all_accepted():
 
 def test_integer_exemplar_is_accepted():
     ex = (smooth_field(32, 2.0, 3) * 100).astype(np.int16)
-    r = synthesize_height(ex, 24, seed=0, seam_blend=0, seam_poisson=None)
+    r = synthesize_height(ex, 24, seed=0, seam_blend=0, seam_poisson=None, match_histogram=False)
     np.testing.assert_array_equal(r.height, ex[r.coords[..., 0], r.coords[..., 1]].astype(np.float32))
 
 
@@ -257,6 +257,62 @@ def test_seam_gradient_fix_keeps_patches_and_removes_steps(tileable):
         assert np.ptp(far) < 0.2 * step_before
 
 
+@pytest.mark.parametrize("tileable", [False, True])
+def test_seam_curvature_fix_keeps_patches_and_copies_source_curvature(tileable):
+    from mitsuba_btf.heightsynth._core import seam_curvature_fix
+    ex = smooth_field(64, 2.0, 4).astype(np.float64)
+    n = 40
+    rr, cc = np.mgrid[0:n, 0:n]
+    one = np.stack([rr + 3, cc + 5], -1)
+    h = ex[one[..., 0], one[..., 1]]
+    if not tileable:
+        # One coherent patch: its own curvatures everywhere, so nothing moves
+        # but a little near the borders (where the solver's extension begins).
+        d = seam_curvature_fix(ex, one, h, 0.01, tileable=False) - h
+        assert np.abs(d[3:-3, 3:-3]).max() < 0.1 * ex.std() and np.abs(d).mean() < 0.05 * ex.std()
+    two = one.copy()
+    two[:, n // 2:, 0] += 11
+    h2 = ex[two[..., 0], two[..., 1]]
+    out = seam_curvature_fix(ex, two, h2, 0.01, tileable=tileable).astype(np.float64)
+    s = n // 2
+    step_before = np.abs(h2[:, s] - h2[:, s - 1]).mean()
+    # The step becomes a slope of the size the patches' own slopes have ...
+    slope = np.abs(np.diff(h2, axis=1)[:, s + 2:s + 8]).mean()
+    assert np.abs(out[:, s] - out[:, s - 1]).mean() < min(0.5 * step_before, 2.0 * slope + 0.1 * step_before)
+    # ... and the second difference across the seam is a source's, not a kink.
+    d2_out = np.abs(out[:, s - 1] - 2 * out[:, s] + out[:, s + 1]).mean()
+    d2_copy = np.abs(h2[:, s - 1] - 2 * h2[:, s] + h2[:, s + 1]).mean()
+    assert d2_out < 0.3 * d2_copy
+    if not tileable:  # far from the seam (and the borders) the patches keep their shape
+        far = out[3:-3, n // 4] - h2[3:-3, n // 4]
+        assert np.ptp(far) < 0.2 * step_before
+
+
+def test_match_histogram_is_monotone_onto_the_exemplar_values():
+    from mitsuba_btf.heightsynth._core import match_histogram
+    rng = np.random.default_rng(0)
+    ex = rng.gamma(2.0, size=(30, 30))
+    h = rng.normal(size=(50, 40)).astype(np.float32)
+    out = match_histogram(h, ex)
+    assert out.shape == h.shape and out.dtype == np.float32
+    # Same order as the input (ordinal statistics such as LBP are unchanged) ...
+    o = np.argsort(h.ravel(), kind="stable")
+    assert np.all(np.diff(out.ravel()[o]) >= 0)
+    # ... and the values are the exemplar's quantiles.
+    tol = 1e-6 * np.ptp(ex)
+    assert abs(np.median(out) - np.median(ex)) < 0.02 and out.min() >= ex.min() - tol and out.max() <= ex.max() + tol
+    assert abs(out.mean() - ex.mean()) < 0.02 and abs(out.std() - ex.std()) < 0.05 * ex.std()
+
+
+def test_default_output_has_the_exemplar_histogram():
+    ex = smooth_field(40, 2.0, 6).astype(np.float64) ** 3  # skewed values
+    r = synthesize_height(ex, 64, seed=0)
+    q = np.quantile(ex, [0.05, 0.25, 0.5, 0.75, 0.95])
+    np.testing.assert_allclose(np.quantile(r.height, [0.05, 0.25, 0.5, 0.75, 0.95]), q, atol=0.02 * ex.std())
+
+
 def test_seam_poisson_option_is_validated():
     with pytest.raises(ValueError, match="seam_poisson"):
         synthesize_height(smooth_field(32, 2.0, 0), 24, seam_poisson=-1.0)
+    with pytest.raises(ValueError, match="seam_order"):
+        synthesize_height(smooth_field(32, 2.0, 0), 24, seam_order=3)

@@ -41,26 +41,35 @@ arbitrary surfaces" (SIGGRAPH 2002):
    This batched candidate evaluation plays the role of the paper's k-d tree.
 6. Seams: the final heights are an edge-preserving vote of the overlapping
    patches (Kwatra et al. 2005's averaging step, range-weighted), which only
-   changes pixels on seams, followed by a screened-Poisson fix
-   (gradient-domain stitching, Pérez et al. 2003): the height differences
-   across a seam become the mean of what the two patches' own slopes say,
-   instead of a step between unrelated patches.  ``seam_blend=0,
-   seam_poisson=None`` keeps pure copies.
+   changes pixels on seams, followed by a screened fix in the curvature
+   domain: every pixel gets the second differences of its own source, so
+   the local shape around each pixel — what LBP codes and shading see — is
+   a real exemplar shape, seams included, while the steps between patches
+   become smooth transitions (``seam_order=1`` instead makes the height
+   differences across a seam the mean of the two patches' slopes: the
+   gradient-domain stitching of Pérez et al. 2003).  Last, a monotone remap
+   onto the exemplar's value distribution (histogram matching, Heeger &
+   Bergen 1995) undoes the selection's drift of the histogram without
+   changing any ordinal statistic.  ``seam_blend=0, seam_poisson=None,
+   match_histogram=False`` keeps pure copies.
 
-Cost: ~0.6 s for 200² → 512² on 2 cores (numpy + faiss, single-threaded
+Cost: ~0.7 s for 200² → 512² on 2 cores (numpy + faiss, single-threaded
 numpy), linear in the output area.
 
-Limitation: seams between copied patches remain visible to pixel-level
-statistics of very smooth height fields (LBP histograms stay 2–3× further
-from ground truth than two real instances are, see
-``scripts/bench_synth_height.py``); larger patches would hide them but then
-repeat exemplar content at long lags.
+Limitation (``scripts/bench_synth_height.py``): about 40 % of the output
+pixels lie within 2 px of a seam.  There the LBP codes of stony or
+loop-like textures (pebbles, terrycloth) still differ from their sources',
+so LBP histograms stay ~2.4× further from ground truth than two real
+instances are, although the *sources'* codes match ground truth; and a
+200² exemplar is reused ~6.5× in a 512² output, so patches copied twice
+at one offset lift the long-lag autocorrelation of a fine, uncorrelated
+texture (terrycloth) above its tiny spread between real instances.
 
 Heights are never quantized: values come from the float exemplar, so the
-output is in the exemplar's units; with ``seam_blend=0, seam_poisson=None``
-``height[i, j] == exemplar[coords[i, j]]`` exactly (the seam fixes change
-heights near seams, by amounts that decay within ~``1/sqrt(seam_poisson)``
-pixels of them).  Extra
+output is in the exemplar's units; with ``seam_blend=0, seam_poisson=None,
+match_histogram=False`` ``height[i, j] == exemplar[coords[i, j]]`` exactly
+(the seam fixes change heights near seams, by amounts that decay within a
+few pixels of them; the histogram remap is monotone and small).  Extra
 channels (albedo, ...) are gathered through the same coordinate map, always
 exactly.  With ``tileable=True`` every output-side neighbourhood wraps around
 the borders, so the result repeats without seams.
@@ -74,7 +83,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ._core import ExemplarPyramid, Params, seam_blend, seam_gradient_fix, synthesize
+from ._core import (ExemplarPyramid, Params, match_histogram, seam_blend, seam_curvature_fix, seam_gradient_fix,
+                    synthesize)
 
 __all__ = ["synthesize_height", "HeightSynthResult", "DEFAULT_OPTIONS", "write_coords"]
 
@@ -105,7 +115,10 @@ DEFAULT_OPTIONS: dict = {
     "window_sigma": None,    # Gaussian fall-off of the current-level window (None: flat)
     "seam_blend": 2,         # seam-vote radius, px (0: output heights are pure copies)
     "seam_range": 0.5,       # range sigma of the seam vote, in exemplar standard deviations
-    "seam_poisson": 0.01,    # screened-Poisson seam fix, weight per pixel (None: off)
+    "seam_poisson": 0.01,    # screened seam fix, weight per pixel (None: off)
+    "seam_order": 2,         # seam fix in the curvature (2) or gradient (1) domain
+    "seam_slope": 0.0,       # weight of the slopes next to the curvatures (seam_order 2)
+    "match_histogram": True,  # remap the final heights onto the exemplar's value distribution
     "tol": 1e-3,             # skip threshold of the correction, relative to the mean feature energy
     "chunk": 4096,           # pixels per vectorized candidate-evaluation chunk (memory vs. overhead)
 }
@@ -271,6 +284,8 @@ def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = 
     opts = {**DEFAULT_OPTIONS, **options}
     if opts["seam_poisson"] is not None and not float(opts["seam_poisson"]) > 0:
         raise ValueError(f"seam_poisson must be > 0 or None, got {opts['seam_poisson']!r}")
+    if opts["seam_order"] not in (1, 2):
+        raise ValueError(f"seam_order must be 1 (gradient) or 2 (curvature), got {opts['seam_order']!r}")
     params = _resolve(ex.shape, out_shape, opts)
 
     # Normalize so that weights and tolerances are unit-free; the output
@@ -296,8 +311,14 @@ def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = 
     else:
         out_h = ex[rows, cols].astype(np.float32)
     if opts["seam_poisson"] is not None and not flat:
-        out_h = seam_gradient_fix(x, coords, out_h, float(opts["seam_poisson"]), bool(tileable),
-                                  params.exemplar_periodic)
+        if opts["seam_order"] == 2:
+            out_h = seam_curvature_fix(x, coords, out_h, float(opts["seam_poisson"]), bool(tileable),
+                                       params.exemplar_periodic, float(opts["seam_slope"]))
+        else:
+            out_h = seam_gradient_fix(x, coords, out_h, float(opts["seam_poisson"]), bool(tileable),
+                                      params.exemplar_periodic)
+    if opts["match_histogram"] and not flat:
+        out_h = match_histogram(out_h, x)
     timings["seam_blend"] = time.perf_counter() - t0
     extra_out = None if extra_l is None else [e[rows, cols] for e in extra_l]
     timings["total"] = time.perf_counter() - t_start

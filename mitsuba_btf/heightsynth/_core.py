@@ -690,3 +690,128 @@ def seam_gradient_fix(ex: np.ndarray, coords: np.ndarray, height: np.ndarray, mu
         kx = 2 - 2 * np.cos(np.pi * np.arange(W) / W)
         d = fft.idctn(fft.dctn(b, type=2, norm="ortho") / (mu + ky[:, None] + kx[None, :]), type=2, norm="ortho")
     return np.clip(h0 + d, x.min(), x.max()).astype(np.float32)
+
+
+# Output margin (px) of the curvature fix's border continuation: the bend of its
+# artificial border decays like exp(-d μ^(1/4) / sqrt 2), < 1 % at 24 px for μ = 0.01.
+_CURVATURE_PAD = 24
+
+
+def _mirror4(a: np.ndarray, odd_rows: bool, odd_cols: bool) -> np.ndarray:
+    """Whole-sample symmetric extension to ``(2h, 2w)``, the mirrored copies negated where odd.
+
+    An operator with Neumann-like borders on ``a`` becomes a periodic one on
+    the extension, so an FFT diagonalizes it exactly.
+    """
+    top = np.concatenate([a, (-1.0 if odd_cols else 1.0) * a[:, ::-1]], axis=1)
+    return np.concatenate([top, (-1.0 if odd_rows else 1.0) * top[::-1]], axis=0)
+
+
+def seam_curvature_fix(ex: np.ndarray, coords: np.ndarray, height: np.ndarray, mu: float, tileable: bool,
+                       periodic_ex: bool = False, slope_weight: float = 0.0) -> np.ndarray:
+    """Heights whose second differences are each pixel's source's own (screened, curvature domain).
+
+    Every output pixel p gets target second differences ``∂xx, ∂yy, ∂xy``
+    (centred 3×3 stencils) read at its source ``coords[p]`` in the exemplar,
+    so the local shape of every pixel — the thing LBP and shading see — is a
+    real exemplar shape, also on seams; unlike a gradient-domain fix no two
+    sources need to be averaged.  The heights minimize
+    ``Σ (∂xx h - t_xx)² + (∂yy h - t_yy)² + 2 (∂xy h - t_xy)² + μ Σ (h - height)²``,
+    a steps-free stitching whose low frequencies stay those of ``height``
+    (the screening reaches ~``μ^(-1/4)`` px); solved exactly by FFT, on the
+    mirror-extended output (symmetric borders) or periodic for tileable
+    output.
+
+    Parameters
+    ----------
+    ex : ndarray (H, W), exemplar, its own units
+    coords : ndarray (h, w, 2) int, ``(row, col)`` into ``ex``
+    height : ndarray (h, w), the heights to correct (copies, or seam-voted)
+    mu : float, screening weight per pixel (larger: closer to ``height``)
+    tileable : bool, output wraps around
+    periodic_ex : bool, exemplar wraps around (else a source on its border
+        reads the stencil of the nearest interior pixel)
+
+    Returns
+    -------
+    ndarray (h, w) float32, clipped to the exemplar's range.
+    """
+    n_r, n_c = ex.shape
+    x = ex.astype(np.float64)
+    h, w = height.shape
+    r, c = coords[..., 0].astype(np.int64), coords[..., 1].astype(np.int64)
+    h0 = height.astype(np.float64)
+    if not periodic_ex:
+        r, c = np.clip(r, 1, max(n_r - 2, 1)), np.clip(c, 1, max(n_c - 2, 1))
+
+    def at(dr, dc):
+        return x[(r + dr) % n_r, (c + dc) % n_c]
+
+    mid = at(0, 0)
+    t_xx = at(0, -1) - 2.0 * mid + at(0, 1)
+    t_yy = at(-1, 0) - 2.0 * mid + at(1, 0)
+    t_xy = 0.25 * (at(1, 1) - at(1, -1) - at(-1, 1) + at(-1, -1))
+    t_x = 0.5 * (at(0, 1) - at(0, -1))
+    t_y = 0.5 * (at(1, 0) - at(-1, 0))
+    pad = 0 if tileable else _CURVATURE_PAD
+    if pad:
+        # The mirror extension below imposes zero slope on its border.  Move
+        # that border out: continue the heights by point reflection (slope
+        # kept, no kink) with targets equal to their own differences there,
+        # so the bend of the artificial border decays before the output.
+        h0 = np.pad(h0, pad, mode="reflect", reflect_type="odd")
+        P = np.pad(h0, 1, mode="edge")
+        own = {"xx": P[1:-1, :-2] - 2.0 * h0 + P[1:-1, 2:], "yy": P[:-2, 1:-1] - 2.0 * h0 + P[2:, 1:-1],
+               "xy": 0.25 * (P[2:, 2:] - P[2:, :-2] - P[:-2, 2:] + P[:-2, :-2]),
+               "x": 0.5 * (P[1:-1, 2:] - P[1:-1, :-2]), "y": 0.5 * (P[2:, 1:-1] - P[:-2, 1:-1])}
+
+        def embed(t, key):
+            out = own[key].copy()
+            out[pad:pad + h, pad:pad + w] = t
+            return out
+
+        t_xx, t_yy, t_xy = embed(t_xx, "xx"), embed(t_yy, "yy"), embed(t_xy, "xy")
+        t_x, t_y = embed(t_x, "x"), embed(t_y, "y")
+    if not tileable:
+        h0_e, t_xx, t_yy = (_mirror4(a, False, False) for a in (h0, t_xx, t_yy))
+        t_xy = _mirror4(t_xy, True, True)
+        t_x, t_y = _mirror4(t_x, False, True), _mirror4(t_y, True, False)
+    else:
+        h0_e = h0
+    fy = 2.0 * np.pi * np.fft.fftfreq(h0_e.shape[0])[:, None]
+    fx = 2.0 * np.pi * np.fft.rfftfreq(h0_e.shape[1])[None, :]
+    # Symbols of the centred stencils (all real: xx, yy even; xy = (i sin)(i sin)).
+    s_xx = 2.0 * np.cos(fx) - 2.0
+    s_yy = 2.0 * np.cos(fy) - 2.0
+    s_xy = -np.sin(fx) * np.sin(fy)
+    s_x, s_y = 1j * np.sin(fx), 1j * np.sin(fy)
+    F = np.fft.rfft2
+    ws = float(slope_weight)
+    num = (s_xx * F(t_xx) + s_yy * F(t_yy) + 2.0 * s_xy * F(t_xy) + mu * F(h0_e)
+           + ws * (np.conj(s_x) * F(t_x) + np.conj(s_y) * F(t_y)))
+    den = s_xx ** 2 + s_yy ** 2 + 2.0 * s_xy ** 2 + mu + ws * (np.abs(s_x) ** 2 + np.abs(s_y) ** 2)
+    out = np.fft.irfft2(num / den, s=h0_e.shape)[pad:pad + h, pad:pad + w]
+    return np.clip(out, x.min(), x.max()).astype(np.float32)
+
+
+def match_histogram(height: np.ndarray, ex: np.ndarray) -> np.ndarray:
+    """Monotone remap of ``height`` onto the exemplar's value distribution (Heeger & Bergen 1995).
+
+    The k-th smallest of the ``n`` output values becomes the exemplar's
+    ``(k + 0.5) / n`` quantile (linear interpolation between its sorted
+    values).  Ranks are stable, so the map is deterministic; being monotone
+    it leaves every ordinal statistic (LBP codes, extrema) of ``height``
+    unchanged while undoing the selection's and the seam fix's drift of the
+    value distribution.
+
+    Returns
+    -------
+    ndarray, shape of ``height``, float32.
+    """
+    q = np.sort(ex.astype(np.float64).ravel())
+    flat = height.ravel()
+    order = np.argsort(flat, kind="stable")
+    pos = (np.arange(flat.size) + 0.5) * (q.size / flat.size) - 0.5
+    out = np.empty(flat.size, dtype=np.float64)
+    out[order] = np.interp(pos, np.arange(q.size), q)
+    return out.reshape(height.shape).astype(np.float32)
