@@ -230,21 +230,25 @@ def test_multilevel_and_periodic_exemplar_options():
     assert r.info["exemplar_level_shapes"] == [(32, 32), (64, 64)]
 
 
+def _one_and_two_patches(n: int = 40):
+    """An exemplar, a coherent coordinate map, and the same with its right half from elsewhere (a seam)."""
+    ex = smooth_field(64, 2.0, 4).astype(np.float64)
+    rr, cc = np.mgrid[0:n, 0:n]
+    one = np.stack([rr + 3, cc + 5], -1)
+    two = one.copy()
+    two[:, n // 2:, 0] += 11
+    return ex, one, ex[one[..., 0], one[..., 1]], two, ex[two[..., 0], two[..., 1]]
+
+
 @pytest.mark.parametrize("tileable", [False, True])
 def test_seam_gradient_fix_keeps_patches_and_removes_steps(tileable):
     from mitsuba_btf.heightsynth._core import seam_gradient_fix
-    ex = smooth_field(64, 2.0, 4).astype(np.float64)
-    n = 40
-    rr, cc = np.mgrid[0:n, 0:n]
-    one = np.stack([rr + 3, cc + 5], -1)
-    h = ex[one[..., 0], one[..., 1]]
+    ex, one, h, two, h2 = _one_and_two_patches()
+    n = one.shape[0]
     # One coherent patch: nothing to fix (the differences already agree).
     out = seam_gradient_fix(ex, one, h, 0.01, tileable=False)
     assert np.allclose(out, h, atol=1e-5)
     # Two patches side by side, the right one from elsewhere: a step between them.
-    two = one.copy()
-    two[:, n // 2:, 0] += 11
-    h2 = ex[two[..., 0], two[..., 1]]
     out = seam_gradient_fix(ex, two, h2, 0.01, tileable=tileable)
     step_before = np.abs(h2[:, n // 2] - h2[:, n // 2 - 1]).mean()
     step_after = np.abs(out[:, n // 2] - out[:, n // 2 - 1]).mean()
@@ -260,19 +264,13 @@ def test_seam_gradient_fix_keeps_patches_and_removes_steps(tileable):
 @pytest.mark.parametrize("tileable", [False, True])
 def test_seam_curvature_fix_keeps_patches_and_copies_source_curvature(tileable):
     from mitsuba_btf.heightsynth._core import seam_curvature_fix
-    ex = smooth_field(64, 2.0, 4).astype(np.float64)
-    n = 40
-    rr, cc = np.mgrid[0:n, 0:n]
-    one = np.stack([rr + 3, cc + 5], -1)
-    h = ex[one[..., 0], one[..., 1]]
+    ex, one, h, two, h2 = _one_and_two_patches()
+    n = one.shape[0]
     if not tileable:
         # One coherent patch: its own curvatures everywhere, so nothing moves
         # but a little near the borders (where the solver's extension begins).
         d = seam_curvature_fix(ex, one, h, 0.01, tileable=False) - h
         assert np.abs(d[3:-3, 3:-3]).max() < 0.1 * ex.std() and np.abs(d).mean() < 0.05 * ex.std()
-    two = one.copy()
-    two[:, n // 2:, 0] += 11
-    h2 = ex[two[..., 0], two[..., 1]]
     out = seam_curvature_fix(ex, two, h2, 0.01, tileable=tileable).astype(np.float64)
     s = n // 2
     step_before = np.abs(h2[:, s] - h2[:, s - 1]).mean()
