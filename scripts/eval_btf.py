@@ -73,7 +73,11 @@ from mitsuba_btf.surface import angular_error_deg, normals_from_height
 from mitsuba_btf.synthesis import synthesize_btf
 from mitsuba_btf.synthesis.baselines import nearest_sample, quilt, sample_blend
 from mitsuba_btf.synthesis.figures import lights_plate, stages_figure
+from mitsuba_btf.synthesis.blockcopy import BlockCopyParams
 from mitsuba_btf.synthesis.grid import SynthesisConfig, Synthesizer
+
+#: Block-copy tuning of every run (``--block``); the defaults when empty.
+BLOCK: dict = {}
 
 SEED = 2001
 
@@ -131,6 +135,7 @@ def scores(gts, imgs):
 
 
 def synth_images(samples, height, albedo, settings, refs, **kw):
+    kw.setdefault("block", BlockCopyParams(**BLOCK))
     cfg = SynthesisConfig(samples=str(samples.root), height=height, albedo=albedo, settings=settings,
                           refs=refs, periodic=True, template_albedo=albedo is not None, **kw)
     syn = Synthesizer(cfg, samples)
@@ -224,7 +229,7 @@ def consistency(work: Path, materials, size, refs, out: Path) -> dict:
         samples, _, _ = make_capture(work, m, size, 16)
         h, a, coords = synthesized_geometry(work, m, size)
         nrm = normals_from_height(h)
-        btf = synthesize_btf(samples, h, work / f"consistency_{m}.btf", albedo=a, settings=sets, refs=refs,
+        btf = synthesize_btf(samples, h, work / f"consistency_{m}.btf", albedo=a, settings=sets, refs=refs, block=BLOCK,
                              template_albedo=True, resume=True, progress=False, pixel_type="float", periodic=True)
         ours = [btf.image_at(i) for i in range(len(sets))]
         ref_dir = work / f"consistency_truth_{m}"
@@ -324,7 +329,11 @@ def main() -> int:
     ap.add_argument("--refs", type=int, default=4)
     ap.add_argument("--quick", action="store_true", help="64², 2 materials, 8 held-out settings")
     ap.add_argument("--only", default="fidelity,consistency,statistics,figures")
+    ap.add_argument("--block", default="{}", help="block-copy tuning as JSON, e.g. '{\"prefer_large\": 0.2}' "
+                    "(fields of mitsuba_btf.synthesis.blockcopy.BlockCopyParams)")
     a = ap.parse_args()
+    BLOCK.update(json.loads(a.block))
+    BlockCopyParams(**BLOCK)  # unknown or invalid fields fail here, before any work
     if a.quick:
         a.size, a.held, a.materials = 64, 8, "pebbles,plaster"
     out = Path(a.out)
