@@ -778,18 +778,31 @@ def seam_curvature_fix(ex: np.ndarray, coords: np.ndarray, height: np.ndarray, m
         t_x, t_y = _mirror4(t_x, False, True), _mirror4(t_y, True, False)
     else:
         h0_e = h0
+    # Right-hand side A^T t + mu h0, built in the (periodic) spatial domain:
+    # the centred stencils are their own adjoints (xx, yy, xy) or minus it
+    # (x, y), so one forward FFT suffices.
+    def sh(a, dy, dx):
+        return np.roll(a, (-dy, -dx), axis=(0, 1))  # a[p + (dy, dx)]
+
+    def d_xx(a):
+        return sh(a, 0, -1) - 2.0 * a + sh(a, 0, 1)
+
+    def d_yy(a):
+        return sh(a, -1, 0) - 2.0 * a + sh(a, 1, 0)
+
+    def d_xy(a):
+        return 0.25 * (sh(a, 1, 1) - sh(a, 1, -1) - sh(a, -1, 1) + sh(a, -1, -1))
+
+    ws = float(slope_weight)
+    rhs = d_xx(t_xx) + d_yy(t_yy) + 2.0 * d_xy(t_xy) + mu * h0_e
+    if ws:
+        rhs -= ws * (0.5 * (sh(t_x, 0, 1) - sh(t_x, 0, -1)) + 0.5 * (sh(t_y, 1, 0) - sh(t_y, -1, 0)))
     fy = 2.0 * np.pi * np.fft.fftfreq(h0_e.shape[0])[:, None]
     fx = 2.0 * np.pi * np.fft.rfftfreq(h0_e.shape[1])[None, :]
-    # Symbols of the centred stencils (all real: xx, yy even; xy = (i sin)(i sin)).
-    s_xx = 2.0 * np.cos(fx) - 2.0
-    s_yy = 2.0 * np.cos(fy) - 2.0
-    s_xy = -np.sin(fx) * np.sin(fy)
-    s_x, s_y = 1j * np.sin(fx), 1j * np.sin(fy)
-    F = np.fft.rfft2
-    ws = float(slope_weight)
-    num = (s_xx * F(t_xx) + s_yy * F(t_yy) + 2.0 * s_xy * F(t_xy) + mu * F(h0_e)
-           + ws * (np.conj(s_x) * F(t_x) + np.conj(s_y) * F(t_y)))
-    den = s_xx ** 2 + s_yy ** 2 + 2.0 * s_xy ** 2 + mu + ws * (np.abs(s_x) ** 2 + np.abs(s_y) ** 2)
+    # Symbols of the centred stencils: xx, yy, xy real; x, y imaginary (|.|² = sin²).
+    den = ((2.0 * np.cos(fx) - 2.0) ** 2 + (2.0 * np.cos(fy) - 2.0) ** 2 + 2.0 * (np.sin(fx) * np.sin(fy)) ** 2
+           + mu + ws * (np.sin(fx) ** 2 + np.sin(fy) ** 2))
+    num = np.fft.rfft2(rhs)
     out = np.fft.irfft2(num / den, s=h0_e.shape)[pad:pad + h, pad:pad + w]
     return np.clip(out, x.min(), x.max()).astype(np.float32)
 
