@@ -39,7 +39,10 @@ those images gives normals, compared with the synthesized height field's
 own (mean angle).  Reference: the same on the capture simulator's renders
 of that height field and albedo with the material's BSDF.  Fig. 4 baseline:
 each image synthesized independently by plain 2-D texture synthesis from
-its (warped) reference, with no template (image quilting).
+its (warped) reference, with no template (image quilting).  Two estimates
+that know nothing of the geometry are printed beside it — flat normals and
+the true normals shuffled over the pixels — as the ceiling of how far any
+baseline can fall behind the reference.
 
 **Statistics.**  For the synthesized height field: texture-statistic
 distances (``mitsuba_btf.metrics.texture_distances``, gray) between each BTF
@@ -246,6 +249,12 @@ def consistency(work: Path, materials, size, refs, out: Path) -> dict:
              "ours, coherent method": woodham_error(coh, sets, nrm),
              "Fig. 4 baseline (independent quilting)": woodham_error(indep, sets, nrm)}
         ref = e["reference (simulator renders)"]
+        # Ceilings for the baseline: estimates that know nothing of the geometry.
+        flat = np.zeros_like(nrm)
+        flat[..., 2] = 1.0
+        shuffled = nrm.reshape(-1, 3)[np.random.default_rng(SEED).permutation(nrm.shape[0] * nrm.shape[1])]
+        e["no information: flat normals"] = angular_error_deg(flat, nrm)
+        e["no information: shuffled normals"] = angular_error_deg(shuffled.reshape(nrm.shape), nrm)
         for k, v in e.items():
             print(f"  {m:12s} {k:40s} {v:5.1f}°  ({v / ref:.2f}x reference)")
         print(f"  {m:12s} ours <= 1.5x: {'PASS' if e['ours (template-guided)'] <= 1.5 * ref else 'FAIL'};  "
