@@ -365,8 +365,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--coords", help="coherent: EXR of synth-height --coords-out")
     s.add_argument("--recovered", help="coherent: recovery folder the coords point into (its crop and size)")
     s.add_argument("--no-relight", action="store_true",
-                   help="coherent: no template-ratio relighting (exactly low rank, but each setting keeps its "
-                        "nearest samples' lighting)")
+                   help="no template-ratio relighting: pixels are the samples' own (the paper; coherent: exactly "
+                        "low rank, but each setting keeps its nearest samples' lighting)")
     s.add_argument("--resume", action="store_true", help="continue an interrupted run")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_synthesize)

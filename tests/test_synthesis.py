@@ -241,17 +241,24 @@ def test_synthesize_btf_end_to_end(capture_set, tmp_path):
     truth = load_truth(capture_set)
     targets = regular_grid(2, 3)[::5]
     btf = synthesize_btf(capture_set, truth["height"], tmp_path / "a.btf", albedo=truth["albedo"],
-                         settings=targets, refs=1, progress=False, block=SMALL.as_dict(), pixel_type="float")
+                         settings=targets, refs=1, progress=False, block=SMALL.as_dict(), pixel_type="float",
+                         relight=False)
     assert btf.missing() == [] and btf.shape == (32, 32, 3)
     m = BTF.open(tmp_path / "a.btf").meta
     for k in ("material", "source_samples", "height_field", "radiometry", "isotropic", "params"):
         assert k in m
     assert m["material"] == "plaster" and m["params"]["refs"] == 1 and m["isotropic"] is True
-    # Every pixel is a pixel of one sample image (a single reference: no blending).
+    assert m["params"]["relight"] is False and "copied" in m["radiometry"]
+    # Every pixel is a pixel of one sample image (a single reference: no blending; no relighting).
     s = load_sample_set(capture_set)
     pal = {tuple(v) for i in range(len(s)) for v in s.image(i).reshape(-1, 3)}
     img = btf.image_at(0)
     assert all(tuple(v) in pal for v in img.reshape(-1, 3)[::7])
+    # Relit (the default), the same copies are scaled by one brightness gain.
+    lit = synthesize_btf(capture_set, truth["height"], tmp_path / "lit.btf", albedo=truth["albedo"],
+                         settings=targets, refs=1, progress=False, block=SMALL.as_dict(), pixel_type="float")
+    g = lit.image_at(0) / np.maximum(img, 1e-12)
+    assert lit.meta["params"]["relight"] is True and np.ptp(g[img > 1e-3]) < 1e-4 * g.max()
     # Resuming a finished BTF with other parameters is refused.
     with pytest.raises(InputError):
         synthesize_btf(capture_set, truth["height"], tmp_path / "a.btf", settings=targets, refs=2, resume=True,
@@ -390,6 +397,28 @@ def test_coherent_relighting_moves_the_light_and_is_exact_at_a_sample_setting(ca
     corr = lambda img: np.corrcoef(to_gray(img).ravel(), gt.ravel())[0, 1]  # noqa: E731
     assert corr(lit) > corr(raw) + 0.03
     assert abs(to_gray(lit).mean() - gt.mean()) < abs(to_gray(raw).mean() - gt.mean())
+
+
+def test_blockcopy_relighting_gain_brings_the_target_brightness(capture_set, tmp_path):
+    from mitsuba_btf.io.images import read_image
+    from mitsuba_btf.render.capture import capture
+    from mitsuba_btf.synthesis.grid import relight_gain
+    s = load_sample_set(capture_set)
+    h = read_image(capture_set / "truth" / "height.exr")
+    h = h[..., 0] if h.ndim == 3 else h
+    alb = read_image(capture_set / "truth" / "albedo.exr")
+    j = int(np.argmin(s.settings[:, 2]))
+    far = s.settings[j].copy()
+    far[2], far[3] = 70.0, far[3] + 180.0  # the light far from every sample's: much darker
+    kw = dict(refs=2, albedo=alb, template_albedo=True, progress=False, block=SMALL.as_dict(), periodic=True)
+    lit = synthesize_btf(s, h, tmp_path / "r.btf", settings=far[None], **kw).image_at(0)
+    raw = synthesize_btf(s, h, tmp_path / "p.btf", settings=far[None], relight=False, **kw).image_at(0)
+    capture("plaster", tmp_path / "gt", far[None], size=32, seed=9, spp=64, height=h, albedo=alb, progress=False)
+    gt = to_gray(load_sample_set(tmp_path / "gt").image(0)).mean()
+    assert abs(to_gray(lit).mean() / gt - 1) < 0.5 * abs(to_gray(raw).mean() / gt - 1)
+    # The gain itself: a ratio of template means, clipped; 1 for a black sample template.
+    assert relight_gain(np.full(4, 0.2), 0.1) == pytest.approx(2.0)
+    assert relight_gain(np.full(4, 9.0), 0.1) == pytest.approx(4.0) and relight_gain(1.0, 0.0) == 1.0
 
 
 def test_coherent_coordinate_frames_and_bad_maps(capture_set, tmp_path):

@@ -138,7 +138,7 @@ def _as_index(ref, params: BlockCopyParams, periodic: bool) -> ReferenceIndex:
 
 
 def synthesize_image(template: np.ndarray, references, weights=None, params: BlockCopyParams | None = None,
-                     seed=0, periodic: bool = False, trace: bool = False) -> ImageResult:
+                     seed=0, periodic: bool = False, trace: bool = False, gains=None) -> ImageResult:
     """One BTF image from its template and its (warped) references (Sec. 6.1 + 6.3).
 
     Parameters
@@ -158,6 +158,9 @@ def synthesize_image(template: np.ndarray, references, weights=None, params: Blo
         References given as images wrap at their borders.
     trace : bool
         Keep the Fig. 5 stages of each part.
+    gains : array_like ``(M,)``, optional
+        Radiometric factor of each reference's copied pixels, applied before
+        blending (the parts themselves stay pure copies).
 
     Returns
     -------
@@ -171,5 +174,11 @@ def synthesize_image(template: np.ndarray, references, weights=None, params: Blo
     base = list(np.atleast_1d(seed).astype(np.int64))
     parts = [block_copy(template, r, r.params, np.random.default_rng(base + [k]), trace=trace)
              for k, r in enumerate(refs)]
-    img = parts[0].image if len(parts) == 1 else blend([p.image for p in parts], w)
+    imgs = [p.image for p in parts]
+    if gains is not None:
+        g = np.asarray(gains, dtype=np.float32)
+        if g.shape != (len(parts),):
+            raise ValueError(f"need one gain per reference ({len(parts)}), got shape {g.shape}")
+        imgs = [im * gk for im, gk in zip(imgs, g)]
+    img = imgs[0] if len(imgs) == 1 else blend(imgs, w)
     return ImageResult(image=img, parts=parts, weights=w / w.sum())

@@ -45,7 +45,8 @@ from ..io.images import read_image
 from ..io.samples import SampleSet, load_sample_set
 from .blend import ImageResult, detect_regular_grid, quadrilinear_choices, synthesize_image
 from .blockcopy import BlockCopyParams, ReferenceIndex
-from .coherent import check_coords, coherent_image, exemplar_to_sample_coords, relight_confidence, relight_ratio
+from .coherent import (RATIO_MAX, check_coords, coherent_image, exemplar_to_sample_coords, relight_confidence,
+                       relight_ratio)
 from .reference import ReferenceChoice, choose_references, warp_reference
 from .template import TemplateRenderer, template_seed
 
@@ -99,7 +100,11 @@ class SynthesisConfig:
         ``coherent``: sample-image ``(row, col)`` of every output texel.
     relight : bool
         ``coherent``: scale each reference by the template shading ratio
-        (:func:`.coherent.relight_ratio`), so its light direction becomes the target's.
+        (:func:`.coherent.relight_ratio`), so its light direction becomes the
+        target's.  ``blockcopy``: scale each reference's copied pixels by the
+        ratio of the template's mean at the target to its mean at the
+        reference's own setting (:func:`relight_gain`), so the image gets the
+        target's brightness instead of the nearest sample's.
     """
 
     samples: str
@@ -133,10 +138,27 @@ class SynthesisConfig:
                 "registered_spatial_weight": REGISTERED_SPATIAL_WEIGHT if self.registered else 0.0,
                 "periodic_samples": bool(self.periodic), "seed": int(self.seed),
                 "resample": self.resample, "irradiance": bool(self.irradiance),
-                "method": self.method, "relight": bool(self.relight) if self.method == "coherent" else None,
+                "method": self.method, "relight": bool(self.relight),
                 "coords_sha1": None if self.coords is None else _sha1(self.coords),
                 "height_sha1": _sha1(self.height),
                 "albedo_sha1": None if self.albedo is None else _sha1(self.albedo)}
+
+
+def relight_gain(target_template, sample_template) -> float:
+    """Brightness ratio of the target setting to a sample's: ``mean(T_target) / mean(T_sample)``.
+
+    Either argument may be a template image or its mean already taken.
+
+    Both templates are renders of the same height field (and albedo) at the
+    two settings, so the ratio carries the change of foreshortening and
+    cast shadow between them, which the nearest sample's pixels do not.  It
+    is clipped to ``[1 / RATIO_MAX, RATIO_MAX]`` (and 1 for a black sample
+    template), as the coherent method's per-pixel ratios are.
+    """
+    den = float(np.mean(sample_template))
+    if not den > 1e-12:
+        return 1.0
+    return float(np.clip(float(np.mean(target_template)) / den, 1.0 / RATIO_MAX, RATIO_MAX))
 
 
 def _sha1(a: np.ndarray) -> str:
@@ -164,6 +186,8 @@ class Synthesizer:
             raise ValueError("coherent synthesis needs coords and Eq. 6 references (isotropic=False)")
         if cfg.method == "blockcopy" or cfg.relight:
             maxt = float(np.max(cfg.settings[:, [0, 2]])) if len(cfg.settings) else 81.0
+            if cfg.relight:  # the samples' own settings are rendered too (relighting templates)
+                maxt = max(maxt, float(np.max(self.samples.settings[:, [0, 2]])))
             self.templates = TemplateRenderer(cfg.height, cfg.albedo, cfg.template_albedo, cfg.template_spp,
                                               max_theta_deg=max(maxt, 1.0))
         self.grid = detect_regular_grid(self.samples.settings) if cfg.interpolation == "quadrilinear" else None
@@ -174,6 +198,7 @@ class Synthesizer:
             raise ValueError(f"interpolation must be 'eq8' or 'quadrilinear', got {cfg.interpolation!r}")
         self._cache: OrderedDict = OrderedDict()
         self._tpl_cache: dict = {}
+        self._brightness: dict = {}
 
     def choices(self, i: int) -> list[ReferenceChoice]:
         """References of target ``i`` with their weights."""
@@ -238,6 +263,14 @@ class Synthesizer:
             self._tpl_cache[index] = self.relight_template(self.samples.settings[index])
         return self._tpl_cache[index]
 
+    def sample_brightness(self, index: int) -> float:
+        """Mean of :meth:`sample_template` (cached; only this is kept for the block copy's gains)."""
+        if index not in self._brightness:
+            tpl = self._tpl_cache.get(index)
+            self._brightness[index] = float(np.mean(tpl if tpl is not None else
+                                                    self.relight_template(self.samples.settings[index])))
+        return self._brightness[index]
+
     def template(self, i: int) -> np.ndarray:
         """Gray template of target ``i``."""
         return self.templates.render(self.cfg.settings[i], seed=template_seed(self.cfg.seed, i))
@@ -262,7 +295,13 @@ class Synthesizer:
             return ImageResult(image=img, weights=w), tpl, ch
         tpl = self.template(i)
         refs = [self.reference(c, t) for c in ch]
-        res = synthesize_image(tpl, refs, [c.weight for c in ch], seed=[self.cfg.seed, i], trace=trace)
+        gains = None
+        if self.cfg.relight:
+            gains = [relight_gain(tpl, self.sample_brightness(c.index)) for c in ch]
+            if self.cfg.irradiance:  # warp_reference already scaled by cos θ_lT / cos θ_lS
+                gains = [g * np.cos(np.radians(self.samples.settings[c.index, 2])) / np.cos(np.radians(t[2]))
+                         for g, c in zip(gains, ch)]
+        res = synthesize_image(tpl, refs, [c.weight for c in ch], seed=[self.cfg.seed, i], trace=trace, gains=gains)
         return res, tpl, ch
 
 
@@ -412,7 +451,10 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
         exemplar ``coords`` points into; its crop and size map the positions
         onto the sample images.  Default: ``coords`` are sample-image pixels.
     relight : bool
-        ``coherent``: template shading ratio per reference (default on).
+        Template-ratio relighting (default on): ``coherent``, a per-pixel
+        shading ratio per reference; ``blockcopy``, a brightness gain per
+        reference (:func:`relight_gain`).  Off: the images' pixels are the
+        sample pixels themselves (the paper).
 
     Returns
     -------
@@ -458,8 +500,9 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     meta = {"material": s.material, "source_samples": str(s.root),
             "height_field": height_source or (str(height) if isinstance(height, (str, os.PathLike)) else "array"),
             "albedo": (str(albedo) if isinstance(albedo, (str, os.PathLike)) else ("array" if a is not None else None)),
-            "radiometry": (("pixels are copied from the sample images" if method == "blockcopy" or not relight else
-                            "pixels are sample pixels times template shading ratios")
+            "radiometry": (("pixels are copied from the sample images" if not relight else
+                            "pixels are sample pixels times template shading ratios" if method == "coherent" else
+                            "pixels are sample pixels times one template brightness ratio per reference")
                            + ", so values keep their radiometric convention"
                            + (" (linear radiance under a unit-irradiance directional light, the capture simulator's)"
                               if "capture" in s.meta else f" ({s.encoding} decoded to linear)")),
