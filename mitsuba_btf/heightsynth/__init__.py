@@ -117,7 +117,6 @@ DEFAULT_OPTIONS: dict = {
     "seam_range": 0.5,       # range sigma of the seam vote, in exemplar standard deviations
     "seam_poisson": 0.01,    # screened seam fix, weight per pixel (None: off)
     "seam_order": 2,         # seam fix in the curvature (2) or gradient (1) domain
-    "seam_slope": 0.0,       # weight of the slopes next to the curvatures (seam_order 2)
     "match_histogram": True,  # remap the final heights onto the exemplar's value distribution
     "tol": 1e-3,             # skip threshold of the correction, relative to the mean feature energy
     "chunk": 4096,           # pixels per vectorized candidate-evaluation chunk (memory vs. overhead)
@@ -313,7 +312,7 @@ def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = 
     if opts["seam_poisson"] is not None and not flat:
         if opts["seam_order"] == 2:
             out_h = seam_curvature_fix(x, coords, out_h, float(opts["seam_poisson"]), bool(tileable),
-                                       params.exemplar_periodic, float(opts["seam_slope"]))
+                                       params.exemplar_periodic)
         else:
             out_h = seam_gradient_fix(x, coords, out_h, float(opts["seam_poisson"]), bool(tileable),
                                       params.exemplar_periodic)

@@ -707,8 +707,32 @@ def _mirror4(a: np.ndarray, odd_rows: bool, odd_cols: bool) -> np.ndarray:
     return np.concatenate([top, (-1.0 if odd_rows else 1.0) * top[::-1]], axis=0)
 
 
+def _shift_periodic(a: np.ndarray, dy: int, dx: int) -> np.ndarray:
+    """``a[p + (dy, dx)]``, wrapping around."""
+    return np.roll(a, (-dy, -dx), axis=(0, 1))
+
+
+def _shift_edge(a: np.ndarray, dy: int, dx: int) -> np.ndarray:
+    """``a[p + (dy, dx)]`` for ``|dy|, |dx| <= 1``, the border value repeated outside."""
+    P = np.pad(a, 1, mode="edge")
+    return P[1 + dy:1 + dy + a.shape[0], 1 + dx:1 + dx + a.shape[1]]
+
+
+# Centred second-difference stencils {offset (dy, dx): coefficient}; each is its own adjoint.
+_STENCILS = {
+    "xx": {(0, -1): 1.0, (0, 0): -2.0, (0, 1): 1.0},
+    "yy": {(-1, 0): 1.0, (0, 0): -2.0, (1, 0): 1.0},
+    "xy": {(1, 1): 0.25, (1, -1): -0.25, (-1, 1): -0.25, (-1, -1): 0.25},
+}
+
+
+def _apply_stencil(kind: str, a: np.ndarray, shift) -> np.ndarray:
+    """Stencil ``kind`` of ``a``, where ``shift(a, dy, dx)`` reads ``a[p + (dy, dx)]``."""
+    return sum(k * shift(a, dy, dx) for (dy, dx), k in _STENCILS[kind].items())
+
+
 def seam_curvature_fix(ex: np.ndarray, coords: np.ndarray, height: np.ndarray, mu: float, tileable: bool,
-                       periodic_ex: bool = False, slope_weight: float = 0.0) -> np.ndarray:
+                       periodic_ex: bool = False) -> np.ndarray:
     """Heights whose second differences are each pixel's source's own (screened, curvature domain).
 
     Every output pixel p gets target second differences ``∂xx, ∂yy, ∂xy``
@@ -744,66 +768,37 @@ def seam_curvature_fix(ex: np.ndarray, coords: np.ndarray, height: np.ndarray, m
     if not periodic_ex:
         r, c = np.clip(r, 1, max(n_r - 2, 1)), np.clip(c, 1, max(n_c - 2, 1))
 
-    def at(dr, dc):
-        return x[(r + dr) % n_r, (c + dc) % n_c]
+    def at_source(a, dy, dx):  # `a` is the exemplar; read at each output pixel's source + (dy, dx)
+        return a[(r + dy) % n_r, (c + dx) % n_c]
 
-    mid = at(0, 0)
-    t_xx = at(0, -1) - 2.0 * mid + at(0, 1)
-    t_yy = at(-1, 0) - 2.0 * mid + at(1, 0)
-    t_xy = 0.25 * (at(1, 1) - at(1, -1) - at(-1, 1) + at(-1, -1))
-    t_x = 0.5 * (at(0, 1) - at(0, -1))
-    t_y = 0.5 * (at(1, 0) - at(-1, 0))
-    pad = 0 if tileable else _CURVATURE_PAD
-    if pad:
+    t_xx, t_yy, t_xy = (_apply_stencil(k, x, at_source) for k in ("xx", "yy", "xy"))
+    if not tileable:
         # The mirror extension below imposes zero slope on its border.  Move
         # that border out: continue the heights by point reflection (slope
         # kept, no kink) with targets equal to their own differences there,
         # so the bend of the artificial border decays before the output.
+        pad = _CURVATURE_PAD
         h0 = np.pad(h0, pad, mode="reflect", reflect_type="odd")
-        P = np.pad(h0, 1, mode="edge")
-        own = {"xx": P[1:-1, :-2] - 2.0 * h0 + P[1:-1, 2:], "yy": P[:-2, 1:-1] - 2.0 * h0 + P[2:, 1:-1],
-               "xy": 0.25 * (P[2:, 2:] - P[2:, :-2] - P[:-2, 2:] + P[:-2, :-2]),
-               "x": 0.5 * (P[1:-1, 2:] - P[1:-1, :-2]), "y": 0.5 * (P[2:, 1:-1] - P[:-2, 1:-1])}
-
-        def embed(t, key):
-            out = own[key].copy()
-            out[pad:pad + h, pad:pad + w] = t
-            return out
-
-        t_xx, t_yy, t_xy = embed(t_xx, "xx"), embed(t_yy, "yy"), embed(t_xy, "xy")
-        t_x, t_y = embed(t_x, "x"), embed(t_y, "y")
-    if not tileable:
-        h0_e, t_xx, t_yy = (_mirror4(a, False, False) for a in (h0, t_xx, t_yy))
-        t_xy = _mirror4(t_xy, True, True)
-        t_x, t_y = _mirror4(t_x, False, True), _mirror4(t_y, True, False)
+        own = [_apply_stencil(k, h0, _shift_edge) for k in ("xx", "yy", "xy")]
+        targets = []
+        for t, o in zip((t_xx, t_yy, t_xy), own):
+            o[pad:pad + h, pad:pad + w] = t
+            targets.append(o)
+        h0 = _mirror4(h0, False, False)
+        t_xx, t_yy = _mirror4(targets[0], False, False), _mirror4(targets[1], False, False)
+        t_xy = _mirror4(targets[2], True, True)
     else:
-        h0_e = h0
-    # Right-hand side A^T t + mu h0, built in the (periodic) spatial domain:
-    # the centred stencils are their own adjoints (xx, yy, xy) or minus it
-    # (x, y), so one forward FFT suffices.
-    def sh(a, dy, dx):
-        return np.roll(a, (-dy, -dx), axis=(0, 1))  # a[p + (dy, dx)]
-
-    def d_xx(a):
-        return sh(a, 0, -1) - 2.0 * a + sh(a, 0, 1)
-
-    def d_yy(a):
-        return sh(a, -1, 0) - 2.0 * a + sh(a, 1, 0)
-
-    def d_xy(a):
-        return 0.25 * (sh(a, 1, 1) - sh(a, 1, -1) - sh(a, -1, 1) + sh(a, -1, -1))
-
-    ws = float(slope_weight)
-    rhs = d_xx(t_xx) + d_yy(t_yy) + 2.0 * d_xy(t_xy) + mu * h0_e
-    if ws:
-        rhs -= ws * (0.5 * (sh(t_x, 0, 1) - sh(t_x, 0, -1)) + 0.5 * (sh(t_y, 1, 0) - sh(t_y, -1, 0)))
-    fy = 2.0 * np.pi * np.fft.fftfreq(h0_e.shape[0])[:, None]
-    fx = 2.0 * np.pi * np.fft.rfftfreq(h0_e.shape[1])[None, :]
-    # Symbols of the centred stencils: xx, yy, xy real; x, y imaginary (|.|² = sin²).
-    den = ((2.0 * np.cos(fx) - 2.0) ** 2 + (2.0 * np.cos(fy) - 2.0) ** 2 + 2.0 * (np.sin(fx) * np.sin(fy)) ** 2
-           + mu + ws * (np.sin(fx) ** 2 + np.sin(fy) ** 2))
-    num = np.fft.rfft2(rhs)
-    out = np.fft.irfft2(num / den, s=h0_e.shape)[pad:pad + h, pad:pad + w]
+        pad = 0
+    # Normal equations (Σ w_k A_kᵀ A_k + μ) h = Σ w_k A_kᵀ t_k + μ h0: the
+    # right-hand side in the (periodic) spatial domain, so one forward FFT
+    # suffices; the left-hand side is diagonal in Fourier space, with the
+    # (real) symbols of the _STENCILS written out (cheaper than summing them).
+    rhs = (_apply_stencil("xx", t_xx, _shift_periodic) + _apply_stencil("yy", t_yy, _shift_periodic)
+           + 2.0 * _apply_stencil("xy", t_xy, _shift_periodic) + mu * h0)
+    fy = 2.0 * np.pi * np.fft.fftfreq(h0.shape[0])[:, None]
+    fx = 2.0 * np.pi * np.fft.rfftfreq(h0.shape[1])[None, :]
+    den = (2.0 * np.cos(fx) - 2.0) ** 2 + (2.0 * np.cos(fy) - 2.0) ** 2 + 2.0 * (np.sin(fx) * np.sin(fy)) ** 2 + mu
+    out = np.fft.irfft2(np.fft.rfft2(rhs) / den, s=h0.shape)[pad:pad + h, pad:pad + w]
     return np.clip(out, x.min(), x.max()).astype(np.float32)
 
 
