@@ -14,11 +14,22 @@ texel.  With ``border = B`` the field is extended periodically by B texels on
 every side (coordinates and uv continue outside the patch, bitmaps wrap), so
 that shadows and interreflection at the patch edge come from neighbouring
 surface rather than from the void.
+
+Shading normals are the height field's own normals,
+:func:`mitsuba_btf.surface.normals_from_height` (central differences,
+periodic like the border), set at the vertices and interpolated across the
+triangles — the normals every other stage uses and the capture writes as
+``truth/normals.exr``.  Mitsuba's ``recompute_vertex_normals`` (an
+angle-weighted mean of the adjacent face normals) would shade with other
+normals wherever the relief is steep at the pixel scale: 12.8° from these on
+average on ``terrycloth``, 5° on ``plaster``.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from ..surface import normals_from_height
 
 
 def _grid_faces(rows: int, cols: int) -> np.ndarray:
@@ -33,11 +44,12 @@ def _grid_faces(rows: int, cols: int) -> np.ndarray:
 
 
 def heightfield_arrays(height: np.ndarray, border: int = 0):
-    """Vertex positions, texture coordinates and faces of a height-field mesh (numpy).
+    """Vertex positions, normals, texture coordinates and faces of a height-field mesh (numpy).
 
     Returns
     -------
     positions : ndarray ``(V, 3)`` float32
+    normals : ndarray ``(V, 3)`` float32, unit, material frame
     texcoords : ndarray ``(V, 2)`` float32
     faces : ndarray ``(F, 3)`` uint32
     """
@@ -54,7 +66,10 @@ def heightfield_arrays(height: np.ndarray, border: int = 0):
     cc, rr = np.meshgrid(cols, rows)
     pos = np.stack([cc + 0.5, H - rr - 0.5, hp], axis=-1).reshape(-1, 3).astype(np.float32)
     uv = np.stack([(cc + 0.5) / W, (rr + 0.5) / H], axis=-1).reshape(-1, 2).astype(np.float32)
-    return pos, uv, _grid_faces(len(rows), len(cols))
+    nrm = normals_from_height(h, periodic=True)
+    if b:
+        nrm = np.pad(nrm, ((b, b), (b, b), (0, 0)), mode="wrap")
+    return pos, nrm.reshape(-1, 3), uv, _grid_faces(len(rows), len(cols))
 
 
 def albedo_texture(albedo: np.ndarray, filter_type: str = "bilinear") -> dict:
@@ -88,10 +103,11 @@ def heightfield_mesh(height: np.ndarray, bsdf=None, border: int = 0, name: str =
     Returns
     -------
     mi.Mesh
-        With smooth vertex normals and texture coordinates.
+        With the height field's normals as vertex normals (module doc) and
+        texture coordinates.
     """
     import mitsuba as mi
-    pos, uv, faces = heightfield_arrays(height, border)
+    pos, nrm, uv, faces = heightfield_arrays(height, border)
     props = mi.Properties()
     if bsdf is None:
         bsdf = {"type": "diffuse"}
@@ -100,8 +116,8 @@ def heightfield_mesh(height: np.ndarray, bsdf=None, border: int = 0, name: str =
     p = mi.traverse(mesh)
     # Buffer types differ per variant (dynamic arrays even in scalar ones).
     p["vertex_positions"] = type(p["vertex_positions"])(pos.ravel())
+    p["vertex_normals"] = type(p["vertex_normals"])(nrm.ravel())
     p["vertex_texcoords"] = type(p["vertex_texcoords"])(uv.ravel())
     p["faces"] = type(p["faces"])(faces.ravel())
     p.update()
-    mesh.recompute_vertex_normals()
     return mesh
