@@ -8,7 +8,8 @@ Prints every figure it measures:
    The same 4 auto-picked images go to every method.  Mean normal angular
    error (3-pixel border left out) and height RMSE after removing the best
    least-squares scale and plane.  The parameters of ``hfs`` were tuned on
-   seed 0 only; seeds 1 and 2 (default) are the report.  Two reference rows
+   seeds 0 and 3 only (the smallest worst ratio over the eight captures);
+   seeds 1 and 2 (default) are the report.  Two reference rows
    separate what the energy does from what re-registration does:
    ``hfs-noplx`` (hfs without the height-aware parallax correction) and
    ``ps+plx`` (Woodham with the same parallax correction, iterated).
@@ -19,7 +20,7 @@ Prints every figure it measures:
 
 Usage::
 
-    .venv/bin/python scripts/bench_recover.py [OUT] [--seeds 1,2] [--tune-seed 0] [--spp 16]
+    .venv/bin/python scripts/bench_recover.py [OUT] [--seeds 1,2] [--tune-seeds 0,3] [--spp 16]
 
 OUT (default /tmp/bench_recover) holds the captures (cached between runs)
 and the PNGs.
@@ -85,15 +86,15 @@ def ensure_capture(out: Path, material: str, seed: int, spp: int) -> Path:
     return folder
 
 
-def bench_captures(out: Path, seeds, tune_seed: int, spp: int) -> dict:
+def bench_captures(out: Path, seeds, tune_seeds, spp: int) -> dict:
     print("\n== 1. Ground-truth captures: 200² patches, 205 CUReT conditions, rectified, "
           f"spp {spp}; 4 auto-picked images, the same for every method ==")
-    print(f"   hfs parameters were tuned on seed {tune_seed} only; seeds {list(seeds)} are held out.")
+    print(f"   hfs parameters were tuned on seeds {list(tune_seeds)} only; seeds {list(seeds)} are held out.")
     inner = np.s_[BORDER:-BORDER, BORDER:-BORDER]
     rows = {}
     hdr = f"{'seed':>4} {'material':12s} {'method':10s} {'normal err °':>12s} {'height RMSE':>11s} {'÷ ps':>6s}"
-    for seed in [tune_seed] + [s for s in seeds if s != tune_seed]:
-        tag = "tuning" if seed == tune_seed else "held out"
+    for seed in list(tune_seeds) + [s for s in seeds if s not in tune_seeds]:
+        tag = "tuning" if seed in tune_seeds else "held out"
         print(f"\n-- seed {seed} ({tag}) --\n{hdr}")
         for m in MATERIALS:
             folder = ensure_capture(out, m, seed, spp)
@@ -117,7 +118,7 @@ def bench_captures(out: Path, seeds, tune_seed: int, spp: int) -> dict:
             print(f"{'':>4} {'':12s} images {idx}: " + ", ".join(
                 f"v({c[0]:.0f},{c[1]:.0f}) l({c[2]:.0f},{c[3]:.0f})" for c in s.settings[idx]), flush=True)
             rows[(seed, m)] = res
-    held = [k for k in rows if k[0] != tune_seed]
+    held = [k for k in rows if k[0] not in tune_seeds]
     print("\n-- summary over held-out seeds: mean normal error (°) and hfs / ps --")
     for m in MATERIALS:
         ks = [k for k in held if k[1] == m]
@@ -224,7 +225,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", nargs="?", default="/tmp/bench_recover")
     ap.add_argument("--seeds", default="1,2", help="held-out capture seeds (default 1,2)")
-    ap.add_argument("--tune-seed", type=int, default=0, help="the seed the parameters were tuned on")
+    ap.add_argument("--tune-seeds", default="0,3", help="the seeds the parameters were tuned on (printed first)")
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--skip", default="", help="comma list of sections to skip: captures,photos,time")
     a = ap.parse_args(argv)
@@ -232,14 +233,15 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     skip = set(filter(None, a.skip.split(",")))
     seeds = [int(v) for v in a.seeds.split(",") if v]
+    tune_seeds = [int(v) for v in a.tune_seeds.split(",") if v]
     t0 = time.perf_counter()
     if "captures" not in skip:
-        bench_captures(out, seeds, a.tune_seed, a.spp)
+        bench_captures(out, seeds, tune_seeds, a.spp)
     if "photos" not in skip:
         bench_sphere(out)
         bench_rock(out)
     if "time" not in skip:
-        bench_time(out, seeds[0] if seeds else a.tune_seed, a.spp)
+        bench_time(out, seeds[0] if seeds else tune_seeds[0], a.spp)
     print(f"\n(total {time.perf_counter() - t0:.0f} s)")
     return 0
 

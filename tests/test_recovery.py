@@ -13,7 +13,7 @@ from mitsuba_btf.io.images import read_image
 from mitsuba_btf.io.samples import load_sample_set, write_sample_set
 from mitsuba_btf.recovery import HFSParams, fit, recover, rectify_and_register
 from mitsuba_btf.recovery import weights as W
-from mitsuba_btf.recovery.hfs import HFSProblem, energy_and_gradient
+from mitsuba_btf.recovery.hfs import HFSProblem, energy_and_gradient, footprint_filter
 from mitsuba_btf.recovery.integrate import integrate_slopes, remove_plane
 from mitsuba_btf.recovery.registration import parallax_offsets, undo_parallax
 from mitsuba_btf.recovery.select import image_stats, pick_images
@@ -72,15 +72,15 @@ def write_set(folder, imgs, lights_deg, views=None, rectified=True):
 
 # --- the energy ------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("constant_albedo", [False, True])
-def test_energy_gradient_matches_finite_differences(constant_albedo):
+@pytest.mark.parametrize("constant_albedo,footprint", [(False, 0.0), (True, 0.0), (False, 0.125)])
+def test_energy_gradient_matches_finite_differences(constant_albedo, footprint):
     rng = np.random.default_rng(1)
     K, H, Wd = 3, 7, 9
     L = rng.normal(size=(K, 3))
     L[:, 2] = np.abs(L[:, 2]) + 1.0
     L /= np.linalg.norm(L, axis=1, keepdims=True)
     prob = HFSProblem(rng.random((K, H, Wd)), L, rng.random((K, H, Wd)), rng.random((H, Wd)),
-                      mu=rng.random((H, Wd)), constant_albedo=constant_albedo)
+                      mu=rng.random((H, Wd)), constant_albedo=constant_albedo, footprint=footprint)
     x = prob.pack(rng.normal(size=(H, Wd)), 0.5 + rng.random((H, Wd)))
     e, g = energy_and_gradient(x, prob)
     num = np.empty_like(x)
@@ -101,6 +101,38 @@ def test_energy_is_zero_at_the_truth_of_a_noise_free_scene():
     assert e < 1e-12 and np.abs(g).max() < 1e-6  # float32 normals in the rendering
 
 
+def test_footprint_filter_is_a_symmetric_mean_preserving_blur():
+    rng = np.random.default_rng(4)
+    a, b = rng.random((2, 6, 7))
+    fa = footprint_filter(a, 0.125)
+    assert np.isclose(fa.sum(), a.sum())  # edges replicated: no mass lost
+    assert np.isclose(np.sum(fa * b), np.sum(a * footprint_filter(b, 0.125)))  # its own adjoint
+    assert np.allclose(footprint_filter(np.ones((5, 5)), 0.125), 1.0)
+    assert footprint_filter(a, 0.0) is a
+    assert fa.std() < a.std()
+
+
+def test_footprint_model_recovers_fine_relief_seen_through_pixels():
+    # Narrow bumps (σ 1.5–2.5 px) seen by pixels that average their neighbours' shading:
+    # modelling the footprint recovers them better than comparing point samples.
+    rng = np.random.default_rng(5)
+    n = 40
+    y, x = np.mgrid[0:n, 0:n] + 0.5
+    h = np.zeros((n, n))
+    for _ in range(40):
+        cx, cy = rng.uniform(0, n, 2)
+        s = rng.uniform(1.5, 2.5)
+        h += rng.uniform(-1.5, 1.5) * np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * s * s))
+    rho = np.full((n, n), 0.6)
+    I = footprint_filter(render(h, rho, LIGHTS4), 0.125)
+    nt = normals_from_height(h, periodic=False)
+    inner = np.s_[2:-2, 2:-2]
+    err = {a: angular_error_deg(fit(I / I.max(), LIGHTS4, method="hfs",
+                                    params=HFSParams(footprint=a)).normals[inner], nt[inner])
+           for a in (0.0, 0.125)}
+    assert err[0.125] < 0.8 * err[0.0], err
+
+
 # --- recovery of analytic surfaces -----------------------------------------------------------
 
 def test_hfs_recovers_analytic_surface_with_albedo_pattern():
@@ -108,8 +140,10 @@ def test_hfs_recovers_analytic_surface_with_albedo_pattern():
     I = render(h, rho, LIGHTS4)
     I *= 1.0 + 0.01 * np.random.default_rng(0).normal(size=I.shape)  # 1% image noise
     nt = normals_from_height(h, periodic=False)
-    res = fit(I / I.max(), LIGHTS4, method="hfs")
+    # These images are point samples of Eq. 4, so the model is told so (no pixel footprint).
+    res = fit(I / I.max(), LIGHTS4, method="hfs", params=HFSParams(footprint=0.0))
     assert angular_error_deg(res.normals, nt) < 2.0
+    assert angular_error_deg(fit(I / I.max(), LIGHTS4, method="hfs").normals, nt) < 2.0
     assert angular_error_deg(res.normals, nt) < angular_error_deg(fit(I / I.max(), LIGHTS4, method="ps").normals, nt)
     # The constant-albedo original cannot explain the albedo pattern.
     basic = fit(I / I.max(), LIGHTS4, method="hfs-basic")

@@ -20,6 +20,13 @@ clamped at 0: attached-shadow pixels are left to the pixel classification
 (:mod:`mitsuba_btf.recovery.weights`), which gives them a small weight.  ``N`` is the pixel count, so the
 energy of a 64² and a 200² problem have the same scale.
 
+A camera pixel integrates over its area, and between texel centres the
+surface is interpolated, so a pixel sees its neighbours' shading too.  With
+``footprint = a > 0`` the prediction ``ρ R_k`` is filtered by the separable
+kernel ``[a, 1 − 2a, a]`` before it is compared with ``I_k`` (``a = 1/8`` is
+a box pixel over a bilinearly interpolated surface); ``a = 0`` compares
+point samples, as the paper does.
+
 With one constant ``ρ``, ``α ≡ 1`` and a constant ``λ`` (``constant_albedo``)
 this is the original Leclerc–Bobick energy extended to several images.
 
@@ -38,7 +45,7 @@ import numpy as np
 from .cg import minimize_pcg
 
 __all__ = ["HFSProblem", "energy_and_gradient", "energy_terms", "preconditioner", "solve", "ContinuationSchedule",
-           "SolveLog", "slopes", "reflectance"]
+           "SolveLog", "slopes", "reflectance", "footprint_filter"]
 
 
 # -- finite differences (numpy.gradient convention) and their adjoints --
@@ -64,6 +71,28 @@ def _d1_t(g: np.ndarray, axis: int, out: np.ndarray) -> np.ndarray:
     om[-1] += gm[-1]
     om[-2] -= gm[-1]
     return out
+
+
+def _filter_axis(a: np.ndarray, side: float, axis: int) -> np.ndarray:
+    """``[side, 1 − 2 side, side]`` along ``axis``, edges replicated (a symmetric matrix)."""
+    out = (1.0 - 2.0 * side) * a
+    am = np.moveaxis(a, axis, 0)
+    om = np.moveaxis(out, axis, 0)
+    om[1:] += side * am[:-1]
+    om[:-1] += side * am[1:]
+    om[0] += side * am[0]
+    om[-1] += side * am[-1]
+    return out
+
+
+def footprint_filter(a: np.ndarray, side: float) -> np.ndarray:
+    """The pixel-footprint kernel ``[side, 1 − 2 side, side]²`` on the last two axes (module doc).
+
+    The operator is symmetric, so it is also its own adjoint (the gradient's back-projection).
+    """
+    if side == 0.0:
+        return a
+    return _filter_axis(_filter_axis(a, side, -1), side, -2)
 
 
 def _curvature_energy(f: np.ndarray, weight: np.ndarray) -> tuple[float, np.ndarray]:
@@ -117,6 +146,8 @@ class HFSProblem:
         Weight of the albedo's second differences (a map or one value).
     constant_albedo : bool
         One albedo for the whole patch (the original Leclerc–Bobick energy).
+    footprint : float
+        Side weight ``a`` of the pixel-footprint kernel (module doc); 0: point samples.
     """
 
     images: np.ndarray
@@ -125,6 +156,7 @@ class HFSProblem:
     lam: np.ndarray
     mu: float | np.ndarray = 0.0
     constant_albedo: bool = False
+    footprint: float = 0.0
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -150,7 +182,7 @@ def energy_terms(problem: HFSProblem, z: np.ndarray, rho: np.ndarray) -> dict:
     n = z.size
     p, q = slopes(z)
     R = reflectance(p, q, problem.lights)
-    r = rho[None] * R - problem.images
+    r = footprint_filter(rho[None] * R, problem.footprint) - problem.images
     ez = _curvature_energy(z, problem.lam)[0]
     er = 0.0 if problem.constant_albedo else _curvature_energy(rho, problem.mu_map)[0]
     return {"data": float(np.sum(problem.alpha * r * r)) / n, "smooth": float(ez) / n, "albedo": float(er) / n}
@@ -183,9 +215,11 @@ def energy_and_gradient(x: np.ndarray, problem: HFSProblem) -> tuple[float, np.n
         R[k] -= L[k, 1] * qw
         R[k] += L[k, 2] * inv_w
         np.multiply(R[k], rho, out=ar[k])
+    ar = footprint_filter(ar, problem.footprint)
     ar -= problem.images  # the residual r
     e_data = np.einsum("khw,khw,khw->", problem.alpha, ar, ar)
     ar *= problem.alpha
+    ar = footprint_filter(ar, problem.footprint)
     # dR_k/dp = (−x_k − R_k p / w) / w (and alike for q), so the data gradient needs only
     # Σ_k α r x_k, Σ_k α r y_k and Σ_k α r R_k.
     sx = np.einsum("k,khw->hw", L[:, 0], ar)
@@ -245,8 +279,12 @@ def preconditioner(problem: HFSProblem, x: np.ndarray) -> np.ndarray:
     R = reflectance(p, q, L)
     rp = (-L[:, 0, None, None] - R * (p / w)) / w
     rq = (-L[:, 1, None, None] - R * (q / w)) / w
-    jp = 2.0 * rho ** 2 * np.einsum("khw,khw->hw", problem.alpha, rp * rp)
-    jq = 2.0 * rho ** 2 * np.einsum("khw,khw->hw", problem.alpha, rq * rq)
+    # A pixel's prediction reaches its neighbours' residuals through the footprint:
+    # the diagonal sums the kernel's squared weights.
+    a = problem.footprint
+    gain = ((1.0 - 2.0 * a) ** 2 + 2.0 * a * a) ** 2
+    jp = 2.0 * gain * rho ** 2 * np.einsum("khw,khw->hw", problem.alpha, rp * rp)
+    jq = 2.0 * gain * rho ** 2 * np.einsum("khw,khw->hw", problem.alpha, rq * rq)
     # z_ij enters p of its row neighbours and q of its column neighbours with weight 1/2.
     dz = np.zeros((H, W))
     dz[:, 1:] += 0.25 * jp[:, :-1]
@@ -254,7 +292,7 @@ def preconditioner(problem: HFSProblem, x: np.ndarray) -> np.ndarray:
     dz[1:, :] += 0.25 * jq[:-1, :]
     dz[:-1, :] += 0.25 * jq[1:, :]
     dz += 24.0 * problem.lam
-    drho = 2.0 * np.einsum("khw,khw->hw", problem.alpha, R * R)
+    drho = 2.0 * gain * np.einsum("khw,khw->hw", problem.alpha, R * R)
     if problem.constant_albedo:
         drho = np.atleast_1d(drho.sum())
     else:

@@ -15,9 +15,12 @@
        tightening from ``kappa_start`` to ``kappa``) and re-weight, then —
        except after the last classification — minimise Eq. 5 again by
        conjugate gradients at the final λ.
-    λ(i, j) is edge-adaptive, ρ a map with its own regulariser.  Defaults
-    were tuned on seed-0 captures of the four built-in materials (see
-    ``scripts/bench_recover.py``).
+    λ(i, j) is edge-adaptive, ρ a map with its own regulariser, and the
+    prediction is seen through the pixel footprint (``footprint``, an
+    extension: a pixel averages the shading of a surface interpolated
+    between texel centres, which fine relief such as terrycloth's loops
+    needs).  Defaults were tuned on seed-0 and seed-3 captures of the four
+    built-in materials (see ``scripts/bench_recover.py``).
 
 ``hfs-basic`` (the original Leclerc–Bobick energy, the paper's Fig. 3b)
     Eq. 3 summed over the same images: one constant albedo, every pixel
@@ -91,17 +94,22 @@ class HFSParams:
         ``"ps"`` or ``"flat"``.
     levels : int
         Pyramid levels for ``init="flat"``.
+    footprint : float
+        Pixel-footprint kernel of the data term and of the classification
+        (:mod:`hfs` module doc): 1/8 for box pixels over a surface
+        interpolated between texel centres, 0 for point samples (the
+        paper); ``hfs`` only, on the finest level.
     """
 
-    lam: float = 0.002
+    lam: float = 0.001
     mu: float = 0.03
     outlier_weight: float = 0.02
-    kappa: float = 2.0
+    kappa: float = 1.5
     kappa_start: float = 8.0
     dilate: int = 0
     shadow_ratio: float = 0.6
     highlight_ratio: float = 1.25
-    rounds: int = 4
+    rounds: int = 6
     edge_scale: float = 2.0
     edge_floor: float = 0.1
     parallax: bool = True
@@ -109,6 +117,7 @@ class HFSParams:
     refine_iter: int = 100
     init: str = "flat"
     levels: int = 2
+    footprint: float = 0.125
 
     def as_dict(self) -> dict:
         d = dict(self.__dict__)
@@ -231,6 +240,7 @@ def fit(images: np.ndarray, lights: np.ndarray, mask: np.ndarray | None = None, 
         return Fit(z, rho, n.astype(np.float32), all_normal, W.pixel_weights(all_normal, mask), log)
 
     robust = method == "hfs"
+    footprint = float(params.footprint) if robust else 0.0
     I_obs = I
     offsets = None
     if robust and params.parallax and views is not None:
@@ -244,7 +254,7 @@ def fit(images: np.ndarray, lights: np.ndarray, mask: np.ndarray | None = None, 
 
     def classify(I, n, rho, kappa):
         labels = W.classify_pixels(I, L, n, rho, mask, kappa, params.dilate,
-                                   params.shadow_ratio, params.highlight_ratio)
+                                   params.shadow_ratio, params.highlight_ratio, footprint=footprint)
         return labels, W.pixel_weights(labels, mask, params.outlier_weight)
 
     if robust:
@@ -259,7 +269,7 @@ def fit(images: np.ndarray, lights: np.ndarray, mask: np.ndarray | None = None, 
     slog = SolveLog()
 
     def make_problem(I, alpha):
-        return HFSProblem(I, L, alpha, lam, mu, constant_albedo=not robust)
+        return HFSProblem(I, L, alpha, lam, mu, constant_albedo=not robust, footprint=footprint)
 
     if params.init == "ps":
         n, rho = woodham(I, L, alpha if robust else None)

@@ -35,6 +35,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.ndimage import binary_dilation, gaussian_gradient_magnitude
 
+from .hfs import footprint_filter
+
 __all__ = ["NORMAL", "SHADOW", "HIGHLIGHT", "dark_pixels", "classify_pixels", "pixel_weights",
            "intensity_edges", "edge_weights", "robust_scale"]
 
@@ -81,7 +83,7 @@ def dark_pixels(images: np.ndarray, lights: np.ndarray, mask: np.ndarray | None 
 def classify_pixels(images: np.ndarray, lights: np.ndarray, normals: np.ndarray, albedo: np.ndarray,
                     mask: np.ndarray | None = None, kappa: float = 3.0, dilate: int = 0,
                     shadow_ratio: float = 0.6, highlight_ratio: float = 1.5,
-                    min_sigma: float = 0.02) -> np.ndarray:
+                    min_sigma: float = 0.02, footprint: float = 0.0) -> np.ndarray:
     """Label every pixel of every image NORMAL, SHADOW or HIGHLIGHT against a Lambertian fit.
 
     Parameters
@@ -106,6 +108,9 @@ def classify_pixels(images: np.ndarray, lights: np.ndarray, normals: np.ndarray,
         small, and a residual test alone would flag ordinary model error.
     min_sigma : float
         Floor of the robust scale (cosine units), for the same reason.
+    footprint : float
+        The prediction ``ρ n · L`` is seen through this pixel footprint
+        (:func:`mitsuba_btf.recovery.hfs.footprint_filter`), as in the energy.
 
     Returns
     -------
@@ -114,6 +119,8 @@ def classify_pixels(images: np.ndarray, lights: np.ndarray, normals: np.ndarray,
     I = np.asarray(images, dtype=np.float64)
     R = np.einsum("hwc,kc->khw", np.asarray(normals, dtype=np.float64), np.asarray(lights, dtype=np.float64))
     rho = np.maximum(np.asarray(albedo, dtype=np.float64), 1e-6)
+    if footprint:
+        R = footprint_filter(rho[None] * R, footprint) / rho[None]
     rel = I / rho[None]
     e = rel - R
     inside = np.ones(I.shape[1:], bool) if mask is None else np.asarray(mask, bool)
