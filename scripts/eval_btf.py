@@ -48,7 +48,10 @@ baseline can fall behind the reference.
 distances (``mitsuba_btf.metrics.texture_distances``, gray) between each BTF
 image and a ground-truth render of a *fresh* instance of the material at the
 same setting, against the distance between two fresh ground-truth instances;
-ratio per statistic = mean over settings; target ≤ 1.5.
+ratio per statistic = mean over settings; target ≤ 1.5.  The "simulator
+(ceiling)" row measures the simulator's own renders of the same synthesized
+height field and albedo: what any BTF on this geometry can reach, i.e. the
+part of a failure that belongs to geometry synthesis.
 
 Usage::
 
@@ -294,9 +297,19 @@ def statistics(work: Path, materials, size, refs, out: Path) -> dict:
                 if not (d / "samples.json").is_file():
                     capture(m, d, sets, size=size, seed=seed, spp=32, progress=False)
                 fresh.append(load_sample_set(d))
-            for method, M in [(meth, M) for meth in ("blockcopy", "coherent") for M in sorted({1, refs})]:
-                kw = {} if method == "blockcopy" else {"method": method, "coords": coords, "isotropic": False}
-                imgs, _ = synth_images(samples, h, a, sets, M, **kw)
+            # The ceiling of any BTF on this geometry: the simulator's own renders of the synthesized
+            # height field and albedo (what geometry synthesis alone leaves of the statistics).
+            sim_dir = work / f"simulator_{m}_{kind.split()[0]}"
+            if not (sim_dir / "samples.json").is_file():
+                capture(m, sim_dir, sets, size=size, seed=7, spp=32, height=h, albedo=a, progress=False)
+            sim = load_sample_set(sim_dir)
+            runs = [("simulator", 0)] + [(meth, M) for meth in ("blockcopy", "coherent") for M in sorted({1, refs})]
+            for method, M in runs:
+                if method == "simulator":
+                    imgs = [sim.image(i) for i in range(len(sets))]
+                else:
+                    kw = {} if method == "blockcopy" else {"method": method, "coords": coords, "isotropic": False}
+                    imgs, _ = synth_images(samples, h, a, sets, M, **kw)
                 ours_d = {k: [] for k in STATISTICS}
                 ref_d = {k: [] for k in STATISTICS}
                 for i in range(len(sets)):
@@ -307,7 +320,8 @@ def statistics(work: Path, materials, size, refs, out: Path) -> dict:
                         ours_d[k].append(o[k])
                         ref_d[k].append(r[k])
                 ratio = {k: float(np.mean(ours_d[k]) / max(np.mean(ref_d[k]), 1e-12)) for k in STATISTICS}
-                label = f"{kind}, M={M}" + ("" if method == "blockcopy" else ", coherent")
+                label = (f"{kind}, simulator (ceiling)" if method == "simulator" else
+                         f"{kind}, M={M}" + ("" if method == "blockcopy" else ", coherent"))
                 res[m][label] = ratio
                 bad = [k for k, v in ratio.items() if v > 1.5]
                 print(f"  {m:12s} {label:32s} " + "  ".join(f"{k} {v:.2f}x" for k, v in ratio.items())
