@@ -86,12 +86,18 @@ def _parse_ints(text: str, n: int | None, what: str) -> list[int]:
 
 
 def _cmd_recover(args) -> int:
-    from .recovery import recover_to_folder
+    from .recovery import HFSParams, recover_to_folder
     images = args.images
     if images not in ("auto", "all"):
         images = _parse_ints(images, None, "--images")
     crop = _parse_ints(args.crop, 4, "--crop") if args.crop else None
-    res = recover_to_folder(args.samples, args.out, images=images, method=args.method, size=args.size, crop=crop)
+    params = None
+    if args.footprint is not None:
+        if not 0.0 <= args.footprint < 1.0 / 3.0:
+            raise InputError(None, f"--footprint: expected a side weight in [0, 1/3), got {args.footprint}")
+        params = HFSParams(footprint=args.footprint)
+    res = recover_to_folder(args.samples, args.out, images=images, method=args.method, size=args.size, crop=crop,
+                            params=params)
     print(f"wrote {args.out}: height.exr, albedo.exr, normals.exr, recover.json "
           f"(images {res.info.get('images')}, {res.info.get('time_s', 0):.2f} s)")
     return 0
@@ -332,6 +338,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--method", default="hfs", choices=["hfs", "hfs-basic", "ps"])
     s.add_argument("--size", type=int, help="work at this size (square, pixels)")
     s.add_argument("--crop", help="x,y,w,h crop of the (rectified) images, pixels")
+    s.add_argument("--footprint", type=float,
+                   help="hfs: side weight a of the pixel-footprint kernel [a, 1-2a, a] (default 1/8: box pixels "
+                        "over a surface interpolated between texels; 0: point samples, as the paper)")
     s.set_defaults(fn=_cmd_recover)
 
     s = sub.add_parser("synth-height", help="synthesize a new, larger height field (paper Sec. 5)")

@@ -322,6 +322,11 @@ def test_cli_recover_writes_all_outputs(tmp_path):
     assert angular_error_deg(n, normals_from_height(h, periodic=False)) < 3.0
     hgt = read_image(out / "height.exr")
     assert hgt.dtype == np.float32 and abs(float(hgt.mean())) < 1e-3
+    assert info["params"]["footprint"] == 0.125
+    # These images are point samples: --footprint 0 says so.
+    r = run_cli("recover", folder, tmp_path / "point", "--images", "0,1,2,3", "--footprint", "0")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "point" / "recover.json").read_text())["params"]["footprint"] == 0.0
 
 
 def test_cli_recover_bad_input_exits_2_and_writes_nothing(tmp_path):
@@ -334,6 +339,9 @@ def test_cli_recover_bad_input_exits_2_and_writes_nothing(tmp_path):
     assert "coplanar" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out")]
+    r = run_cli("recover", folder, out, "--images", "0,1,2", "--footprint", "0.4")
+    assert r.returncode == 2 and "--footprint" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
 
 
 # --- end to end on a (tiny) Mitsuba capture ---------------------------------------------------
