@@ -57,6 +57,7 @@ Usage::
 
     .venv/bin/python scripts/eval_btf.py [--out eval_btf_out] [--size 128]
         [--materials pebbles,plaster,terrycloth] [--held 16] [--refs 4] [--quick]
+        [--only fidelity,consistency,statistics,figures] [--block JSON] [--no-relight]
 """
 
 from __future__ import annotations
@@ -84,6 +85,8 @@ from mitsuba_btf.synthesis.grid import SynthesisConfig, Synthesizer
 
 #: Block-copy tuning of every run (``--block``); the defaults when empty.
 BLOCK: dict = {}
+#: Relighting of the references (``--no-relight``: the paper's pure copies).
+RELIGHT: list = [True]
 
 SEED = 2001
 
@@ -142,6 +145,7 @@ def scores(gts, imgs):
 
 def synth_images(samples, height, albedo, settings, refs, **kw):
     kw.setdefault("block", BlockCopyParams(**BLOCK))
+    kw.setdefault("relight", RELIGHT[0])
     cfg = SynthesisConfig(samples=str(samples.root), height=height, albedo=albedo, settings=settings,
                           refs=refs, periodic=True, template_albedo=albedo is not None, **kw)
     syn = Synthesizer(cfg, samples)
@@ -324,7 +328,7 @@ def statistics(work: Path, materials, size, refs, out: Path) -> dict:
                          f"{kind}, M={M}" + ("" if method == "blockcopy" else ", coherent"))
                 res[m][label] = ratio
                 bad = [k for k, v in ratio.items() if v > 1.5]
-                print(f"  {m:12s} {label:32s} " + "  ".join(f"{k} {v:.2f}x" for k, v in ratio.items())
+                print(f"  {m:12s} {label:36s} " + "  ".join(f"{k} {v:.2f}x" for k, v in ratio.items())
                       + f"  -> {'PASS' if not bad else 'FAIL (' + ', '.join(bad) + ')'}")
     (out / "statistics.json").write_text(json.dumps(res, indent=1))
     return res
@@ -354,7 +358,9 @@ def main() -> int:
     ap.add_argument("--only", default="fidelity,consistency,statistics,figures")
     ap.add_argument("--block", default="{}", help="block-copy tuning as JSON, e.g. '{\"prefer_large\": 0.2}' "
                     "(fields of mitsuba_btf.synthesis.blockcopy.BlockCopyParams)")
+    ap.add_argument("--no-relight", action="store_true", help="synthesize without the references' relighting")
     a = ap.parse_args()
+    RELIGHT[0] = not a.no_relight
     BLOCK.update(json.loads(a.block))
     BlockCopyParams(**BLOCK)  # unknown or invalid fields fail here, before any work
     if a.quick:
