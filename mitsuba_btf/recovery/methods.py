@@ -228,7 +228,8 @@ def fit(images: np.ndarray, lights: np.ndarray, mask: np.ndarray | None = None, 
     """
     params = params or HFSParams()
     if not 0.0 <= params.footprint < 1.0 / 3.0:
-        raise ValueError(f"footprint must be in [0, 1/3) (the kernel's centre weight is 1 - 2a), got {params.footprint}")
+        raise ValueError(f"footprint must be in [0, 1/3) (the kernel's centre weight is 1 - 2a), "
+                         f"got {params.footprint}")
     I = np.asarray(images, dtype=np.float64)
     L = np.asarray(lights, dtype=np.float64)
     K, H, Wd = I.shape
