@@ -47,6 +47,37 @@ def test_bump_casts_shadow_away_from_light():
     assert img[36:44, 20:28].mean() < 0.3 * flat and img[8:16, 20:28].mean() > 0.8 * flat
 
 
+def test_meshes_shade_with_the_height_fields_own_normals():
+    from mitsuba_btf.render import heightfield_mesh
+    from mitsuba_btf.surface import normals_from_height
+    rng = np.random.default_rng(2)
+    h = 3.0 * rng.random((12, 10))  # steep at the pixel scale, where face-normal averages differ most
+    b = 3
+    vn = np.array(mi.traverse(heightfield_mesh(h, border=b))["vertex_normals"]).reshape(12 + 2 * b, 10 + 2 * b, 3)
+    want = np.pad(normals_from_height(h), ((b, b), (b, b), (0, 0)), mode="wrap")
+    np.testing.assert_allclose(vn, want, atol=1e-6)
+
+
+@needs_vec
+def test_unshadowed_render_follows_the_truth_normals():
+    # No shadows or interreflection, view from above: a texel's value is the Lambertian shading of
+    # the truth normals, seen through the box pixel (about the [1/8, 3/4, 1/8]² footprint of recovery).
+    from scipy.ndimage import gaussian_filter
+    from mitsuba_btf.recovery.hfs import footprint_filter
+    from mitsuba_btf.surface import normals_from_height
+    h = 4.0 * gaussian_filter(np.random.default_rng(3).normal(size=(32, 32)), 1.0, mode="wrap")
+    L = np.array([np.sin(np.radians(40)), 0.0, np.cos(np.radians(40))])
+    want = footprint_filter(0.5 / np.pi * np.clip(normals_from_height(h) @ L, 0, None), 0.125)
+    err = []
+    for mitsuba_normals in (False, True):
+        r = HeightFieldRenderer(h, albedo=np.full(h.shape + (3,), 0.5, np.float32), spp=64, shadows=False,
+                                interreflection=False)
+        if mitsuba_normals:  # what the meshes used to shade with
+            r.mesh.recompute_vertex_normals()
+        err.append(np.mean(np.abs(r.render((0, 0, 40, 0), channels="gray") - want)) / want.mean())
+    assert err[0] < 0.07 and err[0] < 0.75 * err[1], err
+
+
 @needs_vec
 def test_shadows_switch():
     h = _bump()
