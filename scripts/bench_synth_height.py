@@ -29,7 +29,10 @@ Speed: median of 3 runs of 200² -> 512² (wall clock, default options).
 Usage::
 
     .venv/bin/python scripts/bench_synth_height.py [--trials 3] [--materials a,b]
-        [--opts '{"k": 3}'] [--embark] [--no-copy-table]
+        [--opts '{"k": 3}'] [--embark] [--no-copy-table] [--first-trial 0]
+
+``--first-trial N`` runs trials N, N+1, ... instead, whose instances share
+no seed with the reported trials 0..2: tune options there, report here.
 """
 
 from __future__ import annotations
@@ -149,13 +152,13 @@ def _crop_medians(ds: list) -> dict:
             for k in STATISTICS}
 
 
-def evaluate(names, trials: int, opts: dict, embark: str | None, copy_table: bool):
+def evaluate(names, trials: int, opts: dict, embark: str | None, copy_table: bool, first: int = 0):
     rows = {}
     for name in names:
         acc, acc_copy, acc_e = ([], [], [], []), ([], [], [], []), ([], [], [], [])
         verb, verb_copy, verb_floor, verb_emb, times, emb_times = [], [], [], [], [], []
         ex_d, exq_d = [], []
-        for t in range(trials):
+        for t in range(first, first + trials):
             s = seeds(t)
             ex = exemplar_of(name, s["A"])
             res = synthesize_height(ex, OUT, seed=t, **opts)
@@ -173,7 +176,7 @@ def evaluate(names, trials: int, opts: dict, embark: str | None, copy_table: boo
             verb.append(verbatim_patch_fraction(res.height, ex, 7))
             verb_copy.append(verbatim_patch_fraction(copies, ex, 7))
             verb_floor.append(verbatim_patch_fraction(gt_height(name, OUT, s["D"]), ex, 7))
-            if embark is not None and t == 0:
+            if embark is not None and t == first:
                 eo, exq, el = run_embark(embark, ex, OUT, t)
                 emb_times.append(el)
                 for a, b in zip(acc_e, distances(describe_image(eo), gt)):
@@ -234,6 +237,8 @@ def speed(opts: dict, name: str = "pebbles", runs: int = 3) -> list[float]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="Height-field synthesis benchmark (quality and speed).")
     ap.add_argument("--trials", type=int, default=3)
+    ap.add_argument("--first-trial", type=int, default=0,
+                    help="first trial index (its instance seeds); tune on trials other than the reported 0..2")
     ap.add_argument("--materials", default=",".join(MATERIALS))
     ap.add_argument("--opts", default="{}", help="JSON dict of synthesize_height options")
     ap.add_argument("--embark", action="store_true", help="also run the Embark texture-synthesis CLI")
@@ -250,7 +255,7 @@ def main(argv=None) -> int:
     print(f"\nSpeed {EX}² -> {OUT}² (pebbles exemplar), wall clock: runs {', '.join(f'{t:.3f}' for t in ts)} s; "
           f"median {med:.3f} s; target <= 1.5 s: {'yes' if med <= 1.5 else 'NO'}  "
           f"({os.cpu_count()} cores, machine shared: see load) load avg {os.getloadavg()[0]:.1f}")
-    rows = evaluate(names, args.trials, opts, embark, not args.no_copy_table)
+    rows = evaluate(names, args.trials, opts, embark, not args.no_copy_table, args.first_trial)
     n_ok, n = print_table(rows, "ours", f"Quality (default output): median distance to fresh GT instances, "
                                         f"{CROP}² crops (autocorr: full {OUT}² images), ratio = ours / GT-vs-GT")
     if not args.no_copy_table:
