@@ -93,9 +93,10 @@ def _cmd_recover(args) -> int:
     crop = _parse_ints(args.crop, 4, "--crop") if args.crop else None
     params = None
     if args.footprint is not None:
-        if not 0.0 <= args.footprint < 1.0 / 3.0:
-            raise InputError(None, f"--footprint: expected a side weight in [0, 1/3), got {args.footprint}")
-        params = HFSParams(footprint=args.footprint)
+        try:
+            params = HFSParams(footprint=args.footprint)
+        except ValueError as e:
+            raise InputError(None, f"--footprint: {e}") from None
     res = recover_to_folder(args.samples, args.out, images=images, method=args.method, size=args.size, crop=crop,
                             params=params)
     print(f"wrote {args.out}: height.exr, albedo.exr, normals.exr, recover.json "

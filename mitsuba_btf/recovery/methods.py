@@ -119,6 +119,11 @@ class HFSParams:
     levels: int = 2
     footprint: float = 0.125
 
+    def __post_init__(self):
+        if not 0.0 <= self.footprint < 1.0 / 3.0:
+            raise ValueError(f"footprint must be in [0, 1/3) (the kernel's centre weight is 1 - 2a), "
+                             f"got {self.footprint}")
+
     def as_dict(self) -> dict:
         d = dict(self.__dict__)
         d["schedule"] = dict(self.schedule.__dict__)
@@ -227,9 +232,6 @@ def fit(images: np.ndarray, lights: np.ndarray, mask: np.ndarray | None = None, 
     Fit
     """
     params = params or HFSParams()
-    if not 0.0 <= params.footprint < 1.0 / 3.0:
-        raise ValueError(f"footprint must be in [0, 1/3) (the kernel's centre weight is 1 - 2a), "
-                         f"got {params.footprint}")
     I = np.asarray(images, dtype=np.float64)
     L = np.asarray(lights, dtype=np.float64)
     K, H, Wd = I.shape
