@@ -63,6 +63,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import sys
 import time
@@ -86,7 +87,7 @@ from mitsuba_btf.synthesis.grid import SynthesisConfig, Synthesizer
 #: Block-copy tuning of every run (``--block``); the defaults when empty.
 BLOCK: dict = {}
 #: Relighting of the references (``--no-relight``: the paper's pure copies).
-RELIGHT: list = [True]
+RELIGHT: dict = {"relight": True}
 
 SEED = 2001
 
@@ -145,7 +146,8 @@ def scores(gts, imgs):
 
 def synth_images(samples, height, albedo, settings, refs, **kw):
     kw.setdefault("block", BlockCopyParams(**BLOCK))
-    kw.setdefault("relight", RELIGHT[0])
+    for k, v in RELIGHT.items():
+        kw.setdefault(k, v)
     cfg = SynthesisConfig(samples=str(samples.root), height=height, albedo=albedo, settings=settings,
                           refs=refs, periodic=True, template_albedo=albedo is not None, **kw)
     syn = Synthesizer(cfg, samples)
@@ -239,8 +241,12 @@ def consistency(work: Path, materials, size, refs, out: Path) -> dict:
         samples, _, _ = make_capture(work, m, size, 16)
         h, a, coords = synthesized_geometry(work, m, size)
         nrm = normals_from_height(h)
-        btf = synthesize_btf(samples, h, work / f"consistency_{m}.btf", albedo=a, settings=sets, refs=refs, block=BLOCK,
-                             template_albedo=True, resume=True, progress=False, pixel_type="float", periodic=True)
+        # One cached BTF per configuration: resuming one with other parameters is refused.
+        tag = ("relit" if RELIGHT["relight"] else "norelight") + (
+            "_" + hashlib.sha1(json.dumps(BLOCK, sort_keys=True).encode()).hexdigest()[:8] if BLOCK else "")
+        btf = synthesize_btf(samples, h, work / f"consistency_{m}_{tag}.btf", albedo=a, settings=sets, refs=refs,
+                             block=BLOCK, template_albedo=True, resume=True, progress=False, pixel_type="float",
+                             periodic=True, **RELIGHT)
         ours = [btf.image_at(i) for i in range(len(sets))]
         ref_dir = work / f"consistency_truth_{m}"
         if not (ref_dir / "samples.json").is_file():
@@ -360,7 +366,7 @@ def main() -> int:
                     "(fields of mitsuba_btf.synthesis.blockcopy.BlockCopyParams)")
     ap.add_argument("--no-relight", action="store_true", help="synthesize without the references' relighting")
     a = ap.parse_args()
-    RELIGHT[0] = not a.no_relight
+    RELIGHT.update(relight=not a.no_relight)
     BLOCK.update(json.loads(a.block))
     BlockCopyParams(**BLOCK)  # unknown or invalid fields fail here, before any work
     if a.quick:
