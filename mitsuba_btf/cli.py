@@ -68,6 +68,11 @@ def _cmd_capture(args) -> int:
         height = height[..., 0]
     if height is not None and not np.all(np.isfinite(height)):
         raise InputError(args.height, "height field has NaN or Inf")
+    if height is not None and min(height.shape) < 8:
+        raise InputError(args.height, f"height field {height.shape[1]}x{height.shape[0]} is smaller than 8x8")
+    if albedo is not None and albedo.shape[:2] != height.shape:
+        raise InputError(args.albedo, f"albedo {albedo.shape[1]}x{albedo.shape[0]} differs from the height field "
+                                      f"{height.shape[1]}x{height.shape[0]}")
     out = capture(args.material, args.out, settings, size=args.size, seed=args.seed,
                   rectified=not args.unrectified, spp=args.spp, height=height, albedo=albedo,
                   preview=args.preview, overwrite=args.force, progress=not args.quiet)
@@ -120,6 +125,12 @@ def _cmd_synth_height(args) -> int:
         extra = [a]
     if args.size <= 0:
         raise InputError(None, f"--size must be positive, got {args.size}")
+    from .io.atomic import check_output
+    for path in (args.out, args.albedo_out, args.coords_out):
+        if path:
+            if not str(path).lower().endswith(".exr"):
+                raise InputError(path, "outputs are OpenEXR files: give a name ending in .exr")
+            check_output(path, overwrite=True)  # before the work, so a bad path leaves nothing written
     try:
         res = synthesize_height(h, args.size, seed=args.seed, tileable=args.tileable, extra=extra)
     except ValueError as e:
@@ -165,6 +176,10 @@ def _pipeline(args, demo: bool) -> int:
         grid = parse_grid(args.grid)
     except ValueError as e:
         raise InputError(None, str(e)) from None
+    if args.workers < 1:
+        raise InputError(None, f"--workers must be >= 1, got {args.workers}")
+    if not demo and args.size is not None and args.size < 16:
+        raise InputError(None, f"--size must be >= 16 pixels, got {args.size}")
     cfg = PipelineConfig(grid=grid, workers=args.workers, demo=demo, method=args.method)
     if demo:
         from .materials import MATERIALS
@@ -173,7 +188,7 @@ def _pipeline(args, demo: bool) -> int:
         cfg.material = args.material
     else:
         cfg.crop = _parse_ints(args.crop, 4, "--crop") if args.crop else None
-        if args.size:
+        if args.size is not None:
             cfg.work_size = args.size
             cfg.synth_size = max(args.size, int(args.size * 1.5) // 4 * 4)
     t = time.perf_counter()
@@ -451,6 +466,12 @@ def main(argv=None) -> int:
         return int(args.fn(args) or 0)
     except InputError as e:
         print(f"mitsuba-btf: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        # An output (or input) the system refuses: a parent that is a file, no
+        # permission, a full disk.  The user's to fix, not a bug: one line.
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"mitsuba-btf: error: {where}{e.strerror or e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("mitsuba-btf: interrupted", file=sys.stderr)

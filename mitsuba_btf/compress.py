@@ -14,12 +14,16 @@
 from __future__ import annotations
 
 import importlib.resources
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from .directions import curet_conditions, eq8_weights
 from .errors import InputError
+from .io.atomic import check_output
 from .io.btf import BTF
 from .io.btf_pca import factorize_groups, view_groups, write_pca_btf
 from .io.images import to_gray
@@ -38,6 +42,7 @@ def compress_btf(src: BTF, out, components: int = 32, progress: bool = False, ha
     """
     if components < 1:
         raise InputError(None, f"--components must be >= 1, got {components}")
+    check_output(out, overwrite=False, folder=True)
     if src.layout != "images":
         raise InputError(src.path, "already compressed")
     if src.missing(verify=False):
@@ -105,18 +110,33 @@ def calibrate_btf(src: BTF, table_settings, table_values, out, m: int = 4, gamma
     idx, w, _ = eq8_weights(s, table_settings, m, gamma=gamma, isotropic=isotropic)
     brdf = (w * np.clip(np.asarray(table_values, dtype=np.float64), 0, None)[idx]).sum(1)
     target = brdf * np.cos(np.radians(s[:, 2]))
-    out_btf = BTF.create(out, s, src.shape, dict(src.meta, calibrated={"m": m, "gamma": gamma,
-                                                                     "isotropic": isotropic}),
-                         pixel_type=src.pixel_type)
-    it = range(len(src))
-    if progress:
-        from tqdm import tqdm
-        it = tqdm(it, desc="calibrate", unit="img")
-    scales = np.empty(len(src))
-    for i in it:
-        img = src.image_at(i)
-        mean = float(to_gray(img if img.shape[2] == 3 else img[..., 0]).mean())
-        scales[i] = target[i] / mean if mean > 0 else 0.0
-        out_btf.write(i, img * scales[i])
-    out_btf.update_meta(calibration_scales=scales.round(6).tolist())
-    return out_btf
+    out = check_output(out, overwrite=False, folder=True)
+    if src.layout != "images":
+        raise InputError(src.path, "calibrate needs an uncompressed BTF (layout 'images')")
+    if src.missing(verify=False):
+        raise InputError(src.path, f"{len(src.missing(verify=False))} images not written yet")
+    # Built in a hidden sibling and renamed at the end: a bad source image or a
+    # kill leaves no half-calibrated BTF under ``out``.
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix="." + out.name + ".", dir=out.parent))
+    tmp.rmdir()
+    try:
+        out_btf = BTF.create(tmp, s, src.shape, dict(src.meta, calibrated={"m": m, "gamma": gamma,
+                                                                         "isotropic": isotropic}),
+                             pixel_type=src.pixel_type)
+        it = range(len(src))
+        if progress:
+            from tqdm import tqdm
+            it = tqdm(it, desc="calibrate", unit="img")
+        scales = np.empty(len(src))
+        for i in it:
+            img = src.image_at(i)
+            mean = float(to_gray(img if img.shape[2] == 3 else img[..., 0]).mean())
+            scales[i] = target[i] / mean if mean > 0 else 0.0
+            out_btf.write(i, img * scales[i])
+        out_btf.update_meta(calibration_scales=scales.round(6).tolist())
+        os.replace(tmp, out)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return BTF.open(out)

@@ -156,6 +156,11 @@ def regular_grid(n_theta: int = 5, n_phi: int = 12) -> np.ndarray:
     return np.concatenate([v, l], axis=1)
 
 
+#: Directions a ``NTxNP`` grid may have: a grid is every view × light pair, so
+#: 1024 directions are already ~10⁶ settings (the paper's 5x12: 60, i.e. 3600).
+MAX_GRID_DIRECTIONS = 1024
+
+
 def parse_grid(spec: str) -> tuple[int, int]:
     """Parse ``"5x12"`` into ``(5, 12)``."""
     try:
@@ -165,6 +170,9 @@ def parse_grid(spec: str) -> tuple[int, int]:
         raise ValueError(f"grid {spec!r}: expected NTxNP, e.g. 5x12") from None
     if nt < 1 or npf < 1:
         raise ValueError(f"grid {spec!r}: sizes must be positive")
+    if nt * npf > MAX_GRID_DIRECTIONS:
+        raise ValueError(f"grid {spec!r}: {nt * npf} directions, at most {MAX_GRID_DIRECTIONS} "
+                         f"({MAX_GRID_DIRECTIONS ** 2} view × light settings)")
     return nt, npf
 
 

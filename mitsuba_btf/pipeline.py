@@ -128,6 +128,8 @@ class Pipeline:
                     spp=self.cfg.capture_spp, progress=False)
             return {"images": 205, "material": self.cfg.material}
         s = import_any(self.source, self.out / "import")
+        if len(s) < 3:  # recovery's minimum: refuse here, naming the user's folder, before writing the copy
+            raise InputError(self.source, f"the pipeline needs at least 3 images (recovery), the set has {len(s)}")
         images, valid = surface_plane_images(s)
         box = self.cfg.crop or auto_crop(valid)
         write_cropped(s, images, box, dst)

@@ -159,7 +159,23 @@ def prepare_assets(folder, btfs: dict | None = None, size: int = 64, grid: tuple
     from .directions import regular_grid
     from .materials import generate
     from .render.capture import capture_btf
+    from .errors import InputError
+    from .io.btf import BTF
+    from .materials import MATERIALS
     folder = Path(folder)
+    if int(size) < 8:
+        raise InputError(None, f"--size must be >= 8 pixels, got {size}")
+    for name, path in (btfs or {}).items():
+        if not name or "/" in name or name.startswith("."):
+            raise InputError(None, f"--btf {name}={path}: the name must be a plain file stem")
+        b = BTF.open(path)  # raises naming the file: a missing or broken BTF is refused before any writing
+        if b.layout == "images" and b.missing():
+            raise InputError(path, f"{len(b.missing())} of {len(b)} images missing or corrupt")
+    for name in materials:
+        if name not in MATERIALS and name not in (btfs or {}):
+            raise InputError(None, f"unknown material {name!r}; choose one of {', '.join(sorted(MATERIALS))}")
+    from .io.atomic import check_output
+    check_output(folder, overwrite=True, folder=True)
     folder.mkdir(parents=True, exist_ok=True)
     out = {}
     if not (folder / "torus.ply").exists():

@@ -97,6 +97,43 @@ def test_cli_and_bad_input(small_btf, tmp_path):
         read_brdf_table(str(tmp_path / "none.txt"))
 
 
+def test_outputs_are_never_overwritten_nor_half_written(small_btf, tmp_path):
+    import json
+    import shutil
+    # compress refuses an existing output: its own source, another BTF, an unrelated folder.
+    keep = tmp_path / "junk"
+    keep.mkdir()
+    (keep / "mine.txt").write_text("keep")
+    for dst in (small_btf.path, keep):
+        r = run_cli("compress", small_btf.path, dst, "--components", "2", "--quiet")
+        assert r.returncode == 2 and "already exists" in r.stderr and str(dst) in r.stderr
+    assert (keep / "mine.txt").read_text() == "keep" and BTF.open(small_btf.path).layout == "images"
+    # An output under a file is one line, exit 2 (not a traceback).
+    (tmp_path / "afile").write_text("")
+    r = run_cli("compress", small_btf.path, tmp_path / "afile" / "x.btf", "--components", "2")
+    assert r.returncode == 2 and "not a folder" in r.stderr and "Traceback" not in r.stderr
+    # calibrate on a source with a bad image: exit 2, and no half-calibrated BTF left.
+    bad = tmp_path / "bad.btf"
+    shutil.copytree(small_btf.path, bad)
+    victim = sorted((bad / "images").iterdir())[3]
+    victim.write_bytes(victim.read_bytes()[:40])
+    r = run_cli("calibrate", bad, "--brdf", "curet:5", tmp_path / "c.btf", "--quiet")
+    assert r.returncode == 2 and not (tmp_path / "c.btf").exists(), r.stderr
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".c.btf")]
+    # A header whose settings are not rows of 4 numbers, or an image of another size.
+    hdr = json.loads((bad / "btf.json").read_text())
+    hdr["settings"][2] = [200, 0, "x"]
+    (bad / "btf.json").write_text(json.dumps(hdr))
+    with pytest.raises(InputError, match="btf.json"):
+        BTF.open(bad)
+    other = tmp_path / "other.btf"
+    shutil.copytree(small_btf.path, other)
+    shutil.copy(capture_btf("pebbles", tmp_path / "tiny.btf", regular_grid(1, 2), size=8, spp=1).image_path(0),
+                other / "images" / "00001.exr")
+    with pytest.raises(InputError, match="00001.exr.*header says 16x16"):
+        BTF.open(other).image_at(1)
+
+
 def test_compressed_plugin_scalar_and_vectorized_agree(small_btf, tmp_path):
     import subprocess
     import sys

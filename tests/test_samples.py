@@ -161,3 +161,21 @@ def test_settings_files(tmp_path):
     p.write_text("10,20,95,0\n")
     with pytest.raises(InputError, match="out of range"):
         read_settings_file(p)
+
+
+def test_settings_files_and_grids_with_bad_content(tmp_path):
+    from mitsuba_btf.io.settings import resolve_settings
+    cases = {"ragged.txt": "30 0 45 90\n30 0 45\n", "ragged.json": "[[30,0,45,90],[30,0,45]]",
+             "strs.json": '[[30,0,45,90],[30,0,"x",90]]'}
+    for name, text in cases.items():
+        (tmp_path / name).write_text(text)
+    (tmp_path / "binary.txt").write_bytes(bytes(range(256)) * 2)
+    for name in list(cases) + ["binary.txt"]:
+        with pytest.raises(InputError, match=name):
+            resolve_settings(str(tmp_path / name))
+    # A missing file whose name has an "x" is a missing file, not a bad grid; huge grids are refused.
+    with pytest.raises(InputError, match="not found"):
+        resolve_settings(str(tmp_path / "nofile.txt"))
+    with pytest.raises(InputError, match="at most"):
+        resolve_settings("grid:100000x100000")
+    assert resolve_settings("grid:2x3").shape == (36, 4)

@@ -54,3 +54,24 @@ def write_json_atomic(path, obj) -> None:
     with os.fdopen(fd, "w") as f:
         json.dump(obj, f, indent=1)
     publish(tmp, path)
+
+
+def check_output(path, overwrite: bool, folder: bool = False) -> Path:
+    """Refuse, before any work, an output path that cannot or may not be written.
+
+    Raises :class:`~mitsuba_btf.errors.InputError` naming ``path`` when the
+    nearest existing ancestor is not a folder, when ``path`` is a folder but
+    a file is expected, or (``overwrite=False``) when it exists at all.
+    """
+    from ..errors import InputError
+    p = Path(path)
+    anc = p.parent
+    while not anc.exists() and anc != anc.parent:
+        anc = anc.parent
+    if not anc.is_dir():
+        raise InputError(p, f"cannot write here: {anc} is not a folder")
+    if p.is_dir() and not folder:
+        raise InputError(p, "is a folder, expected a file name")
+    if p.exists() and not overwrite:
+        raise InputError(p, "already exists; remove it or choose another output")
+    return p

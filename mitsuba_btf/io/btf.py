@@ -130,6 +130,17 @@ class BTF:
         for k in ("settings", "shape"):
             if k not in header:
                 raise InputError(hp, f"header lacks {k!r}")
+        try:
+            st = np.asarray(header["settings"], dtype=np.float64)
+            shape = tuple(int(x) for x in header["shape"])
+        except (TypeError, ValueError):
+            raise InputError(hp, "settings must be rows of 4 numbers and shape a list of integers") from None
+        if st.ndim != 2 or st.shape[1] != 4 or len(st) == 0 or not np.all(np.isfinite(st)):
+            raise InputError(hp, "settings must be a non-empty list of [θv, φv, θl, φl] rows of finite degrees")
+        if len(shape) != 3 or min(shape) < 1:
+            raise InputError(hp, f"shape must be [H, W, C] of positive integers, got {header['shape']!r}")
+        if header.get("layout", "images") not in ("images", "pca"):
+            raise InputError(hp, f"unknown layout {header.get('layout')!r} (expected 'images' or 'pca')")
         return cls(path, header)
 
     # -- writing ---------------------------------------------------------------
@@ -204,7 +215,11 @@ class BTF:
         if not p.is_file():
             raise InputError(p, f"image of setting {i} not written yet")
         a = read_image(p)
-        return a[..., None] if a.ndim == 2 else a
+        a = a[..., None] if a.ndim == 2 else a
+        if a.shape != tuple(self.shape):
+            raise InputError(p, f"image is {a.shape[1]}x{a.shape[0]}x{a.shape[2]}, the BTF's header says "
+                                f"{self.shape[1]}x{self.shape[0]}x{self.shape[2]}")
+        return a
 
     def nearest(self, view, light, isotropic: bool | None = None) -> int:
         """Index of the stored setting nearest to (view, light) by Eq. 6 (or Eq. 7)."""

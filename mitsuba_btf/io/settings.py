@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,10 @@ def read_settings_file(path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "settings file not found")
-    text = path.read_text()
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise InputError(path, "not a text settings file") from None
     rows = []
     if path.suffix.lower() == ".json":
         try:
@@ -53,9 +57,14 @@ def read_settings_file(path) -> np.ndarray:
             if len(vals) == 5:
                 vals = vals[1:]  # leading condition number
             rows.append(vals)
-    a = np.asarray(rows, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != 4 or len(a) == 0:
-        raise InputError(path, "expected rows of 4 angles (view θ, φ, light θ, φ) in degrees")
+    bad = next((i for i, r in enumerate(rows) if len(r) != 4), None)
+    if bad is not None or not rows:
+        where = "" if bad is None else f"row {bad + 1}: "
+        raise InputError(path, f"{where}expected rows of 4 angles (view θ, φ, light θ, φ) in degrees")
+    try:
+        a = np.asarray(rows, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(path, "angles must be numbers") from None
     if not np.all(np.isfinite(a)):
         raise InputError(path, "NaN or infinite angle")
     if np.any((a[:, [0, 2]] < 0) | (a[:, [0, 2]] >= 90)):
@@ -71,7 +80,8 @@ def resolve_settings(spec: str) -> np.ndarray:
     if s.lower() == "curet92":
         return curet_conditions(kept92_only=True)
     g = s[5:] if s.lower().startswith("grid:") else s
-    if "x" in g.lower() and not Path(s).exists():
+    looks_like_file = Path(s).suffix[1:].isalpha() or "/" in s or os.sep in s
+    if s.lower().startswith("grid:") or ("x" in g.lower() and not looks_like_file and not Path(s).exists()):
         try:
             return regular_grid(*parse_grid(g))
         except ValueError as e:

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from .atomic import publish
+from .atomic import check_output, publish
 from .btf import BTF
 from .images import linear_to_srgb, srgb_to_linear
 
@@ -101,7 +101,7 @@ def export_ubo_zip(btf: BTF, out, m: int = 4, gamma: float = 8.0, exposure: floa
     """
     import imageio.v3 as iio
     from ..directions import eq8_weights, wrap_deg
-    out = Path(out)
+    out = check_output(out, overwrite=False)
     d = ubo_directions()
     pairs = [(v, l) for v in d for l in d]
     targets = np.array([[v[0], wrap_deg(v[1]), l[0], wrap_deg(l[1])] for v, l in pairs])

@@ -105,6 +105,14 @@ def capture(material, out, settings, size: int = 256, seed: int = 0, rectified: 
     """
     out = Path(out)
     settings = np.atleast_2d(np.asarray(settings, dtype=np.float64))
+    if int(size) < 8 and height is None:
+        raise InputError(None, f"--size must be >= 8 pixels, got {size}")
+    if int(spp) < 1:
+        raise InputError(None, f"--spp must be >= 1, got {spp}")
+    if int(seed) < 0:
+        raise InputError(None, f"--seed must be >= 0, got {seed}")
+    if height is not None and min(np.shape(height)[:2]) < 8:
+        raise InputError(None, f"height field {np.shape(height)[1]}x{np.shape(height)[0]} is smaller than 8x8")
     if out.exists() and not overwrite:
         raise InputError(out, "already exists (use --force to replace it)")
     if isinstance(material, Material):

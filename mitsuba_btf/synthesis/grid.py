@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..io.atomic import check_output
 from ..io.btf import BTF
 from ..io.images import read_image
 from ..io.samples import SampleSet, load_sample_set
@@ -353,7 +354,7 @@ def _resample(height: np.ndarray, albedo, size: int):
     if (H, W) == (size, size):
         return height, albedo
     if H != W:
-        raise InputError(None, f"--size needs a square height field, got {W}x{H}")
+        raise InputError(None, f"--size needs a square height field, got {W}x{H} (resample it, or leave --size out)")
     f = size / H
     h = resize(height.astype(np.float64), (size, size), order=1, anti_aliasing=f < 1, mode="wrap") * f
     a = None if albedo is None else resize(np.asarray(albedo, np.float64), (size, size) + albedo.shape[2:],
@@ -461,6 +462,7 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     BTF
         The opened BTF (complete unless ``limit`` stopped early).
     """
+    check_output(out, overwrite=True, folder=True)  # a parent that is a file: refused before any work
     s = samples if isinstance(samples, SampleSet) else load_sample_set(samples)
     h = load_height(height)
     a = None
@@ -482,6 +484,12 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     elif coords is not None:
         raise InputError(None, "coords are used by method='coherent' only")
     if size is not None:
+        if int(size) < 8:
+            raise InputError(None, f"--size must be >= 8 pixels, got {size}")
+        if h.shape[0] != h.shape[1] and int(size) != h.shape[0]:
+            raise InputError(height if isinstance(height, (str, os.PathLike)) else None,
+                             f"--size needs a square height field, got {h.shape[1]}x{h.shape[0]} "
+                             "(resample it, or leave --size out)")
         if registered and int(size) != h.shape[0]:
             raise InputError(None, "registered synthesis keeps the samples' grid: do not resample (size)")
         h, a = _resample(h, a, int(size))
