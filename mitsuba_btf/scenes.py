@@ -157,11 +157,11 @@ def prepare_assets(folder, btfs: dict | None = None, size: int = 64, grid: tuple
         it) unless given in ``btfs`` or already present.
     """
     from .directions import regular_grid
-    from .materials import generate
-    from .render.capture import capture_btf
     from .errors import InputError
+    from .io.atomic import check_output
     from .io.btf import BTF
-    from .materials import MATERIALS
+    from .materials import MATERIALS, generate
+    from .render.capture import capture_btf
     folder = Path(folder)
     if int(size) < 8:
         raise InputError(None, f"--size must be >= 8 pixels, got {size}")
@@ -174,7 +174,6 @@ def prepare_assets(folder, btfs: dict | None = None, size: int = 64, grid: tuple
     for name in materials:
         if name not in MATERIALS and name not in (btfs or {}):
             raise InputError(None, f"unknown material {name!r}; choose one of {', '.join(sorted(MATERIALS))}")
-    from .io.atomic import check_output
     check_output(folder, overwrite=True, folder=True)
     folder.mkdir(parents=True, exist_ok=True)
     out = {}
