@@ -179,3 +179,12 @@ def test_settings_files_and_grids_with_bad_content(tmp_path):
     with pytest.raises(InputError, match="at most"):
         resolve_settings("grid:100000x100000")
     assert resolve_settings("grid:2x3").shape == (36, 4)
+
+
+def test_import_with_a_broken_image_leaves_no_sample_set(tmp_path):
+    src = tmp_path / "cu"
+    src.mkdir()
+    (src / "01-001.bmp").write_bytes(b"")
+    r = run_cli("import", "curet", src, "--out", tmp_path / "out")
+    assert r.returncode == 2 and "01-001.bmp" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "out").exists()
