@@ -327,6 +327,12 @@ def test_cli_recover_writes_all_outputs(tmp_path):
     r = run_cli("recover", folder, tmp_path / "point", "--images", "0,1,2,3", "--footprint", "0")
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "point" / "recover.json").read_text())["params"]["footprint"] == 0.0
+    # Re-recovering into the same folder with other images leaves no stale weight map behind.
+    (out / "notes.txt").write_text("mine")
+    r = run_cli("recover", folder, out, "--images", "0,1,3", "--method", "hfs")
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in out.glob("weights_*.png")) == ["weights_0.png", "weights_1.png", "weights_3.png"]
+    assert (out / "notes.txt").read_text() == "mine"
 
 
 def test_cli_recover_bad_input_exits_2_and_writes_nothing(tmp_path):

@@ -217,11 +217,21 @@ def recover(samples, images="auto", method: str = "hfs", size: int | None = None
                           weights=f.weights.astype(np.float32), labels=f.labels, mask=valid, info=info)
 
 
+def _previous_weight_maps(out: Path) -> set:
+    """Weight-map names an earlier recovery wrote into ``out`` (from its ``recover.json``)."""
+    try:
+        return {f"weights_{int(i)}.png" for i in json.loads((out / "recover.json").read_text())["images"]}
+    except (OSError, ValueError, KeyError, TypeError):
+        return set()
+
+
 def write_result(result: RecoveryResult, out) -> Path:
     """Write a result into folder ``out`` (see the module doc); every file lands complete or not at all.
 
     All files are written to a temporary sibling folder first and then moved
-    into ``out`` (created if missing; same-named files in it are replaced).
+    into ``out`` (created if missing; same-named files in it are replaced,
+    and an earlier recovery's weight maps that this one does not write are
+    removed, so the folder describes one run).
     """
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -238,8 +248,11 @@ def write_result(result: RecoveryResult, out) -> Path:
         if not out.exists():
             os.replace(tmp, out)
         else:
+            stale = _previous_weight_maps(out) - {f"weights_{i}.png" for i in result.info["images"]}
             for f in sorted(tmp.iterdir()):
                 os.replace(f, out / f.name)
+            for name in stale:  # an earlier recovery's maps of images this one did not use
+                (out / name).unlink(missing_ok=True)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
