@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -252,8 +253,14 @@ def render_scene(scene_path, out, spp: int | None = None, defines: dict | None =
     try:
         scene = mi.load_file(str(scene_path), **(defines or {}))
     except Exception as e:  # Mitsuba reports parse/plugin errors as RuntimeError
-        msg = str(e).strip().splitlines()
-        raise InputError(scene_path, msg[-1] if msg else type(e).__name__) from None
+        # The last line says what is wrong; where it is a "- detail" item (Mitsuba's
+        # "[parser.cpp:N] Found unused parameters:\n  - $x=3"), the line above says of what.
+        lines = [re.sub(r"^\[[\w.]+:\d+\]\s*", "", ln).strip() for ln in str(e).strip().splitlines()]
+        lines = [ln for ln in lines if ln]
+        msg = lines[-1] if lines else type(e).__name__
+        if msg.startswith("- ") and len(lines) > 1:
+            msg = f"{lines[-2]} {msg[2:]}"
+        raise InputError(scene_path, msg) from None
     sensor = scene.sensors()[0]
     total = spp or sensor.sampler().sample_count()
     passes = max(1, min(passes, total))

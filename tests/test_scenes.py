@@ -55,3 +55,6 @@ def test_render_cli_bad_input(tmp_path, assets):
     assert r.returncode == 2 and "bad.xml" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     r = run_cli("render", scenes_dir() / "preview_sphere.xml", "-o", tmp_path / "z.png")
     assert r.returncode == 2 and ".exr" in r.stderr
+    # A -D parameter the scene does not use: the message says so and names it.
+    r = run_cli("render", scenes_dir() / "preview_sphere.xml", "-o", tmp_path / "w.exr", "-D", "nosuch=3")
+    assert r.returncode == 2 and "unused parameters" in r.stderr and "nosuch" in r.stderr
