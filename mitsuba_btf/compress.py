@@ -14,16 +14,13 @@
 from __future__ import annotations
 
 import importlib.resources
-import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from .directions import curet_conditions, eq8_weights
 from .errors import InputError
-from .io.atomic import check_output
+from .io.atomic import atomic_folder, check_output
 from .io.btf import BTF
 from .io.btf_pca import factorize_groups, view_groups, write_pca_btf
 from .io.images import to_gray
@@ -113,14 +110,13 @@ def calibrate_btf(src: BTF, table_settings, table_values, out, m: int = 4, gamma
     out = check_output(out, overwrite=False, folder=True)
     if src.layout != "images":
         raise InputError(src.path, "calibrate needs an uncompressed BTF (layout 'images')")
-    if src.missing(verify=False):
-        raise InputError(src.path, f"{len(src.missing(verify=False))} images not written yet")
-    # Built in a hidden sibling and renamed at the end: a bad source image or a
-    # kill leaves no half-calibrated BTF under ``out``.
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix="." + out.name + ".", dir=out.parent))
-    tmp.rmdir()
-    try:
+    missing = src.missing(verify=False)
+    if missing:
+        raise InputError(src.path, f"{len(missing)} images not written yet")
+    # Built in atomic_folder's hidden sibling: a bad source image or a kill
+    # leaves no half-calibrated BTF under ``out``.
+    with atomic_folder(out) as tmp:
+        tmp.rmdir()  # BTF.create makes the folder itself
         out_btf = BTF.create(tmp, s, src.shape, dict(src.meta, calibrated={"m": m, "gamma": gamma,
                                                                          "isotropic": isotropic}),
                              pixel_type=src.pixel_type)
@@ -135,8 +131,4 @@ def calibrate_btf(src: BTF, table_settings, table_values, out, m: int = 4, gamma
             scales[i] = target[i] / mean if mean > 0 else 0.0
             out_btf.write(i, img * scales[i])
         out_btf.update_meta(calibration_scales=scales.round(6).tolist())
-        os.replace(tmp, out)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
     return BTF.open(out)

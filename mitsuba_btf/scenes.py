@@ -169,8 +169,9 @@ def prepare_assets(folder, btfs: dict | None = None, size: int = 64, grid: tuple
         if not name or "/" in name or name.startswith("."):
             raise InputError(None, f"--btf {name}={path}: the name must be a plain file stem")
         b = BTF.open(path)  # raises naming the file: a missing or broken BTF is refused before any writing
-        if b.layout == "images" and b.missing():
-            raise InputError(path, f"{len(b.missing())} of {len(b)} images missing or corrupt")
+        missing = b.missing() if b.layout == "images" else []
+        if missing:
+            raise InputError(path, f"{len(missing)} of {len(b)} images missing or corrupt")
     for name in materials:
         if name not in MATERIALS and name not in (btfs or {}):
             raise InputError(None, f"unknown material {name!r}; choose one of {', '.join(sorted(MATERIALS))}")

@@ -347,14 +347,17 @@ def load_height(height) -> np.ndarray:
     return np.asarray(h, dtype=np.float32)
 
 
-def _resample(height: np.ndarray, albedo, size: int):
-    """Resample height (and albedo) to ``size``×``size``; heights scale with the pixel spacing."""
+def _resample(height: np.ndarray, albedo, size: int, where=None):
+    """Resample height (and albedo) to ``size``×``size``; heights scale with the pixel spacing.
+
+    ``where``: the height field's file, named by the error for a non-square one.
+    """
     from skimage.transform import resize
     H, W = height.shape
     if (H, W) == (size, size):
         return height, albedo
     if H != W:
-        raise InputError(None, f"--size needs a square height field, got {W}x{H} (resample it, or leave --size out)")
+        raise InputError(where, f"--size needs a square height field, got {W}x{H} (resample it, or leave --size out)")
     f = size / H
     h = resize(height.astype(np.float64), (size, size), order=1, anti_aliasing=f < 1, mode="wrap") * f
     a = None if albedo is None else resize(np.asarray(albedo, np.float64), (size, size) + albedo.shape[2:],
@@ -486,13 +489,9 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     if size is not None:
         if int(size) < 8:
             raise InputError(None, f"--size must be >= 8 pixels, got {size}")
-        if h.shape[0] != h.shape[1] and int(size) != h.shape[0]:
-            raise InputError(height if isinstance(height, (str, os.PathLike)) else None,
-                             f"--size needs a square height field, got {h.shape[1]}x{h.shape[0]} "
-                             "(resample it, or leave --size out)")
         if registered and int(size) != h.shape[0]:
             raise InputError(None, "registered synthesis keeps the samples' grid: do not resample (size)")
-        h, a = _resample(h, a, int(size))
+        h, a = _resample(h, a, int(size), height if isinstance(height, (str, os.PathLike)) else None)
     tset = _resolve_settings(settings)
     if periodic is None:
         periodic = bool(s.rectified and "capture" in s.meta)
