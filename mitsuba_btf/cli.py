@@ -42,21 +42,12 @@ def _cmd_validate(args) -> int:
 
 
 def _cmd_import(args) -> int:
-    from .io.samples import SAMPLES_JSON, import_curet, import_light_list, load_sample_set
-    dst = Path(args.out or args.folder)
-    had_dir, had_json = dst.is_dir(), (dst / SAMPLES_JSON).exists()
+    from .io.samples import import_curet, import_light_list, load_sample_set
     if args.layout == "curet":
         out = import_curet(args.folder, args.out)
     else:
         out = import_light_list(args.folder, args.lights, args.out)
-    try:
-        s = load_sample_set(out)  # reads the images: a broken one is found here
-    except InputError:
-        if not had_json:  # leave no set behind that names a broken image
-            (out / SAMPLES_JSON).unlink(missing_ok=True)
-            if not had_dir and not any(out.iterdir()):
-                out.rmdir()
-        raise
+    s = load_sample_set(out, check_images=False)  # the importer has read every image
     print(f"wrote {out / 'samples.json'}: {len(s)} images")
     return 0
 

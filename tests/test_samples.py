@@ -188,3 +188,25 @@ def test_import_with_a_broken_image_leaves_no_sample_set(tmp_path):
     r = run_cli("import", "curet", src, "--out", tmp_path / "out")
     assert r.returncode == 2 and "01-001.bmp" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_python_importers_check_images_and_keep_an_earlier_set(tmp_path):
+    """The importers themselves (not only the CLI) refuse a broken image, leaving what was there."""
+    good = tmp_path / "cu"
+    good.mkdir()
+    write_image(good / "01-001.exr", np.full((8, 8, 3), 0.5, np.float32))
+    before = import_curet(good, tmp_path / "set")
+    text = (before / "samples.json").read_text()
+    (good / "01-002.bmp").write_bytes(b"BM broken")
+    with pytest.raises(InputError, match="01-002.bmp"):
+        import_curet(good, tmp_path / "set")
+    assert (before / "samples.json").read_text() == text  # the earlier set is untouched
+    assert sorted(p.name for p in before.iterdir()) == ["samples.json"]
+    ps = tmp_path / "ps"
+    ps.mkdir()
+    (ps / "lights.txt").write_text("2\n0 0 1\n0.5 0 1\n")
+    write_image(ps / "obj.00.exr", np.full((8, 8, 3), 0.5, np.float32))
+    (ps / "obj.01.png").write_bytes(b"\x89PNG broken")
+    with pytest.raises(InputError, match="obj.01.png"):
+        import_light_list(ps, out=tmp_path / "ps_set")
+    assert not (tmp_path / "ps_set").exists()

@@ -261,6 +261,27 @@ def write_sample_set(folder, images: list, settings, rectified: bool = True, nam
     return folder
 
 
+def _publish_checked(out: Path, meta: dict, created: bool) -> Path:
+    """Write ``out/samples.json`` only once the set it describes loads with every image.
+
+    The JSON is checked under a temporary name, so a broken image leaves
+    neither a new set that names it nor a changed earlier one; a folder the
+    importer created for it is removed again if it stayed empty.
+    """
+    tmp = out / ("." + SAMPLES_JSON + ".check.json")
+    tmp.write_text(json.dumps(meta, indent=1))
+    try:
+        load_sample_set(tmp)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        if created and not any(out.iterdir()):
+            out.rmdir()
+        raise
+    tmp.unlink()
+    write_json_atomic(out / SAMPLES_JSON, meta)
+    return out
+
+
 def import_curet(folder, out=None) -> Path:
     """Describe a CUReT material folder (``sampleNN/NN-kkk.bmp``) as a sample set.
 
@@ -275,6 +296,12 @@ def import_curet(folder, out=None) -> Path:
     out : path-like, optional
         Where to write ``samples.json`` (default: into ``folder``); image paths
         are written relative to it.
+
+    Raises
+    ------
+    InputError
+        For a missing folder, no or misnamed images, or an image that cannot
+        be read; then nothing is written (an earlier ``samples.json`` stays).
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -292,6 +319,7 @@ def import_curet(folder, out=None) -> Path:
     if not found:
         raise InputError(folder, "no CUReT images named NN-kkk.bmp")
     out = Path(out) if out else folder
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     entries = []
     for k, f in found:
@@ -301,8 +329,7 @@ def import_curet(folder, out=None) -> Path:
     meta = {"version": 1, "angles": "degrees", "rectified": False, "encoding": "srgb",
             "images": entries, "material": folder.name,
             "source": "CUReT (Dana et al., ACM TOG 1999)"}
-    write_json_atomic(out / SAMPLES_JSON, meta)
-    return out
+    return _publish_checked(out, meta, created)
 
 
 def read_light_list(path) -> np.ndarray:
@@ -340,6 +367,8 @@ def import_light_list(folder, lights=None, out=None, encoding: str = "linear") -
     are taken as linear by default: on the classic set's matte sphere they fit
     a Lambertian model far better so (photometric stereo 7° vs 18° mean
     error with sRGB decoding); pass ``encoding="srgb"`` for gamma-encoded photos.
+    Every image is read before ``samples.json`` is written: a broken one
+    raises :class:`~mitsuba_btf.errors.InputError` and nothing is written.
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -366,6 +395,7 @@ def import_light_list(folder, lights=None, out=None, encoding: str = "linear") -
     if len(imgs) != len(L):
         raise InputError(lights, f"{len(L)} lights but {len(imgs)} images in {folder}")
     out = Path(out) if out else folder
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     th, ph = vector_to_angles(L)
     entries = []
@@ -378,5 +408,4 @@ def import_light_list(folder, lights=None, out=None, encoding: str = "linear") -
             "images": entries, "material": folder.name, "lights_file": os.path.relpath(lights, out)}
     if mask is not None:
         meta["mask"] = os.path.relpath(mask, out)
-    write_json_atomic(out / SAMPLES_JSON, meta)
-    return out
+    return _publish_checked(out, meta, created)
