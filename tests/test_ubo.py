@@ -49,3 +49,19 @@ def test_bad_zip(tmp_path):
         zf.writestr("readme.txt", "hi")
     r = run_cli("ubo", "import", tmp_path / "empty.zip", tmp_path / "o.btf")
     assert r.returncode == 2 and "no images" in r.stderr and not (tmp_path / "o.btf").exists()
+
+
+def test_bad_member_leaves_no_partial_btf(tmp_path):
+    """A member that is not a JPEG: one-line error naming it; the BTF this run began is gone."""
+    import io
+
+    import imageio.v3 as iio
+    good = io.BytesIO()
+    iio.imwrite(good, np.full((8, 8, 3), 128, np.uint8), extension=".jpg")
+    with zipfile.ZipFile(tmp_path / "u.zip", "w") as zf:
+        zf.writestr(ubo_name(0, [0, 0, 0, 0]), good.getvalue())
+        zf.writestr(ubo_name(1, [0, 0, 15, 0]), good.getvalue())
+        zf.writestr(ubo_name(2, [0, 0, 30, 0]), b"not a jpeg")
+    r = run_cli("ubo", "import", tmp_path / "u.zip", tmp_path / "o.btf")
+    assert r.returncode == 2 and "tl030" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "o.btf").exists()

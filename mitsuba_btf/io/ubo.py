@@ -49,7 +49,14 @@ def ubo_name(index: int, setting) -> str:
 
 
 def import_ubo_zip(zip_path, out, progress: bool = False, resume: bool = False) -> BTF:
-    """Convert a UBO2003/ATRIUM zip into a BTF file (images linearised from sRGB)."""
+    """Convert a UBO2003/ATRIUM zip into a BTF file (images linearised from sRGB).
+
+    A member that cannot be read raises :class:`~mitsuba_btf.errors.InputError`
+    naming it; the BTF this call created is then removed (a ``resume`` run
+    keeps the images it already held, so that a repaired zip continues it).
+    """
+    import shutil
+
     import imageio.v3 as iio
     zip_path = Path(zip_path)
     if not zip_path.is_file():
@@ -76,20 +83,27 @@ def import_ubo_zip(zip_path, out, progress: bool = False, resume: bool = False) 
         shape = first.shape[:2] + ((first.shape[2] if first.ndim == 3 else 1),)
         meta = {"source": str(zip_path), "format_in": "UBO2003/ATRIUM zip", "isotropic": False,
                 "radiometry": "relative (as captured), sRGB-decoded to linear"}
+        created = not Path(out).exists()
         btf = BTF.create(out, settings, shape, meta, resume=resume)
         todo = btf.missing()
         it = todo
         if progress:
             from tqdm import tqdm
             it = tqdm(todo, desc="import UBO", unit="img")
-        for i in it:
-            try:
-                a = iio.imread(zf.read(members[i][1]), extension=".jpg")
-            except Exception as e:
-                raise InputError(f"{zip_path}:{members[i][1]}", f"unreadable image ({e})") from None
-            if a.shape[:2] != shape[:2]:
-                raise InputError(f"{zip_path}:{members[i][1]}", f"size {a.shape[1]}x{a.shape[0]} differs from the first image's")
-            btf.write(i, srgb_to_linear(a.astype(np.float32) / 255.0))
+        try:
+            for i in it:
+                try:
+                    a = iio.imread(zf.read(members[i][1]), extension=".jpg")
+                except Exception as e:
+                    raise InputError(f"{zip_path}:{members[i][1]}", f"unreadable image ({e})") from None
+                if a.shape[:2] != shape[:2]:
+                    raise InputError(f"{zip_path}:{members[i][1]}",
+                                     f"size {a.shape[1]}x{a.shape[0]} differs from the first image's")
+                btf.write(i, srgb_to_linear(a.astype(np.float32) / 255.0))
+        except InputError:
+            if created:  # nothing half-written: a bad member is in the input, not an interruption
+                shutil.rmtree(btf.path, ignore_errors=True)
+            raise
     return btf
 
 
