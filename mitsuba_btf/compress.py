@@ -42,8 +42,7 @@ def compress_btf(src: BTF, out, components: int = 32, progress: bool = False, ha
     check_output(out, overwrite=False, folder=True)
     if src.layout != "images":
         raise InputError(src.path, "already compressed")
-    if src.missing(verify=False):
-        raise InputError(src.path, f"{len(src.missing(verify=False))} images not written yet")
+    _require_complete(src)
     groups = view_groups(src.settings) if per_view else None
     coef, basis, mean, group, kept = factorize_groups(src.load_all(np.float16), groups, components, progress=progress)
     header = dict(src.header)
@@ -100,6 +99,12 @@ def read_brdf_table(spec: str) -> tuple[np.ndarray, np.ndarray]:
     return a[:, :4], a[:, 4]
 
 
+def _require_complete(src: BTF) -> None:
+    missing = src.missing(verify=False)
+    if missing:
+        raise InputError(src.path, f"{len(missing)} images not written yet")
+
+
 def calibrate_btf(src: BTF, table_settings, table_values, out, m: int = 4, gamma: float = 8.0,
                   isotropic: bool = True, progress: bool = False) -> BTF:
     """Scale every image so its mean follows the table (see the module doc); returns the new BTF."""
@@ -110,9 +115,7 @@ def calibrate_btf(src: BTF, table_settings, table_values, out, m: int = 4, gamma
     out = check_output(out, overwrite=False, folder=True)
     if src.layout != "images":
         raise InputError(src.path, "calibrate needs an uncompressed BTF (layout 'images')")
-    missing = src.missing(verify=False)
-    if missing:
-        raise InputError(src.path, f"{len(missing)} images not written yet")
+    _require_complete(src)
     # Built in atomic_folder's hidden sibling: a bad source image or a kill
     # leaves no half-calibrated BTF under ``out``.
     with atomic_folder(out) as tmp:
