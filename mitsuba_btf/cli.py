@@ -133,7 +133,8 @@ def _cmd_synth_height(args) -> int:
                 raise InputError(path, "outputs are OpenEXR files: give a name ending in .exr")
             check_output(path, overwrite=True)  # before the work, so a bad path leaves nothing written
     try:
-        res = synthesize_height(h, args.size, seed=args.seed, tileable=args.tileable, extra=extra)
+        res = synthesize_height(h, args.size, seed=args.seed, tileable=args.tileable, extra=extra,
+                                detrend=args.detrend)
     except ValueError as e:
         raise InputError(args.height, str(e)) from None
     write_image(args.out, res.height)
@@ -181,7 +182,9 @@ def _pipeline(args, demo: bool) -> int:
         raise InputError(None, f"--workers must be >= 1, got {args.workers}")
     if not demo and args.size is not None and args.size < 16:
         raise InputError(None, f"--size must be >= 16 pixels, got {args.size}")
-    cfg = PipelineConfig(grid=grid, workers=args.workers, demo=demo, method=args.method)
+    if args.detrend < 0:
+        raise InputError(None, f"--detrend must be >= 0, got {args.detrend}")
+    cfg = PipelineConfig(grid=grid, workers=args.workers, demo=demo, method=args.method, detrend=args.detrend)
     if demo:
         from .materials import MATERIALS
         if args.material not in MATERIALS:
@@ -202,6 +205,11 @@ def _pipeline(args, demo: bool) -> int:
         print(f"  {stage}: " + ", ".join(f"{k} = {v}" for k, v in figs.items()))
     print(f"report: {Path(args.out) / 'index.html'}")
     return 0
+
+
+DETREND_HELP = ("before height synthesis, subtract the recovered height's least-squares polynomial surface of "
+                "this degree: the large-scale shape of a curved object and the drift of integrated normals "
+                "(default 2, a quadric; 0: only the mean)")
 
 
 def _cmd_demo(args) -> int:
@@ -375,6 +383,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--albedo", help="albedo map synthesized with the same coordinate map")
     s.add_argument("--albedo-out", help="where to write the synthesized albedo")
     s.add_argument("--coords-out", help="EXR of source (row, col) per output texel")
+    s.add_argument("--detrend", type=int, metavar="ORDER",
+                   help="first subtract the least-squares polynomial surface of this degree (2: a quadric), "
+                        "e.g. the shape of a curved object in a recovered height field (default: none)")
     s.set_defaults(fn=_cmd_synth_height)
 
     s = sub.add_parser("synthesize", help="synthesize a BTF from a sample set and a height field (paper Sec. 6)")
@@ -409,6 +420,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--grid", default="3x8", help="BTF grid NTxNP per hemisphere (default 3x8: 576 settings)")
     s.add_argument("--method", choices=("blockcopy", "coherent"), default="blockcopy",
                    help="BTF synthesis method (see `synthesize --help`)")
+    s.add_argument("--detrend", type=int, default=2, metavar="ORDER", help=DETREND_HELP)
     s.add_argument("--workers", type=int, default=1)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_demo)
@@ -421,6 +433,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="BTF synthesis method (see `synthesize --help`)")
     s.add_argument("--size", type=int, help="working size of the recovered height field (pixels)")
     s.add_argument("--crop", help="x,y,w,h of the material in the images (default: largest square in the mask)")
+    s.add_argument("--detrend", type=int, default=2, metavar="ORDER", help=DETREND_HELP)
     s.add_argument("--workers", type=int, default=1)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_run)

@@ -9,7 +9,8 @@ run again, so an interrupted run resumes where it stopped):
                 run: the user's set (``samples.json``, a CUReT folder or a
                 light-list photo set), imported and cropped to the material
 ``recover``     height + albedo from 4 automatically chosen images (Sec. 4)
-``heightsynth``  a larger, tileable height field with the albedo carried along (Sec. 5)
+``heightsynth``  a larger, tileable height field with the albedo carried along (Sec. 5),
+                synthesized from the recovered height minus its quadric trend
 ``btf``         the BTF on a regular grid, from the real samples (Sec. 6)
 ``scenes``      Fig. 9 (bump vs BTF) and Fig. 10 (still life) rendered with it
 ``report``      figures and measurements in ``OUT/index.html`` with a BTF viewer
@@ -51,6 +52,7 @@ class PipelineConfig:
     scene_width: int = 384
     seed: int = 0
     crop: list | None = None
+    detrend: int = 2
     demo: bool = False
     extra: dict = field(default_factory=dict)
 
@@ -154,13 +156,18 @@ class Pipeline:
         from .heightsynth import synthesize_height, write_coords
         h = read_image(self.out / "recovered" / "height.exr")
         a = read_image(self.out / "recovered" / "albedo.exr")
-        res = synthesize_height(h, self.cfg.synth_size, seed=self.cfg.seed, tileable=True, extra=[a])
+        # A recovered field carries the object's large-scale shape and the
+        # drift of integrated normals; patches of it would be stitched into
+        # creases, so only the mesostructure above that trend is synthesized.
+        res = synthesize_height(h, self.cfg.synth_size, seed=self.cfg.seed, tileable=True, extra=[a],
+                                detrend=self.cfg.detrend)
         d = self.out / "heightsynth"
         d.mkdir(exist_ok=True)
         write_image(d / "height.exr", res.height)
         write_image(d / "albedo.exr", res.extra[0])
         write_coords(d / "coords.exr", res.coords)
-        return {"figures": {"synth_time_s": round(res.info["timings"]["total"], 2)}}
+        return {"figures": {"synth_time_s": round(res.info["timings"]["total"], 2),
+                            "trend_removed_std": round(res.info["trend_std"], 3)}}
 
     def stage_btf(self) -> dict:
         from .synthesis import synthesize_btf

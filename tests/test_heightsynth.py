@@ -314,3 +314,54 @@ def test_seam_poisson_option_is_validated():
         synthesize_height(smooth_field(32, 2.0, 0), 24, seam_poisson=-1.0)
     with pytest.raises(ValueError, match="seam_order"):
         synthesize_height(smooth_field(32, 2.0, 0), 24, seam_order=3)
+
+
+# ------------------------------------------------------------------ detrend (recovered fields of curved objects)
+def _quadric(n: int) -> np.ndarray:
+    y, x = np.mgrid[0:n, 0:n] / (n - 1) * 2 - 1
+    return 12.0 * (x ** 2 + 0.5 * y ** 2 - 0.3 * x * y) + 3.0 * x
+
+
+def test_polynomial_trend_is_exact_on_polynomials_and_validated():
+    from mitsuba_btf.heightsynth import polynomial_trend
+    q = _quadric(40)
+    np.testing.assert_allclose(polynomial_trend(q, 2), q, atol=1e-9)
+    assert np.ptp(q - polynomial_trend(q, 1)) > 1.0  # a plane cannot take a quadric out
+    with pytest.raises(ValueError, match="detrend"):
+        synthesize_height(smooth_field(32, 2.0, 0), 24, detrend=-1)
+
+
+def test_detrend_synthesizes_the_mesostructure_not_the_object_shape():
+    """A texture on a large quadric: without detrend, patches of the slope are stitched into
+    creases (high-pass energy well above the texture's); with it, the output is the texture."""
+    from scipy.ndimage import gaussian_filter
+    tex = smooth_field(48, 2.0, 7).astype(np.float64)
+
+    def highpass(a):
+        a = np.asarray(a, dtype=np.float64)
+        return float((a - gaussian_filter(a, 3, mode="wrap")).std())
+
+    plain = synthesize_height(tex + _quadric(48), 64, seed=1, tileable=True)
+    meso = synthesize_height(tex + _quadric(48), 64, seed=1, tileable=True, detrend=2)
+    assert highpass(plain.height) > 1.6 * highpass(tex)
+    assert 0.7 * highpass(tex) < highpass(meso.height) < 1.2 * highpass(tex)
+    assert abs(meso.height.std() - tex.std()) < 0.25 * tex.std()
+    assert meso.info["detrend"] == 2 and meso.info["trend_std"] > 3 * tex.std()
+    assert plain.info["trend_std"] == 0.0
+
+
+def test_synth_height_cli(tmp_path):
+    from conftest import run_cli
+    from mitsuba_btf.io.images import read_image, write_image
+    tex = smooth_field(40, 2.0, 3)
+    write_image(tmp_path / "h.exr", (tex + _quadric(40)).astype(np.float32))
+    write_image(tmp_path / "a.exr", np.random.default_rng(0).random((40, 40, 3)).astype(np.float32))
+    r = run_cli("synth-height", tmp_path / "h.exr", tmp_path / "o.exr", "--size", "48", "--tileable", "--detrend", "2",
+                "--albedo", tmp_path / "a.exr", "--albedo-out", tmp_path / "oa.exr", "--coords-out", tmp_path / "c.exr")
+    assert r.returncode == 0, r.stderr
+    h, a, c = (read_image(tmp_path / f) for f in ("o.exr", "oa.exr", "c.exr"))
+    assert h.shape[:2] == a.shape[:2] == c.shape[:2] == (48, 48)
+    assert float(np.std(h)) < 2 * float(tex.std())  # the quadric (std ~5) was taken out
+    r = run_cli("synth-height", tmp_path / "h.exr", tmp_path / "p.exr", "--detrend", "-1")
+    assert r.returncode == 2 and "detrend" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "p.exr").exists()

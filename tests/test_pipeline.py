@@ -49,3 +49,6 @@ def test_run_bad_input(tmp_path):
     (tmp_path / "empty").mkdir()
     r = run_cli("run", tmp_path / "empty", tmp_path / "out2", "--quiet")
     assert r.returncode == 2 and "no samples.json" in r.stderr and not (tmp_path / "out2").exists()
+    (tmp_path / "empty" / "x").mkdir()
+    r = run_cli("run", tmp_path / "empty", tmp_path / "out3", "--detrend", "-1", "--quiet")
+    assert r.returncode == 2 and "--detrend" in r.stderr and not (tmp_path / "out3").exists()

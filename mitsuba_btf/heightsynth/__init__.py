@@ -86,7 +86,7 @@ import numpy as np
 from ._core import (ExemplarPyramid, Params, match_histogram, seam_blend, seam_curvature_fix, seam_gradient_fix,
                     synthesize)
 
-__all__ = ["synthesize_height", "HeightSynthResult", "DEFAULT_OPTIONS", "write_coords"]
+__all__ = ["synthesize_height", "HeightSynthResult", "DEFAULT_OPTIONS", "write_coords", "polynomial_trend"]
 
 #: Defaults of the tuning options of :func:`synthesize_height`.
 DEFAULT_OPTIONS: dict = {
@@ -144,7 +144,9 @@ class HeightSynthResult:
         pass, the level and the fractions of pixels evaluated and changed),
         ``levels``, ``exemplar_level_shapes`` (coarsest first), ``passes``
         (per level), ``seed``, ``tileable``, ``size``, ``exemplar_shape``,
-        ``pca_dims`` (per level) and the resolved ``options``.
+        ``pca_dims`` (per level), ``detrend`` and ``trend_std`` (the removed
+        trend's standard deviation, height units; 0 without ``detrend``) and
+        the resolved ``options``.
     """
 
     height: np.ndarray
@@ -235,8 +237,38 @@ def _resolve(ex_shape, out_shape, opts: dict) -> Params:
         tol=float(opts["tol"]), chunk=int(opts["chunk"]), finest_k=int(opts["finest_k"]))
 
 
+def polynomial_trend(height: np.ndarray, order: int) -> np.ndarray:
+    """Least-squares polynomial surface of total degree ``order`` through a height field.
+
+    Parameters
+    ----------
+    height : ndarray, shape (H, W)
+        Heights, any units.
+    order : int
+        Total degree, >= 0 (0: the mean; 1: a plane; 2: a quadric).
+
+    Returns
+    -------
+    ndarray, shape (H, W), float64
+        The trend, in the units of ``height``.  ``height - trend`` is the
+        mesostructure when ``height`` also carries the large-scale shape of a
+        curved object, or the low-frequency drift that integrating recovered
+        normals leaves: the part that breaks the stationarity texture
+        synthesis assumes.
+    """
+    if not _is_int(order) or order < 0:
+        raise ValueError(f"detrend order must be a non-negative int, got {order!r}")
+    z = np.asarray(height, dtype=np.float64)
+    H, W = z.shape
+    # Coordinates in [-1, 1] keep the monomials' columns well conditioned.
+    y, x = np.meshgrid(np.linspace(-1, 1, H), np.linspace(-1, 1, W), indexing="ij")
+    A = np.stack([(x ** i * y ** j).ravel() for i in range(order + 1) for j in range(order + 1 - i)], axis=1)
+    c = np.linalg.lstsq(A, z.ravel(), rcond=None)[0]
+    return (A @ c).reshape(H, W)
+
+
 def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = False,
-                      extra=None, **options) -> HeightSynthResult:
+                      extra=None, detrend: int | None = None, **options) -> HeightSynthResult:
     """Synthesize a height field statistically like ``height``, of any size.
 
     Parameters
@@ -254,6 +286,12 @@ def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = 
     extra : ndarray or sequence of ndarray, optional
         Arrays of shape ``(H, W, ...)`` aligned with ``height`` (e.g. albedo
         ``(H, W, 3)``), carried along through the coordinate map.
+    detrend : int, optional
+        Subtract the exemplar's :func:`polynomial_trend` of this total degree
+        first and synthesize the rest (the output is then mesostructure with
+        zero trend).  For height fields recovered from photographs of curved
+        objects, whose large-scale shape would otherwise be cut into patches
+        and stitched into creases.  ``None`` (default): the exemplar as given.
     **options
         Tuning options, see :data:`DEFAULT_OPTIONS` (unknown names raise).
 
@@ -273,6 +311,11 @@ def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = 
     """
     t_start = time.perf_counter()
     ex = _check_height(height)
+    trend_std = 0.0
+    if detrend is not None:
+        trend = polynomial_trend(ex, detrend)
+        trend_std = float(trend.std())
+        ex = ex - trend
     out_shape = _check_size(size)
     extra_l = _check_extra(extra, ex.shape)
     unknown = set(options) - set(DEFAULT_OPTIONS)
@@ -331,6 +374,8 @@ def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = 
         "size": out_shape,
         "exemplar_shape": tuple(ex.shape),
         "pca_dims": [lv.F.shape[1] for lv in pyr.levels],
+        "detrend": detrend,
+        "trend_std": trend_std,
         "options": opts,
     }
     return HeightSynthResult(height=out_h, coords=coords, extra=extra_out, info=info)
