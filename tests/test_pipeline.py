@@ -1,7 +1,5 @@
 import json
 
-import numpy as np
-
 from conftest import run_cli
 
 
