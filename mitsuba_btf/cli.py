@@ -126,6 +126,8 @@ def _cmd_synth_height(args) -> int:
         extra = [a]
     if args.size <= 0:
         raise InputError(None, f"--size must be positive, got {args.size}")
+    if args.detrend is not None and args.detrend < 0:
+        raise InputError(None, f"--detrend must be >= 0, got {args.detrend}")
     from .io.atomic import check_output
     for path in (args.out, args.albedo_out, args.coords_out):
         if path:

@@ -210,3 +210,7 @@ def test_python_importers_check_images_and_keep_an_earlier_set(tmp_path):
     with pytest.raises(InputError, match="obj.01.png"):
         import_light_list(ps, out=tmp_path / "ps_set")
     assert not (tmp_path / "ps_set").exists()
+    (ps / "obj.01.png").rename(ps / "obj.05.png")  # an index the 2-light list does not have
+    with pytest.raises(InputError, match="index 5"):
+        import_light_list(ps, out=tmp_path / "ps_set")
+    assert not (tmp_path / "ps_set").exists()

@@ -259,6 +259,8 @@ def polynomial_trend(height: np.ndarray, order: int) -> np.ndarray:
     if not _is_int(order) or order < 0:
         raise ValueError(f"detrend order must be a non-negative int, got {order!r}")
     z = np.asarray(height, dtype=np.float64)
+    if z.ndim != 2:
+        raise ValueError(f"height must be a 2-D array (H, W), got shape {z.shape}")
     H, W = z.shape
     # Coordinates in [-1, 1] keep the monomials' columns well conditioned.
     y, x = np.meshgrid(np.linspace(-1, 1, H), np.linspace(-1, 1, W), indexing="ij")

@@ -261,13 +261,15 @@ def write_sample_set(folder, images: list, settings, rectified: bool = True, nam
     return folder
 
 
-def _publish_checked(out: Path, meta: dict, created: bool) -> Path:
+def _publish_checked(out: Path, meta: dict) -> Path:
     """Write ``out/samples.json`` only once the set it describes loads with every image.
 
     The JSON is checked under a temporary name, so a broken image leaves
-    neither a new set that names it nor a changed earlier one; a folder the
-    importer created for it is removed again if it stayed empty.
+    neither a new set that names it nor a changed earlier one; a folder
+    created here for it is removed again if it stayed empty.
     """
+    created = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
     tmp = out / ("." + SAMPLES_JSON + ".check.json")
     tmp.write_text(json.dumps(meta, indent=1))
     try:
@@ -319,8 +321,6 @@ def import_curet(folder, out=None) -> Path:
     if not found:
         raise InputError(folder, "no CUReT images named NN-kkk.bmp")
     out = Path(out) if out else folder
-    created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
     entries = []
     for k, f in found:
         c = table[k - 1]
@@ -329,7 +329,7 @@ def import_curet(folder, out=None) -> Path:
     meta = {"version": 1, "angles": "degrees", "rectified": False, "encoding": "srgb",
             "images": entries, "material": folder.name,
             "source": "CUReT (Dana et al., ACM TOG 1999)"}
-    return _publish_checked(out, meta, created)
+    return _publish_checked(out, meta)
 
 
 def read_light_list(path) -> np.ndarray:
@@ -395,8 +395,6 @@ def import_light_list(folder, lights=None, out=None, encoding: str = "linear") -
     if len(imgs) != len(L):
         raise InputError(lights, f"{len(L)} lights but {len(imgs)} images in {folder}")
     out = Path(out) if out else folder
-    created = not out.exists()
-    out.mkdir(parents=True, exist_ok=True)
     th, ph = vector_to_angles(L)
     entries = []
     for idx, f in sorted(imgs):
@@ -408,4 +406,4 @@ def import_light_list(folder, lights=None, out=None, encoding: str = "linear") -
             "images": entries, "material": folder.name, "lights_file": os.path.relpath(lights, out)}
     if mask is not None:
         meta["mask"] = os.path.relpath(mask, out)
-    return _publish_checked(out, meta, created)
+    return _publish_checked(out, meta)
