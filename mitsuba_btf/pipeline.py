@@ -153,21 +153,23 @@ class Pipeline:
         return {"figures": fig}
 
     def stage_heightsynth(self) -> dict:
-        from .heightsynth import synthesize_height, write_coords
+        from .heightsynth import polynomial_trend, synthesize_height, write_coords
         h = read_image(self.out / "recovered" / "height.exr")
         a = read_image(self.out / "recovered" / "albedo.exr")
         # A recovered field carries the object's large-scale shape and the
         # drift of integrated normals; patches of it would be stitched into
         # creases, so only the mesostructure above that trend is synthesized.
-        res = synthesize_height(h, self.cfg.synth_size, seed=self.cfg.seed, tileable=True, extra=[a],
-                                detrend=self.cfg.detrend)
+        trend = polynomial_trend(h, self.cfg.detrend)
+        exemplar = (h - trend).astype(np.float32)
+        res = synthesize_height(exemplar, self.cfg.synth_size, seed=self.cfg.seed, tileable=True, extra=[a])
         d = self.out / "heightsynth"
         d.mkdir(exist_ok=True)
+        write_image(d / "exemplar.exr", exemplar)  # what was synthesized from (the report's Fig. 3)
         write_image(d / "height.exr", res.height)
         write_image(d / "albedo.exr", res.extra[0])
         write_coords(d / "coords.exr", res.coords)
         return {"figures": {"synth_time_s": round(res.info["timings"]["total"], 2),
-                            "trend_removed_std": round(res.info["trend_std"], 3)}}
+                            "trend_removed_std": round(float(trend.std()), 3)}}
 
     def stage_btf(self) -> dict:
         from .synthesis import synthesize_btf

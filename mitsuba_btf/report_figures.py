@@ -43,6 +43,14 @@ def fig3(out: Path, figs: Path) -> list:
               {"path": "figures/fig3c_recovered_height.png", "caption": "(c) recovered height as gray levels"},
               {"path": "figures/fig3_albedo.png", "caption": "recovered albedo"},
               {"path": "figures/fig3d_synthesized_relief.png", "caption": f"(d) synthesized height, shaded ({hs.shape[1]}²)"}]
+    exemplar = out / "heightsynth" / "exemplar.exr"
+    if exemplar.is_file():  # runs before detrending existed have none
+        state = out / "pipeline.json"
+        order = json.loads(state.read_text()).get("config", {}).get("detrend") if state.is_file() else None
+        write_png(figs / "fig3d_exemplar_relief.png", shaded_relief(read_image(exemplar)), linear=False)
+        trend = "its least-squares polynomial trend" if order is None else f"its degree-{order} polynomial trend"
+        images.insert(4, {"path": "figures/fig3d_exemplar_relief.png",
+                          "caption": f"(d) synthesized from: the recovered height minus {trend}, shaded"})
     truth = out / "samples" / "truth" / "height.exr"
     if truth.is_file():
         write_png(figs / "fig3_truth_relief.png", shaded_relief(read_image(truth)), linear=False)

@@ -15,7 +15,8 @@ def test_run_on_view_plane_capture_end_to_end_and_resume(tmp_path):
     assert all(state["stages"][k]["done"] for k in ("samples", "recover", "heightsynth", "btf", "scenes", "report"))
     assert state["stages"]["samples"]["rectified_input"] is False
     for f in ("index.html", "scenes/fig9.png", "scenes/fig10.png", "figures/fig5_stages.png",
-              "figures/fig8_plate.png", "material.btf/btf.json", "viewer/viewer.js"):
+              "figures/fig8_plate.png", "material.btf/btf.json", "viewer/viewer.js",
+              "figures/fig3d_exemplar_relief.png", "heightsynth/exemplar.exr"):
         assert (out / f).is_file(), f
     html = (out / "index.html").read_text()
     assert "Fig. 10" in html and "btf-viewer" in html
