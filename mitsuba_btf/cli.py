@@ -126,8 +126,7 @@ def _cmd_synth_height(args) -> int:
         extra = [a]
     if args.size <= 0:
         raise InputError(None, f"--size must be positive, got {args.size}")
-    if args.detrend is not None and args.detrend < 0:
-        raise InputError(None, f"--detrend must be >= 0, got {args.detrend}")
+    _check_detrend(args.detrend)
     from .io.atomic import check_output
     for path in (args.out, args.albedo_out, args.coords_out):
         if path:
@@ -184,8 +183,7 @@ def _pipeline(args, demo: bool) -> int:
         raise InputError(None, f"--workers must be >= 1, got {args.workers}")
     if not demo and args.size is not None and args.size < 16:
         raise InputError(None, f"--size must be >= 16 pixels, got {args.size}")
-    if args.detrend < 0:
-        raise InputError(None, f"--detrend must be >= 0, got {args.detrend}")
+    _check_detrend(args.detrend)
     cfg = PipelineConfig(grid=grid, workers=args.workers, demo=demo, method=args.method, detrend=args.detrend)
     if demo:
         from .materials import MATERIALS
@@ -197,6 +195,10 @@ def _pipeline(args, demo: bool) -> int:
         if args.size is not None:
             cfg.work_size = args.size
             cfg.synth_size = max(args.size, int(args.size * 1.5) // 4 * 4)
+    terms = (cfg.detrend + 1) * (cfg.detrend + 2) // 2
+    if 16 * terms > cfg.work_size ** 2:  # polynomial_trend's rule, checked before any stage runs
+        raise InputError(None, f"--detrend {cfg.detrend} needs a height field of at least {16 * terms} pixels; "
+                               f"--size {cfg.work_size} gives {cfg.work_size ** 2}")
     t = time.perf_counter()
     p = Pipeline(args.out, cfg, source=None if demo else args.samples, progress=not args.quiet)
     summary = p.run()
@@ -207,6 +209,12 @@ def _pipeline(args, demo: bool) -> int:
         print(f"  {stage}: " + ", ".join(f"{k} = {v}" for k, v in figs.items()))
     print(f"report: {Path(args.out) / 'index.html'}")
     return 0
+
+
+def _check_detrend(order) -> None:
+    from .heightsynth import MAX_DETREND_ORDER
+    if order is not None and not 0 <= order <= MAX_DETREND_ORDER:
+        raise InputError(None, f"--detrend must be from 0 to {MAX_DETREND_ORDER}, got {order}")
 
 
 DETREND_HELP = ("before height synthesis, subtract the recovered height's least-squares polynomial surface of "

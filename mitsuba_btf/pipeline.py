@@ -10,7 +10,8 @@ run again, so an interrupted run resumes where it stopped):
                 light-list photo set), imported and cropped to the material
 ``recover``     height + albedo from 4 automatically chosen images (Sec. 4)
 ``heightsynth``  a larger, tileable height field with the albedo carried along (Sec. 5),
-                synthesized from the recovered height minus its quadric trend
+                synthesized from the recovered height minus its polynomial trend
+                (``--detrend``, a quadric by default)
 ``btf``         the BTF on a regular grid, from the real samples (Sec. 6)
 ``scenes``      Fig. 9 (bump vs BTF) and Fig. 10 (still life) rendered with it
 ``report``      figures and measurements in ``OUT/index.html`` with a BTF viewer
@@ -71,7 +72,11 @@ class Pipeline:
         self.state = {"config": self._cfg_json(), "stages": {}}
         if self.state_path.is_file():
             old = json.loads(self.state_path.read_text())
-            if old.get("config") != self.state["config"]:
+            oc = old.get("config") or {}
+            if "detrend" not in oc and "heightsynth" not in old.get("stages", {}):
+                # A run from before detrending existed that has not reached that stage yet.
+                old["config"] = oc = {**oc, "detrend": self.state["config"]["detrend"]}
+            if oc != self.state["config"]:
                 raise InputError(self.state_path, "was written with other options; use a new OUT folder")
             self.state = old
         self._created = not self.out.exists()
@@ -159,7 +164,10 @@ class Pipeline:
         # A recovered field carries the object's large-scale shape and the
         # drift of integrated normals; patches of it would be stitched into
         # creases, so only the mesostructure above that trend is synthesized.
-        trend = polynomial_trend(h, self.cfg.detrend)
+        try:
+            trend = polynomial_trend(h, self.cfg.detrend)
+        except ValueError as e:
+            raise InputError(self.out / "recovered" / "height.exr", str(e)) from None
         exemplar = (h - trend).astype(np.float32)
         res = synthesize_height(exemplar, self.cfg.synth_size, seed=self.cfg.seed, tileable=True, extra=[a])
         d = self.out / "heightsynth"

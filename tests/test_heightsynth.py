@@ -329,6 +329,12 @@ def test_polynomial_trend_is_exact_on_polynomials_and_validated():
     assert np.ptp(q - polynomial_trend(q, 1)) > 1.0  # a plane cannot take a quadric out
     with pytest.raises(ValueError, match="detrend"):
         synthesize_height(smooth_field(32, 2.0, 0), 24, detrend=-1)
+    with pytest.raises(ValueError, match="detrend"):  # beyond a trend: it would fit the texture itself
+        synthesize_height(smooth_field(32, 2.0, 0), 24, detrend=9)
+    with pytest.raises(ValueError, match="needs at least"):
+        polynomial_trend(smooth_field(16, 2.0, 0), 8)
+    with pytest.raises(ValueError, match="NaN"):
+        polynomial_trend(np.full((20, 20), np.nan), 1)
 
 
 def test_detrend_synthesizes_the_mesostructure_not_the_object_shape():
@@ -362,6 +368,7 @@ def test_synth_height_cli(tmp_path):
     h, a, c = (read_image(tmp_path / f) for f in ("o.exr", "oa.exr", "c.exr"))
     assert h.shape[:2] == a.shape[:2] == c.shape[:2] == (48, 48)
     assert float(np.std(h)) < 2 * float(tex.std())  # the quadric (std ~5) was taken out
-    r = run_cli("synth-height", tmp_path / "h.exr", tmp_path / "p.exr", "--detrend", "-1")
-    assert r.returncode == 2 and "detrend" in r.stderr and "Traceback" not in r.stderr
-    assert not (tmp_path / "p.exr").exists()
+    for bad in ("-1", "50"):
+        r = run_cli("synth-height", tmp_path / "h.exr", tmp_path / "p.exr", "--detrend", bad)
+        assert r.returncode == 2 and "detrend" in r.stderr and "Traceback" not in r.stderr
+        assert not (tmp_path / "p.exr").exists()

@@ -1,5 +1,7 @@
 import json
 
+import pytest
+
 from conftest import run_cli
 
 
@@ -49,5 +51,23 @@ def test_run_bad_input(tmp_path):
     r = run_cli("run", tmp_path / "empty", tmp_path / "out2", "--quiet")
     assert r.returncode == 2 and "no samples.json" in r.stderr and not (tmp_path / "out2").exists()
     (tmp_path / "empty" / "x").mkdir()
-    r = run_cli("run", tmp_path / "empty", tmp_path / "out3", "--detrend", "-1", "--quiet")
-    assert r.returncode == 2 and "--detrend" in r.stderr and not (tmp_path / "out3").exists()
+    for extra in (("--detrend", "-1"), ("--detrend", "30"), ("--size", "16", "--detrend", "8")):
+        r = run_cli("run", tmp_path / "empty", tmp_path / "out3", *extra, "--quiet")
+        assert r.returncode == 2 and "--detrend" in r.stderr and not (tmp_path / "out3").exists(), r.stderr
+
+
+def test_a_run_from_before_detrending_resumes_until_its_heightsynth_stage(tmp_path):
+    from mitsuba_btf.errors import InputError
+    from mitsuba_btf.pipeline import Pipeline, PipelineConfig
+    src = tmp_path / "src"
+    src.mkdir()
+    cfg = PipelineConfig()
+    old = dict(Pipeline(tmp_path / "now", cfg, source=src, progress=False).state["config"])
+    del old["detrend"]
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "pipeline.json").write_text(json.dumps({"config": old, "stages": {"samples": {"done": True}}}))
+    assert Pipeline(out, cfg, source=src, progress=False).state["stages"] == {"samples": {"done": True}}
+    (out / "pipeline.json").write_text(json.dumps({"config": old, "stages": {"heightsynth": {"done": True}}}))
+    with pytest.raises(InputError, match="other options"):  # its height field was synthesized without
+        Pipeline(out, cfg, source=src, progress=False)

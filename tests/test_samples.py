@@ -214,3 +214,23 @@ def test_python_importers_check_images_and_keep_an_earlier_set(tmp_path):
     with pytest.raises(InputError, match="index 5"):
         import_light_list(ps, out=tmp_path / "ps_set")
     assert not (tmp_path / "ps_set").exists()
+
+
+def test_import_errors_name_the_input_and_clean_up_nested_outputs(tmp_path):
+    cu = tmp_path / "cu"
+    cu.mkdir()
+    write_image(cu / "01-001.exr", np.full((8, 8, 3), 0.5, np.float32))
+    (cu / "01-002.bmp").write_bytes(b"BM broken")
+    with pytest.raises(InputError) as e:
+        import_curet(cu, tmp_path / "n1" / "n2" / "n3")
+    assert e.value.path == str(cu / "01-002.bmp")  # a path that exists, not one through the removed folders
+    assert not (tmp_path / "n1").exists()
+    (cu / "01-002.bmp").unlink()
+    write_image(cu / "01-001.png", np.full((8, 8, 3), 0.5, np.float32))  # condition 1 twice
+    with pytest.raises(InputError, match="duplicate settings") as e:
+        import_curet(cu, tmp_path / "dup")
+    assert e.value.path == str(cu) and ".check" not in str(e.value)
+    (cu / "01-001.png").unlink()
+    (tmp_path / "deep" / "a").mkdir(parents=True)
+    (tmp_path / "link").symlink_to(tmp_path / "deep" / "a")  # image paths must hold through the link
+    assert len(load_sample_set(import_curet(cu, tmp_path / "link"))) == 1

@@ -65,3 +65,28 @@ def test_bad_member_leaves_no_partial_btf(tmp_path):
     r = run_cli("ubo", "import", tmp_path / "u.zip", tmp_path / "o.btf")
     assert r.returncode == 2 and "tl030" in r.stderr and "Traceback" not in r.stderr, r.stderr
     assert not (tmp_path / "o.btf").exists()
+
+
+def test_bad_first_member_and_channel_mismatch(tmp_path):
+    import io
+
+    import imageio.v3 as iio
+
+    def jpeg(a):
+        b = io.BytesIO()
+        iio.imwrite(b, a, extension=".jpg")
+        return b.getvalue()
+    rgb, gray = jpeg(np.full((8, 8, 3), 128, np.uint8)), jpeg(np.full((8, 8), 128, np.uint8))
+    with zipfile.ZipFile(tmp_path / "first.zip", "w") as zf:
+        zf.writestr(ubo_name(0, [0, 0, 0, 0]), b"not a jpeg")
+        zf.writestr(ubo_name(1, [0, 0, 15, 0]), rgb)
+    r = run_cli("ubo", "import", tmp_path / "first.zip", tmp_path / "a.btf")
+    assert r.returncode == 2 and "first.zip:" in r.stderr and "tl000" in r.stderr, r.stderr
+    assert not (tmp_path / "a.btf").exists()
+    with zipfile.ZipFile(tmp_path / "gray.zip", "w") as zf:
+        zf.writestr(ubo_name(0, [0, 0, 0, 0]), rgb)
+        zf.writestr(ubo_name(1, [0, 0, 15, 0]), rgb)
+        zf.writestr(ubo_name(2, [0, 0, 30, 0]), gray)
+    r = run_cli("ubo", "import", tmp_path / "gray.zip", tmp_path / "g.btf")
+    assert r.returncode == 2 and "tl030" in r.stderr and "channel" in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "g.btf").exists()

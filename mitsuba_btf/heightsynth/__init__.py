@@ -86,7 +86,11 @@ import numpy as np
 from ._core import (ExemplarPyramid, Params, match_histogram, seam_blend, seam_curvature_fix, seam_gradient_fix,
                     synthesize)
 
-__all__ = ["synthesize_height", "HeightSynthResult", "DEFAULT_OPTIONS", "write_coords", "polynomial_trend"]
+__all__ = ["synthesize_height", "HeightSynthResult", "DEFAULT_OPTIONS", "write_coords", "polynomial_trend",
+           "MAX_DETREND_ORDER"]
+
+#: Highest degree of :func:`polynomial_trend`: a trend, not a fit of the texture itself.
+MAX_DETREND_ORDER = 8
 
 #: Defaults of the tuning options of :func:`synthesize_height`.
 DEFAULT_OPTIONS: dict = {
@@ -245,7 +249,8 @@ def polynomial_trend(height: np.ndarray, order: int) -> np.ndarray:
     height : ndarray, shape (H, W)
         Heights, any units.
     order : int
-        Total degree, >= 0 (0: the mean; 1: a plane; 2: a quadric).
+        Total degree, 0 (the mean) to :data:`MAX_DETREND_ORDER`; 1: a plane,
+        2: a quadric.  Higher degrees would fit the texture itself.
 
     Returns
     -------
@@ -256,12 +261,17 @@ def polynomial_trend(height: np.ndarray, order: int) -> np.ndarray:
         normals leaves: the part that breaks the stationarity texture
         synthesis assumes.
     """
-    if not _is_int(order) or order < 0:
-        raise ValueError(f"detrend order must be a non-negative int, got {order!r}")
+    if not _is_int(order) or not 0 <= order <= MAX_DETREND_ORDER:
+        raise ValueError(f"detrend order must be an int from 0 to {MAX_DETREND_ORDER}, got {order!r}")
     z = np.asarray(height, dtype=np.float64)
     if z.ndim != 2:
         raise ValueError(f"height must be a 2-D array (H, W), got shape {z.shape}")
+    if not np.all(np.isfinite(z)):
+        raise ValueError("height contains NaN or infinite values")
     H, W = z.shape
+    terms = (order + 1) * (order + 2) // 2
+    if 16 * terms > H * W:  # keep many pixels per coefficient, so the fit stays a trend
+        raise ValueError(f"detrend order {order} needs at least {16 * terms} pixels, the height field has {H * W}")
     # Coordinates in [-1, 1] keep the monomials' columns well conditioned.
     y, x = np.meshgrid(np.linspace(-1, 1, H), np.linspace(-1, 1, W), indexing="ij")
     A = np.stack([(x ** i * y ** j).ravel() for i in range(order + 1) for j in range(order + 1 - i)], axis=1)

@@ -261,23 +261,40 @@ def write_sample_set(folder, images: list, settings, rectified: bool = True, nam
     return folder
 
 
-def _publish_checked(out: Path, meta: dict) -> Path:
+def _rel(path, out: Path) -> str:
+    """``path`` relative to ``out``, through symlinks as the filesystem will follow them."""
+    return os.path.relpath(Path(path).resolve(), out.resolve())
+
+
+def _publish_checked(out: Path, meta: dict, source: Path) -> Path:
     """Write ``out/samples.json`` only once the set it describes loads with every image.
 
     The JSON is checked under a temporary name, so a broken image leaves
-    neither a new set that names it nor a changed earlier one; a folder
-    created here for it is removed again if it stayed empty.
+    neither a new set that names it nor a changed earlier one; folders
+    created here for it are removed again if they stayed empty.  Errors name
+    the image, or ``source`` (the imported folder), never the temporary file.
     """
-    created = not out.exists()
+    top = None  # the outermost folder this call creates
+    if not out.exists():
+        top = out
+        while not top.parent.exists():
+            top = top.parent
     out.mkdir(parents=True, exist_ok=True)
     tmp = out / ("." + SAMPLES_JSON + ".check.json")
     tmp.write_text(json.dumps(meta, indent=1))
     try:
         load_sample_set(tmp)
-    except BaseException:
+    except BaseException as e:
         tmp.unlink(missing_ok=True)
-        if created and not any(out.iterdir()):
-            out.rmdir()
+        if top is not None:
+            for d in [out, *out.parents]:
+                if d.exists() and not any(d.iterdir()):
+                    d.rmdir()
+                if d == top:
+                    break
+        if isinstance(e, InputError):
+            where = source if e.path == str(tmp) else os.path.normpath(e.path) if e.path else None
+            raise InputError(where, e.problem.replace(f" in {tmp.name}", "")) from None
         raise
     tmp.unlink()
     write_json_atomic(out / SAMPLES_JSON, meta)
@@ -324,12 +341,12 @@ def import_curet(folder, out=None) -> Path:
     entries = []
     for k, f in found:
         c = table[k - 1]
-        entries.append({"file": os.path.relpath(f, out), "view": [float(c[0]), float(c[1])],
+        entries.append({"file": _rel(f, out), "view": [float(c[0]), float(c[1])],
                         "light": [float(c[2]), float(c[3])], "curet_condition": k})
     meta = {"version": 1, "angles": "degrees", "rectified": False, "encoding": "srgb",
             "images": entries, "material": folder.name,
             "source": "CUReT (Dana et al., ACM TOG 1999)"}
-    return _publish_checked(out, meta)
+    return _publish_checked(out, meta, folder)
 
 
 def read_light_list(path) -> np.ndarray:
@@ -400,10 +417,10 @@ def import_light_list(folder, lights=None, out=None, encoding: str = "linear") -
     for idx, f in sorted(imgs):
         if idx >= len(L):
             raise InputError(f, f"index {idx} has no light in {lights}")
-        entries.append({"file": os.path.relpath(f, out), "view": [0.0, 0.0],
+        entries.append({"file": _rel(f, out), "view": [0.0, 0.0],
                         "light": [round(float(th[idx]), 6), round(float(ph[idx]), 6)]})
     meta = {"version": 1, "angles": "degrees", "rectified": True, "encoding": encoding,
-            "images": entries, "material": folder.name, "lights_file": os.path.relpath(lights, out)}
+            "images": entries, "material": folder.name, "lights_file": _rel(lights, out)}
     if mask is not None:
-        meta["mask"] = os.path.relpath(mask, out)
-    return _publish_checked(out, meta)
+        meta["mask"] = _rel(mask, out)
+    return _publish_checked(out, meta, folder)

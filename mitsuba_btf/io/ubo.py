@@ -79,8 +79,15 @@ def import_ubo_zip(zip_path, out, progress: bool = False, resume: bool = False) 
                              for (tv, pv, tl, pl), _ in members], dtype=np.float64)
         if np.any(settings[:, [0, 2]] >= 90):
             raise InputError(zip_path, "polar angle >= 90 degrees in a member name")
-        first = iio.imread(zf.read(members[0][1]), extension=".jpg")
-        shape = first.shape[:2] + ((first.shape[2] if first.ndim == 3 else 1),)
+
+        def read_member(name: str) -> np.ndarray:
+            try:
+                a = iio.imread(zf.read(name), extension=".jpg")
+            except Exception as e:
+                raise InputError(f"{zip_path}:{name}", f"unreadable image ({e})".splitlines()[0]) from None
+            return a if a.ndim == 3 else a[..., None]
+
+        shape = read_member(members[0][1]).shape
         meta = {"source": str(zip_path), "format_in": "UBO2003/ATRIUM zip", "isotropic": False,
                 "radiometry": "relative (as captured), sRGB-decoded to linear"}
         created = not Path(out).exists()
@@ -92,13 +99,11 @@ def import_ubo_zip(zip_path, out, progress: bool = False, resume: bool = False) 
             it = tqdm(todo, desc="import UBO", unit="img")
         try:
             for i in it:
-                try:
-                    a = iio.imread(zf.read(members[i][1]), extension=".jpg")
-                except Exception as e:
-                    raise InputError(f"{zip_path}:{members[i][1]}", f"unreadable image ({e})") from None
-                if a.shape[:2] != shape[:2]:
+                a = read_member(members[i][1])
+                if a.shape != shape:
                     raise InputError(f"{zip_path}:{members[i][1]}",
-                                     f"size {a.shape[1]}x{a.shape[0]} differs from the first image's")
+                                     f"{a.shape[1]}x{a.shape[0]}, {a.shape[2]} channel(s) differs from the first "
+                                     f"image's {shape[1]}x{shape[0]}, {shape[2]} channel(s)")
                 btf.write(i, srgb_to_linear(a.astype(np.float32) / 255.0))
         except InputError:
             if created:  # nothing half-written: a bad member is in the input, not an interruption
