@@ -126,7 +126,8 @@ def _cmd_synth_height(args) -> int:
         extra = [a]
     if args.size <= 0:
         raise InputError(None, f"--size must be positive, got {args.size}")
-    _check_detrend(args.detrend)
+    if args.detrend is not None:
+        _check_detrend(args.detrend, h.shape)
     from .io.atomic import check_output
     for path in (args.out, args.albedo_out, args.coords_out):
         if path:
@@ -183,7 +184,6 @@ def _pipeline(args, demo: bool) -> int:
         raise InputError(None, f"--workers must be >= 1, got {args.workers}")
     if not demo and args.size is not None and args.size < 16:
         raise InputError(None, f"--size must be >= 16 pixels, got {args.size}")
-    _check_detrend(args.detrend)
     cfg = PipelineConfig(grid=grid, workers=args.workers, demo=demo, method=args.method, detrend=args.detrend)
     if demo:
         from .materials import MATERIALS
@@ -195,10 +195,7 @@ def _pipeline(args, demo: bool) -> int:
         if args.size is not None:
             cfg.work_size = args.size
             cfg.synth_size = max(args.size, int(args.size * 1.5) // 4 * 4)
-    terms = (cfg.detrend + 1) * (cfg.detrend + 2) // 2
-    if 16 * terms > cfg.work_size ** 2:  # polynomial_trend's rule, checked before any stage runs
-        raise InputError(None, f"--detrend {cfg.detrend} needs a height field of at least {16 * terms} pixels; "
-                               f"--size {cfg.work_size} gives {cfg.work_size ** 2}")
+    _check_detrend(cfg.detrend, (cfg.work_size, cfg.work_size))  # before any stage runs
     t = time.perf_counter()
     p = Pipeline(args.out, cfg, source=None if demo else args.samples, progress=not args.quiet)
     summary = p.run()
@@ -211,10 +208,12 @@ def _pipeline(args, demo: bool) -> int:
     return 0
 
 
-def _check_detrend(order) -> None:
-    from .heightsynth import MAX_DETREND_ORDER
-    if order is not None and not 0 <= order <= MAX_DETREND_ORDER:
-        raise InputError(None, f"--detrend must be from 0 to {MAX_DETREND_ORDER}, got {order}")
+def _check_detrend(order: int, shape) -> None:
+    from .heightsynth import check_detrend
+    try:
+        check_detrend(order, shape)
+    except ValueError as e:
+        raise InputError(None, f"--{e}") from None
 
 
 DETREND_HELP = ("before height synthesis, subtract the recovered height's least-squares polynomial surface of "

@@ -235,9 +235,9 @@ def import_any(src: Path, work: Path):
     names = [p.name for p in src.iterdir()]
     import re
     if any(re.match(r"^\d+-\d{3}\.(bmp|png|tif|tiff|exr)$", n, re.I) for n in names):
-        return load_sample_set(import_curet(src, work))
+        return load_sample_set(import_curet(src, work), check_images=False)  # the importer read them all
     if any(re.match(r"^.+\.\d+\.(png|tif|tiff|bmp|exr|jpg)$", n, re.I) for n in names):
-        return load_sample_set(import_light_list(src, out=work))
+        return load_sample_set(import_light_list(src, out=work), check_images=False)
     raise InputError(src, "no samples.json, CUReT images (NN-kkk.bmp) or light-list photos (NAME.NN.png)")
 
 

@@ -87,7 +87,7 @@ from ._core import (ExemplarPyramid, Params, match_histogram, seam_blend, seam_c
                     synthesize)
 
 __all__ = ["synthesize_height", "HeightSynthResult", "DEFAULT_OPTIONS", "write_coords", "polynomial_trend",
-           "MAX_DETREND_ORDER"]
+           "check_detrend", "MAX_DETREND_ORDER"]
 
 #: Highest degree of :func:`polynomial_trend`: a trend, not a fit of the texture itself.
 MAX_DETREND_ORDER = 8
@@ -241,6 +241,20 @@ def _resolve(ex_shape, out_shape, opts: dict) -> Params:
         tol=float(opts["tol"]), chunk=int(opts["chunk"]), finest_k=int(opts["finest_k"]))
 
 
+def check_detrend(order, shape: tuple[int, int]) -> None:
+    """Raise ``ValueError`` unless :func:`polynomial_trend` of degree ``order`` suits a field of ``shape``.
+
+    The degree must lie in 0..:data:`MAX_DETREND_ORDER`, and the field must
+    hold at least 16 pixels per coefficient, so that the fit stays a trend.
+    """
+    if not _is_int(order) or not 0 <= order <= MAX_DETREND_ORDER:
+        raise ValueError(f"detrend order must be an int from 0 to {MAX_DETREND_ORDER}, got {order!r}")
+    terms = (order + 1) * (order + 2) // 2
+    n = int(shape[0]) * int(shape[1])
+    if 16 * terms > n:
+        raise ValueError(f"detrend order {order} needs at least {16 * terms} pixels, the height field has {n}")
+
+
 def polynomial_trend(height: np.ndarray, order: int) -> np.ndarray:
     """Least-squares polynomial surface of total degree ``order`` through a height field.
 
@@ -261,17 +275,13 @@ def polynomial_trend(height: np.ndarray, order: int) -> np.ndarray:
         normals leaves: the part that breaks the stationarity texture
         synthesis assumes.
     """
-    if not _is_int(order) or not 0 <= order <= MAX_DETREND_ORDER:
-        raise ValueError(f"detrend order must be an int from 0 to {MAX_DETREND_ORDER}, got {order!r}")
     z = np.asarray(height, dtype=np.float64)
     if z.ndim != 2:
         raise ValueError(f"height must be a 2-D array (H, W), got shape {z.shape}")
+    check_detrend(order, z.shape)
     if not np.all(np.isfinite(z)):
         raise ValueError("height contains NaN or infinite values")
     H, W = z.shape
-    terms = (order + 1) * (order + 2) // 2
-    if 16 * terms > H * W:  # keep many pixels per coefficient, so the fit stays a trend
-        raise ValueError(f"detrend order {order} needs at least {16 * terms} pixels, the height field has {H * W}")
     # Coordinates in [-1, 1] keep the monomials' columns well conditioned.
     y, x = np.meshgrid(np.linspace(-1, 1, H), np.linspace(-1, 1, W), indexing="ij")
     A = np.stack([(x ** i * y ** j).ravel() for i in range(order + 1) for j in range(order + 1 - i)], axis=1)

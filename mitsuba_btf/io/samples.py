@@ -35,7 +35,7 @@ import numpy as np
 
 from ..directions import curet_conditions, vector_to_angles
 from ..errors import InputError
-from .atomic import atomic_folder, write_json_atomic
+from .atomic import atomic_folder, publish
 from .images import read_image
 
 SAMPLES_JSON = "samples.json"
@@ -280,6 +280,7 @@ def _publish_checked(out: Path, meta: dict, source: Path) -> Path:
         while not top.parent.exists():
             top = top.parent
     out.mkdir(parents=True, exist_ok=True)
+    # Checked under this name, then renamed into place: the check file is the write.
     tmp = out / ("." + SAMPLES_JSON + ".check.json")
     tmp.write_text(json.dumps(meta, indent=1))
     try:
@@ -296,8 +297,7 @@ def _publish_checked(out: Path, meta: dict, source: Path) -> Path:
             where = source if e.path == str(tmp) else os.path.normpath(e.path) if e.path else None
             raise InputError(where, e.problem.replace(f" in {tmp.name}", "")) from None
         raise
-    tmp.unlink()
-    write_json_atomic(out / SAMPLES_JSON, meta)
+    publish(tmp, out / SAMPLES_JSON)
     return out
 
 
