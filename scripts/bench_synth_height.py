@@ -23,8 +23,8 @@ show.  Reported: median(ours) / median(reference) per statistic, target
 Speed: median of 3 runs of 200² -> 512² (wall clock, default options).
 
 ``--embark`` also runs EmbarkStudios' texture-synthesis CLI (if on PATH or in
-~/.cargo/bin) on 8-bit quantized exemplars, 1 trial per material (it takes
-~30-40 s per 512² image here).
+~/.cargo/bin) on the same 8-bit quantized exemplars, every trial (it takes
+~22-26 s per 512² image here, so ``--embark`` adds ~5 min).
 
 Usage::
 
@@ -176,7 +176,7 @@ def evaluate(names, trials: int, opts: dict, embark: str | None, copy_table: boo
             verb.append(verbatim_patch_fraction(res.height, ex, 7))
             verb_copy.append(verbatim_patch_fraction(copies, ex, 7))
             verb_floor.append(verbatim_patch_fraction(gt_height(name, OUT, s["D"]), ex, 7))
-            if embark is not None and t == first:
+            if embark is not None:
                 eo, exq, el = run_embark(embark, ex, OUT, t)
                 emb_times.append(el)
                 for a, b in zip(acc_e, distances(describe_image(eo), gt)):
@@ -271,20 +271,24 @@ def main(argv=None) -> int:
                "texture-synthesis not found; `cargo install --locked texture-synthesis-cli`")
         print(f"\nEmbark texture-synthesis CLI: skipped ({why})")
     else:
-        print("\nEmbark texture-synthesis CLI on the 8-bit quantized exemplar (its trial 0 only; ours: all "
+        print("\nEmbark texture-synthesis CLI on the 8-bit quantized exemplar (the same exemplars and "
               "trials), same protocol.  'ex8/ref': the 8-bit exemplar itself vs GT, i.e. what the quantization "
               "alone costs:")
         print(f"{'material':13s} {'statistic':10s} {'embark':>10s} {'reference':>10s} {'ratio':>7s} "
               f"{'ours':>10s} {'ratio':>7s} {'ex8/ref':>8s}")
+        n_e_ok = 0
         for name, r in rows.items():
             for k in STATISTICS:
                 e, f, o, q = r["embark"][k], r["ref"][k], r["ours"][k], r["exemplar8"][k]
+                n_e_ok += _ratio(e, f) <= TOL
                 qs = f"{_ratio(q, f):8.2f}" if np.isfinite(q) else f"{'-':>8s}"
                 print(f"{name:13s} {k:10s} {e:10.4g} {f:10.4g} {_ratio(e, f):7.2f} {o:10.4g} {_ratio(o, f):7.2f} {qs}")
             print(f"{name:13s} time: embark {r['time_embark']:.2f} s, ours {r['time']:.3f} s "
                   f"(embark / ours = {r['time_embark'] / r['time']:.0f}x); verbatim 7x7: embark "
                   f"{r['verbatim_embark']:.3f}, ours {r['verbatim']:.3f}")
-    print(f"\nsummary: speed median {med:.3f} s (target 1.5 s); {n_ok}/{n} quality ratios <= {TOL}; "
+    emb = "" if embark is None else (f"; Embark {n_e_ok}/{n}, median time "
+                                     f"{np.median([r['time_embark'] for r in rows.values()]):.1f} s")
+    print(f"\nsummary: speed median {med:.3f} s (target 1.5 s); {n_ok}/{n} quality ratios <= {TOL}{emb}; "
           f"benchmark wall time {time.perf_counter() - t_all:.0f} s")
     return 0
 
