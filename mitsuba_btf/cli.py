@@ -204,6 +204,8 @@ def _pipeline(args, demo: bool) -> int:
           f"this invocation {time.perf_counter() - t:.1f} s")
     for stage, figs in summary["figures"].items():
         print(f"  {stage}: " + ", ".join(f"{k} = {v}" for k, v in figs.items()))
+    for w in summary["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
     print(f"report: {Path(args.out) / 'index.html'}")
     return 0
 

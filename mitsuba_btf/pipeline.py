@@ -121,7 +121,8 @@ class Pipeline:
         st = self.state["stages"]
         return {"times_s": {k: v.get("time_s") for k, v in st.items()},
                 "total_s": round(sum(v.get("time_s", 0) for v in st.values()), 1),
-                "figures": {k: v.get("figures", {}) for k, v in st.items() if v.get("figures")}}
+                "figures": {k: v.get("figures", {}) for k, v in st.items() if v.get("figures")},
+                "warnings": [f"{k}: {w}" for k, v in st.items() for w in v.get("warnings", [])]}
 
     # -- stages ------------------------------------------------------------------
     def stage_samples(self) -> dict:
@@ -158,7 +159,7 @@ class Pipeline:
         return {"figures": fig}
 
     def stage_heightsynth(self) -> dict:
-        from .heightsynth import polynomial_trend, synthesize_height, write_coords
+        from .heightsynth import STATIONARY_DETAIL_SPREAD, detail_spread, polynomial_trend, synthesize_height, write_coords
         h = read_image(self.out / "recovered" / "height.exr")
         a = read_image(self.out / "recovered" / "albedo.exr")
         # A recovered field carries the object's large-scale shape and the
@@ -176,8 +177,17 @@ class Pipeline:
         write_image(d / "height.exr", res.height)
         write_image(d / "albedo.exr", res.extra[0])
         write_coords(d / "coords.exr", res.coords)
-        return {"figures": {"synth_time_s": round(res.info["timings"]["total"], 2),
-                            "trend_removed_std": round(float(trend.std()), 3)}}
+        spread = detail_spread(exemplar) if min(exemplar.shape) >= 32 else 0.0
+        info = {"figures": {"synth_time_s": round(res.info["timings"]["total"], 2),
+                            "trend_removed_std": round(float(trend.std()), 3),
+                            "detail_spread": round(spread, 3)}}
+        if spread > STATIONARY_DETAIL_SPREAD:
+            info["warnings"] = [
+                f"the recovered relief is not one stationary texture: its fine-detail roughness varies over the "
+                f"sample by {spread:.2f} (std / mean over 4x4 tiles; uniform materials give <= "
+                f"{STATIONARY_DETAIL_SPREAD}). The synthesized height field mixes its regions, so the BTF "
+                f"describes an average of them; for a faithful one, crop the images to one material (run --crop X,Y,W,H)"]
+        return info
 
     def stage_btf(self) -> dict:
         from .synthesis import synthesize_btf

@@ -372,3 +372,23 @@ def test_synth_height_cli(tmp_path):
         r = run_cli("synth-height", tmp_path / "h.exr", tmp_path / "p.exr", "--detrend", bad)
         assert r.returncode == 2 and "detrend" in r.stderr and "Traceback" not in r.stderr
         assert not (tmp_path / "p.exr").exists()
+
+
+def test_detail_spread_tells_a_material_patch_from_a_mixed_sample():
+    from mitsuba_btf.heightsynth import STATIONARY_DETAIL_SPREAD, detail_spread, polynomial_trend
+    from mitsuba_btf.materials import generate
+    # Seeds other than the 0-3 the threshold was read from.
+    for name in ("roughplastic", "plaster", "pebbles", "terrycloth"):
+        h = generate(name, 128, 17).height
+        assert detail_spread(h - polynomial_trend(h, 2)) < STATIONARY_DETAIL_SPREAD / 2, name
+    # A sample that is half smooth and half rough material.
+    rough = generate("terrycloth", 128, 5).height
+    smooth = generate("plaster", 128, 5).height
+    mixed = np.concatenate([smooth[:, :64] / smooth.std(), rough[:, 64:] / rough.std()], axis=1)
+    assert detail_spread(mixed) > STATIONARY_DETAIL_SPREAD
+    assert detail_spread(3.0 * mixed + 7.0) == pytest.approx(detail_spread(mixed))  # scale free
+    assert detail_spread(np.full((64, 64), 2.5)) == 0.0
+    for bad, kw in ((np.zeros((16, 64)), {}), (np.zeros(64), {}), (np.zeros((64, 64)), {"tiles": 1}),
+                    (np.zeros((64, 64)), {"sigma_px": 0}), (np.full((64, 64), np.nan), {})):
+        with pytest.raises(ValueError):
+            detail_spread(bad, **kw)

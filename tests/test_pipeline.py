@@ -71,3 +71,27 @@ def test_a_run_from_before_detrending_resumes_until_its_heightsynth_stage(tmp_pa
     (out / "pipeline.json").write_text(json.dumps({"config": old, "stages": {"heightsynth": {"done": True}}}))
     with pytest.raises(InputError, match="other options"):  # its height field was synthesized without
         Pipeline(out, cfg, source=src, progress=False)
+
+
+def test_a_non_stationary_recovered_relief_is_reported(tmp_path):
+    import numpy as np
+
+    from mitsuba_btf.io.images import write_image
+    from mitsuba_btf.materials import generate
+    from mitsuba_btf.pipeline import Pipeline, PipelineConfig
+    src = tmp_path / "src"
+    src.mkdir()
+    cfg = PipelineConfig(work_size=64, synth_size=64)
+    rough, smooth = generate("terrycloth", 64, 3).height, generate("plaster", 64, 3).height
+    for name, h in (("uniform", rough), ("mixed", np.concatenate([smooth[:, :32], rough[:, 32:]], axis=1))):
+        p = Pipeline(tmp_path / name, cfg, source=src, progress=False)
+        rec = p.out / "recovered"
+        rec.mkdir()
+        write_image(rec / "height.exr", h.astype(np.float32))
+        write_image(rec / "albedo.exr", np.full((64, 64, 3), 0.5, np.float32))
+        info = p.stage_heightsynth()
+        assert ("warnings" in info) == (name == "mixed"), info
+        if name == "mixed":
+            assert info["figures"]["detail_spread"] > 0.3 and "--crop" in info["warnings"][0]
+            p.state["stages"]["heightsynth"] = {**info, "done": True}
+            assert p.summary()["warnings"] == ["heightsynth: " + info["warnings"][0]]

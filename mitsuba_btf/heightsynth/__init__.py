@@ -87,10 +87,16 @@ from ._core import (ExemplarPyramid, Params, match_histogram, seam_blend, seam_c
                     synthesize)
 
 __all__ = ["synthesize_height", "HeightSynthResult", "DEFAULT_OPTIONS", "write_coords", "polynomial_trend",
-           "check_detrend", "MAX_DETREND_ORDER"]
+           "check_detrend", "MAX_DETREND_ORDER", "detail_spread", "STATIONARY_DETAIL_SPREAD"]
 
 #: Highest degree of :func:`polynomial_trend`: a trend, not a fit of the texture itself.
 MAX_DETREND_ORDER = 8
+
+#: :func:`detail_spread` above which an exemplar is not a stationary texture.  The
+#: capture simulator's four materials give 0.05-0.12 on 128² crops (their roughness
+#: differs between tiles by sampling alone); the recovered PSM rock gives 0.42, the
+#: cat figurine 0.71.
+STATIONARY_DETAIL_SPREAD = 0.3
 
 #: Defaults of the tuning options of :func:`synthesize_height`.
 DEFAULT_OPTIONS: dict = {
@@ -287,6 +293,56 @@ def polynomial_trend(height: np.ndarray, order: int) -> np.ndarray:
     A = np.stack([(x ** i * y ** j).ravel() for i in range(order + 1) for j in range(order + 1 - i)], axis=1)
     c = np.linalg.lstsq(A, z.ravel(), rcond=None)[0]
     return (A @ c).reshape(H, W)
+
+
+def detail_spread(height: np.ndarray, tiles: int = 4, sigma_px: float = 2.0) -> float:
+    """How unevenly the fine relief of a height field is spread over it.
+
+    Non-parametric synthesis assumes a stationary exemplar: every region a
+    sample of one texture.  A recovered field that mixes smooth and rough
+    regions (an object rather than a material patch, or a photo whose
+    recovery failed in places) is cut into patches that mix both, so the
+    output describes neither.  This measures it: the coefficient of variation
+    (std / mean) of the fine-detail roughness — the std of ``height`` minus
+    its Gaussian blur — over a ``tiles × tiles`` grid.  Compare with
+    :data:`STATIONARY_DETAIL_SPREAD`.
+
+    Parameters
+    ----------
+    height : ndarray, shape (H, W)
+        Heights, any units (the measure is scale free); detrend first
+        (:func:`polynomial_trend`).
+    tiles : int
+        Tiles per side, >= 2; each must hold at least 8×8 pixels.
+    sigma_px : float
+        Blur scale in pixels that separates the fine detail, > 0.
+
+    Returns
+    -------
+    float
+        0 for a uniformly rough (or a flat) field; larger when some tiles
+        are much rougher than others.
+    """
+    from scipy import ndimage
+
+    z = np.asarray(height, dtype=np.float64)
+    if z.ndim != 2:
+        raise ValueError(f"height must be a 2-D array (H, W), got shape {z.shape}")
+    if not _is_int(tiles) or tiles < 2:
+        raise ValueError(f"tiles must be an int >= 2, got {tiles!r}")
+    if min(z.shape) < 8 * tiles:
+        raise ValueError(f"{tiles}x{tiles} tiles need a height field of at least {8 * tiles}² pixels, "
+                         f"got {z.shape[0]}x{z.shape[1]}")
+    if not sigma_px > 0:
+        raise ValueError(f"sigma_px must be > 0, got {sigma_px!r}")
+    if not np.all(np.isfinite(z)):
+        raise ValueError("height contains NaN or infinite values")
+    detail = z - ndimage.gaussian_filter(z, float(sigma_px), mode="reflect")
+    H, W = z.shape
+    rough = np.array([detail[i * H // tiles:(i + 1) * H // tiles, j * W // tiles:(j + 1) * W // tiles].std()
+                      for i in range(tiles) for j in range(tiles)])
+    mean = float(rough.mean())
+    return 0.0 if mean <= 1e-12 * max(1.0, float(np.abs(z).max())) else float(rough.std() / mean)
 
 
 def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = False,
