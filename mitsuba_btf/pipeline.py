@@ -159,7 +159,8 @@ class Pipeline:
         return {"figures": fig}
 
     def stage_heightsynth(self) -> dict:
-        from .heightsynth import STATIONARY_DETAIL_SPREAD, detail_spread, polynomial_trend, synthesize_height, write_coords
+        from .heightsynth import (STATIONARY_DETAIL_SPREAD, detail_spread, polynomial_trend, synthesize_height,
+                                  write_coords)
         h = read_image(self.out / "recovered" / "height.exr")
         a = read_image(self.out / "recovered" / "albedo.exr")
         # A recovered field carries the object's large-scale shape and the
@@ -177,10 +178,12 @@ class Pipeline:
         write_image(d / "height.exr", res.height)
         write_image(d / "albedo.exr", res.extra[0])
         write_coords(d / "coords.exr", res.coords)
-        spread = detail_spread(exemplar) if min(exemplar.shape) >= 32 else 0.0
         info = {"figures": {"synth_time_s": round(res.info["timings"]["total"], 2),
-                            "trend_removed_std": round(float(trend.std()), 3),
-                            "detail_spread": round(spread, 3)}}
+                            "trend_removed_std": round(float(trend.std()), 3)}}
+        if min(exemplar.shape) < 32:  # under 8×8 px per tile the roughness of a tile is not measured
+            return info
+        spread = detail_spread(exemplar)
+        info["figures"]["detail_spread"] = round(spread, 3)
         if spread > STATIONARY_DETAIL_SPREAD:
             info["warnings"] = [
                 f"the recovered relief is not one stationary texture: its fine-detail roughness varies over the "

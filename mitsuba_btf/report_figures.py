@@ -117,7 +117,7 @@ def build_report(p) -> dict:
     rows = [[k, st[k].get("time_s"), json.dumps(st[k].get("figures", {}))] for k in st]
     text = ("Built-in material '%s' captured under the 205 CUReT settings." % p.cfg.material
             if p.cfg.demo else f"Sample set {p.source}.")
-    text += "".join(f" Warning ({k}): {w}." for k in st for w in st[k].get("warnings", []))
+    text += "".join(f" Warning, {w}." for w in p.summary()["warnings"])
     sections = [{"title": "Run", "text": text,
                  "table": {"columns": ["stage", "seconds", "figures"], "rows": rows}}]
     sections.append({"title": "Fig. 3 — inputs, recovered and synthesized height fields", "images": fig3(out, figs)})
