@@ -189,8 +189,23 @@ class Pipeline:
                 f"the recovered relief is not one stationary texture: its fine-detail roughness varies over the "
                 f"sample by {spread:.2f} (std / mean over 4x4 tiles; uniform materials give <= "
                 f"{STATIONARY_DETAIL_SPREAD}). The synthesized height field mixes its regions, so the BTF "
-                f"describes an average of them; for a faithful one, crop the images to one material (run --crop X,Y,W,H)"]
+                f"describes an average of them; for a faithful one, crop the images to one material "
+                f"(run --crop X,Y,W,H){self._uniform_crop_hint(exemplar)}"]
         return info
+
+    def _uniform_crop_hint(self, exemplar: np.ndarray) -> str:
+        """Where the most uniform square of 3/4 the exemplar's side lies, as a ``--crop`` of the user's images."""
+        from .heightsynth import STATIONARY_DETAIL_SPREAD, most_uniform_square
+        box = self.state["stages"].get("samples", {}).get("crop")  # x, y, w, h of the imported images, pixels
+        side = 3 * min(exemplar.shape) // 4
+        if box is None or side < 32:
+            return ""
+        r, c, spread = most_uniform_square(exemplar, side)
+        if spread > STATIONARY_DETAIL_SPREAD:
+            return f"; no square of 3/4 its side is uniform either (the best: {spread:.2f})"
+        px = box[2] / exemplar.shape[1]  # image pixels per recovered-height pixel
+        x, y, w = (round(box[0] + c * px), round(box[1] + r * px), round(side * px))
+        return f"; the most uniform square of 3/4 its side is --crop {x},{y},{w},{w} ({spread:.2f})"
 
     def stage_btf(self) -> dict:
         from .synthesis import synthesize_btf

@@ -392,3 +392,17 @@ def test_detail_spread_tells_a_material_patch_from_a_mixed_sample():
                     (np.zeros((64, 64)), {"sigma_px": 0}), (np.full((64, 64), np.nan), {})):
         with pytest.raises(ValueError):
             detail_spread(bad, **kw)
+
+
+def test_most_uniform_square_finds_the_material_in_a_mixed_sample():
+    from mitsuba_btf.heightsynth import STATIONARY_DETAIL_SPREAD, detail_spread, most_uniform_square
+    from mitsuba_btf.materials import generate
+    rough = generate("terrycloth", 96, 4).height
+    mixed = rough.copy()
+    mixed[:, 60:] = generate("plaster", 96, 4).height[:, 60:] * 0.1  # a smooth strip on the right
+    r, c, spread = most_uniform_square(mixed, 56, step=4)
+    assert c + 56 <= 60 + 56 // 8 and spread < STATIONARY_DETAIL_SPREAD  # at most a sliver of the strip
+    assert most_uniform_square(mixed, 96) == (0, 0, pytest.approx(detail_spread(mixed)))
+    for side, step in ((31, None), (97, None), (48.0, None), (48, 0)):
+        with pytest.raises(ValueError):
+            most_uniform_square(mixed, side, step)

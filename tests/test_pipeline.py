@@ -83,15 +83,26 @@ def test_a_non_stationary_recovered_relief_is_reported(tmp_path):
     src.mkdir()
     cfg = PipelineConfig(work_size=64, synth_size=64)
     rough, smooth = generate("terrycloth", 64, 3).height, generate("plaster", 64, 3).height
-    for name, h in (("uniform", rough), ("mixed", np.concatenate([smooth[:, :32], rough[:, 32:]], axis=1))):
+    smooth = 0.1 * smooth  # much smoother than the terrycloth
+    banded = np.concatenate([smooth[:, :16], rough[:, 16:]], axis=1)  # uniform but for a band on the left
+    halves = np.concatenate([smooth[:, :32], rough[:, 32:]], axis=1)
+    for name, h in (("uniform", rough), ("banded", banded), ("halves", halves)):
         p = Pipeline(tmp_path / name, cfg, source=src, progress=False)
+        p.state["stages"]["samples"] = {"done": True, "crop": [10, 20, 128, 128]}  # 2 image px per height px
         rec = p.out / "recovered"
         rec.mkdir()
         write_image(rec / "height.exr", h.astype(np.float32))
         write_image(rec / "albedo.exr", np.full((64, 64, 3), 0.5, np.float32))
         info = p.stage_heightsynth()
-        assert ("warnings" in info) == (name == "mixed"), info
-        if name == "mixed":
-            assert info["figures"]["detail_spread"] > 0.3 and "--crop" in info["warnings"][0]
-            p.state["stages"]["heightsynth"] = {**info, "done": True}
-            assert p.summary()["warnings"] == ["heightsynth: " + info["warnings"][0]]
+        assert ("warnings" in info) == (name != "uniform"), info
+        if name == "uniform":
+            continue
+        w = info["warnings"][0]
+        assert info["figures"]["detail_spread"] > 0.3 and "--crop" in w
+        if name == "banded":  # the hint: the 48² rough square right of the band, in image pixels
+            x, y, side, side2 = (int(v) for v in w.split("is --crop ")[1].split(" ")[0].split(","))
+            assert (x, side, side2) == (42, 96, 96) and 20 <= y <= 52, w
+        else:
+            assert "no square of 3/4 its side is uniform" in w
+        p.state["stages"]["heightsynth"] = {**info, "done": True}
+        assert p.summary()["warnings"] == ["heightsynth: " + w]

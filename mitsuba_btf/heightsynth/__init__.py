@@ -87,7 +87,8 @@ from ._core import (ExemplarPyramid, Params, match_histogram, seam_blend, seam_c
                     synthesize)
 
 __all__ = ["synthesize_height", "HeightSynthResult", "DEFAULT_OPTIONS", "write_coords", "polynomial_trend",
-           "check_detrend", "MAX_DETREND_ORDER", "detail_spread", "STATIONARY_DETAIL_SPREAD"]
+           "check_detrend", "MAX_DETREND_ORDER", "detail_spread", "most_uniform_square",
+           "STATIONARY_DETAIL_SPREAD"]
 
 #: Highest degree of :func:`polynomial_trend`: a trend, not a fit of the texture itself.
 MAX_DETREND_ORDER = 8
@@ -343,6 +344,40 @@ def detail_spread(height: np.ndarray, tiles: int = 4, sigma_px: float = 2.0) -> 
                       for i in range(tiles) for j in range(tiles)])
     mean = float(rough.mean())
     return 0.0 if mean <= 1e-12 * max(1.0, float(np.abs(z).max())) else float(rough.std() / mean)
+
+
+def most_uniform_square(height: np.ndarray, side: int, step: int | None = None) -> tuple[int, int, float]:
+    """The ``side × side`` square of a height field whose :func:`detail_spread` is smallest.
+
+    Where to crop a mixed sample so that what is left is closest to one
+    stationary texture.
+
+    Parameters
+    ----------
+    height : ndarray, shape (H, W)
+        Heights, any units (detrended).
+    side : int
+        Side of the square, pixels; from 32 (4 × 4 tiles of 8 px) to ``min(H, W)``.
+    step : int, optional
+        Spacing of the candidate corners, pixels (default ``max(1, side // 12)``).
+
+    Returns
+    -------
+    (row, col, spread) : (int, int, float)
+        Top-left corner of the square, pixels, and its ``detail_spread``.
+    """
+    z = np.asarray(height, dtype=np.float64)
+    if z.ndim != 2:
+        raise ValueError(f"height must be a 2-D array (H, W), got shape {z.shape}")
+    if not _is_int(side) or not 32 <= side <= min(z.shape):
+        raise ValueError(f"side must be an int from 32 to {min(z.shape)}, got {side!r}")
+    step = max(1, side // 12) if step is None else step
+    if not _is_int(step) or step < 1:
+        raise ValueError(f"step must be a positive int, got {step!r}")
+    rows = sorted(set(range(0, z.shape[0] - side + 1, step)) | {z.shape[0] - side})
+    cols = sorted(set(range(0, z.shape[1] - side + 1, step)) | {z.shape[1] - side})
+    spread, r, c = min((detail_spread(z[r:r + side, c:c + side]), r, c) for r in rows for c in cols)
+    return int(r), int(c), float(spread)
 
 
 def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = False,
