@@ -159,8 +159,8 @@ class Pipeline:
         return {"figures": fig}
 
     def stage_heightsynth(self) -> dict:
-        from .heightsynth import (STATIONARY_DETAIL_SPREAD, detail_spread, polynomial_trend, synthesize_height,
-                                  write_coords)
+        from .heightsynth import (MIN_SPREAD_SIZE, STATIONARY_DETAIL_SPREAD, detail_spread, polynomial_trend,
+                                  synthesize_height, write_coords)
         h = read_image(self.out / "recovered" / "height.exr")
         a = read_image(self.out / "recovered" / "albedo.exr")
         # A recovered field carries the object's large-scale shape and the
@@ -180,7 +180,7 @@ class Pipeline:
         write_coords(d / "coords.exr", res.coords)
         info = {"figures": {"synth_time_s": round(res.info["timings"]["total"], 2),
                             "trend_removed_std": round(float(trend.std()), 3)}}
-        if min(exemplar.shape) < 32:  # under 8×8 px per tile the roughness of a tile is not measured
+        if min(exemplar.shape) < MIN_SPREAD_SIZE:
             return info
         spread = detail_spread(exemplar)
         info["figures"]["detail_spread"] = round(spread, 3)
@@ -190,21 +190,28 @@ class Pipeline:
                 f"sample by {spread:.2f} (std / mean over 4x4 tiles; uniform materials give <= "
                 f"{STATIONARY_DETAIL_SPREAD}). The synthesized height field mixes its regions, so the BTF "
                 f"describes an average of them; for a faithful one, crop the images to one material "
-                f"(run --crop X,Y,W,H){self._uniform_crop_hint(exemplar)}"]
+                f"(run --crop X,Y,W,H){self._uniform_crop_hint(exemplar, STATIONARY_DETAIL_SPREAD)}"]
         return info
 
-    def _uniform_crop_hint(self, exemplar: np.ndarray) -> str:
-        """Where the most uniform square of 3/4 the exemplar's side lies, as a ``--crop`` of the user's images."""
-        from .heightsynth import STATIONARY_DETAIL_SPREAD, most_uniform_square
-        box = self.state["stages"].get("samples", {}).get("crop")  # x, y, w, h of the imported images, pixels
+    def _uniform_crop_hint(self, exemplar: np.ndarray, threshold: float) -> str:
+        """Where the most uniform square of 3/4 the exemplar's side lies, as a ``--crop`` of the samples' images.
+
+        The crop is in the pixels of the surface-plane images the samples stage
+        cropped (what ``run --crop`` takes), inside the box it used.
+        """
+        from .heightsynth import MIN_SPREAD_SIZE, most_uniform_square
+        box = self.state["stages"].get("samples", {}).get("crop")  # x, y, w, h, pixels
         side = 3 * min(exemplar.shape) // 4
-        if box is None or side < 32:
+        if box is None or side < MIN_SPREAD_SIZE:
             return ""
         r, c, spread = most_uniform_square(exemplar, side)
-        if spread > STATIONARY_DETAIL_SPREAD:
+        if spread > threshold:
             return f"; no square of 3/4 its side is uniform either (the best: {spread:.2f})"
-        px = box[2] / exemplar.shape[1]  # image pixels per recovered-height pixel
-        x, y, w = (round(box[0] + c * px), round(box[1] + r * px), round(side * px))
+        # Recovery resized the box to the exemplar rounding each side on its own: one scale per axis.
+        sx, sy = box[2] / exemplar.shape[1], box[3] / exemplar.shape[0]
+        w = int(side * min(sx, sy))
+        x = min(round(box[0] + c * sx), box[0] + box[2] - w)
+        y = min(round(box[1] + r * sy), box[1] + box[3] - w)
         return f"; the most uniform square of 3/4 its side is --crop {x},{y},{w},{w} ({spread:.2f})"
 
     def stage_btf(self) -> dict:

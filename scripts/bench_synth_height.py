@@ -24,7 +24,7 @@ Speed: median of 3 runs of 200² -> 512² (wall clock, default options).
 
 ``--embark`` also runs EmbarkStudios' texture-synthesis CLI (if on PATH or in
 ~/.cargo/bin) on the same 8-bit quantized exemplars, every trial (it takes
-~22-26 s per 512² image here, so ``--embark`` adds ~5 min).
+~17-30 s per 512² image here, with the load, so ``--embark`` adds 4-6 min).
 
 Usage::
 

@@ -94,6 +94,11 @@ SEED = 2001
 SEED_OFFSET = 0
 
 
+def capture_seed(base: int) -> int:
+    """Instance seed of one capture: ``base`` for the default draw, shifted (and kept >= 0) for others."""
+    return (base + SEED_OFFSET) % 2 ** 31
+
+
 def have(module: str) -> bool:
     try:
         __import__(module)
@@ -112,7 +117,7 @@ def make_capture(work: Path, material: str, size: int, held: int) -> tuple[Sampl
     targets = grid[rng.choice(len(grid), held, replace=False)]
     cur = curet_conditions()
     if not (folder / "samples.json").is_file():
-        capture(material, folder, np.concatenate([cur, targets]), size=size, seed=1 + SEED_OFFSET, spp=32, progress=False)
+        capture(material, folder, np.concatenate([cur, targets]), size=size, seed=capture_seed(1), spp=32, progress=False)
     full = load_sample_set(folder)
     n = len(cur)
     sub = work / f"samples_{material}_{size}"
@@ -252,7 +257,7 @@ def consistency(work: Path, materials, size, refs, out: Path) -> dict:
         ours = [btf.image_at(i) for i in range(len(sets))]
         ref_dir = work / f"consistency_truth_{m}"
         if not (ref_dir / "samples.json").is_file():
-            capture(m, ref_dir, sets, size=size, seed=3 + SEED_OFFSET, spp=32, height=h, albedo=a, progress=False)
+            capture(m, ref_dir, sets, size=size, seed=capture_seed(3), spp=32, height=h, albedo=a, progress=False)
         gt = load_sample_set(ref_dir)
         truth_imgs = [gt.image(i) for i in range(len(sets))]
         indep = [quilt(nearest_sample(samples, c, isotropic=True, periodic=True), (size, size),
@@ -304,7 +309,7 @@ def statistics(work: Path, materials, size, refs, out: Path) -> dict:
         res[m] = {}
         for kind, sets in kinds.items():
             fresh = []
-            for seed in (101 + SEED_OFFSET, 202 + SEED_OFFSET):
+            for seed in (capture_seed(101), capture_seed(202)):
                 d = work / f"fresh_{m}_{kind.split()[0]}_{seed}"
                 if not (d / "samples.json").is_file():
                     capture(m, d, sets, size=size, seed=seed, spp=32, progress=False)
@@ -313,7 +318,7 @@ def statistics(work: Path, materials, size, refs, out: Path) -> dict:
             # height field and albedo (what geometry synthesis alone leaves of the statistics).
             sim_dir = work / f"simulator_{m}_{kind.split()[0]}"
             if not (sim_dir / "samples.json").is_file():
-                capture(m, sim_dir, sets, size=size, seed=7 + SEED_OFFSET, spp=32, height=h, albedo=a, progress=False)
+                capture(m, sim_dir, sets, size=size, seed=capture_seed(7), spp=32, height=h, albedo=a, progress=False)
             sim = load_sample_set(sim_dir)
             runs = [("simulator", 0)] + [(meth, M) for meth in ("blockcopy", "coherent") for M in sorted({1, refs})]
             for method, M in runs:
@@ -372,17 +377,20 @@ def main() -> int:
     ap.add_argument("--block", default="{}", help="block-copy tuning as JSON, e.g. '{\"prefer_large\": 0.2}' "
                     "(fields of mitsuba_btf.synthesis.blockcopy.BlockCopyParams)")
     ap.add_argument("--no-relight", action="store_true", help="synthesize without the references' relighting")
-    ap.add_argument("--seed", type=int, default=SEED, help="another draw of everything random: material "
-                    "instances, held-out settings, synthesized geometry (checks that a figure is not one draw's luck)")
+    ap.add_argument("--seed", type=int, default=SEED, help="another draw of the material instances, held-out "
+                    "settings, synthesized geometry and baselines (the synthesis keeps its own seed 0); its figures "
+                    "go to OUT/seedN/ (checks that a figure is not one draw's luck)")
     a = ap.parse_args()
+    if a.seed < 0:
+        ap.error(f"--seed must be >= 0, got {a.seed}")
     set_seed(a.seed)
     RELIGHT.update(relight=not a.no_relight)
     BLOCK.update(json.loads(a.block))
     BlockCopyParams(**BLOCK)  # unknown or invalid fields fail here, before any work
     if a.quick:
         a.size, a.held, a.materials = 64, 8, "pebbles,plaster"
-    out = Path(a.out)
-    work = out / ("work" if SEED == 2001 else f"work_seed{SEED}")  # captures depend on the seed
+    out = Path(a.out) if SEED == 2001 else Path(a.out) / f"seed{SEED}"  # captures and figures depend on the seed
+    work = out / "work"
     work.mkdir(parents=True, exist_ok=True)
     mats = a.materials.split(",")
     only = set(a.only.split(","))

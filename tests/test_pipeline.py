@@ -76,6 +76,7 @@ def test_a_run_from_before_detrending_resumes_until_its_heightsynth_stage(tmp_pa
 def test_a_non_stationary_recovered_relief_is_reported(tmp_path):
     import numpy as np
 
+    from mitsuba_btf.heightsynth import most_uniform_square, polynomial_trend
     from mitsuba_btf.io.images import write_image
     from mitsuba_btf.materials import generate
     from mitsuba_btf.pipeline import Pipeline, PipelineConfig
@@ -99,10 +100,31 @@ def test_a_non_stationary_recovered_relief_is_reported(tmp_path):
             continue
         w = info["warnings"][0]
         assert info["figures"]["detail_spread"] > 0.3 and "--crop" in w
-        if name == "banded":  # the hint: the 48² rough square right of the band, in image pixels
-            x, y, side, side2 = (int(v) for v in w.split("is --crop ")[1].split(" ")[0].split(","))
-            assert (x, side, side2) == (42, 96, 96) and 20 <= y <= 52, w
+        if name == "banded":  # the hint: the 48² square right of the band, in image pixels (2 per height px)
+            r, c, _ = most_uniform_square(h - polynomial_trend(h, cfg.detrend), 48)
+            assert c >= 16 and f"is --crop {10 + 2 * c},{20 + 2 * r},96,96 " in w, w
         else:
             assert "no square of 3/4 its side is uniform" in w
         p.state["stages"]["heightsynth"] = {**info, "done": True}
         assert p.summary()["warnings"] == ["heightsynth: " + w]
+
+
+def test_the_crop_hint_stays_inside_a_non_square_crop_box(tmp_path):
+    import numpy as np
+
+    from mitsuba_btf.materials import generate
+    from mitsuba_btf.pipeline import Pipeline, PipelineConfig
+    (tmp_path / "src").mkdir()
+    p = Pipeline(tmp_path / "out", PipelineConfig(), source=tmp_path / "src", progress=False)
+    rough = generate("terrycloth", 64, 2).height
+    for box, shape in (([0, 0, 244, 359], (64, 43)), ([5, 7, 359, 244], (43, 64)), ([3, 3, 101, 101], (64, 64))):
+        p.state["stages"]["samples"] = {"done": True, "crop": box}
+        for corner in ((0, 0), (-1, -1)):  # the uniform part at either end: the hint may touch the box's edges
+            h = 0.01 * rough[:shape[0], :shape[1]].copy()
+            rows = slice(0, 3 * min(shape) // 4) if corner[0] == 0 else slice(shape[0] - 3 * min(shape) // 4, None)
+            cols = slice(0, 3 * min(shape) // 4) if corner[1] == 0 else slice(shape[1] - 3 * min(shape) // 4, None)
+            h[rows, cols] = rough[:shape[0], :shape[1]][rows, cols]
+            hint = p._uniform_crop_hint(h.astype(np.float32), 0.3)
+            x, y, w, w2 = (int(v) for v in hint.split("--crop ")[1].split(" ")[0].split(","))
+            assert w == w2 and box[0] <= x and x + w <= box[0] + box[2] and box[1] <= y and y + w <= box[1] + box[3], \
+                (box, corner, hint)

@@ -88,16 +88,21 @@ from ._core import (ExemplarPyramid, Params, match_histogram, seam_blend, seam_c
 
 __all__ = ["synthesize_height", "HeightSynthResult", "DEFAULT_OPTIONS", "write_coords", "polynomial_trend",
            "check_detrend", "MAX_DETREND_ORDER", "detail_spread", "most_uniform_square",
-           "STATIONARY_DETAIL_SPREAD"]
+           "STATIONARY_DETAIL_SPREAD", "MIN_SPREAD_SIZE"]
 
 #: Highest degree of :func:`polynomial_trend`: a trend, not a fit of the texture itself.
 MAX_DETREND_ORDER = 8
 
 #: :func:`detail_spread` above which an exemplar is not a stationary texture.  The
-#: capture simulator's four materials give 0.05-0.12 on 128² crops (their roughness
+#: capture simulator's four materials give 0.03-0.12 on 128² crops (their roughness
 #: differs between tiles by sampling alone); the recovered PSM rock gives 0.42, the
 #: cat figurine 0.71.
 STATIONARY_DETAIL_SPREAD = 0.3
+
+#: Smallest side, pixels, that :func:`detail_spread` measures with its default 4 × 4 tiles
+#: (tiles of fewer than 8 × 8 pixels have too few pixels for a roughness).
+MIN_SPREAD_SIZE = 32
+_MIN_TILE_PX = 8
 
 #: Defaults of the tuning options of :func:`synthesize_height`.
 DEFAULT_OPTIONS: dict = {
@@ -331,8 +336,8 @@ def detail_spread(height: np.ndarray, tiles: int = 4, sigma_px: float = 2.0) -> 
         raise ValueError(f"height must be a 2-D array (H, W), got shape {z.shape}")
     if not _is_int(tiles) or tiles < 2:
         raise ValueError(f"tiles must be an int >= 2, got {tiles!r}")
-    if min(z.shape) < 8 * tiles:
-        raise ValueError(f"{tiles}x{tiles} tiles need a height field of at least {8 * tiles}² pixels, "
+    if min(z.shape) < _MIN_TILE_PX * tiles:
+        raise ValueError(f"{tiles}x{tiles} tiles need a height field of at least {_MIN_TILE_PX * tiles}² pixels, "
                          f"got {z.shape[0]}x{z.shape[1]}")
     if not sigma_px > 0:
         raise ValueError(f"sigma_px must be > 0, got {sigma_px!r}")
@@ -343,7 +348,8 @@ def detail_spread(height: np.ndarray, tiles: int = 4, sigma_px: float = 2.0) -> 
     rough = np.array([detail[i * H // tiles:(i + 1) * H // tiles, j * W // tiles:(j + 1) * W // tiles].std()
                       for i in range(tiles) for j in range(tiles)])
     mean = float(rough.mean())
-    return 0.0 if mean <= 1e-12 * max(1.0, float(np.abs(z).max())) else float(rough.std() / mean)
+    scale = float(np.abs(z - z.mean()).max())  # relative to the field's own relief: offsets and units drop out
+    return 0.0 if mean <= 1e-12 * scale else float(rough.std() / mean)
 
 
 def most_uniform_square(height: np.ndarray, side: int, step: int | None = None) -> tuple[int, int, float]:
@@ -357,7 +363,7 @@ def most_uniform_square(height: np.ndarray, side: int, step: int | None = None) 
     height : ndarray, shape (H, W)
         Heights, any units (detrended).
     side : int
-        Side of the square, pixels; from 32 (4 × 4 tiles of 8 px) to ``min(H, W)``.
+        Side of the square, pixels; from :data:`MIN_SPREAD_SIZE` to ``min(H, W)``.
     step : int, optional
         Spacing of the candidate corners, pixels (default ``max(1, side // 12)``).
 
@@ -369,8 +375,8 @@ def most_uniform_square(height: np.ndarray, side: int, step: int | None = None) 
     z = np.asarray(height, dtype=np.float64)
     if z.ndim != 2:
         raise ValueError(f"height must be a 2-D array (H, W), got shape {z.shape}")
-    if not _is_int(side) or not 32 <= side <= min(z.shape):
-        raise ValueError(f"side must be an int from 32 to {min(z.shape)}, got {side!r}")
+    if not _is_int(side) or not MIN_SPREAD_SIZE <= side <= min(z.shape):
+        raise ValueError(f"side must be an int from {MIN_SPREAD_SIZE} to {min(z.shape)}, got {side!r}")
     step = max(1, side // 12) if step is None else step
     if not _is_int(step) or step < 1:
         raise ValueError(f"step must be a positive int, got {step!r}")
