@@ -190,22 +190,22 @@ class Pipeline:
                 f"sample by {spread:.2f} (std / mean over 4x4 tiles; uniform materials give <= "
                 f"{STATIONARY_DETAIL_SPREAD}). The synthesized height field mixes its regions, so the BTF "
                 f"describes an average of them; for a faithful one, crop the images to one material "
-                f"(run --crop X,Y,W,H){self._uniform_crop_hint(exemplar, STATIONARY_DETAIL_SPREAD)}"]
+                f"(run --crop X,Y,W,H){self._uniform_crop_hint(exemplar)}"]
         return info
 
-    def _uniform_crop_hint(self, exemplar: np.ndarray, threshold: float) -> str:
+    def _uniform_crop_hint(self, exemplar: np.ndarray) -> str:
         """Where the most uniform square of 3/4 the exemplar's side lies, as a ``--crop`` of the samples' images.
 
         The crop is in the pixels of the surface-plane images the samples stage
         cropped (what ``run --crop`` takes), inside the box it used.
         """
-        from .heightsynth import MIN_SPREAD_SIZE, most_uniform_square
+        from .heightsynth import MIN_SPREAD_SIZE, STATIONARY_DETAIL_SPREAD, most_uniform_square
         box = self.state["stages"].get("samples", {}).get("crop")  # x, y, w, h, pixels
         side = 3 * min(exemplar.shape) // 4
         if box is None or side < MIN_SPREAD_SIZE:
             return ""
         r, c, spread = most_uniform_square(exemplar, side)
-        if spread > threshold:
+        if spread > STATIONARY_DETAIL_SPREAD:
             return f"; no square of 3/4 its side is uniform either (the best: {spread:.2f})"
         # Recovery resized the box to the exemplar rounding each side on its own: one scale per axis.
         sx, sy = box[2] / exemplar.shape[1], box[3] / exemplar.shape[0]

@@ -23,7 +23,7 @@ def _gray01(a: np.ndarray) -> np.ndarray:
     return np.clip((a - lo) / max(hi - lo, 1e-9), 0, 1)
 
 
-def fig3(out: Path, figs: Path) -> list:
+def fig3(out: Path, figs: Path, detrend: int) -> list:
     """Inputs used for recovery, recovered height/albedo, synthesized height."""
     s = load_sample_set(out / "samples")
     rec = json.loads((out / "recovered" / "recover.json").read_text())
@@ -45,12 +45,10 @@ def fig3(out: Path, figs: Path) -> list:
               {"path": "figures/fig3d_synthesized_relief.png", "caption": f"(d) synthesized height, shaded ({hs.shape[1]}²)"}]
     exemplar = out / "heightsynth" / "exemplar.exr"
     if exemplar.is_file():  # runs before detrending existed have none
-        state = out / "pipeline.json"
-        order = json.loads(state.read_text()).get("config", {}).get("detrend") if state.is_file() else None
         write_png(figs / "fig3d_exemplar_relief.png", shaded_relief(read_image(exemplar)), linear=False)
-        trend = "its least-squares polynomial trend" if order is None else f"its degree-{order} polynomial trend"
         images.insert(4, {"path": "figures/fig3d_exemplar_relief.png",
-                          "caption": f"(d) synthesized from: the recovered height minus {trend}, shaded"})
+                          "caption": f"(d) synthesized from: the recovered height minus its degree-{detrend} "
+                                     "polynomial trend, shaded"})
     truth = out / "samples" / "truth" / "height.exr"
     if truth.is_file():
         write_png(figs / "fig3_truth_relief.png", shaded_relief(read_image(truth)), linear=False)
@@ -120,7 +118,7 @@ def build_report(p) -> dict:
     text += "".join(f" Warning, {w}." for w in p.summary()["warnings"])
     sections = [{"title": "Run", "text": text,
                  "table": {"columns": ["stage", "seconds", "figures"], "rows": rows}}]
-    sections.append({"title": "Fig. 3 — inputs, recovered and synthesized height fields", "images": fig3(out, figs)})
+    sections.append({"title": "Fig. 3 — inputs, recovered and synthesized height fields", "images": fig3(out, figs, p.cfg.detrend)})
     f5, f7 = fig5_and_fig7(out, figs, btf)
     sections.append({"title": "Fig. 5 — block copy stages", "images": f5})
     sections.append({"title": "Fig. 7 — synthesized vs real", "images": f7})

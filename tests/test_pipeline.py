@@ -124,7 +124,7 @@ def test_the_crop_hint_stays_inside_a_non_square_crop_box(tmp_path):
             rows = slice(0, 3 * min(shape) // 4) if corner[0] == 0 else slice(shape[0] - 3 * min(shape) // 4, None)
             cols = slice(0, 3 * min(shape) // 4) if corner[1] == 0 else slice(shape[1] - 3 * min(shape) // 4, None)
             h[rows, cols] = rough[:shape[0], :shape[1]][rows, cols]
-            hint = p._uniform_crop_hint(h.astype(np.float32), 0.3)
+            hint = p._uniform_crop_hint(h.astype(np.float32))
             x, y, w, w2 = (int(v) for v in hint.split("--crop ")[1].split(" ")[0].split(","))
             assert w == w2 and box[0] <= x and x + w <= box[0] + box[2] and box[1] <= y and y + w <= box[1] + box[3], \
                 (box, corner, hint)

@@ -253,6 +253,19 @@ def _resolve(ex_shape, out_shape, opts: dict) -> Params:
         tol=float(opts["tol"]), chunk=int(opts["chunk"]), finest_k=int(opts["finest_k"]))
 
 
+def _as_field(height) -> np.ndarray:
+    """``height`` as a float64 2-D array (the check shared by the public functions below)."""
+    z = np.asarray(height, dtype=np.float64)
+    if z.ndim != 2:
+        raise ValueError(f"height must be a 2-D array (H, W), got shape {z.shape}")
+    return z
+
+
+def _check_finite(z: np.ndarray) -> None:
+    if not np.all(np.isfinite(z)):
+        raise ValueError("height contains NaN or infinite values")
+
+
 def check_detrend(order, shape: tuple[int, int]) -> None:
     """Raise ``ValueError`` unless :func:`polynomial_trend` of degree ``order`` suits a field of ``shape``.
 
@@ -287,12 +300,9 @@ def polynomial_trend(height: np.ndarray, order: int) -> np.ndarray:
         normals leaves: the part that breaks the stationarity texture
         synthesis assumes.
     """
-    z = np.asarray(height, dtype=np.float64)
-    if z.ndim != 2:
-        raise ValueError(f"height must be a 2-D array (H, W), got shape {z.shape}")
+    z = _as_field(height)
     check_detrend(order, z.shape)
-    if not np.all(np.isfinite(z)):
-        raise ValueError("height contains NaN or infinite values")
+    _check_finite(z)
     H, W = z.shape
     # Coordinates in [-1, 1] keep the monomials' columns well conditioned.
     y, x = np.meshgrid(np.linspace(-1, 1, H), np.linspace(-1, 1, W), indexing="ij")
@@ -331,9 +341,7 @@ def detail_spread(height: np.ndarray, tiles: int = 4, sigma_px: float = 2.0) -> 
     """
     from scipy import ndimage
 
-    z = np.asarray(height, dtype=np.float64)
-    if z.ndim != 2:
-        raise ValueError(f"height must be a 2-D array (H, W), got shape {z.shape}")
+    z = _as_field(height)
     if not _is_int(tiles) or tiles < 2:
         raise ValueError(f"tiles must be an int >= 2, got {tiles!r}")
     if min(z.shape) < _MIN_TILE_PX * tiles:
@@ -341,8 +349,7 @@ def detail_spread(height: np.ndarray, tiles: int = 4, sigma_px: float = 2.0) -> 
                          f"got {z.shape[0]}x{z.shape[1]}")
     if not sigma_px > 0:
         raise ValueError(f"sigma_px must be > 0, got {sigma_px!r}")
-    if not np.all(np.isfinite(z)):
-        raise ValueError("height contains NaN or infinite values")
+    _check_finite(z)
     detail = z - ndimage.gaussian_filter(z, float(sigma_px), mode="reflect")
     H, W = z.shape
     rough = np.array([detail[i * H // tiles:(i + 1) * H // tiles, j * W // tiles:(j + 1) * W // tiles].std()
@@ -372,9 +379,7 @@ def most_uniform_square(height: np.ndarray, side: int, step: int | None = None) 
     (row, col, spread) : (int, int, float)
         Top-left corner of the square, pixels, and its ``detail_spread``.
     """
-    z = np.asarray(height, dtype=np.float64)
-    if z.ndim != 2:
-        raise ValueError(f"height must be a 2-D array (H, W), got shape {z.shape}")
+    z = _as_field(height)
     if not _is_int(side) or not MIN_SPREAD_SIZE <= side <= min(z.shape):
         raise ValueError(f"side must be an int from {MIN_SPREAD_SIZE} to {min(z.shape)}, got {side!r}")
     step = max(1, side // 12) if step is None else step

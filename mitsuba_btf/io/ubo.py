@@ -22,6 +22,7 @@ from __future__ import annotations
 import io
 import os
 import re
+import shutil
 import tempfile
 import zipfile
 from pathlib import Path
@@ -55,8 +56,6 @@ def import_ubo_zip(zip_path, out, progress: bool = False, resume: bool = False) 
     naming it; the BTF this call created is then removed (a ``resume`` run
     keeps the images it already held, so that a repaired zip continues it).
     """
-    import shutil
-
     import imageio.v3 as iio
     zip_path = Path(zip_path)
     if not zip_path.is_file():
