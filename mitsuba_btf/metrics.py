@@ -40,7 +40,7 @@ import numpy as np
 from scipy import signal, stats
 
 __all__ = ["texture_stats", "texture_distances", "describe", "verbatim_patch_fraction", "autocorr_peak",
-           "autocorrelation", "gabor_energies", "lbp_histograms", "glcm_matrices", "psnr", "ssim",
+           "autocorrelation", "gabor_energies", "lbp_histograms", "lbp_codes", "glcm_matrices", "psnr", "ssim",
            "STATISTICS"]
 
 #: Names of the statistics returned by :func:`texture_distances`, in order.
@@ -160,23 +160,30 @@ def glcm_matrices(img_q: np.ndarray, levels: int) -> np.ndarray:
 
 
 # ----------------------------------------------------------------- LBP
-def lbp_histograms(img) -> list[np.ndarray]:
-    """Uniform rotation-invariant LBP histograms at (P, R) = (8, 1) and (16, 2).
+def lbp_codes(img, P: int, R: float) -> np.ndarray:
+    """Uniform rotation-invariant LBP codes (0 … P + 1) of the float image, 2-px border dropped.
 
     Computed on the float image: a quantization would create artificial ties
-    on smooth height fields.  A 2-pixel border is dropped (the sampling circle
-    leaves the image there).
+    on smooth height fields.  The border is dropped because the sampling
+    circle leaves the image there.
+
+    Returns
+    -------
+    ndarray (H - 4, W - 4) int64
     """
     from skimage.feature import local_binary_pattern
 
-    a = _as_image(img)
-    out = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # skimage warns about float input; it is intended here
-        for P, R in _LBP_CONFIGS:
-            codes = local_binary_pattern(a, P, R, method="uniform")[2:-2, 2:-2]
-            h = np.bincount(codes.astype(np.int64).ravel(), minlength=P + 2).astype(np.float64)
-            out.append(h / max(h.sum(), 1.0))
+        return local_binary_pattern(_as_image(img), P, R, method="uniform")[2:-2, 2:-2].astype(np.int64)
+
+
+def lbp_histograms(img) -> list[np.ndarray]:
+    """Uniform rotation-invariant LBP histograms at (P, R) = (8, 1) and (16, 2) (see :func:`lbp_codes`)."""
+    out = []
+    for P, R in _LBP_CONFIGS:
+        h = np.bincount(lbp_codes(img, P, R).ravel(), minlength=P + 2).astype(np.float64)
+        out.append(h / max(h.sum(), 1.0))
     return out
 
 

@@ -29,10 +29,18 @@ Speed: median of 3 runs of 200² -> 512² (wall clock, default options).
 Usage::
 
     .venv/bin/python scripts/bench_synth_height.py [--trials 3] [--materials a,b]
-        [--opts '{"k": 3}'] [--embark] [--no-copy-table] [--first-trial 0]
+        [--opts '{"k": 3}'] [--embark] [--no-copy-table] [--first-trial 0] [--seams]
 
 ``--first-trial N`` runs trials N, N+1, ... instead, whose instances share
 no seed with the reported trials 0..2: tune options there, report here.
+
+``--seams`` adds a diagnosis of the LBP(16, 2) statistic on the first trial:
+the total-variation distance of the output's code histogram to a GT
+instance's, over the pixels grouped by their distance to the nearest seam of
+the coordinate map, for the default output, the pure copies, and the
+exemplar's own codes read at each pixel's source (what the output would show
+if its seams were invisible); beside them, another GT instance over the same
+pixels (the sampling noise of a group that size).
 """
 
 from __future__ import annotations
@@ -49,9 +57,12 @@ import time
 
 import numpy as np
 
-from mitsuba_btf.heightsynth import synthesize_height
+from scipy import ndimage
+
+from mitsuba_btf.heightsynth import seam_pixels, synthesize_height
 from mitsuba_btf.materials import generate
-from mitsuba_btf.metrics import STATISTICS, autocorr_peak, describe, texture_distances, verbatim_patch_fraction
+from mitsuba_btf.metrics import (STATISTICS, autocorr_peak, describe, lbp_codes, texture_distances,
+                                 verbatim_patch_fraction)
 
 MATERIALS = ("roughplastic", "plaster", "pebbles", "terrycloth")
 EX = 200          # exemplar side
@@ -223,6 +234,42 @@ def print_table(rows, key: str, title: str) -> tuple[int, int]:
     return n_ok, n
 
 
+#: Pixel groups of the seam diagnosis, by Euclidean distance (px) to the nearest seam pixel.
+SEAM_BANDS = ((0.0, 0.5, "on a seam"), (0.5, 1.5, "1 px away"), (1.5, 3.5, "2-3 px"), (3.5, np.inf, ">= 4 px"))
+
+
+def _code_hist(codes: np.ndarray, P: int = 16) -> np.ndarray:
+    return np.bincount(codes.ravel(), minlength=P + 2) / max(codes.size, 1)
+
+
+def _tv(a: np.ndarray, b: np.ndarray) -> float:
+    return float(0.5 * np.abs(a - b).sum())
+
+
+def seam_diagnosis(names, t: int, opts: dict) -> None:
+    """Print where the LBP(16, 2) distance of the output comes from (see the module docstring)."""
+    print(f"\nLBP(16, 2) by distance to the nearest seam (trial {t}, full {OUT}² images): total variation "
+          "to GT instance B over the group's pixels")
+    print(f"{'material':13s} {'pixels':10s} {'share':>6s} {'default':>8s} {'copies':>8s} {'sources':>8s} "
+          f"{'GT C':>8s}")
+    for name in names:
+        s = seeds(t)
+        ex = exemplar_of(name, s["A"])
+        res = synthesize_height(ex, OUT, seed=t, **opts)
+        r, c = res.coords[..., 0], res.coords[..., 1]
+        gt_b = _code_hist(lbp_codes(gt_height(name, OUT, s["B"]), 16, 2))
+        # Exemplar codes at every source; the 2-px exemplar border repeats its neighbour's code.
+        ex_codes = np.pad(lbp_codes(ex, 16, 2), 2, mode="edge")
+        codes = {"default": lbp_codes(res.height, 16, 2), "copies": lbp_codes(ex[r, c], 16, 2),
+                 "sources": ex_codes[r, c][2:-2, 2:-2], "GT C": lbp_codes(gt_height(name, OUT, s["C"]), 16, 2)}
+        dist = ndimage.distance_transform_edt(~seam_pixels(res.coords))[2:-2, 2:-2]
+        groups = [("all", np.ones(dist.shape, dtype=bool))] + [(lbl, (dist >= lo) & (dist < hi))
+                                                               for lo, hi, lbl in SEAM_BANDS]
+        for lbl, m in groups:
+            tvs = " ".join(f"{_tv(_code_hist(v[m]), gt_b):8.4f}" for v in codes.values())
+            print(f"{name:13s} {lbl:10s} {m.mean():6.3f} {tvs}")
+
+
 def speed(opts: dict, name: str = "pebbles", runs: int = 3) -> list[float]:
     ex = exemplar_of(name, 1000)
     synthesize_height(ex, 64, seed=0, **opts)  # warm-up: imports, faiss/BLAS initialization
@@ -243,6 +290,7 @@ def main(argv=None) -> int:
     ap.add_argument("--opts", default="{}", help="JSON dict of synthesize_height options")
     ap.add_argument("--embark", action="store_true", help="also run the Embark texture-synthesis CLI")
     ap.add_argument("--no-copy-table", action="store_true", help="skip the seam_blend=0 (pure copies) table")
+    ap.add_argument("--seams", action="store_true", help="diagnose the LBP(16, 2) distance by distance to seams")
     args = ap.parse_args(argv)
     opts = json.loads(args.opts)
     names = [n for n in args.materials.split(",") if n]
@@ -264,6 +312,8 @@ def main(argv=None) -> int:
     for name, r in rows.items():
         print(f"  {name:13s} output {r['verbatim']:.3f}   pure copies {r['verbatim_copy']:.3f}   "
               f"(a fresh GT instance: {r['verbatim_floor']:.3f})")
+    if args.seams:
+        seam_diagnosis(names, args.first_trial, opts)
     print("\nSynthesis time in the quality runs (median per material): "
           + ", ".join(f"{n_} {r['time']:.3f} s" for n_, r in rows.items()))
     if embark is None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mitsuba_btf.heightsynth import DEFAULT_OPTIONS, HeightSynthResult, synthesize_height
+from mitsuba_btf.heightsynth import DEFAULT_OPTIONS, HeightSynthResult, seam_pixels, synthesize_height
 
 
 def smooth_field(n: int, sigma: float, seed: int, periodic: bool = False) -> np.ndarray:
@@ -406,3 +406,19 @@ def test_most_uniform_square_finds_the_material_in_a_mixed_sample():
     for side, step in ((31, None), (97, None), (48.0, None), (48, 0)):
         with pytest.raises(ValueError):
             most_uniform_square(mixed, side, step)
+
+
+def test_seam_pixels_marks_both_sides_of_a_patch_break_only():
+    # Two patches side by side: columns 0-3 copy exemplar columns 10-13, columns 4-7 copy 40-43.
+    rr, cc = np.meshgrid(np.arange(6) + 5, np.arange(8), indexing="ij")
+    coords = np.stack([rr, np.where(cc < 4, cc + 10, cc + 36)], axis=-1)
+    seam = seam_pixels(coords)
+    assert seam.shape == (6, 8)
+    assert seam[:, 3].all() and seam[:, 4].all()
+    assert not seam[:, [0, 1, 2, 5, 6, 7]].any()  # the image border is not a seam
+    # A vertical break inside one column: rows 0-2 and 3-5 come from unrelated rows.
+    coords[3:, :, 0] += 50
+    seam = seam_pixels(coords)
+    assert seam[2:4, 0].all() and not seam[[0, 1, 4, 5], 0].any()
+    # One continuous patch has no seam.
+    assert not seam_pixels(np.stack([rr, cc], axis=-1)).any()

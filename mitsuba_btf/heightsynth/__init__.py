@@ -84,11 +84,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._core import (ExemplarPyramid, Params, match_histogram, seam_blend, seam_curvature_fix, seam_gradient_fix,
-                    synthesize)
+                    seam_pixels, synthesize)
 
 __all__ = ["synthesize_height", "HeightSynthResult", "DEFAULT_OPTIONS", "write_coords", "polynomial_trend",
            "check_detrend", "MAX_DETREND_ORDER", "detail_spread", "most_uniform_square",
-           "STATIONARY_DETAIL_SPREAD", "MIN_SPREAD_SIZE"]
+           "STATIONARY_DETAIL_SPREAD", "MIN_SPREAD_SIZE", "seam_pixels"]
 
 #: Highest degree of :func:`polynomial_trend`: a trend, not a fit of the texture itself.
 MAX_DETREND_ORDER = 8

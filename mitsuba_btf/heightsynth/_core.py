@@ -547,6 +547,24 @@ def synthesize(pyr: ExemplarPyramid, out_shape, rng: np.random.Generator, tileab
     return S
 
 
+def seam_pixels(coords: np.ndarray) -> np.ndarray:
+    """Pixels next to a seam: a 4-neighbour that does not continue their patch, ``(h, w)`` bool.
+
+    ``coords`` is ``(h, w, 2)`` ``(row, col)``; inside a patch the right
+    neighbour's source is one column on and the lower one's one row down.
+    Both pixels of a broken pair are marked; the image border is not a seam.
+    """
+    R, C = coords[..., 0], coords[..., 1]
+    brk_h = (R[:, 1:] != R[:, :-1]) | (C[:, 1:] != C[:, :-1] + 1)
+    brk_v = (R[1:, :] != R[:-1, :] + 1) | (C[1:, :] != C[:-1, :])
+    seam = np.zeros(R.shape, dtype=bool)
+    seam[:, 1:] |= brk_h
+    seam[:, :-1] |= brk_h
+    seam[1:, :] |= brk_v
+    seam[:-1, :] |= brk_v
+    return seam
+
+
 def seam_blend(ex: np.ndarray, coords: np.ndarray, radius: int, range_sigma: float,
                tileable: bool, periodic_ex: bool = False) -> np.ndarray:
     """Heights with seams softened by a range-weighted vote of the overlapping patches.
@@ -581,14 +599,7 @@ def seam_blend(ex: np.ndarray, coords: np.ndarray, radius: int, range_sigma: flo
     out = x[coords[..., 0], coords[..., 1]]
     # Only pixels within ``radius`` of a seam (a neighbour pair that does not
     # continue one patch) can change; the vote runs on those alone.
-    Rp, Cp = np.pad(coords[..., 0], 1, mode=mode), np.pad(coords[..., 1], 1, mode=mode)
-    seam = np.zeros((h + 2, w + 2), dtype=bool)
-    brk_h = (Rp[:, 1:] != Rp[:, :-1]) | (Cp[:, 1:] != Cp[:, :-1] + 1)
-    brk_v = (Rp[1:, :] != Rp[:-1, :] + 1) | (Cp[1:, :] != Cp[:-1, :])
-    seam[:, 1:] |= brk_h
-    seam[:, :-1] |= brk_h
-    seam[1:, :] |= brk_v
-    seam[:-1, :] |= brk_v
+    seam = seam_pixels(np.stack([np.pad(coords[..., 0], 1, mode=mode), np.pad(coords[..., 1], 1, mode=mode)], -1))
     seam = ndimage.maximum_filter(seam, size=2 * radius + 1, mode="wrap" if tileable else "constant")
     ii, jj = np.nonzero(seam[1:-1, 1:-1])
     if len(ii) == 0:
