@@ -56,7 +56,6 @@ import tempfile
 import time
 
 import numpy as np
-
 from scipy import ndimage
 
 from mitsuba_btf.heightsynth import seam_pixels, synthesize_height
