@@ -320,6 +320,11 @@ def _cmd_scene_assets(args) -> int:
         btfs[k] = v
     out = prepare_assets(args.folder, btfs, size=args.size, progress=not args.quiet)
     print(f"wrote scene assets to {args.folder}: {', '.join(sorted(out))}")
+    for k, v in btfs.items():
+        if not (Path(args.folder) / f"{k}_height.exr").exists():
+            print(f"warning: {v}: the BTF names no height-field file that exists (its metadata's height_file), "
+                  f"so {k}_height.exr is not written and fig9_cylinder.xml cannot use material={k}",
+                  file=sys.stderr)
     return 0
 
 

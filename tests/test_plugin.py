@@ -87,7 +87,8 @@ def test_nearest_reproduces_stored_image(textured_btf):
     stored = btf.image_at(i)
     # Rectified orthographic render of a flat 24x24 plane carrying the BTF: pixel (c, r) sees texel (c, r).
     r = HeightFieldRenderer(np.zeros((24, 24)), bsdf={"type": "btf", "filename": str(textured_btf),
-                                                        "interpolation": "nearest", "filter": "nearest"},
+                                                        "interpolation": "nearest", "filter": "nearest",
+                                                        "m": 2},  # accepted (and unused) with nearest
                             spp=4, max_depth=2, border=2)
     img = r.render(s)
     assert np.allclose(img, stored, rtol=2e-6, atol=1e-7), np.abs(img - stored).max()

@@ -234,3 +234,10 @@ def test_import_errors_name_the_input_and_clean_up_nested_outputs(tmp_path):
     (tmp_path / "deep" / "a").mkdir(parents=True)
     (tmp_path / "link").symlink_to(tmp_path / "deep" / "a")  # image paths must hold through the link
     assert len(load_sample_set(import_curet(cu, tmp_path / "link"))) == 1
+
+
+def test_read_image_tells_a_folder_from_a_missing_file(tmp_path):
+    with pytest.raises(InputError, match="is a folder, not an image file"):
+        read_image(tmp_path)
+    with pytest.raises(InputError, match="file not found"):
+        read_image(tmp_path / "none.exr")

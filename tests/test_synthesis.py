@@ -236,6 +236,32 @@ def test_figures(tmp_path):
 
 
 # ----------------------------------------------------------------------------- the driver
+def test_a_synthesized_btf_names_its_height_file_for_the_fig9_assets(capture_set, tmp_path):
+    from mitsuba_btf.io.images import read_image, write_image
+    from mitsuba_btf.render.capture import load_truth
+    from mitsuba_btf.scenes import prepare_assets
+    from conftest import run_cli
+    truth = load_truth(capture_set)
+    hp = tmp_path / "h.exr"
+    write_image(hp, truth["height"])
+    kw = dict(settings=regular_grid(2, 3)[::5], refs=1, progress=False, block=SMALL.as_dict(), relight=False)
+    cwd = os.getcwd()
+    try:  # a relative height path, as a user types it: the metadata keeps it absolute
+        os.chdir(tmp_path)
+        synthesize_btf(capture_set, "h.exr", tmp_path / "p.btf", **kw)
+    finally:
+        os.chdir(cwd)
+    assert BTF.open(tmp_path / "p.btf").meta["height_file"] == str(hp.resolve())
+    prepare_assets(tmp_path / "assets", {"mine": tmp_path / "p.btf"}, size=16, progress=False, materials=())
+    assert read_image(tmp_path / "assets" / "mine_height.exr").shape[:2] == truth["height"].shape
+    # Heights given as an array leave no file to point at: scene-assets says what Fig. 9 then lacks.
+    synthesize_btf(capture_set, truth["height"], tmp_path / "a.btf", **kw)
+    assert BTF.open(tmp_path / "a.btf").meta["height_file"] is None
+    r = run_cli("scene-assets", tmp_path / "assets2", "--btf", f"arr={tmp_path / 'a.btf'}", "--size", "16", "--quiet")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "warning:" in r.stderr and "arr_height.exr" in r.stderr and "height_file" in r.stderr
+
+
 def test_synthesize_btf_end_to_end(capture_set, tmp_path):
     from mitsuba_btf.render.capture import load_truth
     truth = load_truth(capture_set)

@@ -106,7 +106,7 @@ def read_image(path, srgb: bool = False) -> np.ndarray:
     """
     path = Path(path)
     if not path.is_file():
-        raise InputError(path, "file not found")
+        raise InputError(path, "is a folder, not an image file" if path.is_dir() else "file not found")
     suf = path.suffix.lower()
     if suf in EXR_SUFFIXES:
         a = _read_exr(path)

@@ -23,7 +23,8 @@
      - ``eq8``
    * - ``m``, ``beta``, ``gamma``
      - int, float, float
-     - Eq. 8 neighbour count, Eq. 6 light weight, Eq. 8 falloff (per radian).
+     - Eq. 8 neighbour count (``nearest`` accepts and ignores it), Eq. 6 light
+       weight, Eq. 8 falloff (per radian).
      - 4, 1.0, 8.0
    * - ``isotropic``
      - bool
@@ -162,7 +163,10 @@ def make_btf_class():
             self.interpolation = props.get("interpolation", "eq8")
             if self.interpolation not in ("eq8", "nearest", "quadrilinear"):
                 raise ValueError(f"btf: interpolation must be eq8, nearest or quadrilinear, got {self.interpolation!r}")
-            self.m = 1 if self.interpolation == "nearest" else int(props.get("m", 4))
+            # ``m`` is read even where ``nearest`` ignores it, so a scene can switch the
+            # interpolation alone without Mitsuba refusing an unreferenced property.
+            m = int(props.get("m", 4))
+            self.m = 1 if self.interpolation == "nearest" else m
             self.beta = float(props.get("beta", 1.0))
             self.gamma = dr.opaque(mi.Float, float(props.get("gamma", 8.0))) if not scalar else float(props.get("gamma", 8.0))
             self.isotropic = bool(props.get("isotropic", bool(self.btf.meta.get("isotropic", False))))

@@ -436,7 +436,9 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
         Scale references by ``cos θ_lT / cos θ_lS`` (not in the paper).
     pixel_type : ``"half"`` | ``"float"``
     height_source : str, optional
-        What to record as the height field's origin (default: its path, or "array").
+        What to record as the height field's origin (default: its path, or "array").  The
+        metadata's ``height_file`` is the absolute path of the height EXR (``height``, else
+        ``height_source``, when either names an existing file; else None).
     limit : int, optional
         Synthesize at most this many missing images now (benchmarks; resume later).
     callback : callable, optional
@@ -506,6 +508,8 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     params = cfg.describe()
     meta = {"material": s.material, "source_samples": str(s.root),
             "height_field": height_source or (str(height) if isinstance(height, (str, os.PathLike)) else "array"),
+            # Where readers of the BTF (scene-assets' Fig. 9 bump map) find the heights again.
+            "height_file": _existing_file(height) or _existing_file(height_source),
             "albedo": (str(albedo) if isinstance(albedo, (str, os.PathLike)) else ("array" if a is not None else None)),
             "radiometry": (("pixels are copied from the sample images" if not relight else
                             "pixels are sample pixels times template shading ratios" if method == "coherent" else
@@ -538,6 +542,13 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
         if bar is not None:
             bar.close()
     return btf
+
+
+def _existing_file(path) -> str | None:
+    """Absolute path of ``path`` when it names an existing file, else None."""
+    if isinstance(path, (str, os.PathLike)) and Path(path).is_file():
+        return str(Path(path).resolve())
+    return None
 
 
 def _source_map(coords, recovered, samples: SampleSet, height_shape) -> np.ndarray:
