@@ -40,7 +40,7 @@ import numpy as np
 from scipy import signal, stats
 
 __all__ = ["texture_stats", "texture_distances", "describe", "verbatim_patch_fraction", "autocorr_peak",
-           "autocorrelation", "gabor_energies", "lbp_histograms", "lbp_codes", "glcm_matrices", "psnr", "ssim",
+           "autocorrelation", "gabor_energies", "lbp_histograms", "lbp_histogram", "lbp_codes", "glcm_matrices", "psnr", "ssim",
            "STATISTICS"]
 
 #: Names of the statistics returned by :func:`texture_distances`, in order.
@@ -178,13 +178,16 @@ def lbp_codes(img, P: int, R: float) -> np.ndarray:
         return local_binary_pattern(_as_image(img), P, R, method="uniform")[2:-2, 2:-2].astype(np.int64)
 
 
+def lbp_histogram(codes: np.ndarray, P: int) -> np.ndarray:
+    """Normalized histogram ``(P + 2,)`` of uniform LBP codes (any shape; all zeros when empty)."""
+    h = np.bincount(np.asarray(codes, dtype=np.int64).ravel(), minlength=P + 2).astype(np.float64)
+    return h / max(h.sum(), 1.0)
+
+
 def lbp_histograms(img) -> list[np.ndarray]:
     """Uniform rotation-invariant LBP histograms at (P, R) = (8, 1) and (16, 2) (see :func:`lbp_codes`)."""
-    out = []
-    for P, R in _LBP_CONFIGS:
-        h = np.bincount(lbp_codes(img, P, R).ravel(), minlength=P + 2).astype(np.float64)
-        out.append(h / max(h.sum(), 1.0))
-    return out
+    a = _as_image(img)
+    return [lbp_histogram(lbp_codes(a, P, R), P) for P, R in _LBP_CONFIGS]
 
 
 # ----------------------------------------------------------------- Gabor

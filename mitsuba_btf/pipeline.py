@@ -224,8 +224,7 @@ class Pipeline:
                              method=self.cfg.method,
                              coords=self.out / "heightsynth" / "coords.exr" if self.cfg.method == "coherent" else None,
                              recovered=self.out / "recovered" if self.cfg.method == "coherent" else None)
-        btf.update_meta(height_file=str((self.out / "heightsynth" / "height.exr").resolve()),
-                        material=self.cfg.material if self.cfg.demo else str(self.source))
+        btf.update_meta(material=self.cfg.material if self.cfg.demo else str(self.source))
         return {"settings": len(btf)}
 
     @property

@@ -201,9 +201,12 @@ def prepare_assets(folder, btfs: dict | None = None, size: int = 64, grid: tuple
             write_image(folder / f"{name}_height.exr", bump_height(m.height))
         b = BTF.open(target)
         hp = folder / f"{name}_height.exr"
-        if not hp.exists() and b.meta.get("height_file") and Path(b.meta["height_file"]).exists():
-            from .io.images import read_image
-            write_image(hp, bump_height(read_image(b.meta["height_file"])))
+        if name in btfs:
+            # A given BTF brings its own heights; an older NAME_height.exr belongs to another BTF.
+            hp.unlink(missing_ok=True)
+            if b.meta.get("height_file") and Path(b.meta["height_file"]).is_file():
+                from .io.images import read_image
+                write_image(hp, bump_height(read_image(b.meta["height_file"])))
         write_image(folder / f"{name}_diffuse.exr", frontal_albedo(b))
         out[name] = target
     return out

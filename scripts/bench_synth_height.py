@@ -40,7 +40,8 @@ instance's, over the pixels grouped by their distance to the nearest seam of
 the coordinate map, for the default output, the pure copies, and the
 exemplar's own codes read at each pixel's source (what the output would show
 if its seams were invisible); beside them, another GT instance over the same
-pixels (the sampling noise of a group that size).
+pixels (the sampling noise of a group that size).  The wrap of a tileable
+output (``--opts '{"tileable": true}'``) is not counted as a seam.
 """
 
 from __future__ import annotations
@@ -60,7 +61,7 @@ from scipy import ndimage
 
 from mitsuba_btf.heightsynth import seam_pixels, synthesize_height
 from mitsuba_btf.materials import generate
-from mitsuba_btf.metrics import (STATISTICS, autocorr_peak, describe, lbp_codes, texture_distances,
+from mitsuba_btf.metrics import (STATISTICS, autocorr_peak, describe, lbp_codes, lbp_histogram, texture_distances,
                                  verbatim_patch_fraction)
 
 MATERIALS = ("roughplastic", "plaster", "pebbles", "terrycloth")
@@ -237,10 +238,6 @@ def print_table(rows, key: str, title: str) -> tuple[int, int]:
 SEAM_BANDS = ((0.0, 0.5, "on a seam"), (0.5, 1.5, "1 px away"), (1.5, 3.5, "2-3 px"), (3.5, np.inf, ">= 4 px"))
 
 
-def _code_hist(codes: np.ndarray, P: int = 16) -> np.ndarray:
-    return np.bincount(codes.ravel(), minlength=P + 2) / max(codes.size, 1)
-
-
 def _tv(a: np.ndarray, b: np.ndarray) -> float:
     return float(0.5 * np.abs(a - b).sum())
 
@@ -256,7 +253,7 @@ def seam_diagnosis(names, t: int, opts: dict) -> None:
         ex = exemplar_of(name, s["A"])
         res = synthesize_height(ex, OUT, seed=t, **opts)
         r, c = res.coords[..., 0], res.coords[..., 1]
-        gt_b = _code_hist(lbp_codes(gt_height(name, OUT, s["B"]), 16, 2))
+        gt_b = lbp_histogram(lbp_codes(gt_height(name, OUT, s["B"]), 16, 2), 16)
         # Exemplar codes at every source; the 2-px exemplar border repeats its neighbour's code.
         ex_codes = np.pad(lbp_codes(ex, 16, 2), 2, mode="edge")
         codes = {"default": lbp_codes(res.height, 16, 2), "copies": lbp_codes(ex[r, c], 16, 2),
@@ -265,7 +262,7 @@ def seam_diagnosis(names, t: int, opts: dict) -> None:
         groups = [("all", np.ones(dist.shape, dtype=bool))] + [(lbl, (dist >= lo) & (dist < hi))
                                                                for lo, hi, lbl in SEAM_BANDS]
         for lbl, m in groups:
-            tvs = " ".join(f"{_tv(_code_hist(v[m]), gt_b):8.4f}" for v in codes.values())
+            tvs = " ".join(f"{_tv(lbp_histogram(v[m], 16), gt_b):8.4f}" for v in codes.values())
             print(f"{name:13s} {lbl:10s} {m.mean():6.3f} {tvs}")
 
 

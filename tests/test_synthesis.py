@@ -254,12 +254,20 @@ def test_a_synthesized_btf_names_its_height_file_for_the_fig9_assets(capture_set
     assert BTF.open(tmp_path / "p.btf").meta["height_file"] == str(hp.resolve())
     prepare_assets(tmp_path / "assets", {"mine": tmp_path / "p.btf"}, size=16, progress=False, materials=())
     assert read_image(tmp_path / "assets" / "mine_height.exr").shape[:2] == truth["height"].shape
-    # Heights given as an array leave no file to point at: scene-assets says what Fig. 9 then lacks.
+    # A BTF begun before the field existed gets it when resumed.
+    BTF.open(tmp_path / "p.btf").update_meta(height_file=None)
+    synthesize_btf(capture_set, hp, tmp_path / "p.btf", resume=True, **kw)
+    assert BTF.open(tmp_path / "p.btf").meta["height_file"] == str(hp.resolve())
+    # Heights given as an array leave no file to point at: scene-assets says what Fig. 9 then lacks,
+    # and does not keep another BTF's heights under that name.
     synthesize_btf(capture_set, truth["height"], tmp_path / "a.btf", **kw)
     assert BTF.open(tmp_path / "a.btf").meta["height_file"] is None
+    (tmp_path / "assets2").mkdir()
+    write_image(tmp_path / "assets2" / "arr_height.exr", np.zeros((4, 4), np.float32))
     r = run_cli("scene-assets", tmp_path / "assets2", "--btf", f"arr={tmp_path / 'a.btf'}", "--size", "16", "--quiet")
     assert r.returncode == 0, r.stderr[-2000:]
     assert "warning:" in r.stderr and "arr_height.exr" in r.stderr and "height_file" in r.stderr
+    assert not (tmp_path / "assets2" / "arr_height.exr").exists()
 
 
 def test_synthesize_btf_end_to_end(capture_set, tmp_path):

@@ -548,11 +548,20 @@ def synthesize(pyr: ExemplarPyramid, out_shape, rng: np.random.Generator, tileab
 
 
 def seam_pixels(coords: np.ndarray) -> np.ndarray:
-    """Pixels next to a seam: a 4-neighbour that does not continue their patch, ``(h, w)`` bool.
+    """Pixels next to a seam: a 4-neighbour that does not continue their patch.
 
-    ``coords`` is ``(h, w, 2)`` ``(row, col)``; inside a patch the right
-    neighbour's source is one column on and the lower one's one row down.
-    Both pixels of a broken pair are marked; the image border is not a seam.
+    Inside a patch the right neighbour's source is one column on and the
+    lower one's one row down.  Both pixels of a broken pair are marked.  The
+    image border is not a seam, and neither is the wrap of a tileable output
+    (pad ``coords`` periodically first to see those).
+
+    Parameters
+    ----------
+    coords : ndarray (h, w, 2) int, ``(row, col)`` of each pixel's source
+
+    Returns
+    -------
+    ndarray (h, w) bool
     """
     R, C = coords[..., 0], coords[..., 1]
     brk_h = (R[:, 1:] != R[:, :-1]) | (C[:, 1:] != C[:, :-1] + 1)
@@ -599,7 +608,7 @@ def seam_blend(ex: np.ndarray, coords: np.ndarray, radius: int, range_sigma: flo
     out = x[coords[..., 0], coords[..., 1]]
     # Only pixels within ``radius`` of a seam (a neighbour pair that does not
     # continue one patch) can change; the vote runs on those alone.
-    seam = seam_pixels(np.stack([np.pad(coords[..., 0], 1, mode=mode), np.pad(coords[..., 1], 1, mode=mode)], -1))
+    seam = seam_pixels(np.pad(coords, ((1, 1), (1, 1), (0, 0)), mode=mode))
     seam = ndimage.maximum_filter(seam, size=2 * radius + 1, mode="wrap" if tileable else "constant")
     ii, jj = np.nonzero(seam[1:-1, 1:-1])
     if len(ii) == 0:

@@ -437,8 +437,9 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     pixel_type : ``"half"`` | ``"float"``
     height_source : str, optional
         What to record as the height field's origin (default: its path, or "array").  The
-        metadata's ``height_file`` is the absolute path of the height EXR (``height``, else
-        ``height_source``, when either names an existing file; else None).
+        metadata's ``height_file`` is the absolute path of the height EXR when ``height`` is
+        one (None for an array: ``height_source`` may name heights that were cropped or
+        detrended since).
     limit : int, optional
         Synthesize at most this many missing images now (benchmarks; resume later).
     callback : callable, optional
@@ -508,8 +509,8 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     params = cfg.describe()
     meta = {"material": s.material, "source_samples": str(s.root),
             "height_field": height_source or (str(height) if isinstance(height, (str, os.PathLike)) else "array"),
-            # Where readers of the BTF (scene-assets' Fig. 9 bump map) find the heights again.
-            "height_file": _existing_file(height) or _existing_file(height_source),
+            # Where readers of the BTF (scene-assets' Fig. 9 bump map) find these very heights again.
+            "height_file": _existing_file(height),
             "albedo": (str(albedo) if isinstance(albedo, (str, os.PathLike)) else ("array" if a is not None else None)),
             "radiometry": (("pixels are copied from the sample images" if not relight else
                             "pixels are sample pixels times template shading ratios" if method == "coherent" else
@@ -524,6 +525,8 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     btf = BTF.create(out, tset, h.shape + (channels,), meta, pixel_type=pixel_type, resume=resume)
     if resume and btf.meta.get("params") not in (None, params):
         raise InputError(Path(out) / "btf.json", "cannot resume: synthesis parameters differ from this run's")
+    if resume and btf.meta.get("height_file") is None and meta["height_file"] is not None:
+        btf.update_meta(height_file=meta["height_file"])  # a BTF begun before the field was recorded
     missing = btf.missing()
     todo = missing if limit is None else missing[:max(0, int(limit))]
     bar = None
@@ -545,10 +548,13 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
 
 
 def _existing_file(path) -> str | None:
-    """Absolute path of ``path`` when it names an existing file, else None."""
-    if isinstance(path, (str, os.PathLike)) and Path(path).is_file():
-        return str(Path(path).resolve())
-    return None
+    """Absolute path of ``path`` when it names an existing file, else None (arrays, odd names)."""
+    if not isinstance(path, (str, os.PathLike)):
+        return None
+    try:
+        return str(Path(path).resolve()) if Path(path).is_file() else None
+    except OSError:  # e.g. a name too long for the file system
+        return None
 
 
 def _source_map(coords, recovered, samples: SampleSet, height_shape) -> np.ndarray:
