@@ -40,8 +40,8 @@ import numpy as np
 from scipy import signal, stats
 
 __all__ = ["texture_stats", "texture_distances", "describe", "verbatim_patch_fraction", "autocorr_peak",
-           "autocorrelation", "gabor_energies", "lbp_histograms", "lbp_histogram", "lbp_codes", "glcm_matrices", "psnr", "ssim",
-           "STATISTICS"]
+           "autocorrelation", "gabor_energies", "lbp_histograms", "lbp_histogram", "lbp_codes", "glcm_matrices",
+           "psnr", "ssim", "STATISTICS"]
 
 #: Names of the statistics returned by :func:`texture_distances`, in order.
 STATISTICS = ("histogram", "glcm", "lbp", "gabor", "autocorr")

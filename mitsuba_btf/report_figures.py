@@ -118,7 +118,8 @@ def build_report(p) -> dict:
     text += "".join(f" Warning, {w}." for w in p.summary()["warnings"])
     sections = [{"title": "Run", "text": text,
                  "table": {"columns": ["stage", "seconds", "figures"], "rows": rows}}]
-    sections.append({"title": "Fig. 3 — inputs, recovered and synthesized height fields", "images": fig3(out, figs, p.cfg.detrend)})
+    sections.append({"title": "Fig. 3 — inputs, recovered and synthesized height fields",
+                     "images": fig3(out, figs, p.cfg.detrend)})
     f5, f7 = fig5_and_fig7(out, figs, btf)
     sections.append({"title": "Fig. 5 — block copy stages", "images": f5})
     sections.append({"title": "Fig. 7 — synthesized vs real", "images": f7})

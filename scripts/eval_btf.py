@@ -117,7 +117,8 @@ def make_capture(work: Path, material: str, size: int, held: int) -> tuple[Sampl
     targets = grid[rng.choice(len(grid), held, replace=False)]
     cur = curet_conditions()
     if not (folder / "samples.json").is_file():
-        capture(material, folder, np.concatenate([cur, targets]), size=size, seed=capture_seed(1), spp=32, progress=False)
+        capture(material, folder, np.concatenate([cur, targets]), size=size, seed=capture_seed(1), spp=32,
+                progress=False)
     full = load_sample_set(folder)
     n = len(cur)
     sub = work / f"samples_{material}_{size}"
