@@ -28,7 +28,7 @@ import numpy as np
 __all__ = [
     "angles_to_vector", "vector_to_angles", "wrap_deg", "Setting", "curet_conditions",
     "regular_grid", "hemisphere_grid", "setting_distance", "isotropic_distance",
-    "rotate_setting", "reflect_setting", "parse_grid", "eq8_weights",
+    "rotate_setting", "reflect_setting", "parse_grid", "eq8_weights", "covers_azimuths",
 ]
 
 
@@ -203,6 +203,31 @@ def setting_distance(c1, c2, beta: float = 1.0) -> np.ndarray:
     dv = d[..., 0] ** 2 + _wrap_rad(d[..., 1]) ** 2
     dl = d[..., 2] ** 2 + _wrap_rad(d[..., 3]) ** 2
     return np.sqrt(dv + beta * dl)
+
+
+def covers_azimuths(settings, max_gap_deg: float = 90.0, min_theta_deg: float = 1.0) -> bool:
+    """Whether the settings sample the whole circle of view and of light azimuths.
+
+    True when, among the directions more than ``min_theta_deg`` from the
+    normal, neither the view nor the light azimuths leave a gap wider than
+    ``max_gap_deg`` around the circle.  A BTF that covers them holds an image
+    near every query; one that does not (a reduced isotropic BTF, e.g. light
+    azimuth 0 only) needs the Eq. 7 symmetry to answer most queries.
+
+    Parameters
+    ----------
+    settings : array_like ``(N, 4)``
+        View θ, φ, light θ, φ in degrees.
+    """
+    s = _as_settings(settings)
+    for t, p in ((s[:, 0], s[:, 1]), (s[:, 2], s[:, 3])):
+        phi = np.sort(np.mod(p[t > min_theta_deg], 360.0))
+        if len(phi) == 0:
+            continue  # all along the normal: azimuth is meaningless there
+        gaps = np.diff(np.r_[phi, phi[0] + 360.0])
+        if gaps.max() > max_gap_deg:
+            return False
+    return True
 
 
 def rotate_setting(c, r_deg) -> np.ndarray:

@@ -96,10 +96,13 @@ class Pipeline:
     def done(self, stage: str) -> bool:
         return bool(self.state["stages"].get(stage, {}).get("done"))
 
-    def run(self) -> dict:
-        """Run every unfinished stage; returns the summary (times, figures)."""
+    def run(self, until: str | None = None) -> dict:
+        """Run every unfinished stage (up to and including ``until``); returns the summary (times, figures)."""
         from tqdm import tqdm
-        bar = tqdm(STAGES, desc="pipeline", unit="stage", disable=not self.progress)
+        if until is not None and until not in STAGES:
+            raise ValueError(f"until must be one of {', '.join(STAGES)}, got {until!r}")
+        stages = STAGES if until is None else STAGES[:STAGES.index(until) + 1]
+        bar = tqdm(stages, desc="pipeline", unit="stage", disable=not self.progress)
         for stage in bar:
             bar.set_postfix_str(stage)
             if self.done(stage):
@@ -214,16 +217,24 @@ class Pipeline:
         y = min(round(box[1] + r * sy), box[1] + box[3] - w)
         return f"; the most uniform square of 3/4 its side is --crop {x},{y},{w},{w} ({spread:.2f})"
 
+    def btf_arguments(self) -> dict:
+        """The keyword arguments of :func:`mitsuba_btf.synthesis.synthesize_btf` this run's ``btf`` stage uses.
+
+        One source for them: the stage calls it, and evaluations (``scripts/eval_scene.py``)
+        synthesize variants of a run's BTF from it with a few options changed.
+        """
+        g = self.cfg.grid
+        hs = self.out / "heightsynth"
+        coherent = self.cfg.method == "coherent"
+        return dict(samples=self.out / "samples", height=hs / "height.exr", albedo=hs / "albedo.exr",
+                    settings=f"grid:{g[0]}x{g[1]}", refs=self.cfg.refs, workers=self.cfg.workers, resume=True,
+                    seed=self.cfg.seed, progress=self.progress, height_source=str(hs / "height.exr"),
+                    method=self.cfg.method, coords=hs / "coords.exr" if coherent else None,
+                    recovered=self.out / "recovered" if coherent else None)
+
     def stage_btf(self) -> dict:
         from .synthesis import synthesize_btf
-        g = self.cfg.grid
-        btf = synthesize_btf(self.out / "samples", self.out / "heightsynth" / "height.exr", self.btf_path,
-                             albedo=self.out / "heightsynth" / "albedo.exr", settings=f"grid:{g[0]}x{g[1]}",
-                             refs=self.cfg.refs, workers=self.cfg.workers, resume=True, seed=self.cfg.seed,
-                             progress=self.progress, height_source=str(self.out / "heightsynth" / "height.exr"),
-                             method=self.cfg.method,
-                             coords=self.out / "heightsynth" / "coords.exr" if self.cfg.method == "coherent" else None,
-                             recovered=self.out / "recovered" if self.cfg.method == "coherent" else None)
+        btf = synthesize_btf(out=self.btf_path, **self.btf_arguments())
         btf.update_meta(material=self.cfg.material if self.cfg.demo else str(self.source))
         return {"settings": len(btf)}
 

@@ -284,3 +284,74 @@ print('ok')
 """
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0 and "ok" in r.stdout, r.stderr[-2000:]
+
+
+# -- no swirl: the texture stays where the uv puts it -------------------------------------------
+def _reduced_settings():
+    """An isotropic-only BTF's settings: light azimuth 0, view azimuths over a half circle."""
+    return np.array([[tv, pv, tl, 0.0] for tv in (10, 30, 50, 70) for pv in range(0, 181, 45)
+                     for tl in (10, 30, 50, 70)], float)
+
+
+def _product_btf(path, settings, texture, isotropic=True):
+    """A BTF whose image k is ``texture * c_k`` (c_k a smooth function of the setting)."""
+    s = np.asarray(settings, float)
+    b = BTF.create(path, s, texture.shape, {"isotropic": isotropic}, pixel_type="float")
+    for k, (tv, pv, tl, pl) in enumerate(s):
+        c = 0.2 + 0.1 * np.cos(np.radians(tl)) + 0.02 * np.cos(np.radians(pv - pl)) + 0.01 * tv / 90
+        b.write(k, (texture * c).astype(np.float32))
+    return path
+
+
+@pytest.mark.parametrize("settings", ["grid", "reduced"])
+def test_isotropic_btf_texture_does_not_swirl(tmp_path, settings):
+    """Texel (r, c) of every stored image is read at uv of texel (r, c), whatever the light azimuth.
+
+    With the texture rotated by the query's light azimuth (Eq. 7 on the texels) a
+    curved surface's changing local azimuth makes the pattern swirl; the plugin's
+    defaults must never do that, for BTFs that cover the azimuths and for reduced ones."""
+    rng = np.random.default_rng(4)
+    H, W = 12, 16
+    tex = rng.uniform(0.2, 1.0, (H, W, 3)).astype(np.float32)
+    st = regular_grid(2, 4) if settings == "grid" else _reduced_settings()
+    textured = _product_btf(tmp_path / "tex.btf", st, tex)
+    flat = _product_btf(tmp_path / "flat.btf", st, np.ones_like(tex))
+    r, c = rng.integers(0, H, 400), rng.integers(0, W, 400)
+    uv = np.stack([(c + 0.5) / W, (r + 0.5) / H], 1)
+    wi, wo = _random_dirs(rng, 400, 80), _random_dirs(rng, 400, 80)
+    a = _eval(mi.load_dict({"type": "btf", "filename": str(textured), "filter": "nearest"}), uv, wi, wo)
+    b = _eval(mi.load_dict({"type": "btf", "filename": str(flat), "filter": "nearest"}), uv, wi, wo)
+    ok = b[:, 0] > 1e-4
+    assert ok.mean() > 0.9
+    np.testing.assert_allclose(a[ok] / b[ok], tex[r[ok], c[ok]], rtol=2e-3, atol=2e-4)
+    # The check has power: the opt-in texel rotation (where Eq. 7 is on) moves texels.
+    if settings == "reduced":
+        rot = _eval(mi.load_dict({"type": "btf", "filename": str(textured), "filter": "nearest",
+                                  "rotate_texels": True}), uv, wi, wo)
+        assert np.mean(np.abs(rot[ok] / b[ok] - tex[r[ok], c[ok]]).max(1) > 0.05) > 0.3
+
+
+def test_isotropic_btf_covering_azimuths_renders_as_without_rotation(tmp_path):
+    """On a cylinder (local light azimuth changes along it), an ``isotropic``-marked BTF that covers
+    the azimuths renders within noise of the same BTF looked up with ``isotropic=false``."""
+    rng = np.random.default_rng(5)
+    tex = rng.uniform(0.2, 1.0, (16, 16, 3)).astype(np.float32)
+    p = _product_btf(tmp_path / "tex.btf", regular_grid(3, 6), tex)
+
+    def cylinder(extra):
+        bsdf = {"type": "btf", "filename": str(p), "to_uv": mi.ScalarTransform4f().scale([4, 2, 1]), **extra}
+        return mi.load_dict({
+            "type": "scene", "integrator": {"type": "direct"},
+            "shape": {"type": "cylinder", "radius": 0.8, "p0": [0, 0, -1], "p1": [0, 0, 1], "bsdf": bsdf},
+            "light": {"type": "point", "position": [3.0, -4.0, 1.0], "intensity": 40.0},
+            "sensor": {"type": "perspective", "fov": 40,
+                       "to_world": mi.ScalarTransform4f().look_at(origin=[0, -5, 0.5], target=[0, 0, 0], up=[0, 0, 1]),
+                       "film": {"type": "hdrfilm", "width": 64, "height": 48, "pixel_format": "rgb"},
+                       "sampler": {"type": "independent", "sample_count": 16}}})
+
+    a, b, b2 = (np.array(mi.render(cylinder(x), seed=s)) for x, s in
+                (({}, 1), ({"isotropic": False}, 1), ({"isotropic": False}, 2)))
+    noise = np.abs(b - b2).mean()
+    assert np.abs(a - b).mean() <= 1.5 * noise + 1e-6
+    swirl = np.array(mi.render(cylinder({"isotropic": True, "rotate_texels": True}), seed=1))
+    assert np.abs(swirl - b).mean() > 3 * noise  # a swirling lookup is far outside the noise

@@ -28,9 +28,20 @@
      - 4, 1.0, 8.0
    * - ``isotropic``
      - bool
-     - Eq. 7 lookup: neighbours by Eq. 7, each image rotated (and reflected)
-       about the normal so its light azimuth matches the query's.
-     - the BTF's ``isotropic`` metadata
+     - Eq. 7 lookup: neighbours by Eq. 7 (the view azimuth relative to the
+       light's), for reduced BTFs that store few light azimuths.  A BTF that
+       samples all view and light azimuths
+       (:func:`mitsuba_btf.directions.covers_azimuths`) needs no symmetry:
+       its images already hold every azimuth.
+     - true only for a BTF marked ``isotropic`` that does not cover the azimuths
+   * - ``rotate_texels``
+     - bool
+     - With ``isotropic``: also rotate (and reflect) each image's texel lookup
+       about the normal so its light azimuth matches the query's (Eq. 7
+       applied to the texture).  On a curved surface the query's local light
+       azimuth changes from point to point, so the texture swirls; without
+       it the texture stays in place and only the shading follows Eq. 7.
+     - false
    * - ``filter``
      - string
      - Texel filter, ``bilinear`` or ``nearest``.
@@ -89,7 +100,7 @@ import math
 
 import numpy as np
 
-from ..directions import hemisphere_grid
+from ..directions import covers_azimuths, hemisphere_grid
 from ..io.btf import BTF
 from .lookup import build_neighbour_table, canonicalize
 
@@ -169,7 +180,10 @@ def make_btf_class():
             self.m = 1 if self.interpolation == "nearest" else m
             self.beta = float(props.get("beta", 1.0))
             self.gamma = dr.opaque(mi.Float, float(props.get("gamma", 8.0))) if not scalar else float(props.get("gamma", 8.0))
-            self.isotropic = bool(props.get("isotropic", bool(self.btf.meta.get("isotropic", False))))
+            # Eq. 7 at render time only where the BTF lacks azimuths (module doc, ``isotropic``).
+            reduced = bool(self.btf.meta.get("isotropic", False)) and not covers_azimuths(self.btf.settings)
+            self.isotropic = bool(props.get("isotropic", reduced))
+            self.rotate_texels = bool(props.get("rotate_texels", False)) and self.isotropic
             # Stochastic filtering needs integer hashing of the query: vectorized variants only.
             self.stochastic = bool(props.get("stochastic", False)) and not scalar
             self.filter = props.get("filter", "bilinear")
@@ -360,7 +374,7 @@ def make_btf_class():
                 total = total + w  # not +=: that would alter ws[0] in place
             out = []
             for (d, j, a), w in zip(chosen, ws):
-                if self.isotropic:
+                if self.rotate_texels:
                     # query uv → canonical (rotate by -φl, mirror if reflected) → image i's frame.
                     rot_q = -pl
                     mir = dr.select(q_refl, 1.0, 0.0)
@@ -577,6 +591,7 @@ def make_btf_class():
 
         def to_string(self):
             return (f"BTFBSDF[filename={self.filename!r}, settings={self.N}, texels={self.Wt}x{self.Ht}x{self.C}, "
-                    f"interpolation={self.interpolation}, m={self.m}, isotropic={self.isotropic}, filter={self.filter}]")
+                    f"interpolation={self.interpolation}, m={self.m}, isotropic={self.isotropic}, "
+                    f"rotate_texels={self.rotate_texels}, filter={self.filter}]")
 
     return BTFBSDF

@@ -1,0 +1,335 @@
+#!/usr/bin/env python
+"""Scene fidelity (issue 25): a synthesized BTF rendered in scenes, against a ground-truth BTF and a bump map.
+
+Protocol, per material
+----------------------
+1. **The chain as a user runs it.**  Built-in materials go through
+   ``mitsuba-btf demo`` (:class:`mitsuba_btf.pipeline.Pipeline`, demo mode,
+   all defaults); held-out materials (``scripts/heldout_materials.py``) are
+   captured by the simulator under CUReT's 205 conditions and go through
+   ``mitsuba-btf run`` with its defaults.  Stages: samples → recovery →
+   height synthesis → BTF (``material.btf`` on the default 3 × 8 grid).
+2. **Ground truth.**  The capture simulator renders the *synthesized* height
+   field with the albedo carried along with it and the material's true BSDF
+   at the BTF's own settings (:func:`mitsuba_btf.render.capture.capture_btf`),
+   twice, with two seeds: the second one's score is the noise floor.
+3. **Scenes** (object only, so every object pixel is scored):
+   ``cylinder``, a cylinder under a point light; ``sphere``, a sphere under
+   an area light and a sky; ``plane``, a tiled plane seen at a grazing angle
+   (view θ ≈ 72° at its centre) under a low point light.
+4. **Renders.**  Each scene with: ground truth (seed 1: the reference;
+   seed 2: the floor), the produced BTF with the ``btf`` plugin's defaults,
+   and the bump-map baseline (Mitsuba ``bumpmap`` of the synthesized height,
+   ``diffuse`` with the carried albedo).  Optional variants (``--variant``)
+   are BTFs synthesized from the same run with some options changed.
+5. **Scores**, over the object's pixels, on what a user sees: the renders
+   are exposed so the reference's 99th percentile is 0.8, encoded to sRGB
+   and clipped to [0, 1].  PSNR (peak 1) and mean FLIP (``flip-evaluator``,
+   LDR, 67 ppd).
+6. **Targets** (issue 25), per material and scene: PSNR ≥ bump + 3 dB and
+   ≥ 32 dB; FLIP below the bump map's.
+
+Tuning and report data
+----------------------
+The package's defaults were chosen on ``pebbles`` and ``plaster`` (the
+*tuning* materials).  ``roughplastic``, ``terrycloth`` and the held-out
+``glazed_tiles`` and ``woven_ribbon`` are *report* materials: no default was
+chosen on them.  The table says which row is which.
+
+Usage::
+
+    .venv/bin/python scripts/eval_scene.py [--out eval_scene_out] [--materials all|tune|report|a,b]
+        [--width 256] [--spp 64] [--variant LABEL=JSON ...] [--workers 2]
+
+``--variant 'aniso={"isotropic": false}'`` adds a BTF synthesized with those
+:func:`mitsuba_btf.synthesis.synthesize_btf` arguments (a ``"plugin"`` key
+holds ``btf`` plugin properties instead).  Everything is cached under
+``--out``: a rerun only renders and scores what is missing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import mitsuba_btf  # noqa: E402,F401  (selects the variant, registers the btf plugin)
+import mitsuba as mi  # noqa: E402
+
+from heldout_materials import HELDOUT, generate_heldout  # noqa: E402
+from mitsuba_btf.directions import curet_conditions  # noqa: E402
+from mitsuba_btf.io.btf import BTF  # noqa: E402
+from mitsuba_btf.io.images import linear_to_srgb, read_image, write_image, write_png  # noqa: E402
+from mitsuba_btf.materials import MATERIALS, Material, generate  # noqa: E402
+from mitsuba_btf.pipeline import Pipeline, PipelineConfig  # noqa: E402
+from mitsuba_btf.render.capture import capture, capture_btf  # noqa: E402
+from mitsuba_btf.scenes import bump_height  # noqa: E402
+
+TUNE = ("pebbles", "plaster")
+REPORT = ("roughplastic", "terrycloth") + HELDOUT
+SCENES = ("cylinder", "sphere", "plane")
+#: uv tiles of each scene's object, and the world width of one tile (the bump map's scale).
+TILES = {"cylinder": (5, 2, 2 * np.pi * 0.8 / 5), "sphere": (6, 3, np.pi / 3), "plane": (8, 8, 0.5)}
+GT_SEEDS = (1, 2)
+GT_SPP = 16
+
+
+# ----------------------------------------------------------------------------- scenes
+def scene_dict(name: str, bsdf: dict, width: int, spp: int, integrator: dict | None = None) -> dict:
+    """One evaluation scene with ``bsdf`` on its object (the object is the only shape)."""
+    T = mi.ScalarTransform4f
+    film = {"type": "hdrfilm", "width": width, "height": width * 3 // 4, "rfilter": {"type": "gaussian"}}
+    sampler = {"type": "independent", "sample_count": spp}
+    d = {"type": "scene", "integrator": integrator or {"type": "path", "max_depth": 4}}
+    if name == "cylinder":
+        d["sensor"] = {"type": "perspective", "fov": 34, "film": film, "sampler": sampler,
+                       "to_world": T().look_at(origin=[0, -6.5, 0.6], target=[0, 0, 0], up=[0, 0, 1])}
+        d["light"] = {"type": "point", "position": [4, -7, 1.5], "intensity": {"type": "rgb", "value": 120}}
+        d["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": 0.03}}
+        d["object"] = {"type": "cylinder", "p0": [0, 0, -1], "p1": [0, 0, 1], "radius": 0.8, "bsdf": bsdf}
+    elif name == "sphere":
+        d["sensor"] = {"type": "perspective", "fov": 28, "film": film, "sampler": sampler,
+                       "to_world": T().look_at(origin=[0, -5, 1.6], target=[0, 0, 0], up=[0, 0, 1])}
+        d["light"] = {"type": "rectangle", "emitter": {"type": "area", "radiance": {"type": "rgb", "value": 6}},
+                      "to_world": T().look_at(origin=[-3, -2, 3.5], target=[0, 0, 0], up=[0, 0, 1]).scale(0.8)}
+        d["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": 0.12}}
+        d["object"] = {"type": "sphere", "radius": 1.0, "bsdf": bsdf}
+    elif name == "plane":
+        d["sensor"] = {"type": "perspective", "fov": 40, "film": film, "sampler": sampler,
+                       "to_world": T().look_at(origin=[0, -5, 1.6], target=[0, 0, 0], up=[0, 0, 1])}
+        d["light"] = {"type": "point", "position": [-3, 3, 2.0], "intensity": {"type": "rgb", "value": 40}}
+        d["sky"] = {"type": "constant", "radiance": {"type": "rgb", "value": 0.03}}
+        d["object"] = {"type": "rectangle", "to_world": T().scale(2.0), "bsdf": bsdf}
+    else:
+        raise ValueError(f"unknown scene {name!r}")
+    return d
+
+
+def btf_bsdf(path: Path, scene: str, plugin: dict | None = None) -> dict:
+    tu, tv, _ = TILES[scene]
+    return {"type": "btf", "filename": str(path), "to_uv": mi.ScalarTransform4f().scale([tu, tv, 1]),
+            **(plugin or {})}
+
+
+def bump_bsdf(height_exr: Path, albedo_exr: Path, scene: str) -> dict:
+    tu, tv, world = TILES[scene]
+    uv = mi.ScalarTransform4f().scale([tu, tv, 1])
+    return {"type": "bumpmap", "scale": float(world),
+            "arbitrary": {"type": "bitmap", "filename": str(height_exr), "raw": True, "to_uv": uv},
+            "bsdf": {"type": "diffuse",
+                     "reflectance": {"type": "bitmap", "filename": str(albedo_exr), "raw": True, "to_uv": uv}}}
+
+
+def render(d: dict, seed: int = 0) -> np.ndarray:
+    scene = mi.load_dict(d)
+    return np.array(mi.render(scene, seed=seed), dtype=np.float32)[..., :3]
+
+
+def object_mask(name: str, width: int) -> np.ndarray:
+    """Pixels fully covered by the object (unit shading normal after pixel filtering)."""
+    d = scene_dict(name, {"type": "diffuse"}, width, 16, integrator={"type": "aov", "aovs": "n:sh_normal"})
+    n = render(d)
+    return np.linalg.norm(n, axis=2) > 0.98
+
+
+# ----------------------------------------------------------------------------- chain
+def run_chain(work: Path, material: str, workers: int) -> Pipeline:
+    """The chain as demo (built-in materials) or run (held-out ones) does it, up to the BTF."""
+    if material in MATERIALS:
+        cfg = PipelineConfig(material=material, demo=True, workers=workers)
+        p = Pipeline(work / "run", cfg, progress=False)
+    else:
+        src = work / "capture"
+        if not (src / "samples.json").is_file():
+            capture(generate_heldout(material, 128, seed=0), src, curet_conditions(), size=128, seed=0, spp=16,
+                    progress=False)
+        p = Pipeline(work / "run", PipelineConfig(workers=workers), source=src, progress=False)
+    p.run(until="btf")
+    return p
+
+
+def true_bsdf(material: str) -> tuple[dict, str]:
+    m = generate(material, 8, 0) if material in MATERIALS else generate_heldout(material, 16, 0)
+    return dict(m.bsdf), m.albedo_key
+
+
+def ground_truth(work: Path, p: Pipeline, material: str, seed: int) -> Path:
+    out = work / f"gt_seed{seed}.btf"
+    ours = BTF.open(p.btf_path)
+    h = read_image(p.out / "heightsynth" / "height.exr")
+    a = read_image(p.out / "heightsynth" / "albedo.exr")
+    bsdf, key = true_bsdf(material)
+    m = Material(material, h[..., 0] if h.ndim == 3 else h, np.clip(a, 0, 1), bsdf, key)
+    btf = capture_btf(m, out, ours.settings, seed=seed, spp=GT_SPP, resume=True)
+    if btf.missing():
+        raise RuntimeError(f"{out}: ground truth incomplete")
+    return out
+
+
+def variant_btf(work: Path, p: Pipeline, label: str, options: dict) -> Path:
+    from mitsuba_btf.synthesis import synthesize_btf
+    out = work / "variants" / f"{label}.btf"
+    args = p.btf_arguments()
+    args.update({k: v for k, v in options.items() if k != "plugin"})
+    if args.get("method") == "coherent":
+        args["coords"] = p.out / "heightsynth" / "coords.exr"
+        args["recovered"] = p.out / "recovered"
+    args["progress"] = False
+    out.parent.mkdir(parents=True, exist_ok=True)
+    synthesize_btf(out=out, **args)
+    return out
+
+
+# ----------------------------------------------------------------------------- scores
+def display(img: np.ndarray, exposure: float) -> np.ndarray:
+    return np.clip(linear_to_srgb(np.clip(img * exposure, 0, 1)), 0, 1).astype(np.float32)
+
+
+def psnr_masked(ref: np.ndarray, img: np.ndarray, mask: np.ndarray) -> float:
+    mse = float(np.mean((ref[mask] - img[mask]) ** 2))
+    return float("inf") if mse == 0 else 10 * np.log10(1.0 / mse)
+
+
+def flip_masked(ref: np.ndarray, img: np.ndarray, mask: np.ndarray) -> float:
+    import flip_evaluator as flip
+    err, _, _ = flip.evaluate(np.ascontiguousarray(ref), np.ascontiguousarray(img), "LDR", applyMagma=False)
+    err = np.asarray(err)
+    err = err[..., 0] if err.ndim == 3 else err
+    return float(err[mask].mean())
+
+
+# ----------------------------------------------------------------------------- figure
+def label_image(img: np.ndarray, text: str) -> np.ndarray:
+    from PIL import Image, ImageDraw
+    im = Image.fromarray((np.clip(img, 0, 1) * 255).astype(np.uint8))
+    dr = ImageDraw.Draw(im)
+    dr.rectangle([0, 0, 7 * len(text) + 6, 14], fill=(0, 0, 0))
+    dr.text((3, 1), text, fill=(255, 255, 255))
+    return np.asarray(im).astype(np.float32) / 255
+
+
+def figure(rows: list[list[tuple[np.ndarray, str]]], path: Path) -> None:
+    """A grid of labelled sRGB images (rows of equal-height tiles) as one PNG."""
+    tiles = [np.concatenate([label_image(im, t) for im, t in r], 1) for r in rows]
+    w = max(t.shape[1] for t in tiles)
+    tiles = [np.pad(t, ((0, 2), (0, w - t.shape[1]), (0, 0))) for t in tiles]
+    write_png(path, np.concatenate(tiles, 0), linear=False)
+
+
+# ----------------------------------------------------------------------------- main
+def evaluate_material(out: Path, material: str, variants: dict, width: int, spp: int, workers: int,
+                      masks: dict) -> dict:
+    work = out / material
+    work.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    p = run_chain(work, material, workers)
+    t_chain = time.perf_counter() - t0
+    gts = [ground_truth(work, p, material, s) for s in GT_SEEDS]
+    t_gt = time.perf_counter() - t0 - t_chain
+    hs = p.out / "heightsynth"
+    bump_h = work / "bump_height.exr"
+    if not bump_h.is_file():
+        write_image(bump_h, bump_height(read_image(hs / "height.exr")))
+    btfs = {"default": (p.btf_path, {})}
+    for label, opts in variants.items():
+        btfs[label] = (variant_btf(work, p, label, opts), opts.get("plugin", {}))
+    renders = work / "renders"
+    renders.mkdir(exist_ok=True)
+    res = {"chain_s": round(t_chain, 1), "gt_s": round(t_gt, 1), "scenes": {}}
+    fig_rows = []
+    for sc in SCENES:
+        bs = {"gt": btf_bsdf(gts[0], sc), "floor": btf_bsdf(gts[1], sc),
+              "bump": bump_bsdf(bump_h, hs / "albedo.exr", sc)}
+        bs.update({k: btf_bsdf(path, sc, plug) for k, (path, plug) in btfs.items()})
+        imgs = {}
+        for k, b in bs.items():
+            f = renders / f"{sc}_{k}.exr"
+            if not f.is_file():
+                write_image(f, render(scene_dict(sc, b, width, spp), seed={"floor": 7}.get(k, 0)))
+            imgs[k] = read_image(f)
+        mask = masks[sc]
+        exposure = 0.8 / max(float(np.percentile(imgs["gt"][mask].mean(-1), 99)), 1e-6)
+        disp = {k: display(v, exposure) for k, v in imgs.items()}
+        for k, v in disp.items():
+            write_png(renders / f"{sc}_{k}.png", v, linear=False)
+        scores = {k: {"psnr": round(psnr_masked(disp["gt"], v, mask), 2),
+                      "flip": round(flip_masked(disp["gt"], v, mask), 4)} for k, v in disp.items() if k != "gt"}
+        res["scenes"][sc] = scores
+        fig_rows.append([(disp["gt"], f"{material} {sc}: ground truth"),
+                         (disp["bump"], f"bump {scores['bump']['psnr']:.1f} dB"),
+                         *[(disp[k], f"{k} {scores[k]['psnr']:.1f} dB") for k in btfs]])
+    figure(fig_rows, out / f"figure_{material}.png")
+    return res
+
+
+def targets_met(s: dict, label: str = "default") -> bool:
+    o, b = s[label], s["bump"]
+    return o["psnr"] >= b["psnr"] + 3.0 and o["psnr"] >= 32.0 and o["flip"] < b["flip"]
+
+
+def print_table(results: dict, labels: list[str]) -> None:
+    cols = ["floor", "bump"] + labels
+    print("\n| material | set | scene | " + " | ".join(f"{c} PSNR / FLIP" for c in cols) + " | targets (default) |")
+    print("|" + " --- |" * (len(cols) + 4))
+    for mat, r in results.items():
+        for sc, s in r["scenes"].items():
+            cells = " | ".join(f"{s[c]['psnr']:.2f} / {s[c]['flip']:.3f}" for c in cols)
+            print(f"| {mat} | {'tune' if mat in TUNE else 'report'} | {sc} | {cells} | "
+                  f"{'met' if targets_met(s) else 'MISSED'} |")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="eval_scene_out")
+    ap.add_argument("--materials", default="all", help="all, tune, report, or a comma-separated list")
+    ap.add_argument("--width", type=int, default=256)
+    ap.add_argument("--spp", type=int, default=64)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--variant", action="append", default=[], metavar="LABEL=JSON")
+    a = ap.parse_args(argv)
+    known = tuple(MATERIALS) + HELDOUT
+    mats = {"all": TUNE + REPORT, "tune": TUNE, "report": REPORT}.get(a.materials)
+    if mats is None:
+        mats = tuple(m.strip() for m in a.materials.split(",") if m.strip())
+        bad = [m for m in mats if m not in known]
+        if bad:
+            print(f"eval_scene: --materials: unknown {', '.join(bad)} (choose from {', '.join(known)})",
+                  file=sys.stderr)
+            return 2
+    variants = {}
+    for v in a.variant:
+        label, _, js = v.partition("=")
+        try:
+            variants[label] = json.loads(js)
+        except ValueError as e:
+            print(f"eval_scene: --variant {v!r}: not LABEL=JSON ({e})", file=sys.stderr)
+            return 2
+        if not label or label in ("default", "gt", "floor", "bump") or not isinstance(variants[label], dict):
+            print(f"eval_scene: --variant {v!r}: needs a new label and a JSON object", file=sys.stderr)
+            return 2
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"eval_scene: variant {mi.variant()}, {a.width} px wide, {a.spp} spp, materials {', '.join(mats)}")
+    masks = {sc: object_mask(sc, a.width) for sc in SCENES}
+    results = {}
+    for m in mats:
+        t = time.perf_counter()
+        results[m] = evaluate_material(out, m, variants, a.width, a.spp, a.workers, masks)
+        print(f"  {m}: {time.perf_counter() - t:.0f} s (chain {results[m]['chain_s']} s, "
+              f"ground truth {results[m]['gt_s']} s)", flush=True)
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    print_table(results, ["default"] + list(variants))
+    met = sum(targets_met(s) for r in results.values() for s in r["scenes"].values())
+    total = sum(len(r["scenes"]) for r in results.values())
+    print(f"\ntargets met by the defaults: {met} of {total} (material, scene) pairs; figures: {out}/figure_*.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

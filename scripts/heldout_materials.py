@@ -1,0 +1,82 @@
+"""Held-out materials for the scene evaluation: relief, creases, strong colour and gloss.
+
+They are *not* in :mod:`mitsuba_btf.materials` on purpose: no default of the
+package was chosen on them (``scripts/eval_scene.py`` reports on them and
+says so).  Each generator returns a periodic :class:`mitsuba_btf.materials.Material`
+(the capture simulator extends height fields periodically), heights in
+pixel-spacing units with mean 0, albedo linear RGB.
+
+=================  ==========================================================
+``glazed_tiles``   square tiles with bevelled edges in grout grooves (stepped
+                   relief, creases), each tile tilted a little, four glaze
+                   colours; glossy ``roughplastic`` (GGX α = 0.08)
+``woven_ribbon``   a plain weave of two thread colours (ridged relief, the
+                   threads pass over and under), with slow wrinkles;
+                   satin-like ``roughplastic`` (GGX α = 0.22)
+=================  ==========================================================
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mitsuba_btf.materials import Material, smooth_noise
+
+HELDOUT = ("glazed_tiles", "woven_ribbon")
+
+
+def glazed_tiles(size: int, rng: np.random.Generator) -> Material:
+    """Glazed ceramic tiles: bevelled squares of four colours in grout (see the module doc)."""
+    n = max(2, round(size / 32))  # tiles per side: a whole number, so the patch is periodic
+    pitch = size / n
+    y, x = (np.mgrid[0:size, 0:size] + 0.5) / pitch
+    iy, ix = np.floor(y).astype(int), np.floor(x).astype(int)
+    fy, fx = y - iy, x - ix
+    # Distance to the tile edge, in pixels: the bevel rises over 3 px from the 2-px grout.
+    edge = np.minimum(np.minimum(fy, 1 - fy), np.minimum(fx, 1 - fx)) * pitch
+    bevel = np.clip((edge - 1.0) / 3.0, 0.0, 1.0)
+    tilt = rng.normal(0.0, 0.03, (n, n, 2))  # per-tile slope, px of height per px
+    plane = tilt[iy % n, ix % n, 0] * (fy - 0.5) * pitch + tilt[iy % n, ix % n, 1] * (fx - 0.5) * pitch
+    h = 4.0 * np.sin(0.5 * np.pi * bevel) + bevel * plane + 0.15 * smooth_noise((size, size), rng, 1.5)
+    palette = np.array([[0.08, 0.22, 0.55], [0.62, 0.42, 0.08], [0.10, 0.42, 0.20], [0.55, 0.12, 0.10]])
+    pick = rng.integers(len(palette), size=(n, n))
+    tone = rng.uniform(0.85, 1.1, (n, n))
+    albedo = palette[pick[iy % n, ix % n]] * tone[iy % n, ix % n, None]
+    albedo = np.where((bevel > 0)[..., None], albedo, np.array([0.55, 0.52, 0.47]))
+    albedo = albedo * (1.0 + 0.05 * smooth_noise((size, size), rng, 2.0))[..., None]
+    bsdf = {"type": "roughplastic", "distribution": "ggx", "alpha": 0.08, "int_ior": 1.5}
+    return _material("glazed_tiles", h, albedo, bsdf, "diffuse_reflectance")
+
+
+def woven_ribbon(size: int, rng: np.random.Generator) -> Material:
+    """A plain weave of two thread colours with wrinkles (see the module doc)."""
+    n = max(4, 2 * round(size / 16))  # threads per side, even: the over/under checker is periodic
+    pitch = size / n
+    y, x = (np.mgrid[0:size, 0:size] + 0.5) / pitch
+    iy, ix = np.floor(y).astype(int), np.floor(x).astype(int)
+    fy, fx = y - iy, x - ix
+    top_warp = (ix + iy) % 2 == 0  # the warp thread lies on top, checkerwise
+    # Across a thread its cross-section is round; along it the thread dips where it goes under.
+    across = np.where(top_warp, np.sin(np.pi * fx), np.sin(np.pi * fy))
+    along = np.where(top_warp, np.sin(np.pi * fy), np.sin(np.pi * fx))
+    h = 2.5 * across * (0.7 + 0.3 * along) + 2.0 * smooth_noise((size, size), rng, 10.0)
+    red, gold = np.array([0.60, 0.08, 0.10]), np.array([0.70, 0.52, 0.12])
+    albedo = np.where(top_warp[..., None], red, gold)
+    albedo = albedo * (1.0 + 0.08 * smooth_noise((size, size), rng, 1.0))[..., None]
+    bsdf = {"type": "roughplastic", "distribution": "ggx", "alpha": 0.22, "int_ior": 1.46}
+    return _material("woven_ribbon", h, albedo, bsdf, "diffuse_reflectance")
+
+
+def _material(name, h, albedo, bsdf, key) -> Material:
+    h = np.asarray(h, np.float64)
+    return Material(name=name, height=(h - h.mean()).astype(np.float32),
+                    albedo=np.clip(albedo, 0, 1).astype(np.float32), bsdf=bsdf, albedo_key=key,
+                    params={"size": int(h.shape[0]), "heldout": True})
+
+
+def generate_heldout(name: str, size: int = 128, seed: int = 0) -> Material:
+    """One patch of a held-out material, reproducible from ``(name, size, seed)``."""
+    if name not in HELDOUT:
+        raise ValueError(f"unknown held-out material {name!r}; choose one of {', '.join(HELDOUT)}")
+    rng = np.random.default_rng([int(seed), sum(map(ord, name)), 77])
+    return globals()[name](int(size), rng)
