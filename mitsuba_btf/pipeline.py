@@ -225,12 +225,10 @@ class Pipeline:
         """
         g = self.cfg.grid
         hs = self.out / "heightsynth"
-        coherent = self.cfg.method == "coherent"
         return dict(samples=self.out / "samples", height=hs / "height.exr", albedo=hs / "albedo.exr",
                     settings=f"grid:{g[0]}x{g[1]}", refs=self.cfg.refs, workers=self.cfg.workers, resume=True,
                     seed=self.cfg.seed, progress=self.progress, height_source=str(hs / "height.exr"),
-                    method=self.cfg.method, coords=hs / "coords.exr" if coherent else None,
-                    recovered=self.out / "recovered" if coherent else None)
+                    method=self.cfg.method, coords=hs / "coords.exr", recovered=self.out / "recovered")
 
     def stage_btf(self) -> dict:
         from .synthesis import synthesize_btf

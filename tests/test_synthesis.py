@@ -135,6 +135,26 @@ def test_spatial_term_prefers_the_same_position():
     assert np.median(d) <= 1.0
 
 
+def test_anchor_pulls_blocks_to_the_coordinate_map_and_not_without_weight():
+    """Template = the reference shifted by (7, -12), anchor = a map shifted by (-5, 9) of a
+    larger output grid: without the spatial term every block copies the exact match (the
+    shift); with it, blocks copy the anchored source even though it matches worse."""
+    ref = _texture(48, 2)
+    H = W = 60  # the output grid differs from the reference's: only the anchor relates them
+    rr, cc = np.mgrid[0:H, 0:W]
+    tpl = to_gray(ref)[(rr - 7) % 48, (cc + 12) % 48]
+    anchor = np.stack([(rr + 5) % 48, (cc - 9) % 48], -1).astype(np.float64)
+    free = block_copy(tpl, ReferenceIndex(ref, params=SMALL, periodic=True), SMALL, anchor=anchor)
+    assert np.mean((free.source[..., 0] == (rr - 7) % 48) & (free.source[..., 1] == (cc + 12) % 48)) > 0.75  # all but the border
+    p = BlockCopyParams(sizes=(9, 5), hole_size=3, spatial_weight=1.0)
+    pulled = block_copy(tpl, ReferenceIndex(ref, params=p, periodic=True), p, anchor=anchor)
+    d = np.abs(pulled.source - anchor)
+    d = np.minimum(d, 48 - d)
+    assert np.mean(d.max(-1) <= 1) > 0.9, np.mean(d.max(-1) <= 1)
+    with pytest.raises(ValueError, match="anchor must have shape"):
+        block_copy(tpl, ReferenceIndex(ref, params=p, periodic=True), p, anchor=anchor[:-1])
+
+
 # ----------------------------------------------------------------------------- references and warps
 def test_choose_references_eq7_rotation_brings_the_sample_onto_the_target():
     rng = np.random.default_rng(0)
@@ -353,10 +373,25 @@ def test_kill_and_resume_is_bit_identical_and_redoes_damaged_images(capture_set,
     raw[len(raw) // 2] ^= 0xFF
     pb.write_bytes(bytes(raw))
     assert {a, b} <= set(BTF.open(cut).missing())
+    # What a kill between an image's write and its rename leaves (and a partial one of our own).
+    (cut / "images" / f".{a:05d}.exr.k1ll.tmp.exr").write_bytes(b"\0" * 4096)
     p = _run(capture_set, cut, workers=2)  # resumed with another worker count
     assert p.wait(timeout=300) == 0, p.stderr.read().decode()[-2000:]
     assert BTF.open(cut).missing() == []
     assert _bytes(cut) == _bytes(ref)
+    assert sorted(p.name for p in (cut / "images").iterdir()) == sorted(_bytes(ref))  # no temporary left
+
+
+def test_resume_removes_stale_temporaries_and_keeps_images(tmp_path):
+    st = regular_grid(1, 2)
+    b = BTF.create(tmp_path / "b.btf", st, (4, 4, 1))
+    b.write(0, np.ones((4, 4), np.float32))
+    stale = [b.path / "images" / ".00001.exr.x7q2.tmp.exr", b.path / "images" / ".00002.exr.zz.tmp.exr"]
+    for f in stale:
+        f.write_bytes(b"partial")
+    r = BTF.create(tmp_path / "b.btf", st, (4, 4, 1), resume=True)
+    assert not any(f.exists() for f in stale)
+    assert r.done() == {0} and np.all(r.image_at(0) == 1)
 
 
 def test_normal_transform_is_the_warp_modules_rotation():

@@ -105,6 +105,7 @@ class BTF:
             if old.settings.shape != settings.shape or not np.allclose(old.settings, settings, atol=1e-5) \
                     or tuple(old.shape) != shape:
                 raise InputError(path / HEADER, "cannot resume: settings or image shape differ from this run")
+            old.remove_temporaries()
             return old
         with atomic_folder(path) as tmp:
             (tmp / "images").mkdir()
@@ -146,6 +147,21 @@ class BTF:
     # -- writing ---------------------------------------------------------------
     def image_path(self, i: int) -> Path:
         return self.path / "images" / f"{int(i):05d}.exr"
+
+    def remove_temporaries(self) -> list:
+        """Delete the hidden temporary files that writers killed mid-image left in ``images/``.
+
+        Image writes go to ``.NAME.*`` beside their target and are renamed into
+        place; a kill between the two leaves the temporary behind.  Resuming
+        removes them, so they neither pile up nor count toward the BTF's size.
+        Returns the removed paths.
+        """
+        gone = []
+        for p in (self.path / "images").glob(".*"):
+            if p.is_file():
+                p.unlink(missing_ok=True)
+                gone.append(p)
+        return gone
 
     def _logged(self) -> dict:
         done = {}

@@ -138,7 +138,8 @@ def _as_index(ref, params: BlockCopyParams, periodic: bool) -> ReferenceIndex:
 
 
 def synthesize_image(template: np.ndarray, references, weights=None, params: BlockCopyParams | None = None,
-                     seed=0, periodic: bool = False, trace: bool = False, gains=None) -> ImageResult:
+                     seed=0, periodic: bool = False, trace: bool = False, gains=None,
+                     anchors=None) -> ImageResult:
     """One BTF image from its template and its (warped) references (Sec. 6.1 + 6.3).
 
     Parameters
@@ -161,6 +162,9 @@ def synthesize_image(template: np.ndarray, references, weights=None, params: Blo
     gains : array_like ``(M,)``, optional
         Radiometric factor of each reference's copied pixels, applied before
         blending (the parts themselves stay pure copies).
+    anchors : sequence, optional
+        Per reference, the ``anchor`` map of :func:`.blockcopy.block_copy`
+        (or None for a reference without one).
 
     Returns
     -------
@@ -172,8 +176,11 @@ def synthesize_image(template: np.ndarray, references, weights=None, params: Blo
         raise ValueError("at least one reference is needed")
     w = np.full(len(refs), 1.0 / len(refs)) if weights is None else np.asarray(weights, dtype=np.float64)
     base = list(np.atleast_1d(seed).astype(np.int64))
-    parts = [block_copy(template, r, r.params, np.random.default_rng(base + [k]), trace=trace)
-             for k, r in enumerate(refs)]
+    anchors = [None] * len(refs) if anchors is None else list(anchors)
+    if len(anchors) != len(refs):
+        raise ValueError(f"need one anchor (or None) per reference ({len(refs)}), got {len(anchors)}")
+    parts = [block_copy(template, r, r.params, np.random.default_rng(base + [k]), trace=trace, anchor=a)
+             for k, (r, a) in enumerate(zip(refs, anchors))]
     imgs = [p.image for p in parts]
     if gains is not None:
         g = np.asarray(gains, dtype=np.float32)

@@ -508,7 +508,7 @@ class _Canvas:
 
 def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCopyParams | None = None,
                rng: np.random.Generator | None = None, trace: bool = False,
-               template_periodic: bool = True) -> BlockCopyResult:
+               template_periodic: bool = True, anchor: np.ndarray | None = None) -> BlockCopyResult:
     """Synthesize one image from a gray template and a prepared reference (paper Sec. 6.1).
 
     Parameters
@@ -528,6 +528,13 @@ def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCop
         Template blocks that cross the border wrap around (templates of
         :class:`~mitsuba_btf.render.HeightFieldRenderer` are: it extends the
         height field periodically); else they are mirrored.
+    anchor : ndarray ``(H, W, 2)``, optional
+        The reference pixel ``(row, col)`` each template pixel would copy if
+        appearance did not matter (e.g. the geometry synthesis' coordinate
+        map): the spatial term then pulls each block toward its centre's
+        anchor instead of toward the same position, so images of one height
+        field copy the same sample points at every setting.  Needs
+        ``spatial_weight > 0`` to have an effect.
 
     Returns
     -------
@@ -537,9 +544,17 @@ def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCop
     rng = rng if rng is not None else np.random.default_rng(0)
     T = equalize(np.asarray(template, dtype=np.float32))
     H, W = T.shape
-    if params.spatial_weight > 0 and (H, W) != reference.shape:
+    if anchor is not None:
+        anchor = np.asarray(anchor, dtype=np.float64)
+        if anchor.shape != (H, W, 2):
+            raise ValueError(f"anchor must have shape {(H, W, 2)}, got {anchor.shape}")
+    elif params.spatial_weight > 0 and (H, W) != reference.shape:
         raise ValueError(f"spatial_weight needs template and reference on one grid, got {T.shape} "
                          f"and {reference.shape}")
+
+    def target(ctr):  # where the spatial term wants the source of blocks centred at ctr
+        return ctr if anchor is None else anchor[ctr[:, 0], ctr[:, 1]]
+
     ranks = priority_ranks(T, params, rng)
     P = max(max(params.sizes), params.hole_size) // 2
     Tp = np.pad(T, P, mode="wrap" if template_periodic else "reflect")
@@ -579,7 +594,7 @@ def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCop
                 continue
             todo = sel[np.isnan(cache_cost[n][ys[sel], xs[sel]])]
             if len(todo):
-                src, cost = reference.search(n, blocks_at(n, ctr[todo]), ctr[todo])
+                src, cost = reference.search(n, blocks_at(n, ctr[todo]), target(ctr[todo]))
                 cache_cost[n][ys[todo], xs[todo]] = cost
                 cache_src[n][ys[todo], xs[todo]] = src
                 stats["searches"] += len(todo)
@@ -604,9 +619,9 @@ def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCop
     if not canvas.covered.any():
         # No block pass ran (max_passes=0): seed with the highest-priority pixel's best block.
         top = np.array([np.unravel_index(int(np.argmax(ranks)), (H, W))], np.int32)
-        src, _ = reference.search(smin, blocks_at(smin, top), top)
+        src, _ = reference.search(smin, blocks_at(smin, top), target(top))
         canvas.paste(reference, smin, top, src, only_holes=False)
-    _fill_holes(canvas, reference, params, blocks_at, stats, stages if trace else None)
+    _fill_holes(canvas, reference, params, blocks_at, target, stats, stages if trace else None)
     if trace:
         stages["final"] = canvas.image.copy()
     stats["mean_cost"] = float(np.concatenate(chosen_costs).mean()) if chosen_costs else float("nan")
@@ -614,7 +629,7 @@ def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCop
                            stages=stages, stats=stats)
 
 
-def _fill_holes(canvas: _Canvas, ref: ReferenceIndex, params: BlockCopyParams, blocks_at, stats,
+def _fill_holes(canvas: _Canvas, ref: ReferenceIndex, params: BlockCopyParams, blocks_at, target, stats,
                 stages) -> None:
     """Fill the pixels left between blocks with small blocks that overlap the copied ones.
 
@@ -652,13 +667,13 @@ def _fill_holes(canvas: _Canvas, ref: ReferenceIndex, params: BlockCopyParams, b
             cc = np.clip(cand, 0, [Hr - 1, Wr - 1])
             ok &= inb & ref.block_ok[n][cc[..., 0], cc[..., 1]]
             cand = cc
-        cost = np.where(ok, ref.score(n, blocks_at(n, ctr), ctr, cand), np.inf)
+        cost = np.where(ok, ref.score(n, blocks_at(n, ctr), target(ctr), cand), np.inf)
         j = np.argmin(cost, axis=1)
         src = cand[np.arange(len(ctr)), j].astype(np.int32)
         lost = ~np.isfinite(cost[np.arange(len(ctr)), j])
         if lost.any():  # no valid continuation (edges of a non-periodic reference): search
             small = min(params.sizes)
-            src[lost], _ = ref.search(small, blocks_at(small, ctr[lost]), ctr[lost])
+            src[lost], _ = ref.search(small, blocks_at(small, ctr[lost]), target(ctr[lost]))
             stats["hole_searches"] += int(lost.sum())
         canvas.paste(ref, 1, ctr, src, only_holes=True, label=n)
         stats["hole_blocks"] += len(ctr)

@@ -98,7 +98,17 @@ class SynthesisConfig:
         The paper's template-guided block copy, or the coherent gather of
         :mod:`.coherent` (needs ``coords``; templates only for relighting).
     coords : ndarray ``(h, w, 2)`` or None
-        ``coherent``: sample-image ``(row, col)`` of every output texel.
+        Sample-image ``(row, col)`` of every output texel (the geometry
+        synthesis' coordinate map): ``coherent`` reads through it;
+        ``blockcopy`` uses it as the anchor of its spatial term (``coherence``).
+    coherence : float
+        ``blockcopy`` with ``coords``: λ of the spatial term that pulls each
+        block of an unrotated, rectified reference toward the sample point
+        the coordinate map gives its centre (:func:`.blockcopy.block_copy`'s
+        ``anchor``; normalized-SSD units per pixel of displacement).  The
+        images of all settings then copy the same sample points wherever the
+        template allows it, so render-time blending of neighbouring settings
+        does not average unrelated texture; 0 = the paper's free choice.
     relight : bool
         ``coherent``: scale each reference by the template shading ratio
         (:func:`.coherent.relight_ratio`), so its light direction becomes the
@@ -129,6 +139,7 @@ class SynthesisConfig:
     method: str = "blockcopy"
     coords: np.ndarray | None = None
     relight: bool = True
+    coherence: float = 0.0
 
     def describe(self) -> dict:
         """The parameters that determine the images (stored in the BTF header)."""
@@ -139,7 +150,7 @@ class SynthesisConfig:
                 "registered_spatial_weight": REGISTERED_SPATIAL_WEIGHT if self.registered else 0.0,
                 "periodic_samples": bool(self.periodic), "seed": int(self.seed),
                 "resample": self.resample, "irradiance": bool(self.irradiance),
-                "method": self.method, "relight": bool(self.relight),
+                "method": self.method, "relight": bool(self.relight), "coherence": float(self.coherence),
                 "coords_sha1": None if self.coords is None else _sha1(self.coords),
                 "height_sha1": _sha1(self.height),
                 "albedo_sha1": None if self.albedo is None else _sha1(self.albedo)}
@@ -209,9 +220,20 @@ class Synthesizer:
         return choose_references(t, self.samples.settings, self.cfg.refs, self.cfg.beta, self.cfg.gamma,
                                  self.cfg.isotropic)
 
+    def anchored(self, choice: ReferenceChoice) -> bool:
+        """Whether block copy from ``choice`` is pulled toward the coordinate map (``coherence``).
+
+        The map gives sample-image pixels, so only an unrotated reference in
+        the surface plane (the sample image itself) shares its positions.
+        """
+        return (self.cfg.method == "blockcopy" and self.cfg.coords is not None and self.cfg.coherence > 0
+                and choice.identity and self.samples.rectified)
+
     def _params_for(self, choice: ReferenceChoice, ref_shape) -> BlockCopyParams:
-        # The spatial term needs a position correspondence: an unwarped
-        # reference on the height field's own grid.
+        if self.anchored(choice):
+            return replace(self.cfg.block, spatial_weight=float(self.cfg.coherence))
+        # The registered spatial term needs a position correspondence: an
+        # unwarped reference on the height field's own grid.
         reg = (self.cfg.registered and choice.identity and self.samples.rectified
                and tuple(ref_shape) == tuple(self.cfg.height.shape))
         return replace(self.cfg.block, spatial_weight=REGISTERED_SPATIAL_WEIGHT if reg else 0.0)
@@ -302,7 +324,9 @@ class Synthesizer:
             if self.cfg.irradiance:  # warp_reference already scaled by cos θ_lT / cos θ_lS
                 gains = [g * np.cos(np.radians(self.samples.settings[c.index, 2])) / np.cos(np.radians(t[2]))
                          for g, c in zip(gains, ch)]
-        res = synthesize_image(tpl, refs, [c.weight for c in ch], seed=[self.cfg.seed, i], trace=trace, gains=gains)
+        anchors = [self.cfg.coords if self.anchored(c) else None for c in ch]
+        res = synthesize_image(tpl, refs, [c.weight for c in ch], seed=[self.cfg.seed, i], trace=trace, gains=gains,
+                               anchors=anchors)
         return res, tpl, ch
 
 
@@ -382,7 +406,8 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
                    registered: bool = False, periodic: bool | None = None, resample: str = "nearest",
                    irradiance: bool = False, pixel_type: str = "half",
                    height_source: str | None = None, limit: int | None = None, callback=None,
-                   method: str = "blockcopy", coords=None, recovered=None, relight: bool = True) -> BTF:
+                   method: str = "blockcopy", coords=None, recovered=None, relight: bool = True,
+                   coherence: float = 0.0) -> BTF:
     """Synthesize a BTF (paper Sec. 6) and write it to ``out``.
 
     Parameters
@@ -450,9 +475,10 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
         map, Eq. 6 references (``isotropic`` is ignored), relit by template
         ratios (``relight``): a BTF close to low rank (it compresses).
     coords : ndarray ``(h, w, 2)`` or path-like, optional
-        ``coherent``: the source map, ``(row, col)`` per output texel — an
-        array or the EXR of ``synth-height --coords-out``.  The output has
-        its size (``height`` must have it too; ``size`` is not allowed).
+        The source map, ``(row, col)`` per output texel — an array or the EXR
+        of ``synth-height --coords-out`` (it must have the output's size).
+        ``coherent`` reads every setting through it; ``blockcopy`` anchors its
+        blocks to it with weight ``coherence``.
     recovered : path-like, optional
         ``coherent``: the recovery folder (or its ``recover.json``) of the
         exemplar ``coords`` points into; its crop and size map the positions
@@ -462,6 +488,9 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
         shading ratio per reference; ``blockcopy``, a brightness gain per
         reference (:func:`relight_gain`).  Off: the images' pixels are the
         sample pixels themselves (the paper).
+    coherence : float
+        ``blockcopy`` with ``coords``: weight of the pull toward the map's
+        sample points (see :class:`SynthesisConfig`); 0 = off.
 
     Returns
     -------
@@ -487,14 +516,16 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
         isotropic = False
     elif method != "blockcopy":
         raise InputError(None, f"method must be 'blockcopy' or 'coherent', got {method!r}")
-    elif coords is not None:
-        raise InputError(None, "coords are used by method='coherent' only")
+    if not (np.isfinite(coherence) and coherence >= 0):
+        raise InputError(None, f"coherence must be a finite number >= 0, got {coherence}")
     if size is not None:
         if int(size) < 8:
             raise InputError(None, f"--size must be >= 8 pixels, got {size}")
         if registered and int(size) != h.shape[0]:
             raise InputError(None, "registered synthesis keeps the samples' grid: do not resample (size)")
         h, a = _resample(h, a, int(size), height if isinstance(height, (str, os.PathLike)) else None)
+    if method == "blockcopy" and coords is not None:
+        src_map = _source_map(coords, recovered, s, h.shape)
     tset = _resolve_settings(settings)
     if periodic is None:
         periodic = bool(s.rectified and "capture" in s.meta)
@@ -504,7 +535,7 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
                           template_albedo=bool(template_albedo), template_spp=int(template_spp), block=bp,
                           registered=bool(registered), periodic=bool(periodic), seed=int(seed),
                           resample=resample, irradiance=bool(irradiance), method=method, coords=src_map,
-                          relight=bool(relight))
+                          relight=bool(relight), coherence=float(coherence))
     channels = s.image(0).shape[2] if s.image(0).ndim == 3 else 1
     params = cfg.describe()
     meta = {"material": s.material, "source_samples": str(s.root),
