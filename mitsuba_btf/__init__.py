@@ -1,20 +1,21 @@
 """mitsuba-btf: synthesize Bidirectional Texture Functions from a few photographs
 (Liu, Yu & Shum, SIGGRAPH 2001) and render them in Mitsuba 3.
 
-Importing the package picks a Mitsuba variant (see :mod:`mitsuba_btf.runtime`:
+Importing the package keeps the Mitsuba variant the user has already set;
+with none set it picks one (see :mod:`mitsuba_btf.runtime`:
 ``MITSUBA_BTF_VARIANT``, else CUDA, else LLVM with a usable libLLVM, else
-scalar with a warning) and registers the package's plugins for it.  Call
+scalar with a warning).  Either way it registers the package's plugins for it.  Call
 :func:`mitsuba_btf.set_variant` to switch variant; plugins are registered
 again for the new one.
 """
 
 from __future__ import annotations
 
-from .runtime import set_variant, runtime_choice, info  # noqa: F401  (runtime first: libLLVM before drjit)
+from .runtime import activate_at_import, set_variant, runtime_choice, info  # noqa: F401  (runtime first: libLLVM before drjit)
 
 __version__ = "0.1.0"
 
-set_variant()
+activate_at_import()
 
 from .directions import (angles_to_vector, vector_to_angles, curet_conditions, regular_grid,  # noqa: E402
                          setting_distance, isotropic_distance, Setting)

@@ -7,11 +7,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 from pathlib import Path
 
 from .errors import InputError
+from .runtime import default_workers
 
 
 def _cmd_info(args) -> int:
@@ -161,13 +161,16 @@ def _cmd_synthesize(args) -> int:
         settings = args.settings
     else:
         settings = "grid:5x12"
+    if args.workers is None:
+        args.workers = default_workers()
     if args.refs < 1 or args.workers < 1:
         raise InputError(None, "--refs and --workers must be >= 1")
     btf = synthesize_btf(args.samples, args.height, args.out, albedo=args.albedo, settings=settings, size=args.size,
                          refs=args.refs, workers=args.workers, resume=args.resume, seed=args.seed,
                          progress=not args.quiet, isotropic=not args.anisotropic,
                          template_albedo=args.template_albedo, method=args.method, coords=args.coords,
-                         recovered=args.recovered, relight=not args.no_relight)
+                         recovered=args.recovered, relight=not args.no_relight,
+                         **({} if args.coherence is None else {"coherence": args.coherence}))
     print(f"wrote {args.out}: {len(btf)} settings, {btf.shape[1]}x{btf.shape[0]}")
     return 0
 
@@ -180,6 +183,8 @@ def _pipeline(args, demo: bool) -> int:
         grid = parse_grid(args.grid)
     except ValueError as e:
         raise InputError(None, str(e)) from None
+    if args.workers is None:
+        args.workers = default_workers()
     if args.workers < 1:
         raise InputError(None, f"--workers must be >= 1, got {args.workers}")
     if not demo and args.size is not None and args.size < 16:
@@ -251,45 +256,6 @@ def _cmd_calibrate(args) -> int:
     return 0
 
 
-def render_scene(scene_path, out, spp: int | None = None, defines: dict | None = None, passes: int = 8,
-                 progress: bool = True):
-    """Render an XML scene to EXR + tone-mapped PNG, in passes so progress can be shown."""
-    import mitsuba as mi
-    import numpy as np
-    from .io.images import write_image, write_png
-    scene_path = Path(scene_path)
-    if not scene_path.is_file():
-        raise InputError(scene_path, "scene file not found")
-    try:
-        scene = mi.load_file(str(scene_path), **(defines or {}))
-    except Exception as e:  # Mitsuba reports parse/plugin errors as RuntimeError
-        # The last line says what is wrong; where it is a "- detail" item (Mitsuba's
-        # "[parser.cpp:N] Found unused parameters:\n  - $x=3"), the line above says of what.
-        lines = [re.sub(r"^\[[\w.]+:\d+\]\s*", "", ln).strip() for ln in str(e).strip().splitlines()]
-        lines = [ln for ln in lines if ln]
-        msg = lines[-1] if lines else type(e).__name__
-        if msg.startswith("- ") and len(lines) > 1:
-            msg = f"{lines[-2]} {msg[2:]}"
-        raise InputError(scene_path, msg) from None
-    sensor = scene.sensors()[0]
-    total = spp or sensor.sampler().sample_count()
-    passes = max(1, min(passes, total))
-    per = [total // passes + (1 if k < total % passes else 0) for k in range(passes)]
-    acc = None
-    it = range(passes)
-    if progress:
-        from tqdm import tqdm
-        it = tqdm(it, desc=f"render {scene_path.name}", unit="pass")
-    for k in it:
-        img = np.array(mi.render(scene, spp=per[k], seed=k), dtype=np.float64)
-        acc = img * per[k] if acc is None else acc + img * per[k]
-    img = (acc / total).astype(np.float32)
-    out = Path(out)
-    write_image(out, img[..., :3] if img.ndim == 3 and img.shape[2] > 3 else img)
-    write_png(out.with_suffix(".png"), img[..., :3] if img.ndim == 3 else img)
-    return img
-
-
 def _cmd_render(args) -> int:
     if args.variant:
         from . import set_variant
@@ -305,7 +271,8 @@ def _cmd_render(args) -> int:
         defines[k] = v
     if not Path(args.out).suffix.lower() == ".exr":
         raise InputError(args.out, "output must end in .exr (a .png preview is written beside it)")
-    render_scene(args.scene, args.out, args.spp, defines, progress=not args.quiet)
+    from .render.scene import render_scene
+    render_scene(args.scene, args.out, args.spp, defines, progress=not args.quiet, denoise=args.denoise)
     print(f"wrote {args.out} and {Path(args.out).with_suffix('.png')}")
     return 0
 
@@ -414,15 +381,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--settings", help="settings file")
     s.add_argument("--size", type=int, help="output side in pixels (default: the height field's)")
     s.add_argument("--refs", type=int, default=1, help="M references blended by Eq. 8 (default 1)")
-    s.add_argument("--workers", type=int, default=1)
+    s.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--anisotropic", action="store_true", help="Eq. 6 instead of the isotropic Eq. 7")
     s.add_argument("--template-albedo", action="store_true", help="render templates with the albedo (needs --albedo)")
     s.add_argument("--method", choices=("blockcopy", "coherent"), default="blockcopy",
                    help="blockcopy: the paper's template-guided block copy (default); coherent: every setting "
                         "read through one coordinate map (needs --coords; compresses well)")
-    s.add_argument("--coords", help="coherent: EXR of synth-height --coords-out")
-    s.add_argument("--recovered", help="coherent: recovery folder the coords point into (its crop and size)")
+    s.add_argument("--coords", help="EXR of synth-height --coords-out: coherent reads through it, blockcopy anchors "
+                                    "its blocks to it (--coherence)")
+    s.add_argument("--recovered", help="recovery folder the coords point into (its crop and size)")
+    s.add_argument("--coherence", type=float, default=None, metavar="W",
+                   help="blockcopy with --coords: weight of the pull of each block toward the sample point the "
+                        "coordinate map gives it, so all settings copy the same points (0 = off)")
     s.add_argument("--no-relight", action="store_true",
                    help="no template-ratio relighting: pixels are the samples' own (the paper; coherent: exactly "
                         "low rank, but each setting keeps its nearest samples' lighting)")
@@ -437,7 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--method", choices=("blockcopy", "coherent"), default="blockcopy",
                    help="BTF synthesis method (see `synthesize --help`)")
     s.add_argument("--detrend", type=int, default=2, metavar="ORDER", help=DETREND_HELP)
-    s.add_argument("--workers", type=int, default=1)
+    s.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_demo)
 
@@ -450,7 +421,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--size", type=int, help="working size of the recovered height field (pixels)")
     s.add_argument("--crop", help="x,y,w,h of the material in the images (default: largest square in the mask)")
     s.add_argument("--detrend", type=int, default=2, metavar="ORDER", help=DETREND_HELP)
-    s.add_argument("--workers", type=int, default=1)
+    s.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_run)
 
@@ -475,6 +446,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--spp", type=int, help="samples per pixel (default: the scene's)")
     s.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="scene parameter ($name)")
     s.add_argument("--variant", help="Mitsuba variant (default: mitsuba_btf's choice)")
+    s.add_argument("--denoise", action="store_true",
+                   help="denoise the PNG with Intel Open Image Denoise (the EXR stays the raw render)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_render)
 

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .runtime import default_workers
 from .io.images import read_image, write_image
 from .io.samples import SAMPLES_JSON, import_curet, import_light_list, load_sample_set, write_sample_set
 
@@ -48,7 +49,7 @@ class PipelineConfig:
     grid: tuple = (3, 8)
     refs: int = 2
     method: str = "blockcopy"
-    workers: int = 1
+    workers: int = field(default_factory=lambda: default_workers())
     scene_spp: int = 32
     scene_width: int = 384
     seed: int = 0
@@ -76,9 +77,11 @@ class Pipeline:
             if "detrend" not in oc and "heightsynth" not in old.get("stages", {}):
                 # A run from before detrending existed that has not reached that stage yet.
                 old["config"] = oc = {**oc, "detrend": self.state["config"]["detrend"]}
-            if oc != self.state["config"]:
+            # The worker count changes speed, not results (the BTF is bit-identical for any count).
+            if {**oc, "workers": None} != {**self.state["config"], "workers": None}:
                 raise InputError(self.state_path, "was written with other options; use a new OUT folder")
             self.state = old
+            self.state["config"]["workers"] = self.cfg.workers
         self._created = not self.out.exists()
         self.out.mkdir(parents=True, exist_ok=True)
 
@@ -241,7 +244,7 @@ class Pipeline:
         return self.out / "material.btf"
 
     def stage_scenes(self) -> dict:
-        from .cli import render_scene
+        from .render.scene import render_scene
         from .scenes import prepare_assets, scenes_dir
         assets = self.out / "assets"
         prepare_assets(assets, {"material": self.btf_path}, materials=(), progress=False)
@@ -259,7 +262,7 @@ class Pipeline:
         for name, (xml, d) in jobs.items():
             t = time.perf_counter()
             render_scene(scenes_dir() / xml, self.out / "scenes" / f"{name}.exr", defines={**common, **d},
-                         progress=False)
+                         progress=False, denoise=True)
             out[f"{name}_s"] = round(time.perf_counter() - t, 1)
         return {"figures": out}
 

@@ -190,13 +190,9 @@ _registrars: list = []
 def register_plugin_hook(fn) -> None:
     """Add ``fn(variant)``: called now (if a variant is active) and after every variant switch."""
     _registrars.append(fn)
-    if _choice is not None:
-        fn(_active_variant())
-
-
-def _active_variant() -> str:
-    import mitsuba as mi
-    return mi.variant()
+    mi = sys.modules.get("mitsuba")
+    if mi is not None and mi.variant():
+        fn(mi.variant())
 
 
 def set_variant(variant: str | None = None) -> str:
@@ -230,6 +226,23 @@ def set_variant(variant: str | None = None) -> str:
     return want
 
 
+def activate_at_import() -> str:
+    """The variant ``import mitsuba_btf`` uses: the user's, when one is already set, else our choice.
+
+    Like mitransient, the package does not replace a variant the user chose
+    before importing it (a spectral or polarized one cannot hold RGB BTFs,
+    so then it chooses, as :func:`set_variant` does); it registers its
+    plugins for that variant.
+    """
+    mi = sys.modules.get("mitsuba")
+    current = mi.variant() if mi is not None else None
+    if current and "spectral" not in current and "polarized" not in current:
+        for fn in _registrars:
+            fn(current)
+        return current
+    return set_variant()
+
+
 def runtime_choice() -> RuntimeChoice:
     """The choice made at import (runs :func:`choose_variant` if needed)."""
     global _choice
@@ -256,3 +269,8 @@ def info() -> dict:
         "python": sys.version.split()[0],
         "variants_available": list(mi.variants()),
     }
+
+
+def default_workers() -> int:
+    """Worker processes used when none are asked for: one per core."""
+    return max(1, os.cpu_count() or 1)

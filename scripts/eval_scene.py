@@ -19,8 +19,12 @@ Protocol, per material
    (view θ ≈ 72° at its centre) under a low point light.
 4. **Renders.**  Each scene with: ground truth (seed 1: the reference;
    seed 2: the floor), the produced BTF with the ``btf`` plugin's defaults,
-   and the bump-map baseline (Mitsuba ``bumpmap`` of the synthesized height,
-   ``diffuse`` with the carried albedo).  Optional variants (``--variant``)
+   the bump-map baseline (Mitsuba ``bumpmap`` of the synthesized height,
+   ``diffuse`` with the carried albedo) and the strongest baseline without a
+   BTF: ``bumpmap`` around a ``principled`` BSDF whose base-colour and
+   roughness maps and specular value are fitted to the same samples by
+   Mitsuba's differentiable evaluation (``scripts/fit_svbrdf.py``), carried
+   onto the synthesized height field by its coordinate map.  Optional variants (``--variant``)
    are BTFs synthesized from the same run with some options changed.
 5. **Scores**, over the object's pixels, on what a user sees: the renders
    are exposed so the reference's 99th percentile is 0.8, encoded to sRGB
@@ -51,6 +55,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -62,9 +67,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import mitsuba_btf  # noqa: E402,F401  (selects the variant, registers the btf plugin)
 import mitsuba as mi  # noqa: E402
 
+from fit_svbrdf import fit_principled, principled_bsdf  # noqa: E402
 from heldout_materials import HELDOUT, generate_heldout  # noqa: E402
 from mitsuba_btf.directions import curet_conditions  # noqa: E402
-from mitsuba_btf.io.btf import BTF  # noqa: E402
+from mitsuba_btf.errors import InputError  # noqa: E402
+from mitsuba_btf.io.samples import load_sample_set  # noqa: E402
 from mitsuba_btf.io.images import linear_to_srgb, read_image, write_image, write_png  # noqa: E402
 from mitsuba_btf.materials import MATERIALS, Material, generate  # noqa: E402
 from mitsuba_btf.pipeline import Pipeline, PipelineConfig  # noqa: E402
@@ -139,7 +146,7 @@ def object_mask(name: str, width: int) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- chain
-def run_chain(work: Path, material: str, workers: int) -> Pipeline:
+def run_chain(work: Path, material: str, workers: int, until: str = "btf") -> Pipeline:
     """The chain as demo (built-in materials) or run (held-out ones) does it, up to the BTF."""
     if material in MATERIALS:
         cfg = PipelineConfig(material=material, demo=True, workers=workers)
@@ -150,7 +157,7 @@ def run_chain(work: Path, material: str, workers: int) -> Pipeline:
             capture(generate_heldout(material, 128, seed=0), src, curet_conditions(), size=128, seed=0, spp=16,
                     progress=False)
         p = Pipeline(work / "run", PipelineConfig(workers=workers), source=src, progress=False)
-    p.run(until="btf")
+    p.run(until=until)
     return p
 
 
@@ -160,16 +167,38 @@ def true_bsdf(material: str) -> tuple[dict, str]:
 
 
 def ground_truth(work: Path, p: Pipeline, material: str, seed: int) -> Path:
+    from mitsuba_btf.io.settings import resolve_settings
     out = work / f"gt_seed{seed}.btf"
-    ours = BTF.open(p.btf_path)
+    settings = resolve_settings(p.btf_arguments()["settings"])  # the BTF's own settings
     h = read_image(p.out / "heightsynth" / "height.exr")
     a = read_image(p.out / "heightsynth" / "albedo.exr")
     bsdf, key = true_bsdf(material)
     m = Material(material, h[..., 0] if h.ndim == 3 else h, np.clip(a, 0, 1), bsdf, key)
-    btf = capture_btf(m, out, ours.settings, seed=seed, spp=GT_SPP, resume=True)
+    btf = capture_btf(m, out, settings, seed=seed, spp=GT_SPP, resume=True)
     if btf.missing():
         raise RuntimeError(f"{out}: ground truth incomplete")
     return out
+
+
+def fitted_principled(work: Path, p: Pipeline) -> dict:
+    """The fitted ``principled`` baseline's maps, carried onto the synthesized height field (cached EXRs)."""
+    out = work / "principled"
+    files = {k: out / f"{k}.exr" for k in ("base_color", "roughness")}
+    meta = out / "fit.json"
+    if not meta.is_file():
+        rec = p.out / "recovered"
+        h = read_image(rec / "height.exr")
+        maps = fit_principled(load_sample_set(p.out / "samples"), h[..., 0] if h.ndim == 3 else h,
+                              read_image(rec / "albedo.exr"))
+        # The height synthesis' coordinate map says which recovered texel each synthesized one copies:
+        # the fitted maps travel with it, as the albedo does.
+        c = np.rint(read_image(p.out / "heightsynth" / "coords.exr")[..., :2]).astype(int)
+        out.mkdir(exist_ok=True)
+        for k, f in files.items():
+            m = maps[k]
+            write_image(f, m[c[..., 0] % m.shape[0], c[..., 1] % m.shape[1]])
+        meta.write_text(json.dumps({"specular": maps["specular"], "loss": maps["loss"]}))
+    return {**files, **json.loads(meta.read_text())}
 
 
 def variant_btf(work: Path, p: Pipeline, label: str, options: dict) -> Path:
@@ -182,7 +211,16 @@ def variant_btf(work: Path, p: Pipeline, label: str, options: dict) -> Path:
         args["recovered"] = p.out / "recovered"
     args["progress"] = False
     out.parent.mkdir(parents=True, exist_ok=True)
-    synthesize_btf(out=out, **args)
+    try:
+        synthesize_btf(out=out, **args)
+    except InputError as e:
+        if "cannot resume" not in str(e):
+            raise
+        print(f"  {out.name}: made with other options, redone ({e})")
+        shutil.rmtree(out)
+        for f in (work / "renders").glob(f"*_{label}.*"):
+            f.unlink()
+        synthesize_btf(out=out, **args)
     return out
 
 
@@ -224,18 +262,24 @@ def figure(rows: list[list[tuple[np.ndarray, str]]], path: Path) -> None:
 
 # ----------------------------------------------------------------------------- main
 def evaluate_material(out: Path, material: str, variants: dict, width: int, spp: int, workers: int,
-                      masks: dict) -> dict:
+                      masks: dict, prepare: bool = False) -> dict:
     work = out / material
     work.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    p = run_chain(work, material, workers)
+    p = run_chain(work, material, workers, until="heightsynth")
     t_chain = time.perf_counter() - t0
     gts = [ground_truth(work, p, material, s) for s in GT_SEEDS]
     t_gt = time.perf_counter() - t0 - t_chain
+    if prepare:
+        return {"chain_s": round(t_chain, 1), "gt_s": round(t_gt, 1), "scenes": {}}
+    t0 = time.perf_counter()
+    p.run(until="btf")
+    t_chain += time.perf_counter() - t0
     hs = p.out / "heightsynth"
     bump_h = work / "bump_height.exr"
     if not bump_h.is_file():
         write_image(bump_h, bump_height(read_image(hs / "height.exr")))
+    fit = fitted_principled(work, p)
     btfs = {"default": (p.btf_path, {})}
     for label, opts in variants.items():
         btfs[label] = (variant_btf(work, p, label, opts), opts.get("plugin", {}))
@@ -244,8 +288,11 @@ def evaluate_material(out: Path, material: str, variants: dict, width: int, spp:
     res = {"chain_s": round(t_chain, 1), "gt_s": round(t_gt, 1), "scenes": {}}
     fig_rows = []
     for sc in SCENES:
+        tu, tv, world = TILES[sc]
         bs = {"gt": btf_bsdf(gts[0], sc), "floor": btf_bsdf(gts[1], sc),
-              "bump": bump_bsdf(bump_h, hs / "albedo.exr", sc)}
+              "bump": bump_bsdf(bump_h, hs / "albedo.exr", sc),
+              "principled": principled_bsdf(fit["base_color"], fit["roughness"], fit["specular"], bump_h,
+                                            tu, tv, world)}
         bs.update({k: btf_bsdf(path, sc, plug) for k, (path, plug) in btfs.items()})
         imgs = {}
         for k, b in bs.items():
@@ -263,6 +310,7 @@ def evaluate_material(out: Path, material: str, variants: dict, width: int, spp:
         res["scenes"][sc] = scores
         fig_rows.append([(disp["gt"], f"{material} {sc}: ground truth"),
                          (disp["bump"], f"bump {scores['bump']['psnr']:.1f} dB"),
+                         (disp["principled"], f"principled {scores['principled']['psnr']:.1f} dB"),
                          *[(disp[k], f"{k} {scores[k]['psnr']:.1f} dB") for k in btfs]])
     figure(fig_rows, out / f"figure_{material}.png")
     return res
@@ -274,7 +322,7 @@ def targets_met(s: dict, label: str = "default") -> bool:
 
 
 def print_table(results: dict, labels: list[str]) -> None:
-    cols = ["floor", "bump"] + labels
+    cols = ["floor", "bump", "principled"] + labels
     print("\n| material | set | scene | " + " | ".join(f"{c} PSNR / FLIP" for c in cols) + " | targets (default) |")
     print("|" + " --- |" * (len(cols) + 4))
     for mat, r in results.items():
@@ -292,6 +340,8 @@ def main(argv=None) -> int:
     ap.add_argument("--spp", type=int, default=64)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--variant", action="append", default=[], metavar="LABEL=JSON")
+    ap.add_argument("--prepare", action="store_true",
+                    help="only run the chain up to height synthesis and capture the ground truths (cached)")
     a = ap.parse_args(argv)
     known = tuple(MATERIALS) + HELDOUT
     mats = {"all": TUNE + REPORT, "tune": TUNE, "report": REPORT}.get(a.materials)
@@ -320,10 +370,15 @@ def main(argv=None) -> int:
     results = {}
     for m in mats:
         t = time.perf_counter()
-        results[m] = evaluate_material(out, m, variants, a.width, a.spp, a.workers, masks)
+        results[m] = evaluate_material(out, m, variants, a.width, a.spp, a.workers, masks, a.prepare)
         print(f"  {m}: {time.perf_counter() - t:.0f} s (chain {results[m]['chain_s']} s, "
               f"ground truth {results[m]['gt_s']} s)", flush=True)
-    (out / "results.json").write_text(json.dumps(results, indent=1))
+    if a.prepare:
+        return 0
+    rj = out / "results.json"  # one file for all materials evaluated in this folder
+    merged = json.loads(rj.read_text()) if rj.is_file() else {}
+    merged.update(results)
+    rj.write_text(json.dumps(merged, indent=1))
     print_table(results, ["default"] + list(variants))
     met = sum(targets_met(s) for r in results.values() for s in r["scenes"].values())
     total = sum(len(r["scenes"]) for r in results.values())

@@ -22,9 +22,23 @@ def test_run_on_view_plane_capture_end_to_end_and_resume(tmp_path):
         assert (out / f).is_file(), f
     html = (out / "index.html").read_text()
     assert "Fig. 10" in html and "btf-viewer" in html
-    # A second run finds every stage done and redoes nothing.
+    # Content, not just files: the BTF holds the samples' colour (plaster's albedo is yellowish white,
+    # blue/red = 0.95; a template is gray, 1.0) and texture, and the figures are pictures.
+    import numpy as np
+    from mitsuba_btf.io.btf import BTF
+    from mitsuba_btf.io.images import read_image
+    b = BTF.open(out / "material.btf")
+    img = b.image_at(b.nearest([15, 0], [45, 90]))
+    ratio = img[..., 2].mean() / img[..., 0].mean()
+    assert 0.9 < ratio < 0.985, ratio
+    assert img.mean(-1).std() > 0.05 * img.mean()
+    for f in ("scenes/fig9.png", "scenes/fig10.png", "figures/fig5_stages.png"):
+        pic = read_image(out / f, srgb=True)
+        assert pic.std() > 0.03 and 0.02 < pic.mean() < 0.98, f
+    assert state["config"]["workers"] >= 1
+    # A second run, with another worker count (speed only), finds every stage done and redoes nothing.
     before = {p: p.stat().st_mtime_ns for p in (out / "material.btf" / "images").iterdir()}
-    r = run_cli("run", cap, out, "--grid", "2x4", "--quiet")
+    r = run_cli("run", cap, out, "--grid", "2x4", "--workers", "1", "--quiet")
     assert r.returncode == 0, r.stderr[-2000:]
     assert {p: p.stat().st_mtime_ns for p in (out / "material.btf" / "images").iterdir()} == before
     # Other options on the same folder are refused, not mixed in.

@@ -75,3 +75,12 @@ print('ok')
 """
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0 and "ok" in r.stdout, r.stderr
+
+
+def test_import_keeps_the_variant_the_user_set_and_registers_the_plugin_for_it():
+    code = ("import mitsuba as mi; mi.set_variant('scalar_rgb'); import mitsuba_btf; "
+            "assert mi.variant() == 'scalar_rgb', mi.variant(); "
+            "from mitsuba_btf.plugin import btf_class; import mitsuba_btf.plugin as p; "
+            "assert 'scalar_rgb' in p._classes, p._classes; print('kept')")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "kept" in r.stdout, r.stderr[-2000:]

@@ -554,8 +554,12 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
                           "coherent gather through the geometry-synthesis coordinate map (mitsuba_btf.synthesis.coherent)"),
             "params": params}
     btf = BTF.create(out, tset, h.shape + (channels,), meta, pixel_type=pixel_type, resume=resume)
-    if resume and btf.meta.get("params") not in (None, params):
-        raise InputError(Path(out) / "btf.json", "cannot resume: synthesis parameters differ from this run's")
+    old = btf.meta.get("params") if resume else None
+    if old not in (None, params):
+        diff = [f"{k}: {old.get(k)!r} there, {params.get(k)!r} now" for k in sorted(set(old) | set(params))
+                if old.get(k) != params.get(k)]
+        raise InputError(Path(out) / "btf.json", "cannot resume: synthesis parameters differ from this run's ("
+                         + "; ".join(diff) + ")")
     if resume and btf.meta.get("height_file") is None and meta["height_file"] is not None:
         btf.update_meta(height_file=meta["height_file"])  # a BTF begun before the field was recorded
     missing = btf.missing()

@@ -1,0 +1,146 @@
+"""The strongest non-BTF baseline a Mitsuba user would build: a spatially varying ``principled`` BSDF
+fitted to the sample images by Mitsuba's differentiable evaluation (issue 25).
+
+Model, per texel of the recovered height field's grid: ``bumpmap`` (the
+recovered height, as the bump-map baseline uses it) around ``principled``
+with a ``base_color`` map (RGB), a ``roughness`` map and one ``specular``
+value for the whole material (Mitsuba's ``principled`` takes ``specular`` as
+a float only).  ``metallic`` is 0: the materials are dielectrics.
+
+Fit: every sample image is a rectified, linear photograph under a
+unit-irradiance directional light, so its pixel at texel ``p`` is
+``f(p, view, light) cos θ_light``, which is what ``BSDF.eval`` returns for
+the texel's surface interaction.  The fit evaluates the Mitsuba BSDF itself
+(AD variant, ``mi.traverse`` parameters) at every texel for a random batch
+of samples per step and minimizes the mean squared error in
+``log(1 + value / scale)`` (highlights do not swamp the diffuse part), with
+Adam.  What it cannot model is what a BTF stores: cast shadows,
+masking and interreflection of the relief.
+
+Usage (what ``eval_scene.py`` does)::
+
+    maps = fit_principled(samples, height, albedo)      # arrays on the samples' grid
+    bsdf = principled_bsdf(maps, height_exr, ...)       # the scene's BSDF dict
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import mitsuba_btf  # noqa: F401  (selects the variant)
+import drjit as dr
+import mitsuba as mi
+
+from mitsuba_btf.directions import angles_to_vector
+
+
+def _bitmap(a: np.ndarray) -> dict:
+    a = np.ascontiguousarray(a, np.float32)
+    return {"type": "bitmap", "bitmap": mi.Bitmap(a if a.ndim == 3 else a[..., None]), "raw": True,
+            "filter_type": "bilinear", "wrap_mode": "repeat"}
+
+
+def _model(height_px: np.ndarray, base: np.ndarray, rough: np.ndarray, specular: float) -> dict:
+    H, W = height_px.shape
+    return {"type": "bumpmap", "scale": 1.0,  # one tile = the patch: heights in patch widths (see scenes.bump_height)
+            "arbitrary": _bitmap(height_px / W),
+            "bsdf": {"type": "principled", "base_color": _bitmap(base), "roughness": _bitmap(rough),
+                     "specular": float(specular), "metallic": 0.0}}
+
+
+def _interactions(H: int, W: int, view_dirs: np.ndarray):
+    """Surface interactions at every texel centre for each view (stacked), in the BTF's frame."""
+    n = len(view_dirs) * H * W
+    rr, cc = np.mgrid[0:H, 0:W]
+    u = np.tile(((cc + 0.5) / W).ravel(), len(view_dirs))
+    v = np.tile(((rr + 0.5) / H).ravel(), len(view_dirs))
+    si = dr.zeros(mi.SurfaceInteraction3f, n)
+    si.uv = mi.Point2f(u.astype(np.float32), v.astype(np.float32))
+    si.p = mi.Point3f(u.astype(np.float32), -v.astype(np.float32), 0.0)
+    si.n = mi.Normal3f(0, 0, 1)
+    # BTF frame: x along +u (columns), y toward -v (rows run down the image); one patch = 1 world unit.
+    si.sh_frame = mi.Frame3f(mi.Vector3f(1, 0, 0), mi.Vector3f(0, 1, 0), mi.Vector3f(0, 0, 1))
+    si.dp_du = mi.Vector3f(1, 0, 0)
+    si.dp_dv = mi.Vector3f(0, -1, 0)
+    wi = np.repeat(view_dirs, H * W, axis=0).astype(np.float32)
+    si.wi = mi.Vector3f(wi[:, 0], wi[:, 1], wi[:, 2])
+    return si
+
+
+def fit_principled(samples, height_px: np.ndarray, albedo: np.ndarray, steps: int = 240, batch: int = 12,
+                   lr: float = 0.03, seed: int = 0, progress: bool = False) -> dict:
+    """Fit base colour, roughness and specular of ``bumpmap(principled)`` to a sample set.
+
+    Parameters
+    ----------
+    samples : mitsuba_btf.io.samples.SampleSet
+        Rectified images, linear, on the height field's grid ``(H, W)``.
+    height_px : ndarray ``(H, W)``
+        Recovered height, pixel units.
+    albedo : ndarray ``(H, W, 3)``
+        Recovered albedo: the base colour's starting point.
+
+    Returns
+    -------
+    dict
+        ``base_color`` ``(H, W, 3)``, ``roughness`` ``(H, W)``, ``specular`` (float), ``loss`` (last).
+    """
+    if not mi.variant().endswith(("ad_rgb",)) or mi.variant().startswith("scalar"):
+        raise RuntimeError(f"fitting needs a vectorized AD RGB variant, not {mi.variant()}")
+    H, W = height_px.shape
+    imgs = np.stack([np.asarray(samples.image(i), np.float32)[..., :3] for i in range(len(samples))])
+    if imgs.shape[1:3] != (H, W):
+        raise ValueError(f"sample images {imgs.shape[2]}x{imgs.shape[1]} differ from the height field {W}x{H}")
+    st = np.asarray(samples.settings, np.float64)
+    scale = float(np.percentile(imgs, 50)) + 1e-4
+    bsdf = mi.load_dict(_model(height_px, np.clip(albedo, 0.02, 0.98), np.full((H, W), 0.5), 0.5))
+    params = mi.traverse(bsdf)
+    keys = {"base": "nested_bsdf.base_color.data", "rough": "nested_bsdf.roughness.data",
+            "spec": "nested_bsdf.specular"}
+    opt = mi.ad.Adam(lr=lr)
+    # Unconstrained variables: logit of base colour and roughness, log of specular.
+    logit = lambda x: np.log(x / (1 - x))  # noqa: E731
+    opt["base"] = mi.TensorXf(logit(np.clip(albedo, 0.02, 0.98)).astype(np.float32))
+    opt["rough"] = mi.TensorXf(np.zeros((H, W, 1), np.float32))
+    opt["spec"] = mi.Float(0.0)
+    rng = np.random.default_rng(seed)
+    ctx = mi.BSDFContext()
+    loss_v = float("nan")
+    it = range(steps)
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, desc="fit principled", unit="step")
+    for _ in it:
+        pick = rng.choice(len(st), min(batch, len(st)), replace=False)
+        sig = lambda t: 1 / (1 + dr.exp(-t))  # noqa: E731
+        params[keys["base"]] = sig(opt["base"])
+        params[keys["rough"]] = 0.02 + 0.98 * sig(opt["rough"])
+        params[keys["spec"]] = dr.exp(opt["spec"]) * 0.5
+        params.update()
+        si = _interactions(H, W, angles_to_vector(st[pick, 0], st[pick, 1]))
+        wo = np.repeat(angles_to_vector(st[pick, 2], st[pick, 3]), H * W, axis=0).astype(np.float32)
+        val = bsdf.eval(ctx, si, mi.Vector3f(wo[:, 0], wo[:, 1], wo[:, 2]))
+        ref = imgs[pick].reshape(-1, 3)
+        d = [dr.log(1 + dr.maximum(getattr(val, c), 0) / scale) - mi.Float(np.log1p(ref[:, k] / scale).astype(np.float32))
+             for k, c in enumerate("xyz")]
+        loss = dr.mean(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        dr.backward(loss)
+        opt.step()
+        loss_v = float(np.asarray(loss).ravel()[0])
+        if progress:
+            it.set_postfix(loss=f"{loss_v:.4f}")
+    base = 1 / (1 + np.exp(-np.array(opt["base"])))
+    rough = 0.02 + 0.98 / (1 + np.exp(-np.array(opt["rough"])))
+    spec = float(np.exp(np.array(opt["spec"]).ravel()[0]) * 0.5)
+    return {"base_color": base.astype(np.float32), "roughness": rough[..., 0].astype(np.float32),
+            "specular": spec, "loss": loss_v}
+
+
+def principled_bsdf(base_color_exr, roughness_exr, specular: float, height_exr, tiles_u: float, tiles_v: float,
+                    tile_world: float) -> dict:
+    """The fitted model as a scene BSDF: maps (EXR files on the scene's texture layout) tiled like the BTF."""
+    uv = mi.ScalarTransform4f().scale([tiles_u, tiles_v, 1])
+    tex = lambda f: {"type": "bitmap", "filename": str(f), "raw": True, "to_uv": uv}  # noqa: E731
+    return {"type": "bumpmap", "scale": float(tile_world), "arbitrary": tex(height_exr),
+            "bsdf": {"type": "principled", "base_color": tex(base_color_exr), "roughness": tex(roughness_exr),
+                     "specular": float(specular), "metallic": 0.0}}
