@@ -155,6 +155,27 @@ def test_anchor_pulls_blocks_to_the_coordinate_map_and_not_without_weight():
         block_copy(tpl, ReferenceIndex(ref, params=p, periodic=True), p, anchor=anchor[:-1])
 
 
+def test_colour_term_copies_blocks_of_the_target_colour():
+    """Two halves of one gray texture, tinted blue and orange at equal luminance: matching gray
+    alone takes blocks from both; with the colour term, blocks for an orange target come from
+    the orange half (and the output is orange)."""
+    from mitsuba_btf.synthesis.blockcopy import chromaticity
+    g = _texture(48, 3)[..., 0]
+    blue, orange = np.array([0.5, 0.8, 1.6]), np.array([1.5, 0.8, 0.35])
+    blue, orange = blue / to_gray(blue[None, None])[0, 0], orange / to_gray(orange[None, None])[0, 0]
+    ref = (g[..., None] * np.where((np.arange(48) < 24)[None, :, None], blue, orange)).astype(np.float32)
+    tpl = np.roll(g, (5, 7), axis=(0, 1))
+    want = np.broadcast_to(chromaticity(orange[None, None].astype(np.float32)), (48, 48, 2))
+    p = BlockCopyParams(sizes=(9, 5), hole_size=3, colour_weight=3.0)
+    plain = block_copy(tpl, ReferenceIndex(ref, params=SMALL, periodic=True), SMALL)
+    tinted = block_copy(tpl, ReferenceIndex(ref, params=p, periodic=True), p, chroma=want)
+    assert 0.25 < np.mean(plain.source[..., 1] >= 24) < 0.75
+    assert np.mean(tinted.source[..., 1] >= 24) > 0.9
+    assert np.abs(chromaticity(tinted.image) - want).mean() < 0.3 * np.abs(chromaticity(plain.image) - want).mean()
+    with pytest.raises(ValueError, match="chroma"):
+        block_copy(tpl, ReferenceIndex(ref, params=p, periodic=True), p)
+
+
 # ----------------------------------------------------------------------------- references and warps
 def test_choose_references_eq7_rotation_brings_the_sample_onto_the_target():
     rng = np.random.default_rng(0)

@@ -139,7 +139,7 @@ def _as_index(ref, params: BlockCopyParams, periodic: bool) -> ReferenceIndex:
 
 def synthesize_image(template: np.ndarray, references, weights=None, params: BlockCopyParams | None = None,
                      seed=0, periodic: bool = False, trace: bool = False, gains=None,
-                     anchors=None) -> ImageResult:
+                     anchors=None, chroma=None) -> ImageResult:
     """One BTF image from its template and its (warped) references (Sec. 6.1 + 6.3).
 
     Parameters
@@ -165,6 +165,9 @@ def synthesize_image(template: np.ndarray, references, weights=None, params: Blo
     anchors : sequence, optional
         Per reference, the ``anchor`` map of :func:`.blockcopy.block_copy`
         (or None for a reference without one).
+    chroma : ndarray ``(H, W, 2)``, optional
+        The target's chromaticity, for references that match colour
+        (``colour_weight > 0``; :func:`.blockcopy.block_copy`).
 
     Returns
     -------
@@ -179,7 +182,8 @@ def synthesize_image(template: np.ndarray, references, weights=None, params: Blo
     anchors = [None] * len(refs) if anchors is None else list(anchors)
     if len(anchors) != len(refs):
         raise ValueError(f"need one anchor (or None) per reference ({len(refs)}), got {len(anchors)}")
-    parts = [block_copy(template, r, r.params, np.random.default_rng(base + [k]), trace=trace, anchor=a)
+    parts = [block_copy(template, r, r.params, np.random.default_rng(base + [k]), trace=trace, anchor=a,
+                        chroma=chroma if r.chroma else None)
              for k, (r, a) in enumerate(zip(refs, anchors))]
     imgs = [p.image for p in parts]
     if gains is not None:

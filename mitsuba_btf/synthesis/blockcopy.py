@@ -66,7 +66,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from scipy.ndimage import maximum_filter
 
 __all__ = ["BlockCopyParams", "BlockCopyResult", "ReferenceIndex", "block_copy", "equalize",
-           "priority_ranks", "dct_basis"]
+           "priority_ranks", "dct_basis", "chromaticity", "block_means"]
 
 
 @dataclass(frozen=True)
@@ -113,6 +113,11 @@ class BlockCopyParams:
         (pixels) added to the normalized SSD, for references registered with
         the height field (Sec. 6.1's closing remark); 0 = off (the paper's
         block matching).
+    colour_weight : float
+        λ_c of an optional colour term ``λ_c²·|chroma(source) − chroma(target)|²``
+        on the blocks' mean chromaticity (:func:`chromaticity`), for a target
+        whose colours are known (the albedo map): blocks then come from sample
+        points of the same colour, not only the same brightness; 0 = off.
     """
 
     sizes: tuple = (9, 5, 3)
@@ -126,6 +131,7 @@ class BlockCopyParams:
     max_passes: int = 64
     eps: float = 3.0
     spatial_weight: float = 0.0
+    colour_weight: float = 0.0
 
     def __post_init__(self):
         sizes = tuple(sorted({int(s) for s in self.sizes}, reverse=True))
@@ -135,8 +141,8 @@ class BlockCopyParams:
             raise ValueError(f"hole_size must be odd and positive, got {self.hole_size}")
         if self.basis < 1 or self.candidates < 1 or self.max_positions < 1 or self.max_passes < 0:
             raise ValueError("basis, candidates, max_positions must be positive, max_passes >= 0")
-        if self.eps < 0 or self.spatial_weight < 0 or self.prefer_large < 0:
-            raise ValueError("eps, spatial_weight and prefer_large must be >= 0")
+        if self.eps < 0 or self.spatial_weight < 0 or self.prefer_large < 0 or self.colour_weight < 0:
+            raise ValueError("eps, spatial_weight, colour_weight and prefer_large must be >= 0")
         object.__setattr__(self, "sizes", sizes)
 
     def as_dict(self) -> dict:
@@ -175,6 +181,24 @@ class BlockCopyResult:
 
 
 # ----------------------------------------------------------------------------- preprocessing
+def chromaticity(img: np.ndarray) -> np.ndarray:
+    """Chromaticity ``(r, g) / (r + g + b) − 1/3`` of an RGB image ``(H, W, 3)``: ``(H, W, 2)``, 0 for gray.
+
+    Independent of brightness, so a shadowed and a lit point of one colour
+    agree; black pixels count as gray.
+    """
+    a = np.asarray(img, dtype=np.float32)
+    total = a.sum(-1, keepdims=True)
+    c = np.where(total > 1e-6, a[..., :2] / np.maximum(total, 1e-6), 1.0 / 3.0) - 1.0 / 3.0
+    return c.astype(np.float32)
+
+
+def block_means(img: np.ndarray, n: int, periodic: bool) -> np.ndarray:
+    """Mean of each channel over the ``n``×``n`` block centred on every pixel of ``(H, W, C)``."""
+    from scipy.ndimage import uniform_filter
+    return uniform_filter(img, size=(n, n, 1), mode="wrap" if periodic else "nearest")
+
+
 def equalize(img: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
     """Histogram equalization: each value → its mid-rank empirical CDF in [0, 1].
 
@@ -310,6 +334,13 @@ class ReferenceIndex:
         # vec(block) @ kron(B, B) / n = the block's coefficients in _build's order.
         self._kron = {n: np.kron(dct_basis(n, self.params.basis), dct_basis(n, self.params.basis)) / n
                       for n in self.params.sizes}
+        #: Per size, the block-mean chromaticity at every pixel (colour term only).
+        self.chroma = {}
+        if self.params.colour_weight > 0:
+            if self.colour.shape[2] != 3:
+                raise ValueError("colour_weight needs an RGB reference")
+            c = chromaticity(self.colour)
+            self.chroma = {n: block_means(c, n, self.periodic) for n in self.sizes}
         for n in self.params.sizes:
             self._build(n)
 
@@ -354,6 +385,8 @@ class ReferenceIndex:
         pos, F = pos[ok], F[ok]
         if len(pos) == 0:
             raise ValueError(f"no valid {n}x{n} block in the reference")
+        if self.chroma:
+            F = np.concatenate([F, self.params.colour_weight * self.chroma[n][pos[:, 0], pos[:, 1]]], 1)
         if self.params.spatial_weight > 0:
             F = np.concatenate([F, self.position_features(pos)], 1)
         self.trees[n] = cKDTree(F, balanced_tree=False, compact_nodes=False)
@@ -376,8 +409,18 @@ class ReferenceIndex:
             d[..., 1] = (d[..., 1] + W / 2) % W - W / 2
         return lam * lam * (d ** 2).sum(-1)
 
-    def score(self, n: int, blocks: np.ndarray, where: np.ndarray, cand: np.ndarray) -> np.ndarray:
-        """Exact matching cost ``SSD/N² (+ spatial term)`` of template blocks against candidates.
+    def colour_cost(self, n: int, cand: np.ndarray, chroma: np.ndarray | None) -> np.ndarray | float:
+        """``λ_c²·|mean chroma(candidate block) − chroma|²`` for candidates ``(q, k, 2)``, targets ``(q, 2)``."""
+        if not self.chroma:
+            return 0.0
+        if chroma is None:
+            raise ValueError("this reference matches colour (colour_weight > 0): give the target's chroma")
+        d = self.chroma[n][cand[..., 0], cand[..., 1]] - chroma[:, None]
+        return self.params.colour_weight ** 2 * (d ** 2).sum(-1)
+
+    def score(self, n: int, blocks: np.ndarray, where: np.ndarray, cand: np.ndarray,
+              chroma: np.ndarray | None = None) -> np.ndarray:
+        """Exact matching cost ``SSD/N² (+ spatial and colour terms)`` of template blocks against candidates.
 
         Parameters
         ----------
@@ -385,11 +428,15 @@ class ReferenceIndex:
             Equalized template blocks centred at output pixels ``where (q, 2)``.
         cand : ndarray ``(q, k, 2)``
             Candidate reference centres.
+        chroma : ndarray ``(q, 2)``, optional
+            The target blocks' mean chromaticity (with ``colour_weight``).
         """
         d = self.ref_blocks(n, cand) - blocks[:, None]
-        return np.einsum("qkij,qkij->qk", d, d) / (n * n) + self.spatial_cost(cand, where[:, None])
+        return (np.einsum("qkij,qkij->qk", d, d) / (n * n) + self.spatial_cost(cand, where[:, None])
+                + self.colour_cost(n, cand, chroma))
 
-    def search(self, n: int, blocks: np.ndarray, where: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def search(self, n: int, blocks: np.ndarray, where: np.ndarray,
+               chroma: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Best reference block for each template block: exact cost among the tree's candidates.
 
         Parameters
@@ -404,12 +451,16 @@ class ReferenceIndex:
         """
         q = len(blocks)
         feats = blocks.reshape(q, n * n) @ self._kron[n]
+        if self.chroma:
+            if chroma is None:
+                raise ValueError("this reference matches colour (colour_weight > 0): give the target's chroma")
+            feats = np.concatenate([feats, self.params.colour_weight * chroma], 1)
         if self.params.spatial_weight > 0:
             feats = np.concatenate([feats, self.position_features(where)], 1)
         k = min(self.params.candidates, len(self.positions[n]))
         _, I = self.trees[n].query(feats, k=k, eps=self.params.eps)
         cand = self.positions[n][np.asarray(I).reshape(q, k)]            # (q, k, 2)
-        cost = self.score(n, blocks, where, cand)
+        cost = self.score(n, blocks, where, cand, chroma)
         j = np.argmin(cost, axis=1)
         return cand[np.arange(q), j], cost[np.arange(q), j]
 
@@ -508,7 +559,8 @@ class _Canvas:
 
 def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCopyParams | None = None,
                rng: np.random.Generator | None = None, trace: bool = False,
-               template_periodic: bool = True, anchor: np.ndarray | None = None) -> BlockCopyResult:
+               template_periodic: bool = True, anchor: np.ndarray | None = None,
+               chroma: np.ndarray | None = None) -> BlockCopyResult:
     """Synthesize one image from a gray template and a prepared reference (paper Sec. 6.1).
 
     Parameters
@@ -535,6 +587,9 @@ def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCop
         anchor instead of toward the same position, so images of one height
         field copy the same sample points at every setting.  Needs
         ``spatial_weight > 0`` to have an effect.
+    chroma : ndarray ``(H, W, 2)``, optional
+        The target's chromaticity (:func:`chromaticity` of its albedo map),
+        for a reference prepared with ``colour_weight > 0``.
 
     Returns
     -------
@@ -554,6 +609,15 @@ def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCop
 
     def target(ctr):  # where the spatial term wants the source of blocks centred at ctr
         return ctr if anchor is None else anchor[ctr[:, 0], ctr[:, 1]]
+
+    if chroma is not None:
+        chroma = np.asarray(chroma, dtype=np.float32)
+        if chroma.shape != (H, W, 2):
+            raise ValueError(f"chroma must have shape {(H, W, 2)}, got {chroma.shape}")
+        chroma_means = {n: block_means(chroma, n, template_periodic) for n in reference.sizes}
+
+    def hue(n, ctr):  # the target blocks' mean chromaticity (None without a colour term)
+        return None if chroma is None else chroma_means[n][ctr[:, 0], ctr[:, 1]]
 
     ranks = priority_ranks(T, params, rng)
     P = max(max(params.sizes), params.hole_size) // 2
@@ -594,7 +658,7 @@ def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCop
                 continue
             todo = sel[np.isnan(cache_cost[n][ys[sel], xs[sel]])]
             if len(todo):
-                src, cost = reference.search(n, blocks_at(n, ctr[todo]), target(ctr[todo]))
+                src, cost = reference.search(n, blocks_at(n, ctr[todo]), target(ctr[todo]), hue(n, ctr[todo]))
                 cache_cost[n][ys[todo], xs[todo]] = cost
                 cache_src[n][ys[todo], xs[todo]] = src
                 stats["searches"] += len(todo)
@@ -619,9 +683,9 @@ def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCop
     if not canvas.covered.any():
         # No block pass ran (max_passes=0): seed with the highest-priority pixel's best block.
         top = np.array([np.unravel_index(int(np.argmax(ranks)), (H, W))], np.int32)
-        src, _ = reference.search(smin, blocks_at(smin, top), target(top))
+        src, _ = reference.search(smin, blocks_at(smin, top), target(top), hue(smin, top))
         canvas.paste(reference, smin, top, src, only_holes=False)
-    _fill_holes(canvas, reference, params, blocks_at, target, stats, stages if trace else None)
+    _fill_holes(canvas, reference, params, blocks_at, target, hue, stats, stages if trace else None)
     if trace:
         stages["final"] = canvas.image.copy()
     stats["mean_cost"] = float(np.concatenate(chosen_costs).mean()) if chosen_costs else float("nan")
@@ -629,7 +693,7 @@ def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCop
                            stages=stages, stats=stats)
 
 
-def _fill_holes(canvas: _Canvas, ref: ReferenceIndex, params: BlockCopyParams, blocks_at, target, stats,
+def _fill_holes(canvas: _Canvas, ref: ReferenceIndex, params: BlockCopyParams, blocks_at, target, hue, stats,
                 stages) -> None:
     """Fill the pixels left between blocks with small blocks that overlap the copied ones.
 
@@ -667,13 +731,13 @@ def _fill_holes(canvas: _Canvas, ref: ReferenceIndex, params: BlockCopyParams, b
             cc = np.clip(cand, 0, [Hr - 1, Wr - 1])
             ok &= inb & ref.block_ok[n][cc[..., 0], cc[..., 1]]
             cand = cc
-        cost = np.where(ok, ref.score(n, blocks_at(n, ctr), target(ctr), cand), np.inf)
+        cost = np.where(ok, ref.score(n, blocks_at(n, ctr), target(ctr), cand, hue(n, ctr)), np.inf)
         j = np.argmin(cost, axis=1)
         src = cand[np.arange(len(ctr)), j].astype(np.int32)
         lost = ~np.isfinite(cost[np.arange(len(ctr)), j])
         if lost.any():  # no valid continuation (edges of a non-periodic reference): search
             small = min(params.sizes)
-            src[lost], _ = ref.search(small, blocks_at(small, ctr[lost]), target(ctr[lost]))
+            src[lost], _ = ref.search(small, blocks_at(small, ctr[lost]), target(ctr[lost]), hue(small, ctr[lost]))
             stats["hole_searches"] += int(lost.sum())
         canvas.paste(ref, 1, ctr, src, only_holes=True, label=n)
         stats["hole_blocks"] += len(ctr)

@@ -45,7 +45,7 @@ from ..io.btf import BTF
 from ..io.images import read_image
 from ..io.samples import SampleSet, load_sample_set
 from .blend import ImageResult, detect_regular_grid, quadrilinear_choices, synthesize_image
-from .blockcopy import BlockCopyParams, ReferenceIndex
+from .blockcopy import BlockCopyParams, ReferenceIndex, chromaticity
 from .coherent import (RATIO_MAX, check_coords, coherent_image, exemplar_to_sample_coords, relight_confidence,
                        relight_ratio)
 from .reference import ReferenceChoice, choose_references, warp_reference
@@ -209,6 +209,13 @@ class Synthesizer:
         if cfg.interpolation not in ("eq8", "quadrilinear"):
             raise ValueError(f"interpolation must be 'eq8' or 'quadrilinear', got {cfg.interpolation!r}")
         self._cache: OrderedDict = OrderedDict()
+        #: The albedo's chromaticity: the colour the block copy matches (``block.colour_weight``).
+        self.target_chroma = None
+        if cfg.block.colour_weight > 0:
+            a = None if cfg.albedo is None else np.asarray(cfg.albedo, np.float32)
+            if a is None or a.ndim != 3 or a.shape[2] != 3 or self.samples.image(0).ndim != 3:
+                raise InputError(None, "colour matching (colour_weight) needs an RGB albedo and RGB samples")
+            self.target_chroma = chromaticity(a)
         self._tpl_cache: dict = {}
         self._brightness: dict = {}
 
@@ -326,7 +333,7 @@ class Synthesizer:
                          for g, c in zip(gains, ch)]
         anchors = [self.cfg.coords if self.anchored(c) else None for c in ch]
         res = synthesize_image(tpl, refs, [c.weight for c in ch], seed=[self.cfg.seed, i], trace=trace, gains=gains,
-                               anchors=anchors)
+                               anchors=anchors, chroma=self.target_chroma)
         return res, tpl, ch
 
 
