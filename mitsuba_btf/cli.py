@@ -384,7 +384,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--anisotropic", action="store_true", help="Eq. 6 instead of the isotropic Eq. 7")
-    s.add_argument("--template-albedo", action="store_true", help="render templates with the albedo (needs --albedo)")
+    s.add_argument("--template-albedo", dest="template_albedo", action="store_true", default=None,
+                   help="render templates with the albedo (the default whenever --albedo is given)")
+    s.add_argument("--no-template-albedo", dest="template_albedo", action="store_false",
+                   help="gray templates even with --albedo (the paper's)")
     s.add_argument("--method", choices=("blockcopy", "coherent"), default="blockcopy",
                    help="blockcopy: the paper's template-guided block copy (default); coherent: every setting "
                         "read through one coordinate map (needs --coords; compresses well)")

@@ -409,7 +409,8 @@ def _resolve_settings(settings) -> np.ndarray:
 def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size: int | None = None,
                    refs: int = 1, workers: int = 1, resume: bool = False, seed: int = 0, progress: bool = True,
                    beta: float = 1.0, gamma: float = 8.0, isotropic: bool = True, interpolation: str = "eq8",
-                   template_albedo: bool = False, template_spp: int = 8, block: BlockCopyParams | dict | None = None,
+                   template_albedo: bool | None = None, template_spp: int = 8,
+                   block: BlockCopyParams | dict | None = None,
                    registered: bool = False, periodic: bool | None = None, resample: str = "nearest",
                    irradiance: bool = False, pixel_type: str = "half",
                    height_source: str | None = None, limit: int | None = None, callback=None,
@@ -450,8 +451,10 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
         Eq. 7 nearest references (rotation about the normal, reflection).
     interpolation : ``"eq8"`` | ``"quadrilinear"``
         Quadrilinear needs samples on a full regular grid.
-    template_albedo : bool
+    template_albedo : bool, optional
         Templates with the given albedo (luminance) instead of a constant.
+        Default: on whenever an albedo is given (``scripts/eval_scene.py``:
+        scenes keep the material's colours; off, they turn gray).
     template_spp : int
         Samples per pixel of the templates.
     block : BlockCopyParams or dict, optional
@@ -515,6 +518,11 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
                              f"albedo {a.shape[1]}x{a.shape[0]} differs from the height field {h.shape[1]}x{h.shape[0]}")
     if template_albedo and a is None:
         raise InputError(None, "template_albedo needs an albedo map")
+    if template_albedo is None:
+        # Templates with the albedo let the matching see which sample points are light and dark
+        # material, not only lit and shadowed relief: without it, the copies of one texel at
+        # different settings come from unrelated points, and scenes blending them lose the colours.
+        template_albedo = a is not None
     src_map = None
     if method == "coherent":
         if size is not None:
