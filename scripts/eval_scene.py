@@ -35,15 +35,18 @@ Protocol, per material
 
 Tuning and report data
 ----------------------
-The package's defaults were chosen on ``pebbles`` and ``plaster`` (the
-*tuning* materials).  ``roughplastic``, ``terrycloth`` and the held-out
+The package's defaults (Eq. 7 references, templates with the albedo, no
+texel rotation in the plugin) were chosen on ``pebbles``, ``plaster`` and
+``roughplastic`` (the *tuning* materials).  ``terrycloth`` and the held-out
 ``glazed_tiles`` and ``woven_ribbon`` are *report* materials: no default was
-chosen on them.  The table says which row is which.
+chosen on them, and the held-out ones were written for this evaluation and
+were not looked at before the defaults were fixed.  The table says which
+row is which.
 
 Usage::
 
     .venv/bin/python scripts/eval_scene.py [--out eval_scene_out] [--materials all|tune|report|a,b]
-        [--width 256] [--spp 64] [--variant LABEL=JSON ...] [--workers 2]
+        [--width 256] [--spp 128] [--variant LABEL=JSON ...] [--workers 2] [--prepare]
 
 ``--variant 'aniso={"isotropic": false}'`` adds a BTF synthesized with those
 :func:`mitsuba_btf.synthesis.synthesize_btf` arguments (a ``"plugin"`` key
@@ -78,8 +81,8 @@ from mitsuba_btf.pipeline import Pipeline, PipelineConfig  # noqa: E402
 from mitsuba_btf.render.capture import capture, capture_btf  # noqa: E402
 from mitsuba_btf.scenes import bump_height  # noqa: E402
 
-TUNE = ("pebbles", "plaster")
-REPORT = ("roughplastic", "terrycloth") + HELDOUT
+TUNE = ("pebbles", "plaster", "roughplastic")
+REPORT = ("terrycloth",) + HELDOUT
 SCENES = ("cylinder", "sphere", "plane")
 #: uv tiles of each scene's object, and the world width of one tile (the bump map's scale).
 TILES = {"cylinder": (5, 2, 2 * np.pi * 0.8 / 5), "sphere": (6, 3, np.pi / 3), "plane": (8, 8, 0.5)}
@@ -337,7 +340,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="eval_scene_out")
     ap.add_argument("--materials", default="all", help="all, tune, report, or a comma-separated list")
     ap.add_argument("--width", type=int, default=256)
-    ap.add_argument("--spp", type=int, default=64)
+    ap.add_argument("--spp", type=int, default=128)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--variant", action="append", default=[], metavar="LABEL=JSON")
     ap.add_argument("--prepare", action="store_true",

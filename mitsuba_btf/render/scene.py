@@ -53,17 +53,18 @@ def render_scene(scene_path, out, spp: int | None = None, defines: dict | None =
     write_image(out, img[..., :3] if img.ndim == 3 and img.shape[2] > 3 else img)
     shown = img[..., :3] if img.ndim == 3 else img
     if denoise and shown.ndim == 3:
-        shown = denoise_image(scene, shown)
+        shown = denoise_image(shown)
     write_png(out.with_suffix(".png"), shown)
     return img
 
 
-def denoise_image(scene, img: np.ndarray) -> np.ndarray:
-    """``img`` (linear RGB ``(H, W, 3)`` rendered from ``scene``) denoised by OIDN with a normal guide."""
-    import mitsuba as mi
+def denoise_image(img: np.ndarray) -> np.ndarray:
+    """``img`` (linear RGB ``(H, W, 3)``) denoised by Intel Open Image Denoise (HDR, colour only).
+
+    OIDN's auxiliary inputs need an albedo image, which a Python BSDF such as
+    ``btf`` does not report to Mitsuba's ``aov`` integrator, so only the
+    colour guides it.
+    """
     import pyoidn
-    aov = mi.load_dict({"type": "aov", "aovs": "nn:sh_normal"})
-    normal = np.array(mi.render(scene, integrator=aov, spp=16, seed=12345), dtype=np.float32)[..., :3]
-    out = pyoidn.denoise(np.ascontiguousarray(np.maximum(img, 0), np.float32),
-                         normal=np.ascontiguousarray(np.clip(normal, -1, 1)), hdr=True)
+    out = pyoidn.denoise(np.ascontiguousarray(np.maximum(img, 0), np.float32), hdr=True)
     return np.asarray(out, dtype=np.float32)
