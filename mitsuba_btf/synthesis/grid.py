@@ -51,11 +51,17 @@ from .coherent import (RATIO_MAX, check_coords, coherent_image, exemplar_to_samp
 from .reference import ReferenceChoice, choose_references, warp_reference
 from .template import TemplateRenderer, template_seed
 
-__all__ = ["SynthesisConfig", "Synthesizer", "synthesize_btf", "REGISTERED_SPATIAL_WEIGHT", "load_height"]
+__all__ = ["SynthesisConfig", "Synthesizer", "synthesize_btf", "REGISTERED_SPATIAL_WEIGHT", "DEFAULT_COLOUR_WEIGHT",
+           "load_height"]
 
 #: λ of the spatial term used with ``registered=True`` (see :class:`BlockCopyParams`):
 #: a 3-pixel displacement costs about as much as a typical good match (normalized SSD ~0.01).
 REGISTERED_SPATIAL_WEIGHT = 0.03
+
+#: λ_c of the colour term when an RGB albedo is given and ``block`` does not set it: the copies
+#: of a texel then come from sample points of its colour at every setting, so scenes that blend
+#: settings keep the colours (``scripts/eval_scene.py``: pebbles +1.6 to +3.2 dB over gray matching).
+DEFAULT_COLOUR_WEIGHT = 1.0
 
 
 @dataclass
@@ -458,7 +464,9 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     template_spp : int
         Samples per pixel of the templates.
     block : BlockCopyParams or dict, optional
-        Block-copy tuning.
+        Block-copy tuning.  A dict (or None) that leaves ``colour_weight`` out
+        gets :data:`DEFAULT_COLOUR_WEIGHT` when the albedo and the samples are
+        RGB (colour-aware matching), else 0.
     registered : bool
         The height field was recovered from these samples on their pixel
         grid: unwarped references prefer blocks near the same surface point.
@@ -544,7 +552,11 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     tset = _resolve_settings(settings)
     if periodic is None:
         periodic = bool(s.rectified and "capture" in s.meta)
-    bp = block if isinstance(block, BlockCopyParams) else BlockCopyParams(**(block or {}))
+    if isinstance(block, BlockCopyParams):
+        bp = block
+    else:
+        colour = a is not None and a.ndim == 3 and a.shape[2] == 3 and s.image(0).ndim == 3 and method == "blockcopy"
+        bp = BlockCopyParams(**{"colour_weight": DEFAULT_COLOUR_WEIGHT if colour else 0.0, **(block or {})})
     cfg = SynthesisConfig(samples=str(s.root), height=h, albedo=a, settings=tset, refs=int(refs), beta=beta,
                           gamma=gamma, isotropic=bool(isotropic), interpolation=interpolation,
                           template_albedo=bool(template_albedo), template_spp=int(template_spp), block=bp,
