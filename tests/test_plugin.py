@@ -193,6 +193,28 @@ def test_chi2_sample_matches_pdf(textured_btf):
         assert chi2.run()
 
 
+def test_sample_weight_is_value_over_pdf_on_textured_data(textured_btf):
+    """``sample()`` returns the sampled direction's ``eval / pdf`` (the BTF's texels, not a constant),
+    ``pdf()`` agrees with the sampled pdf, and sampled directions stay above the surface."""
+    b = mi.load_dict({"type": "btf", "filename": str(textured_btf)})
+    rng = np.random.default_rng(9)
+    n = 2000
+    uv = rng.uniform(0, 1, (n, 2))
+    wi = _random_dirs(rng, n, 80)
+    si = _si(n, uv, wi)
+    ctx = mi.BSDFContext()
+    bs, weight = b.sample(ctx, si, mi.Float(rng.uniform(0, 1, n)), mi.Point2f(*rng.uniform(0, 1, (2, n))))
+    wo = np.stack([bs.wo.x.numpy(), bs.wo.y.numpy(), bs.wo.z.numpy()], -1)
+    w = np.stack([weight.x.numpy(), weight.y.numpy(), weight.z.numpy()], -1)
+    val = _eval(b, uv, wi, wo)
+    pdf = b.pdf(ctx, _si(n, uv, wi), mi.Vector3f(wo[:, 0], wo[:, 1], wo[:, 2])).numpy()
+    ok = pdf > 1e-3
+    assert ok.mean() > 0.95 and np.all(wo[:, 2] >= 0)
+    np.testing.assert_allclose(bs.pdf.numpy()[ok], pdf[ok], rtol=1e-4)
+    np.testing.assert_allclose(w[ok], val[ok] / pdf[ok, None], rtol=1e-3, atol=1e-6)
+    assert np.std(w[ok, 0] / np.maximum(wo[ok, 2], 1e-3)) > 0.01  # texture and shading, not a constant weight
+
+
 def test_scene_xml_and_variant_switch(textured_btf, tmp_path):
     code = f"""
 import mitsuba_btf, mitsuba as mi, numpy as np, drjit as dr

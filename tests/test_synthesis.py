@@ -177,6 +177,43 @@ def test_colour_term_copies_blocks_of_the_target_colour():
 
 
 # ----------------------------------------------------------------------------- references and warps
+def _eq6_brute(t, s, beta):
+    """Eq. 6 written out again: angle differences in radians, azimuths wrapped to (-pi, pi]."""
+    d = np.radians(np.asarray(s, float) - np.asarray(t, float))
+    wrap = lambda x: np.angle(np.exp(1j * x))  # noqa: E731
+    return np.sqrt(d[:, 0] ** 2 + wrap(d[:, 1]) ** 2 + beta * (d[:, 2] ** 2 + wrap(d[:, 3]) ** 2))
+
+
+@pytest.mark.parametrize("isotropic", [False, True])
+def test_reference_weights_follow_eq8_computed_independently(isotropic):
+    """The M nearest samples and their Eq. 8 weights exp(-gamma d_i) / sum_j exp(-gamma d_j), with
+    d from Eq. 6 (or Eq. 7: Eq. 6 minimized over rotations about the normal and the mirror,
+    found here by brute force over 0.05-degree rotation steps)."""
+    rng = np.random.default_rng(11)
+    s = curet_conditions()
+    beta, gamma, m = 1.0, 8.0, 4
+    rots = np.arange(-180, 180, 0.05)
+    for _ in range(6):
+        t = np.array([rng.uniform(0, 80), rng.uniform(-180, 180), rng.uniform(0, 80), rng.uniform(-180, 180)])
+        if isotropic:
+            cands = []
+            for mirror in (1, -1):
+                ss = s.copy()
+                ss[:, [1, 3]] *= mirror
+                rot = ss[:, None, :] + np.array([0, 1, 0, 1])[None, None, :] * rots[None, :, None]
+                cands.append(_eq6_brute(t, rot.reshape(-1, 4), beta).reshape(len(s), len(rots)).min(1))
+            d = np.minimum(*cands)
+        else:
+            d = _eq6_brute(t, s, beta)
+        near = np.argsort(d)[:m]
+        w = np.exp(-gamma * d[near])
+        w /= w.sum()
+        ch = choose_references(t, s, m, beta, gamma, isotropic=isotropic)
+        assert [c.index for c in ch] == list(near)
+        np.testing.assert_allclose([c.weight for c in ch], w, atol=2e-3)
+        assert abs(sum(c.weight for c in ch) - 1) < 1e-9 and not np.allclose(w, 1 / m, atol=0.02)
+
+
 def test_choose_references_eq7_rotation_brings_the_sample_onto_the_target():
     rng = np.random.default_rng(0)
     samples = regular_grid(3, 4)
