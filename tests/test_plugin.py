@@ -174,6 +174,52 @@ def test_quadrilinear_reproduces_grid_settings(textured_btf):
         assert np.allclose(v[0], btf.image_at(i)[7, 3], rtol=1e-5, atol=1e-7)
 
 
+def _quadrilinear_reference(q, c_of, nt, npf):
+    """Quadrilinear blend of ``c_of(setting) / cos(light θ)`` at query ``q`` (degrees), written out:
+    θ nodes at bin centres (clamped at the ends), φ nodes every 360/npf degrees (wrapping)."""
+    def theta(t):
+        f = np.clip(t * nt / 90.0 - 0.5, 0, nt - 1)
+        i0 = int(np.floor(f))
+        i1 = min(i0 + 1, nt - 1)
+        return [(i0, 1 - (f - i0)), (i1, f - i0)]
+
+    def phi(p):
+        f = (p % 360.0) / (360.0 / npf)
+        i0 = int(np.floor(f)) % npf
+        return [(i0, 1 - (f - np.floor(f))), ((i0 + 1) % npf, f - np.floor(f))]
+
+    node = lambda i, j: ((i + 0.5) * 90.0 / nt, j * 360.0 / npf)  # noqa: E731
+    total = 0.0
+    for a, wa in theta(q[0]):
+        for b, wb in phi(q[1]):
+            for c, wc in theta(q[2]):
+                for d, wd in phi(q[3]):
+                    s = (*node(a, b), *node(c, d))
+                    total += wa * wb * wc * wd * c_of(s) / np.cos(np.radians(s[2]))
+    return total * np.cos(np.radians(q[2]))
+
+
+def test_quadrilinear_between_grid_nodes_matches_an_independent_reference(tmp_path):
+    rng = np.random.default_rng(8)
+    tex = rng.uniform(0.2, 1.0, (8, 8, 3)).astype(np.float32)
+    c_of = lambda s: 0.3 + 0.2 * np.sin(np.radians(s[0])) * np.cos(np.radians(s[1] - 20)) \
+        + 0.1 * np.cos(np.radians(s[2])) ** 2 + 0.05 * np.sin(np.radians(s[3]))  # noqa: E731
+    st = regular_grid(3, 6)
+    b = BTF.create(tmp_path / "q.btf", st, tex.shape, {}, pixel_type="float")
+    for k, s in enumerate(st):
+        b.write(k, (tex * c_of(s)).astype(np.float32))
+    bsdf = mi.load_dict({"type": "btf", "filename": str(tmp_path / "q.btf"), "interpolation": "quadrilinear",
+                         "filter": "nearest"})
+    n = 300
+    q = np.stack([rng.uniform(0, 89, n), rng.uniform(-180, 180, n), rng.uniform(0, 89, n),
+                  rng.uniform(-180, 180, n)], 1)
+    r, c = rng.integers(0, 8, n), rng.integers(0, 8, n)
+    uv = np.stack([(c + 0.5) / 8, (r + 0.5) / 8], 1)
+    v = _eval(bsdf, uv, angles_to_vector(q[:, 0], q[:, 1]), angles_to_vector(q[:, 2], q[:, 3]))
+    want = np.array([_quadrilinear_reference(qq, c_of, 3, 6) for qq in q])[:, None] * tex[r, c]
+    np.testing.assert_allclose(v, want, rtol=1e-3, atol=1e-6)  # float32 angles from vectors in the kernel
+
+
 def test_importance_mode_swaps_roles(textured_btf):
     b = mi.load_dict({"type": "btf", "filename": str(textured_btf)})
     rng = np.random.default_rng(2)
