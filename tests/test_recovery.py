@@ -363,6 +363,9 @@ def test_recover_a_tiny_mitsuba_capture(tmp_path):
     errs = {m: angular_error_deg(recover(folder, images=chosen, method=m).normals[2:-2, 2:-2], nt[2:-2, 2:-2])
             for m in ("ps", "hfs")}
     assert errs["hfs"] < errs["ps"]
+    # Absolute bounds (measured 12.8° / 14.7°; flat normals are 37.9° off): a wrong light
+    # convention (e.g. a negated azimuth, ~44°) fails here even where hfs still beats ps.
+    assert errs["hfs"] < 16.0 and errs["ps"] < 18.0
 
 
 def test_height_aware_registration_undoes_parallax_of_oblique_views():
