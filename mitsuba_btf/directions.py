@@ -29,6 +29,7 @@ __all__ = [
     "angles_to_vector", "vector_to_angles", "wrap_deg", "Setting", "curet_conditions",
     "regular_grid", "hemisphere_grid", "setting_distance", "isotropic_distance",
     "rotate_setting", "reflect_setting", "parse_grid", "eq8_weights", "covers_azimuths",
+    "regular_grid_order", "quadrilinear_weights",
 ]
 
 
@@ -154,6 +155,70 @@ def regular_grid(n_theta: int = 5, n_phi: int = 12) -> np.ndarray:
     v = np.repeat(d, n, axis=0)
     l = np.tile(d, (n, 1))
     return np.concatenate([v, l], axis=1)
+
+
+def regular_grid_order(settings) -> tuple[int, int, np.ndarray] | None:
+    """``(n_theta, n_phi, order)`` when ``settings`` are a full :func:`regular_grid` in any order, else None.
+
+    ``order[g]`` is the index in ``settings`` of grid setting ``g`` (grid order:
+    view θ, view φ, light θ, light φ, light fastest).  Angles match to 1e-4°,
+    azimuths modulo 360°.  The one grid test of the package: the plugin's
+    quadrilinear lookup and the synthesis' quadrilinear references use it.
+    """
+    s = _as_settings(settings).reshape(-1, 4)
+    key = lambda a: tuple(np.round([a[0], a[1] % 360.0, a[2], a[3] % 360.0], 4) % [1e9, 360.0, 1e9, 360.0])  # noqa: E731
+    nt = len(np.unique(np.round(s[:, [0, 2]], 4)))
+    nphi = len(np.unique(np.round(np.mod(s[:, [1, 3]], 360.0), 4) % 360.0))
+    if nt < 1 or nphi < 1 or (nt * nphi) ** 2 != len(s):
+        return None
+    where = {key(c): k for k, c in enumerate(s)}
+    order = np.array([where.get(key(g), -1) for g in regular_grid(nt, nphi)], dtype=np.int64)
+    if (order < 0).any() or len(set(order.tolist())) != len(order):
+        return None
+    return nt, nphi, order
+
+
+def quadrilinear_weights(target, n_theta: int, n_phi: int) -> tuple[np.ndarray, np.ndarray]:
+    """Quadrilinear interpolation in ``(θ_v, φ_v, θ_l, φ_l)`` on the :func:`regular_grid` nodes.
+
+    Polar nodes are the bin centres of :func:`hemisphere_grid`, clamped at
+    the first and last; azimuth nodes every ``360 / n_phi`` degrees, wrapping.
+
+    Parameters
+    ----------
+    target : array_like ``(4,)``
+        Degrees.
+
+    Returns
+    -------
+    grid_index : ndarray ``(16,)`` int
+        Indices into ``regular_grid(n_theta, n_phi)`` (repeated where clamped).
+    weight : ndarray ``(16,)``
+        Their weights, summing to 1.
+    """
+    t = _as_settings(target).reshape(4)
+
+    def theta(x):
+        f = float(np.clip(x * n_theta / 90.0 - 0.5, 0.0, n_theta - 1))
+        i0 = min(int(np.floor(f)), max(n_theta - 2, 0))
+        return (i0, min(i0 + 1, n_theta - 1)), f - i0
+
+    def phi(x):
+        f = float(np.mod(x, 360.0)) / (360.0 / n_phi)
+        i0 = int(np.floor(f)) % n_phi
+        return (i0, (i0 + 1) % n_phi), f - np.floor(f)
+
+    axes = [theta(t[0]), phi(t[1]), theta(t[2]), phi(t[3])]
+    idx, w = np.zeros(16, np.int64), np.ones(16)
+    for corner in range(16):
+        node = []
+        for ax, ((i0, i1), f) in enumerate(axes):
+            hi = (corner >> ax) & 1
+            node.append(i1 if hi else i0)
+            w[corner] *= f if hi else 1.0 - f
+        a, b, c, d = node
+        idx[corner] = ((a * n_phi + b) * n_theta + c) * n_phi + d
+    return idx, w
 
 
 #: Directions a ``NTxNP`` grid may have: a grid is every view × light pair, so

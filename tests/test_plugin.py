@@ -218,6 +218,12 @@ def test_quadrilinear_between_grid_nodes_matches_an_independent_reference(tmp_pa
     v = _eval(bsdf, uv, angles_to_vector(q[:, 0], q[:, 1]), angles_to_vector(q[:, 2], q[:, 3]))
     want = np.array([_quadrilinear_reference(qq, c_of, 3, 6) for qq in q])[:, None] * tex[r, c]
     np.testing.assert_allclose(v, want, rtol=1e-3, atol=1e-6)  # float32 angles from vectors in the kernel
+    # The numpy source of the formula (synthesis uses it) gives the same blend.
+    from mitsuba_btf.directions import quadrilinear_weights
+    for qq, ww in zip(q[:50], want[:50, 0] / tex[r[:50], c[:50], 0]):
+        idx, w = quadrilinear_weights(qq, 3, 6)
+        got = np.cos(np.radians(qq[2])) * sum(wk * c_of(st[g]) / np.cos(np.radians(st[g][2])) for g, wk in zip(idx, w))
+        assert abs(got - ww) < 1e-9 * max(1.0, abs(ww))
 
 
 def test_importance_mode_swaps_roles(textured_btf):

@@ -100,41 +100,11 @@ import math
 
 import numpy as np
 
-from ..directions import covers_azimuths, hemisphere_grid
+from ..directions import covers_azimuths, regular_grid_order
 from ..io.btf import BTF
 from .lookup import build_neighbour_table, canonicalize
 
 _DEG = 180.0 / math.pi
-
-
-def _detect_grid(settings: np.ndarray, meta: dict):
-    """``(n_theta, n_phi, order)`` when the settings are a full ``regular_grid``, else None.
-
-    ``order[g]`` is the storage index of grid setting ``g`` (grid order: view
-    θ, view φ, light θ, light φ, light fastest).
-    """
-    g = meta.get("grid")
-    cands = [tuple(g)] if g else []
-    n = len(settings)
-    for nt in range(1, 13):
-        for npf in range(1, 49):
-            if (nt * npf) ** 2 == n and (nt, npf) not in cands:
-                cands.append((nt, npf))
-    for nt, npf in cands:
-        d = hemisphere_grid(nt, npf)
-        key = {tuple(np.round(np.r_[v, l], 4)): i for i, (v, l) in
-               enumerate((v, l) for v in d for l in d)}
-        order = np.full(len(key), -1, dtype=np.int64)
-        ok = True
-        for j, s in enumerate(settings):
-            k = key.get(tuple(np.round(s, 4)))
-            if k is None:
-                ok = False
-                break
-            order[k] = j
-        if ok and (order >= 0).all():
-            return nt, npf, order
-    return None
 
 
 def make_btf_class():
@@ -290,7 +260,7 @@ def make_btf_class():
             self.inv_cos = as_array(1.0 / np.cos(np.radians(s[:, 2])))
             self.grid = None
             if self.interpolation == "quadrilinear":
-                g = _detect_grid(s, self.btf.meta)
+                g = regular_grid_order(s)
                 if g is None:
                     raise ValueError("btf: quadrilinear interpolation needs a BTF on a full regular grid")
                 self.grid = g

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..directions import regular_grid
+from ..directions import quadrilinear_weights, regular_grid_order, setting_distance
 from .blockcopy import BlockCopyParams, ReferenceIndex, block_copy
 from .reference import ReferenceChoice, WarpedReference
 
@@ -23,38 +23,17 @@ __all__ = ["detect_regular_grid", "quadrilinear_choices", "blend", "synthesize_i
 
 
 def detect_regular_grid(settings) -> tuple[int, int] | None:
-    """``(n_theta, n_phi)`` when ``settings`` are exactly :func:`regular_grid` (any order), else None."""
-    s = np.asarray(settings, dtype=np.float64).reshape(-1, 4)
-    nt = len(np.unique(np.round(s[:, 0], 6)))
-    nphi = len(np.unique(np.round(np.mod(s[:, 1], 360.0), 6)))
-    if (nt * nphi) ** 2 != len(s):
-        return None
-    g = regular_grid(nt, nphi)
-    key = lambda a: np.round(np.column_stack([a[:, 0], np.mod(a[:, 1], 360), a[:, 2], np.mod(a[:, 3], 360)]), 5)
-    a, b = key(s), key(g)
-    a = a[np.lexsort(a.T[::-1])]
-    b = b[np.lexsort(b.T[::-1])]
-    return (nt, nphi) if np.allclose(a, b, atol=1e-4) else None
-
-
-def _axis_weights(x: np.ndarray, centres: np.ndarray, periodic_deg: float | None):
-    """Two neighbouring grid indices and linear weights per value (clamped, or wrapped)."""
-    n = len(centres)
-    if periodic_deg is not None:
-        step = periodic_deg / n
-        u = np.mod(x - centres[0], periodic_deg) / step
-        i0 = np.floor(u).astype(int) % n
-        f = u - np.floor(u)
-        return i0, (i0 + 1) % n, f
-    step = centres[1] - centres[0] if n > 1 else 1.0
-    u = np.clip((x - centres[0]) / step, 0, n - 1)
-    i0 = np.minimum(np.floor(u).astype(int), max(n - 2, 0))
-    f = u - i0 if n > 1 else np.zeros_like(u)
-    return i0, np.minimum(i0 + 1, n - 1), f
+    """``(n_theta, n_phi)`` when ``settings`` are exactly :func:`regular_grid` (any order), else None
+    (:func:`mitsuba_btf.directions.regular_grid_order`)."""
+    g = regular_grid_order(settings)
+    return None if g is None else (g[0], g[1])
 
 
 def quadrilinear_choices(target, settings, grid: tuple[int, int]) -> list[ReferenceChoice]:
     """Quadrilinear interpolation in ``(θ_v, φ_v, θ_l, φ_l)`` over a regular sample grid.
+
+    The weights are :func:`mitsuba_btf.directions.quadrilinear_weights` (the
+    plugin's quadrilinear lookup uses the same nodes).
 
     Parameters
     ----------
@@ -70,31 +49,17 @@ def quadrilinear_choices(target, settings, grid: tuple[int, int]) -> list[Refere
         Up to 16 samples with non-zero weight (summing to 1), unrotated;
         ``distance`` is the Eq. 6 distance (radians).
     """
-    from ..directions import hemisphere_grid, setting_distance
-    nt, nphi = grid
     s = np.asarray(settings, dtype=np.float64).reshape(-1, 4)
     t = np.asarray(target, dtype=np.float64).reshape(4)
-    d = hemisphere_grid(nt, nphi)
-    th = np.unique(d[:, 0])
-    ph = np.sort(np.mod(np.unique(np.round(d[:, 1], 9)), 360.0))
-    def near(values, x, periodic):
-        dd = np.abs(values - x)
-        return int(np.argmin(np.minimum(dd, 360.0 - dd) if periodic else dd))
-
-    lookup = {(near(th, c[0], False), near(ph, np.mod(c[1], 360), True),
-               near(th, c[2], False), near(ph, np.mod(c[3], 360), True)): k for k, c in enumerate(s)}
-    axes = [_axis_weights(np.array([t[0]]), th, None), _axis_weights(np.array([t[1]]), ph, 360.0),
-            _axis_weights(np.array([t[2]]), th, None), _axis_weights(np.array([t[3]]), ph, 360.0)]
+    found = regular_grid_order(s)
+    if found is None or tuple(found[:2]) != tuple(grid):
+        raise ValueError(f"settings are not a full {grid[0]}x{grid[1]} regular grid")
+    idx, w = quadrilinear_weights(t, *grid)
     acc: dict = {}
-    for corner in range(16):
-        key, w = [], 1.0
-        for ax, (i0, i1, f) in enumerate(axes):
-            hi = (corner >> ax) & 1
-            key.append(int((i1 if hi else i0)[0]))
-            w *= float(f[0] if hi else 1.0 - f[0])
-        if w > 0:
-            k = lookup[tuple(key)]
-            acc[k] = acc.get(k, 0.0) + w
+    for g, wk in zip(idx, w):
+        if wk > 0:
+            k = int(found[2][g])
+            acc[k] = acc.get(k, 0.0) + float(wk)
     total = sum(acc.values())
     out = [ReferenceChoice(k, w / total, float(setting_distance(t, s[k]))) for k, w in acc.items()]
     return sorted(out, key=lambda c: -c.weight)
