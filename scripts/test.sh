@@ -11,4 +11,6 @@ if ! command -v chromium >/dev/null 2>&1 && [ "$(id -u)" = 0 ] && command -v apt
   DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null 2>&1 \
     || echo "test: could not install chromium; the browser test will be skipped"
 fi
-exec .venv/bin/python -m pytest -q -rs "$@"
+# Both cores (pytest-xdist, one process per core), and a hung test fails with its traceback
+# instead of stalling the run (pytest-timeout, 15 min per test).
+exec .venv/bin/python -m pytest -q -rs -n auto --timeout 900 "$@"
