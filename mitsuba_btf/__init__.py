@@ -18,12 +18,12 @@ __version__ = "0.1.0"
 activate_at_import()
 
 from .directions import (angles_to_vector, vector_to_angles, curet_conditions, regular_grid,  # noqa: E402
-                         setting_distance, isotropic_distance, Setting)
+                         setting_distance, isotropic_distance)
 from .errors import InputError  # noqa: E402
 from .io.samples import SampleSet, load_sample_set, write_sample_set  # noqa: E402
 from .io.btf import BTF  # noqa: E402
 from . import plugin  # noqa: E402,F401  (registers the btf BSDF)
 
 __all__ = ["set_variant", "runtime_choice", "info", "angles_to_vector", "vector_to_angles",
-           "curet_conditions", "regular_grid", "setting_distance", "isotropic_distance", "Setting",
+           "curet_conditions", "regular_grid", "setting_distance", "isotropic_distance",
            "InputError", "SampleSet", "load_sample_set", "write_sample_set", "BTF", "__version__"]

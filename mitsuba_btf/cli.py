@@ -16,7 +16,7 @@ from .runtime import default_workers
 
 def _cmd_info(args) -> int:
     if args.file:
-        from .io import btf_info  # available once the BTF file format exists
+        from .io import btf_info
         print(json.dumps(btf_info(args.file), indent=1))
         return 0
     from . import info

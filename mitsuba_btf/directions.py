@@ -21,12 +21,11 @@ from __future__ import annotations
 
 import csv
 import importlib.resources
-from dataclasses import dataclass
 
 import numpy as np
 
 __all__ = [
-    "angles_to_vector", "vector_to_angles", "wrap_deg", "Setting", "curet_conditions",
+    "angles_to_vector", "vector_to_angles", "wrap_deg", "curet_conditions",
     "regular_grid", "hemisphere_grid", "setting_distance", "isotropic_distance",
     "rotate_setting", "reflect_setting", "parse_grid", "eq8_weights", "covers_azimuths",
     "regular_grid_order", "quadrilinear_weights",
@@ -76,29 +75,6 @@ def vector_to_angles(v) -> tuple[np.ndarray, np.ndarray]:
     rho = np.hypot(v[..., 0], v[..., 1])
     phi = np.where(rho > 1e-12 * n, np.degrees(np.arctan2(v[..., 1], v[..., 0])), 0.0)
     return theta, wrap_deg(phi)
-
-
-@dataclass(frozen=True)
-class Setting:
-    """One view/light setting, angles in degrees."""
-
-    view_theta: float
-    view_phi: float
-    light_theta: float
-    light_phi: float
-
-    def as_array(self) -> np.ndarray:
-        return np.array([self.view_theta, self.view_phi, self.light_theta, self.light_phi])
-
-    @property
-    def view(self) -> np.ndarray:
-        """Unit view vector (toward the camera)."""
-        return angles_to_vector(self.view_theta, self.view_phi)
-
-    @property
-    def light(self) -> np.ndarray:
-        """Unit light vector (toward the source)."""
-        return angles_to_vector(self.light_theta, self.light_phi)
 
 
 def curet_conditions(kept92_only: bool = False) -> np.ndarray:

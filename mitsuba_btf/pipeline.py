@@ -75,7 +75,8 @@ class Pipeline:
             old = json.loads(self.state_path.read_text())
             oc = old.get("config") or {}
             if "detrend" not in oc and "heightsynth" not in old.get("stages", {}):
-                # A run from before detrending existed that has not reached that stage yet.
+                # A run folder whose config predates detrend and that has not synthesized heights yet:
+                # it resumes with the current detrend default.
                 old["config"] = oc = {**oc, "detrend": self.state["config"]["detrend"]}
             # The worker count changes speed, not results (the BTF is bit-identical for any count).
             if {**oc, "workers": None} != {**self.state["config"], "workers": None}:

@@ -50,7 +50,6 @@ class CandidateTable:
     isotropic: bool
     cand: np.ndarray
     k: int
-    truncated_cells: int
 
     def cell_index(self, vt, vp, lt, lp) -> np.ndarray:
         """Cell of (canonical, when isotropic) settings in degrees — the same arithmetic the kernel does."""
@@ -112,7 +111,7 @@ def build_neighbour_table(settings, m: int = 4, beta: float = 1.0, isotropic: bo
         part = np.argpartition(d, m - 1, axis=1)[:, :m] if m < n else np.tile(np.arange(n), (len(c), 1))
         order = np.argsort(np.take_along_axis(d, part, axis=1), axis=1, kind="stable")
         cand[a:a + chunk] = np.take_along_axis(part, order, axis=1)
-    return CandidateTable(n_theta, npv, npl, pvr, isotropic, cand, m, 0)
+    return CandidateTable(n_theta, npv, npl, pvr, isotropic, cand, m)
 
 
 def neighbour_recall(table: CandidateTable, settings, queries, beta: float = 1.0) -> float:

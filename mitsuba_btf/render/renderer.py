@@ -312,14 +312,3 @@ class HeightFieldRenderer:
                 active &= (bs.pdf > 0) & dr.any(beta != 0)
                 ray = si.spawn_ray(si.to_world(bs.wo))
         return result
-
-    def render_many(self, settings, plane: str = "surface", channels: str = "rgb", spp: int | None = None,
-                    seed: int = 0, progress: bool = False):
-        """Yield one image per setting (seed ``seed + i`` for setting ``i``)."""
-        settings = np.atleast_2d(np.asarray(settings, dtype=np.float64))
-        it = range(len(settings))
-        if progress:
-            from tqdm import tqdm
-            it = tqdm(it, desc="render", unit="img")
-        for i in it:
-            yield self.render(settings[i], plane=plane, channels=channels, spp=spp, seed=seed + i)

@@ -170,7 +170,7 @@ class BlockCopyResult:
         pixels set to NaN.
     stats : dict
         ``passes``, ``hole_passes``, ``blocks`` per size, ``hole_blocks``,
-        ``covered_before_holes`` (fraction), ``mean_nssd``.
+        ``covered_before_holes`` (fraction), ``mean_cost`` (mean matching cost of the chosen blocks).
     """
 
     image: np.ndarray
