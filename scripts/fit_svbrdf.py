@@ -74,7 +74,7 @@ def fit_principled(samples, height_px: np.ndarray, albedo: np.ndarray, steps: in
     Parameters
     ----------
     samples : mitsuba_btf.io.samples.SampleSet
-        Rectified images, linear, on the height field's grid ``(H, W)``.
+        Rectified images, linear (resampled onto the height field's grid ``(H, W)`` if they differ).
     height_px : ndarray ``(H, W)``
         Recovered height, pixel units.
     albedo : ndarray ``(H, W, 3)``
@@ -90,7 +90,9 @@ def fit_principled(samples, height_px: np.ndarray, albedo: np.ndarray, steps: in
     H, W = height_px.shape
     imgs = np.stack([np.asarray(samples.image(i), np.float32)[..., :3] for i in range(len(samples))])
     if imgs.shape[1:3] != (H, W):
-        raise ValueError(f"sample images {imgs.shape[2]}x{imgs.shape[1]} differ from the height field {W}x{H}")
+        # Recovery works on the crop resized to its working size: bring the samples onto that grid.
+        from skimage.transform import resize
+        imgs = np.stack([resize(im, (H, W, 3), order=1, anti_aliasing=True) for im in imgs]).astype(np.float32)
     st = np.asarray(samples.settings, np.float64)
     scale = float(np.percentile(imgs, 50)) + 1e-4
     bsdf = mi.load_dict(_model(height_px, np.clip(albedo, 0.02, 0.98), np.full((H, W), 0.5), 0.5))
