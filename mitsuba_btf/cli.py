@@ -161,8 +161,6 @@ def _cmd_synthesize(args) -> int:
         settings = args.settings
     else:
         settings = "grid:5x12"
-    if args.workers is None:
-        args.workers = default_workers()
     if args.refs < 1 or args.workers < 1:
         raise InputError(None, "--refs and --workers must be >= 1")
     btf = synthesize_btf(args.samples, args.height, args.out, albedo=args.albedo, settings=settings, size=args.size,
@@ -183,8 +181,6 @@ def _pipeline(args, demo: bool) -> int:
         grid = parse_grid(args.grid)
     except ValueError as e:
         raise InputError(None, str(e)) from None
-    if args.workers is None:
-        args.workers = default_workers()
     if args.workers < 1:
         raise InputError(None, f"--workers must be >= 1, got {args.workers}")
     if not demo and args.size is not None and args.size < 16:
@@ -381,7 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--settings", help="settings file")
     s.add_argument("--size", type=int, help="output side in pixels (default: the height field's)")
     s.add_argument("--refs", type=int, default=1, help="M references blended by Eq. 8 (default 1)")
-    s.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
+    s.add_argument("--workers", type=int, default=default_workers(), help="worker processes (default: one per core)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--anisotropic", action="store_true", help="Eq. 6 instead of the isotropic Eq. 7")
     s.add_argument("--template-albedo", dest="template_albedo", action="store_true", default=None,
@@ -411,7 +407,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--method", choices=("blockcopy", "coherent"), default="blockcopy",
                    help="BTF synthesis method (see `synthesize --help`)")
     s.add_argument("--detrend", type=int, default=2, metavar="ORDER", help=DETREND_HELP)
-    s.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
+    s.add_argument("--workers", type=int, default=default_workers(), help="worker processes (default: one per core)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_demo)
 
@@ -424,7 +420,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--size", type=int, help="working size of the recovered height field (pixels)")
     s.add_argument("--crop", help="x,y,w,h of the material in the images (default: largest square in the mask)")
     s.add_argument("--detrend", type=int, default=2, metavar="ORDER", help=DETREND_HELP)
-    s.add_argument("--workers", type=int, default=None, help="worker processes (default: one per core)")
+    s.add_argument("--workers", type=int, default=default_workers(), help="worker processes (default: one per core)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_run)
 
