@@ -168,7 +168,9 @@ def _cmd_synthesize(args) -> int:
                          progress=not args.quiet, isotropic=not args.anisotropic,
                          template_albedo=args.template_albedo, method=args.method, coords=args.coords,
                          recovered=args.recovered, relight=not args.no_relight,
-                         **({} if args.coherence is None else {"coherence": args.coherence}))
+                         template_gloss=None if args.no_template_gloss else "auto",
+                         **({} if args.coherence is None else {"coherence": args.coherence}),
+                         **({} if args.calibration is None else {"calibration": args.calibration}))
     print(f"wrote {args.out}: {len(btf)} settings, {btf.shape[1]}x{btf.shape[0]}")
     return 0
 
@@ -389,7 +391,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "read through one coordinate map (needs --coords; compresses well)")
     s.add_argument("--coords", help="EXR of synth-height --coords-out: coherent reads through it, blockcopy anchors "
                                     "its blocks to it (--coherence)")
-    s.add_argument("--recovered", help="recovery folder the coords point into (its crop and size)")
+    s.add_argument("--recovered", help="recovery folder of the samples: the coords point into it (its crop and "
+                                       "size), and the templates' specular lobe is fitted on its geometry")
+    s.add_argument("--no-template-gloss", action="store_true",
+                   help="Lambertian templates even when --recovered shows a glossy material (the paper's)")
+    s.add_argument("--calibration", type=float, default=None, metavar="K",
+                   help="0..1: how far each copied reference's brightness moves from its sample's own toward "
+                        "the template's (default: the library's)")
     s.add_argument("--coherence", type=float, default=None, metavar="W",
                    help="blockcopy with --coords: weight of the pull of each block toward the sample point the "
                         "coordinate map gives it, so all settings copy the same points (0 = off)")

@@ -422,3 +422,26 @@ def test_seam_pixels_marks_both_sides_of_a_patch_break_only():
     assert seam[2:4, 0].all() and not seam[[0, 1, 4, 5], 0].any()
     # One continuous patch has no seam.
     assert not seam_pixels(np.stack([rr, cc], axis=-1)).any()
+
+
+@pytest.mark.parametrize("material", ["pebbles", "plaster", "terrycloth", "roughplastic"])
+def test_synthesis_beats_noise_and_tiling_baselines_against_a_second_instance(material):
+    """Texture statistics against another instance of the material, beside two wrong syntheses.
+
+    White noise with the exemplar's values has its histogram but none of its
+    structure; a tiling has the structure but repeats the exemplar verbatim.
+    Measured (96² exemplar, 160² output): GLCM ours 0.05–0.14 vs tiled
+    0.07–0.17 vs noise 0.17–0.48; verbatim 7×7 windows ours 0.00, tiled 0.92.
+    """
+    from mitsuba_btf.materials import generate
+    from mitsuba_btf.metrics import texture_distances, verbatim_patch_fraction
+    ex = generate(material, 96, 0).height
+    other = generate(material, 160, 1).height
+    out = synthesize_height(ex, 160, seed=0).height
+    noise = np.random.default_rng(0).permutation(np.resize(ex.ravel(), 160 * 160)).reshape(160, 160)
+    tiled = np.tile(ex, (2, 2))[:160, :160]
+    d = {k: texture_distances(v, other) for k, v in (("ours", out), ("noise", noise), ("tiled", tiled))}
+    for stat in ("glcm", "lbp", "gabor"):
+        assert d["ours"][stat] < 0.5 * d["noise"][stat], stat
+    assert d["ours"]["glcm"] < d["tiled"]["glcm"]
+    assert verbatim_patch_fraction(out, ex) < 0.2 < 0.9 < verbatim_patch_fraction(tiled, ex)

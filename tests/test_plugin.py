@@ -58,7 +58,8 @@ def test_flat_lambertian_values_at_any_setting(flat_btf):
     wi, wo = _random_dirs(rng, 500), _random_dirs(rng, 500)
     v = _eval(b, rng.uniform(-2, 3, (500, 2)), wi, wo)
     expect = RHO * wo[:, 2] / np.pi
-    assert np.max(np.abs(v[:, 0] - expect)) < 0.003 * RHO / np.pi * 10
+    # Measured: 0.02 % of rho / pi (half-float texels); a 2.5 % gain anywhere would be 2.5 % at cos 1.
+    assert np.max(np.abs(v[:, 0] - expect)) < 0.002 * RHO / np.pi
 
 
 def _plane_scene(bsdf, light_dir=None, spp=16):
@@ -77,6 +78,35 @@ def test_flat_btf_renders_like_diffuse(flat_btf):
     b = np.array(mi.render(mi.load_dict(_plane_scene({"type": "diffuse", "reflectance": {"type": "rgb", "value": RHO}})), seed=1))
     assert np.abs(a - b).mean() < 0.01 * b.mean()
     assert np.all(np.isfinite(a))
+
+
+def _room(bsdf, spp=64):
+    """Floor and two walls of one BSDF, a point light, paths of up to 5 bounces."""
+    rot = mi.ScalarTransform4f()
+    return {"type": "scene", "integrator": {"type": "path", "max_depth": 6},
+            "floor": {"type": "rectangle", "bsdf": bsdf},
+            "wall": {"type": "rectangle", "bsdf": bsdf, "to_world": rot.translate([0, 1, 1]).rotate([1, 0, 0], 90)},
+            "wall2": {"type": "rectangle", "bsdf": bsdf, "to_world": rot.translate([-1, 0, 1]).rotate([0, 1, 0], 90)},
+            "light": {"type": "point", "position": [0.3, 0.0, 0.8], "intensity": 2.0},
+            "sensor": {"type": "perspective", "fov": 60,
+                       "to_world": rot.look_at(origin=[1.5, -2.0, 1.6], target=[-0.2, 0.3, 0.4], up=[0, 0, 1]),
+                       "film": {"type": "hdrfilm", "width": 48, "height": 48, "pixel_format": "rgb"},
+                       "sampler": {"type": "independent", "sample_count": spp}}}
+
+
+def test_flat_btf_interreflects_like_diffuse(flat_btf):
+    """Multi-bounce: sampling, weights and values of a flat BTF are those of ``diffuse``.
+
+    The plugin samples the cosine hemisphere from the same random numbers as
+    ``diffuse``, so with one seed the two renders agree to 0.02 % per pixel
+    (measured), while two seeds of ``diffuse`` differ by 2.9 %, and a 2.5 %
+    brighter albedo moves the image mean by 3.2 %.
+    """
+    a = np.array(mi.render(mi.load_dict(_room({"type": "btf", "filename": str(flat_btf)})), seed=1))[..., :3]
+    b = np.array(mi.render(mi.load_dict(_room({"type": "diffuse", "reflectance": {"type": "rgb", "value": RHO}})),
+                           seed=1))[..., :3]
+    assert abs(a.mean() / b.mean() - 1) < 0.005
+    assert np.abs(a - b).mean() < 0.005 * b.mean()
 
 
 def test_nearest_reproduces_stored_image(textured_btf):

@@ -452,6 +452,43 @@ def test_resume_removes_stale_temporaries_and_keeps_images(tmp_path):
     assert r.done() == {0} and np.all(r.image_at(0) == 1)
 
 
+_WRITER = """
+import sys, numpy as np
+from mitsuba_btf.directions import regular_grid
+from mitsuba_btf.io.btf import BTF
+b = BTF.create(sys.argv[1], regular_grid(4, 10), (48, 48, 3), resume=True)
+print("ready", flush=True)
+for i in b.missing():
+    b.write(i, np.full((48, 48, 3), 0.01 * i, np.float32) + np.linspace(0, 1, 48, dtype=np.float32)[:, None, None])
+"""
+
+
+def test_a_writer_killed_many_times_leaves_a_btf_that_resumes_to_the_right_images(tmp_path):
+    """``kill -9`` at random moments of writing, again and again: each resume keeps what is good."""
+    out = tmp_path / "k.btf"
+    rng = np.random.default_rng(7)
+    kills = 0
+    for round_ in range(12):
+        p = subprocess.Popen([sys.executable, "-c", _WRITER, str(out)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, cwd=ROOT)
+        assert p.stdout.readline().strip() == b"ready", p.stderr.read().decode()[-2000:]
+        time.sleep(float(rng.uniform(0.0, 0.15)))
+        if p.poll() is None:
+            p.kill()
+            kills += 1
+        p.wait()
+    assert kills >= 6
+    p = subprocess.run([sys.executable, "-c", _WRITER, str(out)], capture_output=True, cwd=ROOT, timeout=300)
+    assert p.returncode == 0, p.stderr.decode()[-2000:]
+    b = BTF.open(out)
+    assert b.missing() == []
+    ramp = np.linspace(0, 1, 48, dtype=np.float32)[:, None, None]
+    for i in range(len(b.settings)):
+        assert np.allclose(b.image_at(i), 0.01 * i + ramp, rtol=1e-3, atol=1e-3), i  # half floats
+    names = sorted(p.name for p in (out / "images").iterdir())
+    assert names == [f"{i:05d}.exr" for i in range(len(b.settings))]  # no temporary left
+
+
 def test_normal_transform_is_the_warp_modules_rotation():
     """The warp builds its own copy of rotate_about_normal's matrix (to pick the resampling
     order); with bilinear resampling both must give the same image."""
@@ -546,6 +583,44 @@ def test_blockcopy_relighting_gain_brings_the_target_brightness(capture_set, tmp
     # The gain itself: a ratio of template means, clipped; 1 for a black sample template.
     assert relight_gain(np.full(4, 0.2), 0.1) == pytest.approx(2.0)
     assert relight_gain(np.full(4, 9.0), 0.1) == pytest.approx(4.0) and relight_gain(1.0, 0.0) == 1.0
+
+
+def test_calibration_moves_each_copy_to_the_template_brightness(capture_set, tmp_path):
+    from mitsuba_btf.io.images import read_image
+    from mitsuba_btf.synthesis.grid import Synthesizer, calibrated_gain
+    s = load_sample_set(capture_set)
+    h = read_image(capture_set / "truth" / "height.exr")
+    h = h[..., 0] if h.ndim == 3 else h
+    # Templates of constant albedo 0.5 against plaster's 0.82: the samples are ~1.6x brighter than
+    # the templates say, so calibration 1 must darken every copy by the templates' T_s / I_s.
+    kw = dict(refs=1, template_albedo=False, progress=False, block=SMALL.as_dict(), periodic=True, template_gloss=None)
+    tset = s.settings[[2, 9, 17]] + np.array([4.0, 10.0, -3.0, 25.0])
+    plain = synthesize_btf(s, h, tmp_path / "k0.btf", settings=tset, **kw)
+    cal = synthesize_btf(s, h, tmp_path / "k1.btf", settings=tset, calibration=1.0, **kw)
+    assert cal.meta["params"]["calibration"] == 1.0 and "calibration" not in plain.meta["params"]
+    for i in range(len(tset)):
+        c = choose_references(tset[i], s.settings, 1, 1.0, 8.0, True)[0]
+        ref = Synthesizer(_cfg_of(s, h, tset, cal), s)
+        expect = ref.sample_brightness(c.index) / ref.sample_mean(c.index)
+        got = to_gray(cal.image_at(i).astype(np.float32)).mean() / to_gray(plain.image_at(i).astype(np.float32)).mean()
+        assert 0.45 < expect < 0.8
+        assert got == pytest.approx(expect, rel=0.03)
+    with pytest.raises(InputError, match="calibration"):
+        synthesize_btf(s, h, tmp_path / "bad.btf", settings=tset, calibration=1.5, **kw)
+    # The formula: kappa 0 keeps the ratio; kappa 1 gives T_t / I_s (gain = T_t / T_s); clipped.
+    assert calibrated_gain(2.0, 0.1, 0.4, 0.0) == 2.0
+    assert calibrated_gain(2.0, 0.1, 0.4, 1.0) == pytest.approx(0.5)
+    assert calibrated_gain(2.0, 0.1, 0.4, 0.5) == pytest.approx(1.0)
+    assert calibrated_gain(1.0, 1.0, 100.0, 1.0) == pytest.approx(0.25)
+
+
+def _cfg_of(s, h, tset, btf):
+    """The synthesis configuration a BTF of these arguments was made with (its stored parameters)."""
+    from mitsuba_btf.synthesis.grid import SynthesisConfig
+    p = btf.meta["params"]
+    return SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=tset, refs=p["refs"],
+                           template_albedo=p["template_albedo"], block=BlockCopyParams(**p["block"]),
+                           periodic=p["periodic_samples"], calibration=p["calibration"])
 
 
 def test_coherent_coordinate_frames_and_bad_maps(capture_set, tmp_path):

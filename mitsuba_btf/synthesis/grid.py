@@ -46,6 +46,7 @@ from ..io.images import read_image
 from ..io.samples import SampleSet, load_sample_set
 from .blend import ImageResult, detect_regular_grid, quadrilinear_choices, synthesize_image
 from .blockcopy import BlockCopyParams, ReferenceIndex, chromaticity
+from .gloss import GlossLobe, fit_gloss_to_recovery, lobe_bsdf
 from .coherent import (RATIO_MAX, check_coords, coherent_image, exemplar_to_sample_coords, relight_confidence,
                        relight_ratio)
 from .reference import ReferenceChoice, choose_references, warp_reference
@@ -115,6 +116,13 @@ class SynthesisConfig:
         images of all settings then copy the same sample points wherever the
         template allows it, so render-time blending of neighbouring settings
         does not average unrelated texture; 0 = the paper's free choice.
+    calibration : float
+        ``blockcopy`` with ``relight``: exponent ``κ`` of the calibration of
+        each reference's gain to the template's brightness, 0 to 1 (see
+        :func:`calibrated_gain`); 0 = the brightness ratio alone.
+    template_lobe : dict or None
+        A :class:`.gloss.GlossLobe` (as a dict) the templates are rendered
+        with, over the albedo; None = Lambertian templates (the paper's).
     relight : bool
         ``coherent``: scale each reference by the template shading ratio
         (:func:`.coherent.relight_ratio`), so its light direction becomes the
@@ -146,6 +154,8 @@ class SynthesisConfig:
     coords: np.ndarray | None = None
     relight: bool = True
     coherence: float = 0.0
+    template_lobe: dict | None = None
+    calibration: float = 0.0
 
     def describe(self) -> dict:
         """The parameters that determine the images (stored in the BTF header)."""
@@ -159,7 +169,10 @@ class SynthesisConfig:
                 "method": self.method, "relight": bool(self.relight), "coherence": float(self.coherence),
                 "coords_sha1": None if self.coords is None else _sha1(self.coords),
                 "height_sha1": _sha1(self.height),
-                "albedo_sha1": None if self.albedo is None else _sha1(self.albedo)}
+                "albedo_sha1": None if self.albedo is None else _sha1(self.albedo),
+                # Only present with a lobe, so that BTFs with Lambertian templates keep their header.
+                **({} if self.template_lobe is None else {"template_lobe": dict(self.template_lobe)}),
+                **({} if self.calibration == 0 else {"calibration": float(self.calibration)})}
 
 
 def relight_gain(target_template, sample_template) -> float:
@@ -177,6 +190,25 @@ def relight_gain(target_template, sample_template) -> float:
     if not den > 1e-12:
         return 1.0
     return float(np.clip(float(np.mean(target_template)) / den, 1.0 / RATIO_MAX, RATIO_MAX))
+
+
+def calibrated_gain(gain: float, sample_template_mean: float, sample_mean: float, kappa: float) -> float:
+    """A relighting gain moved toward the template's absolute brightness: ``gain · (T_s / I_s)^κ``.
+
+    ``gain`` (:func:`relight_gain`) carries the template's change of
+    brightness from the sample's setting to the target's, so the result keeps
+    the sample's own level.  Where the template at the sample's setting
+    (``T_s``, the synthesized relief rendered there) is darker or brighter
+    than the sample itself (``I_s``), the sample's brightness belongs to
+    another relief: a highlight flashing off facets the synthesized height
+    field does not have.  With ``κ = 1`` the copy takes the template's
+    brightness at the target, ``T_t / I_s``; with ``κ = 0`` the ratio alone.
+    The factor is clipped to ``[1 / RATIO_MAX, RATIO_MAX]``.
+    """
+    if kappa == 0 or not (sample_template_mean > 1e-12 and sample_mean > 1e-12):
+        return float(gain)
+    f = float(np.clip((sample_template_mean / sample_mean) ** float(kappa), 1.0 / RATIO_MAX, RATIO_MAX))
+    return float(gain) * f
 
 
 def _sha1(a: np.ndarray) -> str:
@@ -206,8 +238,12 @@ class Synthesizer:
             maxt = float(np.max(cfg.settings[:, [0, 2]])) if len(cfg.settings) else 81.0
             if cfg.relight:  # the samples' own settings are rendered too (relighting templates)
                 maxt = max(maxt, float(np.max(self.samples.settings[:, [0, 2]])))
+            lobe = cfg.template_lobe
             self.templates = TemplateRenderer(cfg.height, cfg.albedo, cfg.template_albedo, cfg.template_spp,
-                                              max_theta_deg=max(maxt, 1.0))
+                                              max_theta_deg=max(maxt, 1.0),
+                                              bsdf=None if lobe is None else lobe_bsdf(lobe),
+                                              albedo_key="reflectance" if lobe is None else "diffuse_reflectance",
+                                              albedo_scale=1.0 if lobe is None else lobe["diffuse_scale"])
         self.grid = detect_regular_grid(self.samples.settings) if cfg.interpolation == "quadrilinear" else None
         if cfg.interpolation == "quadrilinear" and self.grid is None:
             raise InputError(self.samples.root / "samples.json",
@@ -217,6 +253,7 @@ class Synthesizer:
         self._cache: OrderedDict = OrderedDict()
         #: The albedo's chromaticity: the colour the block copy matches (``block.colour_weight``).
         self.target_chroma = None
+        self._sample_means: dict = {}
         if cfg.block.colour_weight > 0:
             a = None if cfg.albedo is None else np.asarray(cfg.albedo, np.float32)
             if a is None or a.ndim != 3 or a.shape[2] != 3 or self.samples.image(0).ndim != 3:
@@ -307,6 +344,14 @@ class Synthesizer:
                                                     self.relight_template(self.samples.settings[index])))
         return self._brightness[index]
 
+    def sample_mean(self, index: int) -> float:
+        """Mean gray value of sample ``index`` over its valid pixels (cached; :func:`calibrated_gain`)."""
+        if index not in self._sample_means:
+            from ..io.images import to_gray
+            g = to_gray(np.asarray(self.samples.image(index), np.float32))
+            self._sample_means[index] = float(np.mean(g if self.mask is None else g[self.mask]))
+        return self._sample_means[index]
+
     def template(self, i: int) -> np.ndarray:
         """Gray template of target ``i``."""
         return self.templates.render(self.cfg.settings[i], seed=template_seed(self.cfg.seed, i))
@@ -333,7 +378,8 @@ class Synthesizer:
         refs = [self.reference(c, t) for c in ch]
         gains = None
         if self.cfg.relight:
-            gains = [relight_gain(tpl, self.sample_brightness(c.index)) for c in ch]
+            gains = [calibrated_gain(relight_gain(tpl, self.sample_brightness(c.index)), self.sample_brightness(c.index),
+                                     self.sample_mean(c.index), self.cfg.calibration) for c in ch]
             if self.cfg.irradiance:  # warp_reference already scaled by cos θ_lT / cos θ_lS
                 gains = [g * np.cos(np.radians(self.samples.settings[c.index, 2])) / np.cos(np.radians(t[2]))
                          for g, c in zip(gains, ch)]
@@ -421,7 +467,7 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
                    irradiance: bool = False, pixel_type: str = "half",
                    height_source: str | None = None, limit: int | None = None, callback=None,
                    method: str = "blockcopy", coords=None, recovered=None, relight: bool = True,
-                   coherence: float = 0.0) -> BTF:
+                   coherence: float = 0.0, template_gloss="auto", calibration: float = 0.0) -> BTF:
     """Synthesize a BTF (paper Sec. 6) and write it to ``out``.
 
     Parameters
@@ -509,6 +555,20 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     coherence : float
         ``blockcopy`` with ``coords``: weight of the pull toward the map's
         sample points (see :class:`SynthesisConfig`); 0 = off.
+    template_gloss : ``"auto"``, bool, dict or GlossLobe
+        Templates with a specular lobe over the albedo, so that they show
+        where highlights fall and the relighting gains follow them.
+        ``"auto"`` (default): fitted to the samples on the ``recovered``
+        geometry (:func:`.gloss.fit_gloss_to_recovery`) when a recovery folder
+        is given, the samples are rectified and the templates use the albedo;
+        kept only where it explains the samples better than a matte surface.
+        ``True``: the same, and an error where it cannot be fitted.  A dict or
+        :class:`.gloss.GlossLobe`: that lobe.  ``None``/``False``: Lambertian
+        templates (the paper's).
+    calibration : float
+        ``blockcopy`` with ``relight``: ``κ`` in ``[0, 1]``, how far each
+        reference's brightness moves from the sample's own toward the
+        template's (:func:`calibrated_gain`); 0 = off.
 
     Returns
     -------
@@ -539,6 +599,8 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
         isotropic = False
     elif method != "blockcopy":
         raise InputError(None, f"method must be 'blockcopy' or 'coherent', got {method!r}")
+    if not (np.isfinite(calibration) and 0 <= calibration <= 1):
+        raise InputError(None, f"calibration must be a number in [0, 1], got {calibration}")
     if not (np.isfinite(coherence) and coherence >= 0):
         raise InputError(None, f"coherence must be a finite number >= 0, got {coherence}")
     if size is not None:
@@ -550,6 +612,7 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     if method == "blockcopy" and coords is not None:
         src_map = _source_map(coords, recovered, s, h.shape)
     tset = _resolve_settings(settings)
+    lobe = _template_lobe(template_gloss, s, recovered, bool(template_albedo), method, relight)
     if periodic is None:
         periodic = bool(s.rectified and "capture" in s.meta)
     if isinstance(block, BlockCopyParams):
@@ -562,7 +625,8 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
                           template_albedo=bool(template_albedo), template_spp=int(template_spp), block=bp,
                           registered=bool(registered), periodic=bool(periodic), seed=int(seed),
                           resample=resample, irradiance=bool(irradiance), method=method, coords=src_map,
-                          relight=bool(relight), coherence=float(coherence))
+                          relight=bool(relight), coherence=float(coherence), template_lobe=lobe,
+                          calibration=float(calibration))
     channels = s.image(0).shape[2] if s.image(0).ndim == 3 else 1
     params = cfg.describe()
     meta = {"material": s.material, "source_samples": str(s.root),
@@ -607,6 +671,38 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
         if bar is not None:
             bar.close()
     return btf
+
+
+def _template_lobe(template_gloss, samples: SampleSet, recovered, template_albedo: bool, method: str,
+                   relight: bool) -> dict | None:
+    """The templates' specular lobe as a dict, or None (see ``synthesize_btf(template_gloss=)``)."""
+    if template_gloss is None or template_gloss is False:
+        return None
+    if isinstance(template_gloss, GlossLobe):
+        return template_gloss.as_dict()
+    if isinstance(template_gloss, dict):
+        try:
+            return GlossLobe(**template_gloss).as_dict()
+        except TypeError as e:
+            raise InputError(None, f"template_gloss: a lobe needs alpha, specular, diffuse_scale and gain ({e})") \
+                from None
+    if template_gloss not in ("auto", True):
+        raise InputError(None, f"template_gloss must be 'auto', a bool or a lobe, got {template_gloss!r}")
+    needs = []
+    if recovered is None:
+        needs.append("a recovery folder (recovered)")
+    if not samples.rectified:
+        needs.append("rectified samples")
+    if not template_albedo:
+        needs.append("templates with the albedo")
+    if method == "coherent" and not relight:
+        needs.append("templates (relight)")
+    if needs:
+        if template_gloss is True:
+            raise InputError(None, "template_gloss needs " + ", ".join(needs))
+        return None
+    lobe = fit_gloss_to_recovery(samples, recovered)
+    return None if lobe is None else lobe.as_dict()
 
 
 def _existing_file(path) -> str | None:

@@ -5,7 +5,8 @@ and shading at the target setting; the block copy uses it only as a guide,
 so minor errors in the height field are tolerated (the paper's remark).
 Templates are rendered through :class:`mitsuba_btf.render.HeightFieldRenderer`
 (one compiled kernel for all settings) with a Lambertian BSDF and either a
-constant albedo or the luminance of a given (recovered or synthesized) one.
+constant albedo or the luminance of a given (recovered or synthesized) one,
+or with that albedo under a specular lobe fitted to the samples (:mod:`.gloss`).
 """
 
 from __future__ import annotations
@@ -46,11 +47,17 @@ class TemplateRenderer:
     max_theta_deg : float
         Largest view/light polar angle the periodic border must cover.
     bsdf : dict, optional
-        Mitsuba BSDF dict (default ``diffuse``); its ``reflectance`` gets the albedo.
+        Mitsuba BSDF dict (default ``diffuse``); its ``albedo_key`` gets the albedo.
+    albedo_key : str
+        BSDF parameter of the albedo texture (``diffuse_reflectance`` for a
+        :func:`.gloss.lobe_bsdf` lobe).
+    albedo_scale : float
+        Factor of the albedo in the texture (a fitted lobe's ``diffuse_scale``).
     """
 
     def __init__(self, height: np.ndarray, albedo: np.ndarray | None = None, use_albedo: bool = False,
-                 spp: int = 16, max_theta_deg: float = 81.0, bsdf: dict | None = None):
+                 spp: int = 16, max_theta_deg: float = 81.0, bsdf: dict | None = None,
+                 albedo_key: str = "reflectance", albedo_scale: float = 1.0):
         from ..render import HeightFieldRenderer
         h = np.asarray(height, dtype=np.float32)
         if use_albedo and albedo is None:
@@ -61,7 +68,8 @@ class TemplateRenderer:
         self.shape = h.shape
         self.spp = int(spp)
         self.use_albedo = bool(use_albedo)
-        self.renderer = HeightFieldRenderer(h, albedo=np.clip(a, 0.0, 1.0), bsdf=bsdf or {"type": "diffuse"},
+        self.renderer = HeightFieldRenderer(h, albedo=np.clip(a * float(albedo_scale), 0.0, 1.0),
+                                            bsdf=bsdf or {"type": "diffuse"}, albedo_key=albedo_key,
                                             spp=self.spp, max_theta_deg=max_theta_deg)
 
     def render(self, setting, seed: int = 0) -> np.ndarray:
