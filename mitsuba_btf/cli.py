@@ -397,7 +397,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Lambertian templates even when --recovered shows a glossy material (the paper's)")
     s.add_argument("--calibration", type=float, default=None, metavar="K",
                    help="0..1: how far each copied reference's brightness moves from its sample's own toward "
-                        "the template's (default: the library's)")
+                        "the template's (default: mitsuba_btf.synthesis.DEFAULT_CALIBRATION; 0: the samples' own "
+                        "levels, relit by the templates' brightness ratio)")
     s.add_argument("--coherence", type=float, default=None, metavar="W",
                    help="blockcopy with --coords: weight of the pull of each block toward the sample point the "
                         "coordinate map gives it, so all settings copy the same points (0 = off)")

@@ -7,6 +7,7 @@ and writes PNGs into ``OUT/figures`` and the page ``OUT/index.html``.
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -59,24 +60,40 @@ def fig3(out: Path, figs: Path, detrend: int) -> list:
     return images
 
 
-def fig5_and_fig7(out: Path, figs: Path, btf: BTF) -> tuple[list, list]:
-    """Block-copy stages of one setting (Fig. 5) and synthesized vs real images (Fig. 7)."""
+def fig5(out: Path, figs: Path, btf: BTF, s) -> list:
+    """Block-copy stages of one setting (Fig. 5), replayed with the configuration stored in the BTF."""
     from .synthesis import SynthesisConfig, Synthesizer
     from .synthesis.figures import stages_figure
-    s = load_sample_set(out / "samples")
+    params = btf.meta.get("params")
+    if params is None or params.get("method") != "blockcopy":  # captured or coherent: no block-copy stages
+        return []
     height = read_image(out / "heightsynth" / "height.exr")
+    height = height[..., 0] if height.ndim == 3 else height
     albedo = read_image(out / "heightsynth" / "albedo.exr")
-    cfg = SynthesisConfig(samples=str(out / "samples"), height=height, albedo=albedo, settings=btf.settings)
+    coords = None
+    if params.get("coords_sha1") is not None:
+        from .synthesis.grid import _source_map
+        rec = out / "recovered"
+        coords = _source_map(out / "heightsynth" / "coords.exr", rec if (rec / "recover.json").is_file() else None,
+                             s, height.shape)
+    try:
+        cfg = SynthesisConfig.from_description(params, out / "samples", height, albedo, btf.settings, coords)
+    except ValueError as e:  # the run's inputs changed since the BTF was made: its stages cannot be replayed
+        warnings.warn(f"{btf.path}: Fig. 5 left out: {e}")
+        return []
     syn = Synthesizer(cfg, s)
     # A setting with long shadows shows the stages best.
     i = int(np.argmax(btf.settings[:, 2] - 0.3 * btf.settings[:, 0]))
     res, tpl, ch = syn.image(i, trace=True)
     ref = syn.reference(ch[0], btf.settings[i])
     stages_figure(tpl, ref.colour, res.parts[0], figs / "fig5_stages.png")
-    f5 = [{"path": "figures/fig5_stages.png",
-           "caption": f"block-copy stages at {setting_label(btf.settings[i])}: template, warped reference, "
-                      "priority blocks, before hole filling, hole filling, final"}]
-    # Fig. 7: real samples beside the synthesized BTF image of the nearest stored setting.
+    return [{"path": "figures/fig5_stages.png",
+             "caption": f"block-copy stages at {setting_label(btf.settings[i])}: template, warped reference, "
+                        "priority blocks, before hole filling, hole filling, final"}]
+
+
+def fig7(figs: Path, btf: BTF, s) -> list:
+    """Real samples beside the synthesized BTF image of the nearest stored setting (Fig. 7)."""
     pick = np.linspace(0, len(s) - 1, 3).astype(int)
     pairs, labels = [], []
     for k in pick:
@@ -85,10 +102,9 @@ def fig5_and_fig7(out: Path, figs: Path, btf: BTF) -> tuple[list, list]:
         pairs += [s.image(int(k)), btf.image_at(j)]
         labels += [f"real {setting_label(s.settings[k])}", f"synth {setting_label(btf.settings[j])}"]
     write_png(figs / "fig7_real_vs_synth.png", contact_sheet(pairs, labels, cols=2))
-    f7 = [{"path": "figures/fig7_real_vs_synth.png",
-           "caption": "real sample images (left) and synthesized BTF images of the nearest stored setting (right), "
-                      "on a synthesized height field: different surface, same material"}]
-    return f5, f7
+    return [{"path": "figures/fig7_real_vs_synth.png",
+             "caption": "real sample images (left) and synthesized BTF images of the nearest stored setting (right), "
+                        "on a synthesized height field: different surface, same material"}]
 
 
 def fig8(figs: Path, btf: BTF) -> list:
@@ -120,7 +136,8 @@ def build_report(p) -> dict:
                  "table": {"columns": ["stage", "seconds", "figures"], "rows": rows}}]
     sections.append({"title": "Fig. 3 — inputs, recovered and synthesized height fields",
                      "images": fig3(out, figs, p.cfg.detrend)})
-    f5, f7 = fig5_and_fig7(out, figs, btf)
+    s = load_sample_set(out / "samples")
+    f5, f7 = fig5(out, figs, btf, s), fig7(figs, btf, s)
     sections.append({"title": "Fig. 5 — block copy stages", "images": f5})
     sections.append({"title": "Fig. 7 — synthesized vs real", "images": f7})
     sections.append({"title": "Fig. 8 — a plate over lighting directions", "images": fig8(figs, btf)})

@@ -35,13 +35,20 @@ Protocol, per material
 
 Tuning and report data
 ----------------------
-The package's defaults (Eq. 7 references, templates with the albedo, no
-texel rotation in the plugin) were chosen on ``pebbles``, ``plaster`` and
-``roughplastic`` (the *tuning* materials).  ``terrycloth`` and the held-out
-``glazed_tiles`` and ``woven_ribbon`` are *report* materials: no default was
-chosen on them, and the held-out ones were written for this evaluation and
-were not looked at before the defaults were fixed.  The table says which
-row is which.
+The package's defaults (Eq. 7 references, templates with the albedo,
+colour-aware matching, a specular lobe in the templates where the samples
+show gloss, brightness calibration κ = 0.75, no texel rotation in the
+plugin) were chosen on ``pebbles``, ``plaster`` and ``roughplastic`` (the
+*tuning* materials).  ``terrycloth`` and the held-out ``glazed_tiles`` and
+``woven_ribbon`` are *report* materials: no default was chosen on them.  The
+held-out ones were written for this evaluation.  ``glazed_tiles`` has been
+looked at since (its failure in the previous table was diagnosed on it,
+then confirmed and tuned on ``roughplastic`` only); ``woven_ribbon`` was first
+scored with the defaults fixed.  The table says which row is which.
+
+The floor renders its scene with another sampler seed (7) than every other
+render (0, the reference's), so it also carries the scene's Monte Carlo
+noise twice; a BTF close to the reference can score above it.
 
 Usage::
 
@@ -80,6 +87,7 @@ from mitsuba_btf.materials import MATERIALS, Material, generate  # noqa: E402
 from mitsuba_btf.pipeline import Pipeline, PipelineConfig  # noqa: E402
 from mitsuba_btf.render.capture import capture, capture_btf  # noqa: E402
 from mitsuba_btf.scenes import bump_height  # noqa: E402
+from mitsuba_btf.synthesis import synthesize_btf  # noqa: E402
 
 TUNE = ("pebbles", "plaster", "roughplastic")
 REPORT = ("terrycloth",) + HELDOUT
@@ -205,8 +213,8 @@ def fitted_principled(work: Path, p: Pipeline) -> dict:
 
 
 def variant_btf(work: Path, p: Pipeline, label: str, options: dict) -> Path:
-    from mitsuba_btf.synthesis import synthesize_btf
-    out = work / "variants" / f"{label}.btf"
+    """The BTF of ``p``'s run with ``options`` changed (``{}`` and label "default": the run's own)."""
+    out = p.btf_path if label == "default" else work / "variants" / f"{label}.btf"
     args = p.btf_arguments()
     args.update({k: v for k, v in options.items() if k != "plugin"})
     if args.get("method") == "coherent":
@@ -217,6 +225,8 @@ def variant_btf(work: Path, p: Pipeline, label: str, options: dict) -> Path:
     try:
         synthesize_btf(out=out, **args)
     except InputError as e:
+        # A BTF made by an earlier version of the defaults (or other options): made again, so that
+        # every label always shows what today's code gives.
         if "cannot resume" not in str(e):
             raise
         print(f"  {out.name}: made with other options, redone ({e})")
@@ -283,7 +293,7 @@ def evaluate_material(out: Path, material: str, variants: dict, width: int, spp:
     if not bump_h.is_file():
         write_image(bump_h, bump_height(read_image(hs / "height.exr")))
     fit = fitted_principled(work, p)
-    btfs = {"default": (p.btf_path, {})}
+    btfs = {"default": (variant_btf(work, p, "default", {}), {})}
     for label, opts in variants.items():
         btfs[label] = (variant_btf(work, p, label, opts), opts.get("plugin", {}))
     renders = work / "renders"

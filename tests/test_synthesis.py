@@ -648,3 +648,25 @@ def test_coherent_coordinate_frames_and_bad_maps(capture_set, tmp_path):
                 "coherent", "--coords", tmp_path / "c.exr", "--conditions", "curet", "--quiet")
     assert r.returncode == 2 and "c.exr" in r.stderr and "outside" in r.stderr, r.stderr
     assert not (tmp_path / "y.btf").exists()
+
+
+def test_a_stored_configuration_is_read_back_exactly_and_checked_against_its_inputs():
+    """The report replays Fig. 5 from the BTF's stored parameters, never from defaults."""
+    from mitsuba_btf.synthesis.grid import SynthesisConfig
+    rng = np.random.default_rng(1)
+    h = rng.random((16, 16)).astype(np.float32)
+    a = rng.random((16, 16, 3)).astype(np.float32)
+    c = rng.random((16, 16, 2)).astype(np.float32) * 10
+    cfg = SynthesisConfig(samples="x", height=h, albedo=a, settings=regular_grid(1, 4), refs=3, beta=0.5, gamma=6.0,
+                          isotropic=False, template_albedo=True, template_spp=5,
+                          block=BlockCopyParams(sizes=(7, 3), hole_size=3, colour_weight=0.5), registered=True,
+                          periodic=True, seed=4, resample="bilinear", irradiance=True, coords=c, relight=False,
+                          coherence=0.1, calibration=0.6,
+                          template_lobe={"alpha": 0.2, "specular": 1.5, "diffuse_scale": 0.9, "gain": 0.5})
+    d = cfg.describe()
+    back = SynthesisConfig.from_description(d, "x", h, a, cfg.settings, c)
+    assert back.describe() == d
+    with pytest.raises(ValueError, match="height"):
+        SynthesisConfig.from_description(d, "x", h + 1, a, cfg.settings, c)
+    with pytest.raises(ValueError, match="coords"):
+        SynthesisConfig.from_description(d, "x", h, a, cfg.settings, None)

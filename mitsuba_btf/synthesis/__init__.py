@@ -10,6 +10,8 @@ Modules, one concern each:
 - :mod:`.blend` — Sec. 6.3, several references per image (Eq. 8, or
   quadrilinear on regular sample grids) and :func:`synthesize_image`;
 - :mod:`.template` — the gray Mitsuba templates;
+- :mod:`.gloss` — a specular lobe fitted to the samples on the recovered
+  relief, so that templates of glossy materials show where highlights fall;
 - :mod:`.coherent` — the alternative ``method="coherent"``: every setting read
   through the geometry-synthesis coordinate map, relit by template ratios
   (a low-rank, compressible BTF);
@@ -22,10 +24,12 @@ Modules, one concern each:
 
 from .blend import ImageResult, quadrilinear_choices, synthesize_image
 from .blockcopy import BlockCopyParams, BlockCopyResult, ReferenceIndex, block_copy
-from .grid import SynthesisConfig, Synthesizer, synthesize_btf
+from .gloss import GlossLobe, fit_gloss, fit_gloss_to_recovery
+from .grid import DEFAULT_CALIBRATION, SynthesisConfig, Synthesizer, synthesize_btf
 from .reference import ReferenceChoice, WarpedReference, choose_references, warp_reference
 from .template import TemplateRenderer
 
 __all__ = ["synthesize_btf", "synthesize_image", "block_copy", "BlockCopyParams", "BlockCopyResult",
            "ReferenceIndex", "choose_references", "warp_reference", "ReferenceChoice", "WarpedReference",
-           "quadrilinear_choices", "ImageResult", "TemplateRenderer", "SynthesisConfig", "Synthesizer"]
+           "quadrilinear_choices", "ImageResult", "TemplateRenderer", "SynthesisConfig", "Synthesizer",
+           "GlossLobe", "fit_gloss", "fit_gloss_to_recovery", "DEFAULT_CALIBRATION"]

@@ -53,7 +53,7 @@ from .reference import ReferenceChoice, choose_references, warp_reference
 from .template import TemplateRenderer, template_seed
 
 __all__ = ["SynthesisConfig", "Synthesizer", "synthesize_btf", "REGISTERED_SPATIAL_WEIGHT", "DEFAULT_COLOUR_WEIGHT",
-           "load_height"]
+           "DEFAULT_CALIBRATION", "calibrated_gain", "relight_gain", "load_height"]
 
 #: λ of the spatial term used with ``registered=True`` (see :class:`BlockCopyParams`):
 #: a 3-pixel displacement costs about as much as a typical good match (normalized SSD ~0.01).
@@ -63,6 +63,13 @@ REGISTERED_SPATIAL_WEIGHT = 0.03
 #: of a texel then come from sample points of its colour at every setting, so scenes that blend
 #: settings keep the colours (``scripts/eval_scene.py``: pebbles +1.6 to +3.2 dB over gray matching).
 DEFAULT_COLOUR_WEIGHT = 1.0
+
+#: κ of :func:`calibrated_gain` in ``synthesize_btf``: how far each copy's brightness moves from its
+#: sample's toward the template's.  Chosen on the tuning materials (``scripts/eval_scene.py``, PSNR dB,
+#: cylinder / sphere / plane): κ 0 → 1 → 0.75 gives pebbles 33.9/36.2/37.7 → 35.6/37.9/38.7 →
+#: 35.5/37.8/38.8, plaster 30.3/32.1/35.9 → 35.7/37.8/36.5 → 35.3/38.4/37.8, rough plastic (glossy
+#: templates) 29.3/32.4/22.2 → 28.1/33.2/26.3 → 28.7/33.8/27.5.
+DEFAULT_CALIBRATION = 0.75
 
 
 @dataclass
@@ -156,6 +163,33 @@ class SynthesisConfig:
     coherence: float = 0.0
     template_lobe: dict | None = None
     calibration: float = 0.0
+
+    @classmethod
+    def from_description(cls, params: dict, samples: str, height: np.ndarray, albedo, settings,
+                         coords=None) -> "SynthesisConfig":
+        """The configuration a BTF was made with, from its stored :meth:`describe` and its inputs.
+
+        ``height``, ``albedo`` and ``coords`` must be the arrays the BTF was
+        made from (they are checked against the stored checksums), so readers
+        such as the report show the stages of the very configuration that made
+        the images, never one rebuilt from defaults.
+        """
+        p = dict(params)
+        cfg = cls(samples=str(samples), height=np.asarray(height, np.float32),
+                  albedo=None if albedo is None else np.asarray(albedo, np.float32),
+                  settings=np.asarray(settings, np.float64), refs=int(p["refs"]), beta=float(p["beta"]),
+                  gamma=float(p["gamma"]), isotropic=bool(p["isotropic"]), interpolation=p["interpolation"],
+                  template_albedo=bool(p["template_albedo"]), template_spp=int(p["template_spp"]),
+                  block=BlockCopyParams(**p["block"]), registered=bool(p["registered"]),
+                  periodic=bool(p["periodic_samples"]), seed=int(p["seed"]), resample=p["resample"],
+                  irradiance=bool(p["irradiance"]), method=p["method"], relight=bool(p["relight"]),
+                  coherence=float(p.get("coherence", 0.0)), coords=coords,
+                  template_lobe=p.get("template_lobe"), calibration=float(p.get("calibration", 0.0)))
+        got = cfg.describe()
+        for k in ("height_sha1", "albedo_sha1", "coords_sha1"):
+            if k in p and got[k] != p[k]:
+                raise ValueError(f"{k.split('_')[0]} differs from the one the BTF was made with")
+        return cfg
 
     def describe(self) -> dict:
         """The parameters that determine the images (stored in the BTF header)."""
@@ -467,7 +501,7 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
                    irradiance: bool = False, pixel_type: str = "half",
                    height_source: str | None = None, limit: int | None = None, callback=None,
                    method: str = "blockcopy", coords=None, recovered=None, relight: bool = True,
-                   coherence: float = 0.0, template_gloss="auto", calibration: float = 0.0) -> BTF:
+                   coherence: float = 0.0, template_gloss="auto", calibration: float = DEFAULT_CALIBRATION) -> BTF:
     """Synthesize a BTF (paper Sec. 6) and write it to ``out``.
 
     Parameters
@@ -568,7 +602,11 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     calibration : float
         ``blockcopy`` with ``relight``: ``κ`` in ``[0, 1]``, how far each
         reference's brightness moves from the sample's own toward the
-        template's (:func:`calibrated_gain`); 0 = off.
+        template's (:func:`calibrated_gain`); 0 = off (the brightness ratio
+        alone).  Default :data:`DEFAULT_CALIBRATION`: where the sample's
+        brightness comes from relief the synthesized height field does not
+        have (a highlight off facets it lacks), the copy follows the
+        rendering of the relief it is for.
 
     Returns
     -------
@@ -626,7 +664,7 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
                           registered=bool(registered), periodic=bool(periodic), seed=int(seed),
                           resample=resample, irradiance=bool(irradiance), method=method, coords=src_map,
                           relight=bool(relight), coherence=float(coherence), template_lobe=lobe,
-                          calibration=float(calibration))
+                          calibration=float(calibration) if method == "blockcopy" and relight else 0.0)
     channels = s.image(0).shape[2] if s.image(0).ndim == 3 else 1
     params = cfg.describe()
     meta = {"material": s.material, "source_samples": str(s.root),
