@@ -268,7 +268,7 @@ class Pipeline:
         return {"figures": out}
 
     def stage_report(self) -> dict:
-        from .report_figures import build_report
+        from .report.figures import build_report
         return build_report(self)
 
 

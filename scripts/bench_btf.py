@@ -40,8 +40,8 @@ from mitsuba_btf.io.samples import load_sample_set
 from mitsuba_btf.render.capture import capture, load_truth
 from mitsuba_btf.synthesis import synthesize_btf
 from mitsuba_btf.synthesis.blockcopy import ReferenceIndex, block_copy
-from mitsuba_btf.synthesis.figures import lights_plate, stages_figure
-from mitsuba_btf.synthesis.grid import SynthesisConfig, Synthesizer
+from mitsuba_btf.report.plates import lights_plate, stages_figure
+from mitsuba_btf.synthesis.driver import SynthesisConfig, Synthesizer
 from mitsuba_btf.synthesis.reference import warp_reference
 
 SEED = 2001

@@ -80,9 +80,9 @@ from mitsuba_btf.render.capture import capture, load_truth
 from mitsuba_btf.surface import angular_error_deg, normals_from_height
 from mitsuba_btf.synthesis import synthesize_btf
 from mitsuba_btf.synthesis.baselines import nearest_sample, quilt, sample_blend
-from mitsuba_btf.synthesis.figures import lights_plate, stages_figure
+from mitsuba_btf.report.plates import lights_plate, stages_figure
 from mitsuba_btf.synthesis.blockcopy import BlockCopyParams
-from mitsuba_btf.synthesis.grid import SynthesisConfig, Synthesizer
+from mitsuba_btf.synthesis.driver import SynthesisConfig, Synthesizer
 
 #: Block-copy tuning of every run (``--block``); the defaults when empty.
 BLOCK: dict = {}

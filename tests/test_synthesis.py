@@ -20,7 +20,7 @@ from mitsuba_btf.synthesis import (BlockCopyParams, ReferenceIndex, block_copy, 
                                    quadrilinear_choices, synthesize_btf, synthesize_image, warp_reference)
 from mitsuba_btf.synthesis.baselines import quilt
 from mitsuba_btf.synthesis.blockcopy import _resolve_conflicts, equalize
-from mitsuba_btf.synthesis.figures import lights_plate, stages_figure
+from mitsuba_btf.report.plates import lights_plate, stages_figure
 from mitsuba_btf.synthesis.reference import warped_setting
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -566,7 +566,7 @@ def test_coherent_relighting_moves_the_light_and_is_exact_at_a_sample_setting(ca
 def test_blockcopy_relighting_gain_brings_the_target_brightness(capture_set, tmp_path):
     from mitsuba_btf.io.images import read_image
     from mitsuba_btf.render.capture import capture
-    from mitsuba_btf.synthesis.grid import relight_gain
+    from mitsuba_btf.synthesis.driver import relight_gain
     s = load_sample_set(capture_set)
     h = read_image(capture_set / "truth" / "height.exr")
     h = h[..., 0] if h.ndim == 3 else h
@@ -587,7 +587,7 @@ def test_blockcopy_relighting_gain_brings_the_target_brightness(capture_set, tmp
 
 def test_calibration_moves_each_copy_to_the_template_brightness(capture_set, tmp_path):
     from mitsuba_btf.io.images import read_image
-    from mitsuba_btf.synthesis.grid import Synthesizer, calibrated_gain
+    from mitsuba_btf.synthesis.driver import Synthesizer, calibrated_gain
     s = load_sample_set(capture_set)
     h = read_image(capture_set / "truth" / "height.exr")
     h = h[..., 0] if h.ndim == 3 else h
@@ -595,7 +595,7 @@ def test_calibration_moves_each_copy_to_the_template_brightness(capture_set, tmp
     # the templates say, so calibration 1 must darken every copy by the templates' T_s / I_s.
     kw = dict(refs=1, template_albedo=False, progress=False, block=SMALL.as_dict(), periodic=True, template_gloss=None)
     tset = s.settings[[2, 9, 17]] + np.array([4.0, 10.0, -3.0, 25.0])
-    plain = synthesize_btf(s, h, tmp_path / "k0.btf", settings=tset, **kw)
+    plain = synthesize_btf(s, h, tmp_path / "k0.btf", settings=tset, calibration=0.0, **kw)
     cal = synthesize_btf(s, h, tmp_path / "k1.btf", settings=tset, calibration=1.0, **kw)
     assert cal.meta["params"]["calibration"] == 1.0 and "calibration" not in plain.meta["params"]
     for i in range(len(tset)):
@@ -616,7 +616,7 @@ def test_calibration_moves_each_copy_to_the_template_brightness(capture_set, tmp
 
 def _cfg_of(s, h, tset, btf):
     """The synthesis configuration a BTF of these arguments was made with (its stored parameters)."""
-    from mitsuba_btf.synthesis.grid import SynthesisConfig
+    from mitsuba_btf.synthesis.driver import SynthesisConfig
     p = btf.meta["params"]
     return SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=tset, refs=p["refs"],
                            template_albedo=p["template_albedo"], block=BlockCopyParams(**p["block"]),
@@ -652,7 +652,7 @@ def test_coherent_coordinate_frames_and_bad_maps(capture_set, tmp_path):
 
 def test_a_stored_configuration_is_read_back_exactly_and_checked_against_its_inputs():
     """The report replays Fig. 5 from the BTF's stored parameters, never from defaults."""
-    from mitsuba_btf.synthesis.grid import SynthesisConfig
+    from mitsuba_btf.synthesis.driver import SynthesisConfig
     rng = np.random.default_rng(1)
     h = rng.random((16, 16)).astype(np.float32)
     a = rng.random((16, 16, 3)).astype(np.float32)

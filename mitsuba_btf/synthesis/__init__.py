@@ -15,17 +15,19 @@ Modules, one concern each:
 - :mod:`.coherent` — the alternative ``method="coherent"``: every setting read
   through the geometry-synthesis coordinate map, relit by template ratios
   (a low-rank, compressible BTF);
-- :mod:`.grid` — :func:`synthesize_btf`, the driver over a list of settings
+- :mod:`.driver` — :func:`synthesize_btf`, the driver over a list of settings
   writing a resumable BTF file;
 - :mod:`.baselines` — what the paper compares against (Fig. 4: independent
   2-D texture synthesis per image);
-- :mod:`.figures` — Fig. 5 (stages) and Fig. 8 (one view, many lights) plates.
+
+The Fig. 5 (stages) and Fig. 8 (one view, many lights) plates are drawn by
+:mod:`mitsuba_btf.report.plates`.
 """
 
 from .blend import ImageResult, quadrilinear_choices, synthesize_image
 from .blockcopy import BlockCopyParams, BlockCopyResult, ReferenceIndex, block_copy
 from .gloss import GlossLobe, fit_gloss, fit_gloss_to_recovery
-from .grid import DEFAULT_CALIBRATION, SynthesisConfig, Synthesizer, synthesize_btf
+from .driver import DEFAULT_CALIBRATION, SynthesisConfig, Synthesizer, synthesize_btf
 from .reference import ReferenceChoice, WarpedReference, choose_references, warp_reference
 from .template import TemplateRenderer
 

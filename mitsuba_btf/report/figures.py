@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .io.btf import BTF
-from .io.images import read_image, write_png
-from .io.samples import load_sample_set
-from .render.capture import contact_sheet, setting_label
-from .surface import shaded_relief
+from ..io.btf import BTF
+from ..io.images import read_image, write_png
+from ..io.samples import load_sample_set
+from ..render.capture import contact_sheet, setting_label
+from ..surface import shaded_relief
 
 
 def _gray01(a: np.ndarray) -> np.ndarray:
@@ -62,8 +62,8 @@ def fig3(out: Path, figs: Path, detrend: int) -> list:
 
 def fig5(out: Path, figs: Path, btf: BTF, s) -> list:
     """Block-copy stages of one setting (Fig. 5), replayed with the configuration stored in the BTF."""
-    from .synthesis import SynthesisConfig, Synthesizer
-    from .synthesis.figures import stages_figure
+    from ..synthesis import SynthesisConfig, Synthesizer
+    from .plates import stages_figure
     params = btf.meta.get("params")
     if params is None or params.get("method") != "blockcopy":  # captured or coherent: no block-copy stages
         return []
@@ -72,7 +72,7 @@ def fig5(out: Path, figs: Path, btf: BTF, s) -> list:
     albedo = read_image(out / "heightsynth" / "albedo.exr")
     coords = None
     if params.get("coords_sha1") is not None:
-        from .synthesis.grid import _source_map
+        from ..synthesis.driver import _source_map
         rec = out / "recovered"
         coords = _source_map(out / "heightsynth" / "coords.exr", rec if (rec / "recover.json").is_file() else None,
                              s, height.shape)
@@ -109,7 +109,7 @@ def fig7(figs: Path, btf: BTF, s) -> list:
 
 def fig8(figs: Path, btf: BTF) -> list:
     """One view under many lights."""
-    from .synthesis.figures import lights_plate
+    from .plates import lights_plate
     s = btf.settings
     views = np.unique(np.round(s[:, :2], 4), axis=0)
     v = views[np.argmin(np.abs(views[:, 0] - 30) + 0.01 * np.abs(views[:, 1]))]
@@ -122,7 +122,7 @@ def fig8(figs: Path, btf: BTF) -> list:
 
 def build_report(p) -> dict:
     """Write the figures and ``OUT/index.html`` of a finished pipeline ``p``."""
-    from .report import write_report
+    from .html import write_report
     out = p.out
     figs = out / "figures"
     figs.mkdir(exist_ok=True)

@@ -11,7 +11,7 @@ import numpy as np
 
 from ..io.images import write_png
 from ..render.capture import contact_sheet, setting_label
-from .blockcopy import BlockCopyResult
+from ..synthesis.blockcopy import BlockCopyResult
 
 __all__ = ["stages_figure", "lights_plate", "HOLE_COLOUR"]
 
