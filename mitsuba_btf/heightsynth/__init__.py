@@ -73,6 +73,11 @@ few pixels of them; the histogram remap is monotone and small).  Extra
 channels (albedo, ...) are gathered through the same coordinate map, always
 exactly.  With ``tileable=True`` every output-side neighbourhood wraps around
 the borders, so the result repeats without seams.
+
+Modules: this one holds the API (:func:`synthesize_height` and its options);
+:mod:`._core` the algorithm; :mod:`.detrend` the polynomial trend removed
+before synthesis; :mod:`.stationarity` the diagnostics of a non-stationary
+exemplar; :mod:`.files` the coordinate map's file output.
 """
 
 from __future__ import annotations
@@ -83,26 +88,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._checks import _is_int
+from .detrend import MAX_DETREND_ORDER, check_detrend, polynomial_trend
+from .files import write_coords
+from .stationarity import MIN_SPREAD_SIZE, STATIONARY_DETAIL_SPREAD, detail_spread, most_uniform_square
 from ._core import (ExemplarPyramid, Params, match_histogram, seam_blend, seam_curvature_fix, seam_gradient_fix,
                     seam_pixels, synthesize)
 
 __all__ = ["synthesize_height", "HeightSynthResult", "DEFAULT_OPTIONS", "write_coords", "polynomial_trend",
            "check_detrend", "MAX_DETREND_ORDER", "detail_spread", "most_uniform_square",
            "STATIONARY_DETAIL_SPREAD", "MIN_SPREAD_SIZE", "seam_pixels"]
-
-#: Highest degree of :func:`polynomial_trend`: a trend, not a fit of the texture itself.
-MAX_DETREND_ORDER = 8
-
-#: :func:`detail_spread` above which an exemplar is not a stationary texture.  The
-#: capture simulator's four materials give 0.03-0.12 on 128² crops (their roughness
-#: differs between tiles by sampling alone); the recovered PSM rock gives 0.42, the
-#: cat figurine 0.71.
-STATIONARY_DETAIL_SPREAD = 0.3
-
-#: Smallest side, pixels, that :func:`detail_spread` measures with its default 4 × 4 tiles
-#: (tiles of fewer than 8 × 8 pixels have too few pixels for a roughness).
-MIN_SPREAD_SIZE = 32
-_MIN_TILE_PX = 8
 
 #: Defaults of the tuning options of :func:`synthesize_height`.
 DEFAULT_OPTIONS: dict = {
@@ -169,10 +164,6 @@ class HeightSynthResult:
     coords: np.ndarray
     extra: list | None
     info: dict = field(default_factory=dict)
-
-
-def _is_int(v) -> bool:
-    return isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_))
 
 
 def _check_size(size) -> tuple[int, int]:
@@ -251,144 +242,6 @@ def _resolve(ex_shape, out_shape, opts: dict) -> Params:
         margin=None if opts["margin"] is None else int(opts["margin"]),
         window_sigma=None if opts["window_sigma"] is None else float(opts["window_sigma"]),
         tol=float(opts["tol"]), chunk=int(opts["chunk"]), finest_k=int(opts["finest_k"]))
-
-
-def _as_field(height) -> np.ndarray:
-    """``height`` as a float64 2-D array (the check shared by the public functions below)."""
-    z = np.asarray(height, dtype=np.float64)
-    if z.ndim != 2:
-        raise ValueError(f"height must be a 2-D array (H, W), got shape {z.shape}")
-    return z
-
-
-def _check_finite(z: np.ndarray) -> None:
-    if not np.all(np.isfinite(z)):
-        raise ValueError("height contains NaN or infinite values")
-
-
-def check_detrend(order, shape: tuple[int, int]) -> None:
-    """Raise ``ValueError`` unless :func:`polynomial_trend` of degree ``order`` suits a field of ``shape``.
-
-    The degree must lie in 0..:data:`MAX_DETREND_ORDER`, and the field must
-    hold at least 16 pixels per coefficient, so that the fit stays a trend.
-    """
-    if not _is_int(order) or not 0 <= order <= MAX_DETREND_ORDER:
-        raise ValueError(f"detrend order must be an int from 0 to {MAX_DETREND_ORDER}, got {order!r}")
-    terms = (order + 1) * (order + 2) // 2
-    n = int(shape[0]) * int(shape[1])
-    if 16 * terms > n:
-        raise ValueError(f"detrend order {order} needs at least {16 * terms} pixels, the height field has {n}")
-
-
-def polynomial_trend(height: np.ndarray, order: int) -> np.ndarray:
-    """Least-squares polynomial surface of total degree ``order`` through a height field.
-
-    Parameters
-    ----------
-    height : ndarray, shape (H, W)
-        Heights, any units.
-    order : int
-        Total degree, 0 (the mean) to :data:`MAX_DETREND_ORDER`; 1: a plane,
-        2: a quadric.  Higher degrees would fit the texture itself.
-
-    Returns
-    -------
-    ndarray, shape (H, W), float64
-        The trend, in the units of ``height``.  ``height - trend`` is the
-        mesostructure when ``height`` also carries the large-scale shape of a
-        curved object, or the low-frequency drift that integrating recovered
-        normals leaves: the part that breaks the stationarity texture
-        synthesis assumes.
-    """
-    z = _as_field(height)
-    check_detrend(order, z.shape)
-    _check_finite(z)
-    H, W = z.shape
-    # Coordinates in [-1, 1] keep the monomials' columns well conditioned.
-    y, x = np.meshgrid(np.linspace(-1, 1, H), np.linspace(-1, 1, W), indexing="ij")
-    A = np.stack([(x ** i * y ** j).ravel() for i in range(order + 1) for j in range(order + 1 - i)], axis=1)
-    c = np.linalg.lstsq(A, z.ravel(), rcond=None)[0]
-    return (A @ c).reshape(H, W)
-
-
-def detail_spread(height: np.ndarray, tiles: int = 4, sigma_px: float = 2.0) -> float:
-    """How unevenly the fine relief of a height field is spread over it.
-
-    Non-parametric synthesis assumes a stationary exemplar: every region a
-    sample of one texture.  A recovered field that mixes smooth and rough
-    regions (an object rather than a material patch, or a photo whose
-    recovery failed in places) is cut into patches that mix both, so the
-    output describes neither.  This measures it: the coefficient of variation
-    (std / mean) of the fine-detail roughness — the std of ``height`` minus
-    its Gaussian blur — over a ``tiles × tiles`` grid.  Compare with
-    :data:`STATIONARY_DETAIL_SPREAD`.
-
-    Parameters
-    ----------
-    height : ndarray, shape (H, W)
-        Heights, any units (the measure is scale free); detrend first
-        (:func:`polynomial_trend`).
-    tiles : int
-        Tiles per side, >= 2; each must hold at least 8×8 pixels.
-    sigma_px : float
-        Blur scale in pixels that separates the fine detail, > 0.
-
-    Returns
-    -------
-    float
-        0 for a uniformly rough (or a flat) field; larger when some tiles
-        are much rougher than others.
-    """
-    from scipy import ndimage
-
-    z = _as_field(height)
-    if not _is_int(tiles) or tiles < 2:
-        raise ValueError(f"tiles must be an int >= 2, got {tiles!r}")
-    if min(z.shape) < _MIN_TILE_PX * tiles:
-        raise ValueError(f"{tiles}x{tiles} tiles need a height field of at least {_MIN_TILE_PX * tiles}² pixels, "
-                         f"got {z.shape[0]}x{z.shape[1]}")
-    if not sigma_px > 0:
-        raise ValueError(f"sigma_px must be > 0, got {sigma_px!r}")
-    _check_finite(z)
-    detail = z - ndimage.gaussian_filter(z, float(sigma_px), mode="reflect")
-    H, W = z.shape
-    rough = np.array([detail[i * H // tiles:(i + 1) * H // tiles, j * W // tiles:(j + 1) * W // tiles].std()
-                      for i in range(tiles) for j in range(tiles)])
-    mean = float(rough.mean())
-    scale = float(np.abs(z - z.mean()).max())  # relative to the field's own relief: offsets and units drop out
-    return 0.0 if mean <= 1e-12 * scale else float(rough.std() / mean)
-
-
-def most_uniform_square(height: np.ndarray, side: int, step: int | None = None) -> tuple[int, int, float]:
-    """The ``side × side`` square of a height field whose :func:`detail_spread` is smallest.
-
-    Where to crop a mixed sample so that what is left is closest to one
-    stationary texture.
-
-    Parameters
-    ----------
-    height : ndarray, shape (H, W)
-        Heights, any units (detrended).
-    side : int
-        Side of the square, pixels; from :data:`MIN_SPREAD_SIZE` to ``min(H, W)``.
-    step : int, optional
-        Spacing of the candidate corners, pixels (default ``max(1, side // 12)``).
-
-    Returns
-    -------
-    (row, col, spread) : (int, int, float)
-        Top-left corner of the square, pixels, and its ``detail_spread``.
-    """
-    z = _as_field(height)
-    if not _is_int(side) or not MIN_SPREAD_SIZE <= side <= min(z.shape):
-        raise ValueError(f"side must be an int from {MIN_SPREAD_SIZE} to {min(z.shape)}, got {side!r}")
-    step = max(1, side // 12) if step is None else step
-    if not _is_int(step) or step < 1:
-        raise ValueError(f"step must be a positive int, got {step!r}")
-    rows = sorted(set(range(0, z.shape[0] - side + 1, step)) | {z.shape[0] - side})
-    cols = sorted(set(range(0, z.shape[1] - side + 1, step)) | {z.shape[1] - side})
-    spread, r, c = min((detail_spread(z[r:r + side, c:c + side]), r, c) for r in rows for c in cols)
-    return int(r), int(c), float(spread)
 
 
 def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = False,
@@ -503,10 +356,3 @@ def synthesize_height(height: np.ndarray, size, seed: int = 0, tileable: bool = 
         "options": opts,
     }
     return HeightSynthResult(height=out_h, coords=coords, extra=extra_out, info=info)
-
-
-def write_coords(path, coords: np.ndarray) -> None:
-    """Write a coordinate map ``(h, w, 2)`` as an EXR with channels (row, col, 0), float32 pixels."""
-    from ..io.images import write_image
-    c = np.asarray(coords, dtype=np.float32)
-    write_image(path, np.stack([c[..., 0], c[..., 1], np.zeros_like(c[..., 0])], -1))
