@@ -53,7 +53,6 @@ def _cmd_import(args) -> int:
 
 
 def _cmd_capture(args) -> int:
-    import numpy as np
     from .io.images import read_image
     from .io.settings import resolve_settings
     from .materials import MATERIALS
@@ -61,16 +60,11 @@ def _cmd_capture(args) -> int:
     if args.material not in MATERIALS:
         raise InputError(None, f"unknown material {args.material!r}; choose one of {', '.join(sorted(MATERIALS))}")
     settings = resolve_settings(args.conditions)
-    height = read_image(args.height) if args.height else None
+    from .surface import load_height
+    height = load_height(args.height) if args.height else None
     albedo = read_image(args.albedo) if args.albedo else None
     if albedo is not None and height is None:
         raise InputError(args.albedo, "--albedo needs --height")
-    if height is not None and height.ndim == 3:
-        height = height[..., 0]
-    if height is not None and not np.all(np.isfinite(height)):
-        raise InputError(args.height, "height field has NaN or Inf")
-    if height is not None and min(height.shape) < 8:
-        raise InputError(args.height, f"height field {height.shape[1]}x{height.shape[0]} is smaller than 8x8")
     if albedo is not None and albedo.shape[:2] != height.shape:
         raise InputError(args.albedo, f"albedo {albedo.shape[1]}x{albedo.shape[0]} differs from the height field "
                                       f"{height.shape[1]}x{height.shape[0]}")

@@ -9,7 +9,49 @@ z = mean surface normal).
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
+
+#: Smallest side of a height field any stage accepts, pixels.
+MIN_HEIGHT_SIZE = 8
+
+
+def check_height(height, min_size: int = MIN_HEIGHT_SIZE) -> np.ndarray:
+    """The one validation of a height field: a finite, real 2-D array at least ``min_size`` on a side.
+
+    Returns it as float32 ``(H, W)``; raises ``ValueError`` naming the problem.
+    """
+    a = np.asarray(height)
+    if a.ndim != 2:
+        raise ValueError(f"height must be a 2-D array (H, W), got shape {a.shape}")
+    if a.dtype == bool or not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
+        raise ValueError(f"height must be a real-valued (float) array, got dtype {a.dtype}")
+    if min(a.shape) < min_size:
+        raise ValueError(f"height field must be at least {min_size}x{min_size} pixels, got {a.shape[1]}x{a.shape[0]}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError("height contains NaN or infinite values")
+    return a.astype(np.float32, copy=False)
+
+
+def load_height(height, min_size: int = MIN_HEIGHT_SIZE) -> np.ndarray:
+    """A height field from an array or an image file (its first channel), checked by :func:`check_height`.
+
+    Raises :class:`mitsuba_btf.errors.InputError` naming the file.
+    """
+    from .errors import InputError
+    is_path = isinstance(height, (str, os.PathLike))
+    if is_path:
+        from .io.images import read_image
+        h = read_image(height)
+    else:
+        h = np.asarray(height)
+    if h.ndim == 3:
+        h = h[..., 0]
+    try:
+        return check_height(h, min_size)
+    except ValueError as e:
+        raise InputError(height if is_path else None, str(e)) from None
 
 
 def height_gradients(height: np.ndarray, periodic: bool = True) -> tuple[np.ndarray, np.ndarray]:

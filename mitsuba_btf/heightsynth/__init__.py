@@ -88,6 +88,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..surface import check_height
 from ._checks import _is_int
 from .detrend import MAX_DETREND_ORDER, check_detrend, polynomial_trend
 from .files import write_coords
@@ -180,15 +181,7 @@ def _check_size(size) -> tuple[int, int]:
 
 def _check_height(height) -> np.ndarray:
     a = np.asarray(height)
-    if a.ndim != 2:
-        raise ValueError(f"height must be a 2-D array (H, W), got shape {a.shape}")
-    if a.dtype == bool or not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
-        raise ValueError(f"height must be a real-valued (float) array, got dtype {a.dtype}")
-    if min(a.shape) < _MIN_EXEMPLAR:
-        raise ValueError(f"height exemplar must be at least {_MIN_EXEMPLAR}x{_MIN_EXEMPLAR} pixels, "
-                         f"got {a.shape[0]}x{a.shape[1]}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError("height contains NaN or infinite values")
+    check_height(a, _MIN_EXEMPLAR)
     return a
 
 

@@ -44,6 +44,7 @@ from ..io.atomic import check_output
 from ..io.btf import BTF
 from ..io.images import read_image
 from ..io.samples import SampleSet, load_sample_set
+from ..surface import load_height
 from .blend import ImageResult, detect_regular_grid, quadrilinear_choices, synthesize_image
 from .blockcopy import BlockCopyParams, ReferenceIndex, chromaticity
 from .gloss import GlossLobe, fit_gloss_to_recovery, lobe_bsdf
@@ -450,20 +451,6 @@ def _worker_run(i: int):
 
 
 # ----------------------------------------------------------------------------- entry point
-def load_height(height) -> np.ndarray:
-    """A height field from an array or an image file (first channel), float32 ``(H, W)``."""
-    if isinstance(height, (str, os.PathLike)):
-        h = read_image(height)
-    else:
-        h = np.asarray(height)
-    if h.ndim == 3:
-        h = h[..., 0]
-    if h.ndim != 2 or min(h.shape) < 8 or not np.all(np.isfinite(h)):
-        raise InputError(height if isinstance(height, (str, os.PathLike)) else None,
-                         f"height field must be a finite 2-D map of at least 8x8, got shape {h.shape}")
-    return np.asarray(h, dtype=np.float32)
-
-
 def _resample(height: np.ndarray, albedo, size: int, where=None):
     """Resample height (and albedo) to ``size``×``size``; heights scale with the pixel spacing.
 
