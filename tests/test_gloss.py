@@ -8,7 +8,7 @@ from mitsuba_btf.directions import curet_conditions
 from mitsuba_btf.errors import InputError
 from mitsuba_btf.materials import smooth_noise
 from mitsuba_btf.render import HeightFieldRenderer
-from mitsuba_btf.synthesis.gloss import GlossLobe, _nnls2, fit_gloss, lobe_bsdf
+from mitsuba_btf.synthesis.gloss import GlossLobe, _box_ls2, fit_gloss, lobe_bsdf
 
 ALPHAS = (0.05, 0.1, 0.2, 0.4)
 
@@ -46,15 +46,17 @@ def test_a_matte_material_keeps_lambertian_templates(relief):
                      spp=4) is None
 
 
-def test_two_weight_nnls_matches_scipy():
-    from scipy.optimize import nnls
+def test_two_weight_box_least_squares_matches_scipy():
+    from scipy.optimize import lsq_linear
     rng = np.random.default_rng(0)
-    for trial in range(40):
+    for trial in range(60):
         D, S = rng.random(50), rng.random(50)
-        y = rng.normal(size=50) + rng.choice([-2, 0, 2]) * D + rng.choice([-2, 0, 2]) * S
-        a, b = _nnls2(D, S, y)
-        ref = nnls(np.stack([D, S], 1), y)[0]
-        assert np.allclose([a, b], ref, atol=1e-9), trial
+        y = rng.normal(size=50) + rng.choice([-2, 0, 1, 3]) * D + rng.choice([-2, 0, 2]) * S
+        box = [(0.0, np.inf), (0.0, np.inf)] if trial % 2 else [(0.5, 2.0), (0.0, np.inf)]
+        a, b = _box_ls2(D, S, y, *box)
+        ref = lsq_linear(np.stack([D, S], 1), y, bounds=([box[0][0], box[1][0]], [box[0][1], box[1][1]]),
+                         tol=1e-12).x
+        assert np.allclose([a, b], ref, atol=1e-6), trial
 
 
 def test_synthesis_records_the_lobe_and_refuses_an_impossible_fit(tmp_path):

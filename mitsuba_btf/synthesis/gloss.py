@@ -24,8 +24,9 @@ their means (over the valid pixels, or over ``block``-pixel squares): the
 recovered relief is smoother and steeper in places than the real one, so a
 highlight need not fall on the same pixel, but the brightness of a setting
 tells how glossy the material is.  For each ``alpha`` of a grid the two
-weights are the non-negative least-squares solution over the chosen
-samples; the ``alpha`` with the smallest residual wins.  A lobe that lowers
+weights are the least-squares solution over the chosen samples, with
+``specular >= 0`` and ``diffuse_scale`` within :data:`DIFFUSE_RANGE`; the
+``alpha`` with the smallest residual wins.  A lobe that lowers
 the residual of the diffuse-only fit by less than ``min_gain`` is not kept:
 the material is matte, and its templates stay Lambertian.  The recovered
 relief's own errors (too steep, so too dark at grazing settings) also let a
@@ -46,6 +47,12 @@ __all__ = ["GlossLobe", "fit_gloss", "fit_gloss_to_recovery", "lobe_bsdf", "DEFA
 
 #: GGX roughness values tried by :func:`fit_gloss` (Mitsuba's ``alpha``).
 DEFAULT_ALPHAS = (0.04, 0.07, 0.1, 0.14, 0.2, 0.28, 0.4)
+
+#: Bounds of the fitted ``diffuse_scale``.  The recovered albedo is already in reflectance units,
+#: fitted by the recovery to the same samples: a lobe may take over part of the diffuse base, but
+#: not replace it (unbounded, a glossy material's fit can put all of its brightness in a broad lobe
+#: with diffuse_scale 0, and templates without the albedo's shading).
+DIFFUSE_RANGE = (0.5, 2.0)
 
 #: Interior index of refraction of the coat (a typical dielectric; F0 = 0.039).
 INT_IOR = 1.49
@@ -101,7 +108,7 @@ def _pick(settings: np.ndarray, count: int) -> np.ndarray:
 
 def fit_gloss(images, settings, height: np.ndarray, albedo: np.ndarray, valid: np.ndarray | None = None,
               alphas=DEFAULT_ALPHAS, count: int = 40, spp: int = 4, margin: int = 4, min_gain: float = 0.4,
-              block: int = 0, seed: int = 0) -> GlossLobe | None:
+              block: int = 0, diffuse_range=DIFFUSE_RANGE, seed: int = 0) -> GlossLobe | None:
     """Fit one GGX lobe to sample images on the geometry recovered from them.
 
     Parameters
@@ -130,6 +137,8 @@ def fit_gloss(images, settings, height: np.ndarray, albedo: np.ndarray, valid: n
         Smallest relative residual drop for which the lobe is kept.
     block : int
         Side of the squares whose means are compared, pixels; 0 = whole images.
+    diffuse_range : (float, float)
+        Bounds of ``diffuse_scale`` (:data:`DIFFUSE_RANGE`).
     seed : int
         Sampler seed of the fitting renders.
 
@@ -166,7 +175,7 @@ def fit_gloss(images, settings, height: np.ndarray, albedo: np.ndarray, valid: n
         spec = HeightFieldRenderer(h, np.zeros_like(g), dict(base, alpha=float(a), specular_reflectance=1.0),
                                    albedo_key="diffuse_reflectance", **common)
         S = np.stack([feat(spec.render(settings[i], channels="gray", seed=seed)) for i in idx])
-        kd, ks = _nnls2(D, S, obs)
+        kd, ks = _box_ls2(D, S, obs, diffuse_range)
         r = float(np.sum((kd * D + ks * S - obs) ** 2))
         if best is None or r < best[0]:
             best = (r, float(a), ks, kd)
@@ -196,19 +205,38 @@ def _features(keep: np.ndarray, block: int):
     return feat
 
 
-def _nnls2(D: np.ndarray, S: np.ndarray, y: np.ndarray) -> tuple[float, float]:
-    """Non-negative least squares of ``y ≈ a D + b S`` (two unknowns, in closed form)."""
+def _box_ls2(D: np.ndarray, S: np.ndarray, y: np.ndarray, a_range=(0.0, np.inf),
+             b_range=(0.0, np.inf)) -> tuple[float, float]:
+    """Least squares of ``y ≈ a D + b S`` with ``a`` and ``b`` in closed intervals (in closed form).
+
+    The residual is a convex quadratic in ``(a, b)``: its minimum over the box
+    is the unconstrained one when that lies inside, else on an edge, where
+    it is the one-variable minimum clipped to the edge's interval.
+    """
     dd, ss, ds = float(np.sum(D * D)), float(np.sum(S * S)), float(np.sum(D * S))
     dy, sy = float(np.sum(D * y)), float(np.sum(S * y))
+
+    def cost(a, b):
+        return a * a * dd + b * b * ss + 2 * a * b * ds - 2 * a * dy - 2 * b * sy
+
+    def inside(v, r):
+        return r[0] <= v <= r[1]
+
     det = dd * ss - ds * ds
     if det > 1e-12 * max(dd * ss, 1e-30):
         a, b = (ss * dy - ds * sy) / det, (dd * sy - ds * dy) / det
-        if a >= 0 and b >= 0:
+        if inside(a, a_range) and inside(b, b_range):
             return a, b
-    # On the boundary: one weight is 0, the other its one-variable solution.
-    cands = [(max(dy / dd, 0.0) if dd > 0 else 0.0, 0.0), (0.0, max(sy / ss, 0.0) if ss > 0 else 0.0)]
-    return min(cands, key=lambda c: c[0] * c[0] * dd + c[1] * c[1] * ss + 2 * c[0] * c[1] * ds
-               - 2 * c[0] * dy - 2 * c[1] * sy)
+    cands = []
+    for a in a_range:  # edges a = const: best b on them
+        if np.isfinite(a):
+            b = (sy - a * ds) / ss if ss > 0 else 0.0
+            cands.append((a, float(np.clip(b, *b_range))))
+    for b in b_range:  # edges b = const: best a on them
+        if np.isfinite(b):
+            a = (dy - b * ds) / dd if dd > 0 else 0.0
+            cands.append((float(np.clip(a, *a_range)), b))
+    return min(cands, key=lambda c: cost(*c))
 
 
 def fit_gloss_to_recovery(samples, recovered, **kw) -> GlossLobe | None:
