@@ -286,7 +286,14 @@ def evaluate_material(out: Path, material: str, variants: dict, width: int, spp:
     if prepare:
         return {"chain_s": round(t_chain, 1), "gt_s": round(t_gt, 1), "scenes": {}}
     t0 = time.perf_counter()
-    p.run(until="btf")
+    try:
+        p.run(until="btf")
+    except InputError as e:  # an unfinished BTF begun by older defaults: begun again with today's
+        if "cannot resume" not in str(e):
+            raise
+        print(f"  {p.btf_path}: begun with other options, redone ({e})")
+        shutil.rmtree(p.btf_path)
+        p.run(until="btf")
     t_chain += time.perf_counter() - t0
     hs = p.out / "heightsynth"
     bump_h = work / "bump_height.exr"
