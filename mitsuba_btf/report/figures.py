@@ -60,24 +60,26 @@ def fig3(out: Path, figs: Path, detrend: int) -> list:
     return images
 
 
-def fig5(out: Path, figs: Path, btf: BTF, s) -> list:
-    """Block-copy stages of one setting (Fig. 5), replayed with the configuration stored in the BTF."""
+def fig5(args: dict, figs: Path, btf: BTF, s) -> list:
+    """Block-copy stages of one setting (Fig. 5), replayed with the configuration stored in the BTF.
+
+    ``args`` are the ``synthesize_btf`` arguments the run's BTF stage used
+    (:meth:`mitsuba_btf.pipeline.Pipeline.btf_arguments`): the same inputs, read the same way.
+    """
+    from ..surface import load_height
     from ..synthesis import SynthesisConfig, Synthesizer
     from .plates import stages_figure
     params = btf.meta.get("params")
     if params is None or params.get("method") != "blockcopy":  # captured or coherent: no block-copy stages
         return []
-    height = read_image(out / "heightsynth" / "height.exr")
-    height = height[..., 0] if height.ndim == 3 else height
-    albedo = read_image(out / "heightsynth" / "albedo.exr")
+    height = load_height(args["height"])
+    albedo = read_image(args["albedo"])
     coords = None
     if params.get("coords_sha1") is not None:
         from ..synthesis.driver import _source_map
-        rec = out / "recovered"
-        coords = _source_map(out / "heightsynth" / "coords.exr", rec if (rec / "recover.json").is_file() else None,
-                             s, height.shape)
+        coords = _source_map(args["coords"], args.get("recovered"), s, height.shape)
     try:
-        cfg = SynthesisConfig.from_description(params, out / "samples", height, albedo, btf.settings, coords)
+        cfg = SynthesisConfig.from_description(params, args["samples"], height, albedo, btf.settings, coords)
     except ValueError as e:  # the run's inputs changed since the BTF was made: its stages cannot be replayed
         warnings.warn(f"{btf.path}: Fig. 5 left out: {e}")
         return []
@@ -137,7 +139,7 @@ def build_report(p) -> dict:
     sections.append({"title": "Fig. 3 — inputs, recovered and synthesized height fields",
                      "images": fig3(out, figs, p.cfg.detrend)})
     s = load_sample_set(out / "samples")
-    f5, f7 = fig5(out, figs, btf, s), fig7(figs, btf, s)
+    f5, f7 = fig5(p.btf_arguments(), figs, btf, s), fig7(figs, btf, s)
     sections.append({"title": "Fig. 5 — block copy stages", "images": f5})
     sections.append({"title": "Fig. 7 — synthesized vs real", "images": f7})
     sections.append({"title": "Fig. 8 — a plate over lighting directions", "images": fig8(figs, btf)})
