@@ -7,10 +7,26 @@ cd "$(dirname "$0")/.."
 
 have_good_llvm() {
   # A libLLVM of major version 16-20 on the loader's paths (drjit 1.5 aborts with 15).
-  { ldconfig -p 2>/dev/null | grep -oE 'libLLVM(-[0-9]+|\.so\.[0-9]+)' ;
-    ls /usr/lib/*/libLLVM* /usr/lib/libLLVM* /usr/lib64/libLLVM* 2>/dev/null ; } |
-    grep -qE 'libLLVM(-(1[6-9]|20)|\.so\.(1[6-9]|20))'
+  # The candidates are collected first and matched after: under pipefail, a pipeline whose
+  # `ls` matched no file (or whose grep -q closed it early) fails even when a match exists.
+  # LLVM_SEARCH_DIRS (space-separated) replaces the default folders and skips ldconfig (tests).
+  local names="" d
+  if [ -z "${LLVM_SEARCH_DIRS:-}" ]; then
+    names="$(ldconfig -p 2>/dev/null || true)"
+  fi
+  for d in ${LLVM_SEARCH_DIRS:-/usr/lib/* /usr/lib /usr/lib64 /usr/local/lib}; do
+    [ -d "$d" ] || continue
+    names="$names
+$(ls "$d" 2>/dev/null || true)"
+  done
+  grep -qE 'libLLVM(-(1[6-9]|20)|\.so\.(1[6-9]|20))' <<<"$names"
 }
+
+# `setup.sh --check-llvm` answers only that question (exit 0: a usable libLLVM is present).
+if [ "${1:-}" = "--check-llvm" ]; then
+  have_good_llvm
+  exit
+fi
 
 if ! have_good_llvm; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
@@ -29,4 +45,6 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e '.[test]'
-echo "setup: done ($(.venv/bin/mitsuba-btf info | head -1))"
+# The whole output is read (no `| head`, which closes the pipe on a still-writing command).
+info="$(.venv/bin/mitsuba-btf info)"
+echo "setup: done (${info%%$'\n'*})"

@@ -84,3 +84,24 @@ def test_import_keeps_the_variant_the_user_set_and_registers_the_plugin_for_it()
             "assert 'scalar_rgb' in p._classes, p._classes; print('kept')")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0 and "kept" in r.stdout, r.stderr[-2000:]
+
+
+SETUP = os.path.join(os.path.dirname(__file__), "..", "scripts", "setup.sh")
+
+
+def _check_llvm(dirs: list[str]) -> int:
+    env = dict(os.environ, LLVM_SEARCH_DIRS=" ".join(dirs))
+    return subprocess.run(["bash", SETUP, "--check-llvm"], env=env,
+                          capture_output=True).returncode
+
+
+def test_setup_refuses_llvm_15_and_finds_19_beside_an_empty_folder(tmp_path):
+    old, new, empty = tmp_path / "old", tmp_path / "new", tmp_path / "empty"
+    for d in (old, new, empty):
+        d.mkdir()
+    (old / "libLLVM-15.so.1").touch()
+    (new / "libLLVM.so.19.1").touch()
+    assert _check_llvm([str(old)]) == 1
+    # The empty and missing folders come first: under pipefail their failing `ls` must not
+    # hide the match in the last one.
+    assert _check_llvm([str(empty), str(tmp_path / "missing"), str(old), str(new)]) == 0
