@@ -13,6 +13,11 @@ pixel-spacing units with mean 0, albedo linear RGB.
 ``woven_ribbon``   a plain weave of two thread colours (ridged relief, the
                    threads pass over and under), with slow wrinkles;
                    satin-like ``roughplastic`` (GGX α = 0.22)
+``lacquered_cobbles``  rounded cobbles of five stone colours set in dark mortar
+                   (domed relief, deep creases between the stones), under a
+                   lacquer; ``roughplastic`` (GGX α = 0.12).  Written after
+                   the gloss fit's bound was chosen, to be scored only once
+                   with those defaults fixed.
 =================  ==========================================================
 """
 
@@ -22,7 +27,7 @@ import numpy as np
 
 from mitsuba_btf.materials import Material, smooth_noise
 
-HELDOUT = ("glazed_tiles", "woven_ribbon")
+HELDOUT = ("glazed_tiles", "woven_ribbon", "lacquered_cobbles")
 
 
 def glazed_tiles(size: int, rng: np.random.Generator) -> Material:
@@ -65,6 +70,33 @@ def woven_ribbon(size: int, rng: np.random.Generator) -> Material:
     albedo = albedo * (1.0 + 0.08 * smooth_noise((size, size), rng, 1.0))[..., None]
     bsdf = {"type": "roughplastic", "distribution": "ggx", "alpha": 0.22, "int_ior": 1.46}
     return _material("woven_ribbon", h, albedo, bsdf, "diffuse_reflectance")
+
+
+def lacquered_cobbles(size: int, rng: np.random.Generator) -> Material:
+    """Rounded, lacquered cobbles in mortar (see the module doc)."""
+    n = max(4, round((size / 20) ** 2))  # stones in the patch, about 20 px across
+    centres = rng.uniform(0, size, (n, 2))
+    y, x = np.mgrid[0:size, 0:size] + 0.5
+    # Periodic distances to every centre (the patch tiles), the two nearest per pixel.
+    dy = np.abs(y[..., None] - centres[:, 0])
+    dx = np.abs(x[..., None] - centres[:, 1])
+    d = np.hypot(np.minimum(dy, size - dy), np.minimum(dx, size - dx))
+    order = np.argsort(d, axis=-1)
+    near = order[..., 0]
+    d1 = np.take_along_axis(d, order[..., :1], -1)[..., 0]
+    d2 = np.take_along_axis(d, order[..., 1:2], -1)[..., 0]
+    border = 0.5 * (d2 - d1)  # distance to the cell's edge, px
+    dome = np.sqrt(np.clip(1.0 - np.exp(-border / 2.5), 0.0, 1.0))
+    stone_h = rng.uniform(3.0, 5.0, n)
+    h = stone_h[near] * dome + 0.3 * smooth_noise((size, size), rng, 2.0)
+    palette = np.array([[0.45, 0.40, 0.34], [0.30, 0.32, 0.36], [0.55, 0.30, 0.18],
+                        [0.20, 0.28, 0.20], [0.62, 0.58, 0.50]])
+    colour = palette[rng.integers(len(palette), size=n)] * rng.uniform(0.8, 1.15, (n, 1))
+    albedo = colour[near] * (1.0 + 0.12 * smooth_noise((size, size), rng, 1.5))[..., None]
+    mortar = border < 1.2
+    albedo = np.where(mortar[..., None], np.array([0.12, 0.11, 0.10]), albedo)
+    bsdf = {"type": "roughplastic", "distribution": "ggx", "alpha": 0.12, "int_ior": 1.5}
+    return _material("lacquered_cobbles", h, albedo, bsdf, "diffuse_reflectance")
 
 
 def _material(name, h, albedo, bsdf, key) -> Material:

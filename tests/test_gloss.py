@@ -46,13 +46,24 @@ def test_a_matte_material_keeps_lambertian_templates(relief):
                      spp=4) is None
 
 
+def test_the_coat_is_never_fitted_stronger_than_a_clear_coat(relief):
+    """Images brighter at the mirror settings than any physical coat makes: the weight stops at 1."""
+    h, albedo, settings = relief
+    over = GlossLobe(alpha=0.1, specular=3.0, diffuse_scale=1.0, gain=0.0)
+    photos = _photos(h, albedo, settings, over)
+    lobe = fit_gloss(photos, settings, h, albedo, alphas=ALPHAS, count=30, spp=4)
+    assert lobe is not None and lobe.specular == pytest.approx(1.0)
+    free = fit_gloss(photos, settings, h, albedo, alphas=ALPHAS, count=30, spp=4, specular_range=(0.0, np.inf))
+    assert free.specular == pytest.approx(3.0, rel=0.15)  # the bound, not the data, stops it
+
+
 def test_two_weight_box_least_squares_matches_scipy():
     from scipy.optimize import lsq_linear
     rng = np.random.default_rng(0)
     for trial in range(60):
         D, S = rng.random(50), rng.random(50)
         y = rng.normal(size=50) + rng.choice([-2, 0, 1, 3]) * D + rng.choice([-2, 0, 2]) * S
-        box = [(0.0, np.inf), (0.0, np.inf)] if trial % 2 else [(0.5, 2.0), (0.0, np.inf)]
+        box = [[(0.0, np.inf), (0.0, np.inf)], [(0.5, 2.0), (0.0, np.inf)], [(0.5, 2.0), (0.0, 1.0)]][trial % 3]
         a, b = _box_ls2(D, S, y, *box)
         ref = lsq_linear(np.stack([D, S], 1), y, bounds=([box[0][0], box[1][0]], [box[0][1], box[1][1]]),
                          tol=1e-12).x

@@ -25,7 +25,8 @@ recovered relief is smoother and steeper in places than the real one, so a
 highlight need not fall on the same pixel, but the brightness of a setting
 tells how glossy the material is.  For each ``alpha`` of a grid the two
 weights are the least-squares solution over the chosen samples, with
-``specular >= 0`` and ``diffuse_scale`` within :data:`DIFFUSE_RANGE`; the
+``specular`` within :data:`SPECULAR_RANGE` and ``diffuse_scale`` within
+:data:`DIFFUSE_RANGE`; the
 ``alpha`` with the smallest residual wins.  A lobe that lowers
 the residual of the diffuse-only fit by less than ``min_gain`` is not kept:
 the material is matte, and its templates stay Lambertian.  The recovered
@@ -43,7 +44,8 @@ import numpy as np
 
 from ..io.images import to_gray
 
-__all__ = ["GlossLobe", "fit_gloss", "fit_gloss_to_recovery", "lobe_bsdf", "DEFAULT_ALPHAS", "INT_IOR"]
+__all__ = ["GlossLobe", "fit_gloss", "fit_gloss_to_recovery", "lobe_bsdf", "DEFAULT_ALPHAS", "DIFFUSE_RANGE",
+           "SPECULAR_RANGE", "INT_IOR"]
 
 #: GGX roughness values tried by :func:`fit_gloss` (Mitsuba's ``alpha``).
 DEFAULT_ALPHAS = (0.04, 0.07, 0.1, 0.14, 0.2, 0.28, 0.4)
@@ -53,6 +55,13 @@ DEFAULT_ALPHAS = (0.04, 0.07, 0.1, 0.14, 0.2, 0.28, 0.4)
 #: not replace it (unbounded, a glossy material's fit can put all of its brightness in a broad lobe
 #: with diffuse_scale 0, and templates without the albedo's shading).
 DIFFUSE_RANGE = (0.5, 2.0)
+
+#: Bounds of the fitted ``specular`` weight.  1 is a clear dielectric coat, the most a
+#: ``roughplastic`` coat reflects physically.  Unbounded, the fit on a material whose real facets
+#: flash at the mirror settings (flat glazed tops) while the recovered, smoother relief cannot,
+#: explains the flash by a broad lobe many times too strong (weights of 2.5 to 18 were fitted),
+#: and the templates then put highlights at every near-mirror setting.
+SPECULAR_RANGE = (0.0, 1.0)
 
 #: Interior index of refraction of the coat (a typical dielectric; F0 = 0.039).
 INT_IOR = 1.49
@@ -108,7 +117,8 @@ def _pick(settings: np.ndarray, count: int) -> np.ndarray:
 
 def fit_gloss(images, settings, height: np.ndarray, albedo: np.ndarray, valid: np.ndarray | None = None,
               alphas=DEFAULT_ALPHAS, count: int = 40, spp: int = 4, margin: int = 4, min_gain: float = 0.4,
-              block: int = 0, diffuse_range=DIFFUSE_RANGE, seed: int = 0) -> GlossLobe | None:
+              block: int = 0, diffuse_range=DIFFUSE_RANGE, specular_range=SPECULAR_RANGE,
+              seed: int = 0) -> GlossLobe | None:
     """Fit one GGX lobe to sample images on the geometry recovered from them.
 
     Parameters
@@ -139,6 +149,8 @@ def fit_gloss(images, settings, height: np.ndarray, albedo: np.ndarray, valid: n
         Side of the squares whose means are compared, pixels; 0 = whole images.
     diffuse_range : (float, float)
         Bounds of ``diffuse_scale`` (:data:`DIFFUSE_RANGE`).
+    specular_range : (float, float)
+        Bounds of ``specular`` (:data:`SPECULAR_RANGE`).
     seed : int
         Sampler seed of the fitting renders.
 
@@ -175,7 +187,7 @@ def fit_gloss(images, settings, height: np.ndarray, albedo: np.ndarray, valid: n
         spec = HeightFieldRenderer(h, np.zeros_like(g), dict(base, alpha=float(a), specular_reflectance=1.0),
                                    albedo_key="diffuse_reflectance", **common)
         S = np.stack([feat(spec.render(settings[i], channels="gray", seed=seed)) for i in idx])
-        kd, ks = _box_ls2(D, S, obs, diffuse_range)
+        kd, ks = _box_ls2(D, S, obs, diffuse_range, specular_range)
         r = float(np.sum((kd * D + ks * S - obs) ** 2))
         if best is None or r < best[0]:
             best = (r, float(a), ks, kd)
