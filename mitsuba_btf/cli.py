@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -14,10 +15,60 @@ from .errors import InputError
 from .runtime import default_workers
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the package's error format: one line ``PROG: error: argument --x: problem``, exit 2.
+
+    argparse's own prints the usage first; a usage error here reads like every
+    other bad input (``--help`` shows the usage).
+    """
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _number(kind: type, lo: float | None = None, hi: float | None = None):
+    """An argparse ``type`` for a finite ``kind`` (int or float) in ``[lo, hi]``.
+
+    Bounds keep values that would only fail deep inside a library (a negative
+    sample count, a 10^9-pixel side) at the command line, named by argument.
+    """
+    what = "an integer" if kind is int else "a number"
+    span = (f"between {lo:g} and {hi:g}" if lo is not None and hi is not None
+            else f">= {lo:g}" if lo is not None else f"<= {hi:g}")
+
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            raise argparse.ArgumentTypeError(f"must be {span}, got {text}")
+        return v
+    parse.__name__ = kind.__name__
+    return parse
+
+
+#: The bounded numbers of the command line (one definition each, shared by the sub-commands).
+SEED = _number(int, 0, 2 ** 32 - 1)
+SPP = _number(int, 1, 1 << 16)
+WORKERS = _number(int, 1, 512)
+SIDE = _number(int, 8, 16384)  # image and height-field sides, pixels
+DETREND = _number(int, 0, 10)
+FRACTION = _number(float, 0.0, 1.0)
+
+
 def _cmd_info(args) -> int:
     if args.file:
         from .io import btf_info
-        print(json.dumps(btf_info(args.file), indent=1))
+        d = btf_info(args.file, verify=args.verify)
+        print(json.dumps(d, indent=1))
+        bad = d.get("images_damaged") or {}
+        if bad:  # the summary is printed, and the exit status says the BTF cannot be served
+            i, why = next(iter(bad.items()))
+            raise InputError(args.file, f"{len(bad)} damaged images (first: setting {i}, {why}); "
+                                        f"a resumed synthesis redoes them")
         return 0
     from . import info
     d = info()
@@ -118,8 +169,6 @@ def _cmd_synth_height(args) -> int:
         if a.shape[:2] != h.shape:
             raise InputError(args.albedo, f"size {a.shape[1]}x{a.shape[0]} differs from the height field's {h.shape[1]}x{h.shape[0]}")
         extra = [a]
-    if args.size <= 0:
-        raise InputError(None, f"--size must be positive, got {args.size}")
     if args.detrend is not None:
         _check_detrend(args.detrend, h.shape)
     from .io.atomic import check_output
@@ -155,8 +204,6 @@ def _cmd_synthesize(args) -> int:
         settings = args.settings
     else:
         settings = "grid:5x12"
-    if args.refs < 1 or args.workers < 1:
-        raise InputError(None, "--refs and --workers must be >= 1")
     btf = synthesize_btf(args.samples, args.height, args.out, albedo=args.albedo, settings=settings, size=args.size,
                          refs=args.refs, workers=args.workers, resume=args.resume, seed=args.seed,
                          progress=not args.quiet, isotropic=not args.anisotropic,
@@ -177,10 +224,6 @@ def _pipeline(args, demo: bool) -> int:
         grid = parse_grid(args.grid)
     except ValueError as e:
         raise InputError(None, str(e)) from None
-    if args.workers < 1:
-        raise InputError(None, f"--workers must be >= 1, got {args.workers}")
-    if not demo and args.size is not None and args.size < 16:
-        raise InputError(None, f"--size must be >= 16 pixels, got {args.size}")
     cfg = PipelineConfig(grid=grid, workers=args.workers, demo=demo, method=args.method, detrend=args.detrend)
     if demo:
         from .materials import MATERIALS
@@ -303,16 +346,18 @@ def _cmd_ubo(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mitsuba-btf", description="Synthesize and render Bidirectional Texture Functions.")
+    p = _Parser(prog="mitsuba-btf", description="Synthesize and render Bidirectional Texture Functions.")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("info", help="variant, libLLVM and versions (or describe a BTF file)")
-    s.add_argument("file", nargs="?", help="a BTF file to describe")
+    s.add_argument("file", nargs="?", help="a BTF file to describe (its images are checked against index.jsonl)")
+    s.add_argument("--verify", action="store_true",
+                   help="check every image's checksum, not only its size (reads the whole BTF)")
     s.set_defaults(fn=_cmd_info)
 
     s = sub.add_parser("validate", help="check a sample set folder")
     s.add_argument("folder")
-    s.add_argument("--min-images", type=int, default=0, help="fail unless the set has at least this many images")
+    s.add_argument("--min-images", type=_number(int, 0, 10 ** 6), default=0, help="fail unless the set has at least this many images")
     s.set_defaults(fn=_cmd_validate)
 
     s = sub.add_parser("import", help="write samples.json for a CUReT folder or a light-list photo set")
@@ -326,9 +371,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("material")
     s.add_argument("out")
     s.add_argument("--conditions", default="curet", help="curet | curet92 | grid:NTxNP | FILE (default curet)")
-    s.add_argument("--size", type=int, default=256, help="patch side in pixels (default 256)")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--spp", type=int, default=32, help="samples per pixel (default 32)")
+    s.add_argument("--size", type=SIDE, default=256, help="patch side in pixels (default 256)")
+    s.add_argument("--seed", type=SEED, default=0)
+    s.add_argument("--spp", type=SPP, default=32, help="samples per pixel (default 32)")
     s.add_argument("--unrectified", action="store_true", help="write view-plane (foreshortened) images")
     s.add_argument("--height", help="render this height field (EXR, pixel units) instead of the generator's")
     s.add_argument("--albedo", help="albedo map for --height")
@@ -342,9 +387,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("out")
     s.add_argument("--images", default="auto", help="auto | all | i,j,k,l (indices into samples.json)")
     s.add_argument("--method", default="hfs", choices=["hfs", "hfs-basic", "ps"])
-    s.add_argument("--size", type=int, help="work at this size (square, pixels)")
+    s.add_argument("--size", type=SIDE, help="work at this size (square, pixels)")
     s.add_argument("--crop", help="x,y,w,h crop of the (rectified) images, pixels")
-    s.add_argument("--footprint", type=float,
+    s.add_argument("--footprint", type=_number(float, 0.0, 0.5),
                    help="hfs: side weight a of the pixel-footprint kernel [a, 1-2a, a] (default 1/8: box pixels "
                         "over a surface interpolated between texels; 0: point samples, as the paper)")
     s.set_defaults(fn=_cmd_recover)
@@ -352,13 +397,13 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("synth-height", help="synthesize a new, larger height field (paper Sec. 5)")
     s.add_argument("height")
     s.add_argument("out")
-    s.add_argument("--size", type=int, default=512)
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--size", type=SIDE, default=512)
+    s.add_argument("--seed", type=SEED, default=0)
     s.add_argument("--tileable", action="store_true", help="output wraps at its borders")
     s.add_argument("--albedo", help="albedo map synthesized with the same coordinate map")
     s.add_argument("--albedo-out", help="where to write the synthesized albedo")
     s.add_argument("--coords-out", help="EXR of source (row, col) per output texel")
-    s.add_argument("--detrend", type=int, metavar="ORDER",
+    s.add_argument("--detrend", type=DETREND, metavar="ORDER",
                    help="first subtract the least-squares polynomial surface of this degree (2: a quadric), "
                         "e.g. the shape of a curved object in a recovered height field (default: none)")
     s.set_defaults(fn=_cmd_synth_height)
@@ -371,10 +416,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--grid", help="NTxNP per hemisphere (default 5x12: the paper's 3600 settings)")
     s.add_argument("--conditions", help="curet | curet92")
     s.add_argument("--settings", help="settings file")
-    s.add_argument("--size", type=int, help="output side in pixels (default: the height field's)")
-    s.add_argument("--refs", type=int, default=1, help="M references blended by Eq. 8 (default 1)")
-    s.add_argument("--workers", type=int, default=default_workers(), help="worker processes (default: one per core)")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--size", type=SIDE, help="output side in pixels (default: the height field's)")
+    s.add_argument("--refs", type=_number(int, 1, 64), default=1, help="M references blended by Eq. 8 (default 1)")
+    s.add_argument("--workers", type=WORKERS, default=default_workers(), help="worker processes (default: one per core)")
+    s.add_argument("--seed", type=SEED, default=0)
     s.add_argument("--anisotropic", action="store_true", help="Eq. 6 instead of the isotropic Eq. 7")
     s.add_argument("--template-albedo", dest="template_albedo", action="store_true", default=None,
                    help="render templates with the albedo (the default whenever --albedo is given)")
@@ -389,11 +434,11 @@ def build_parser() -> argparse.ArgumentParser:
                                        "size), and the templates' specular lobe is fitted on its geometry")
     s.add_argument("--no-template-gloss", action="store_true",
                    help="Lambertian templates even when --recovered shows a glossy material (the paper's)")
-    s.add_argument("--calibration", type=float, default=None, metavar="K",
+    s.add_argument("--calibration", type=FRACTION, default=None, metavar="K",
                    help="0..1: how far each copied reference's brightness moves from its sample's own toward "
                         "the template's (default: mitsuba_btf.synthesis.DEFAULT_CALIBRATION; 0: the samples' own "
                         "levels, relit by the templates' brightness ratio)")
-    s.add_argument("--coherence", type=float, default=None, metavar="W",
+    s.add_argument("--coherence", type=_number(float, 0.0, 1e6), default=None, metavar="W",
                    help="blockcopy with --coords: weight of the pull of each block toward the sample point the "
                         "coordinate map gives it, so all settings copy the same points (0 = off)")
     s.add_argument("--no-relight", action="store_true",
@@ -409,8 +454,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--grid", default="3x8", help="BTF grid NTxNP per hemisphere (default 3x8: 576 settings)")
     s.add_argument("--method", choices=("blockcopy", "coherent"), default="blockcopy",
                    help="BTF synthesis method (see `synthesize --help`)")
-    s.add_argument("--detrend", type=int, default=2, metavar="ORDER", help=DETREND_HELP)
-    s.add_argument("--workers", type=int, default=default_workers(), help="worker processes (default: one per core)")
+    s.add_argument("--detrend", type=DETREND, default=2, metavar="ORDER", help=DETREND_HELP)
+    s.add_argument("--workers", type=WORKERS, default=default_workers(), help="worker processes (default: one per core)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_demo)
 
@@ -420,17 +465,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--grid", default="3x8", help="BTF grid NTxNP per hemisphere (default 3x8)")
     s.add_argument("--method", choices=("blockcopy", "coherent"), default="blockcopy",
                    help="BTF synthesis method (see `synthesize --help`)")
-    s.add_argument("--size", type=int, help="working size of the recovered height field (pixels)")
+    s.add_argument("--size", type=_number(int, 16, 16384), help="working size of the recovered height field (pixels)")
     s.add_argument("--crop", help="x,y,w,h of the material in the images (default: largest square in the mask)")
-    s.add_argument("--detrend", type=int, default=2, metavar="ORDER", help=DETREND_HELP)
-    s.add_argument("--workers", type=int, default=default_workers(), help="worker processes (default: one per core)")
+    s.add_argument("--detrend", type=DETREND, default=2, metavar="ORDER", help=DETREND_HELP)
+    s.add_argument("--workers", type=WORKERS, default=default_workers(), help="worker processes (default: one per core)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_run)
 
     s = sub.add_parser("compress", help="compact BTF: truncated PCA of the per-texel ABRDFs")
     s.add_argument("src")
     s.add_argument("dst")
-    s.add_argument("--components", type=int, default=32)
+    s.add_argument("--components", type=_number(int, 1, 1 << 16), default=32)
     s.add_argument("--per-view", action="store_true", help="one factorization per view (Sattler et al. 2003)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_compress)
@@ -445,7 +490,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("render", help="render an XML scene (EXR + tone-mapped PNG)")
     s.add_argument("scene")
     s.add_argument("-o", "--out", required=True, help="output .exr")
-    s.add_argument("--spp", type=int, help="samples per pixel (default: the scene's)")
+    s.add_argument("--spp", type=SPP, help="samples per pixel (default: the scene's)")
     s.add_argument("-D", dest="define", action="append", metavar="NAME=VALUE", help="scene parameter ($name)")
     s.add_argument("--variant", help="Mitsuba variant (default: mitsuba_btf's choice)")
     s.add_argument("--denoise", action="store_true",
@@ -456,7 +501,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("scene-assets", help="write the meshes, textures and BTFs the shipped scenes read")
     s.add_argument("folder")
     s.add_argument("--btf", action="append", metavar="MATERIAL=PATH", help="use this BTF for a material")
-    s.add_argument("--size", type=int, default=64, help="texel size of ground-truth BTFs made here (default 64)")
+    s.add_argument("--size", type=SIDE, default=64, help="texel size of ground-truth BTFs made here (default 64)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_scene_assets)
 

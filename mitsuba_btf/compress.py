@@ -39,7 +39,7 @@ def compress_btf(src: BTF, out, components: int = 32, progress: bool = False, ha
     """
     if components < 1:
         raise InputError(None, f"--components must be >= 1, got {components}")
-    check_output(out, overwrite=False, folder=True)
+    check_output(out, overwrite=False, folder=True, inputs=(src.path,))
     if src.layout != "images":
         raise InputError(src.path, "already compressed")
     _require_complete(src)
@@ -100,9 +100,13 @@ def read_brdf_table(spec: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _require_complete(src: BTF) -> None:
-    missing = src.missing(verify=False)
-    if missing:
-        raise InputError(src.path, f"{len(missing)} images not written yet")
+    c = src.check()
+    if c["damaged"]:
+        i, why = next(iter(c["damaged"].items()))
+        raise InputError(src.image_path(i), f"damaged image of setting {i} ({why}); "
+                                            f"{len(c['damaged'])} damaged in all (`mitsuba-btf info` lists them)")
+    if c["missing"]:
+        raise InputError(src.path, f"{len(c['missing'])} images not written yet")
 
 
 def calibrate_btf(src: BTF, table_settings, table_values, out, m: int = 4, gamma: float = 8.0,
@@ -112,7 +116,7 @@ def calibrate_btf(src: BTF, table_settings, table_values, out, m: int = 4, gamma
     idx, w, _ = eq8_weights(s, table_settings, m, gamma=gamma, isotropic=isotropic)
     brdf = (w * np.clip(np.asarray(table_values, dtype=np.float64), 0, None)[idx]).sum(1)
     target = brdf * np.cos(np.radians(s[:, 2]))
-    out = check_output(out, overwrite=False, folder=True)
+    out = check_output(out, overwrite=False, folder=True, inputs=(src.path,))
     if src.layout != "images":
         raise InputError(src.path, "calibrate needs an uncompressed BTF (layout 'images')")
     _require_complete(src)

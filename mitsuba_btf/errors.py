@@ -14,3 +14,14 @@ class InputError(ValueError):
         self.path = None if path is None else str(path)
         self.problem = problem
         super().__init__(f"{self.path}: {problem}" if self.path else problem)
+
+
+def describe_differences(before: dict, now: dict, ignore=()) -> str:
+    """``"key: A there, B now; ..."`` for the keys whose values differ ("" when none do).
+
+    The refusals to resume an output made with other options use it, so that
+    the user sees which option to change back and to what.
+    """
+    keys = sorted((set(before) | set(now)) - set(ignore))
+    return "; ".join(f"{k}: {before.get(k)!r} there, {now.get(k)!r} now" for k in keys
+                     if before.get(k) != now.get(k))

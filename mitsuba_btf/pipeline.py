@@ -23,13 +23,15 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, describe_differences
+from .io.atomic import check_output
 from .runtime import default_workers
 from .io.images import read_image, write_image
 from .io.samples import SAMPLES_JSON, import_curet, import_light_list, load_sample_set, write_sample_set
@@ -69,6 +71,7 @@ class Pipeline:
         self.progress = progress
         if not cfg.demo and (self.source is None or not self.source.is_dir()):
             raise InputError(self.source, "sample folder not found")
+        check_output(self.out, overwrite=True, folder=True, inputs=(self.source,))
         self.state_path = self.out / "pipeline.json"
         self.state = {"config": self._cfg_json(), "stages": {}}
         if self.state_path.is_file():
@@ -79,8 +82,9 @@ class Pipeline:
                 # it resumes with the current detrend default.
                 old["config"] = oc = {**oc, "detrend": self.state["config"]["detrend"]}
             # The worker count changes speed, not results (the BTF is bit-identical for any count).
-            if {**oc, "workers": None} != {**self.state["config"], "workers": None}:
-                raise InputError(self.state_path, "was written with other options; use a new OUT folder")
+            diff = describe_differences(oc, self.state["config"], ignore=("workers",))
+            if diff:
+                raise InputError(self.state_path, f"was written with other options ({diff}); use a new OUT folder")
             self.state = old
             self.state["config"]["workers"] = self.cfg.workers
         self._created = not self.out.exists()
@@ -106,6 +110,7 @@ class Pipeline:
         if until is not None and until not in STAGES:
             raise ValueError(f"until must be one of {', '.join(STAGES)}, got {until!r}")
         stages = STAGES if until is None else STAGES[:STAGES.index(until) + 1]
+        self._forget_damaged(stages)
         bar = tqdm(stages, desc="pipeline", unit="stage", disable=not self.progress)
         for stage in bar:
             bar.set_postfix_str(stage)
@@ -123,6 +128,59 @@ class Pipeline:
             self._save()
         bar.close()
         return self.summary()
+
+    def _forget_damaged(self, stages) -> None:
+        """Mark the first finished stage whose outputs are damaged, and every later one, as not done.
+
+        A re-run then redoes them (the BTF stage resumes: only its damaged
+        images are made again) rather than serving damaged files as a
+        finished run.
+        """
+        for k, stage in enumerate(stages):
+            if not self.done(stage):
+                continue
+            why = self.damaged(stage)
+            if why is not None:
+                print(f"pipeline: {self.out}: stage {stage} is redone: {why}", file=sys.stderr)
+                for later in STAGES[STAGES.index(stage):]:
+                    self.state["stages"].pop(later, None)
+                self._save()
+                return
+
+    def damaged(self, stage: str) -> str | None:
+        """Why a finished stage's outputs cannot be trusted (None: present and readable)."""
+        try:
+            if stage == "samples":
+                load_sample_set(self.out / "samples")  # reads every image
+            elif stage == "btf":
+                from .io.btf import BTF
+                c = BTF.open(self.btf_path).check()
+                if c["damaged"] or c["missing"]:
+                    bad = c["damaged"] or dict.fromkeys(c["missing"], "missing")
+                    i, why = next(iter(bad.items()))
+                    return f"{len(bad)} images damaged or missing (setting {i}: {why})"
+            else:
+                for f in self._outputs(stage):
+                    if not f.is_file() or f.stat().st_size == 0:
+                        return f"{f}: missing or empty"
+                    if f.suffix in (".exr", ".png"):
+                        read_image(f)
+        except InputError as e:
+            return str(e)
+        return None
+
+    def _outputs(self, stage: str) -> list:
+        """The files a finished stage leaves (those later stages and the user read)."""
+        o = self.out
+        if stage == "recover":
+            return [o / "recovered" / f for f in ("height.exr", "albedo.exr", "normals.exr", "recover.json")]
+        if stage == "heightsynth":
+            return [o / "heightsynth" / f for f in ("exemplar.exr", "height.exr", "albedo.exr", "coords.exr")]
+        if stage == "scenes":
+            return [o / "scenes" / f"{n}.{x}" for n in ("fig9", "fig10", "preview") for x in ("exr", "png")]
+        if stage == "report":
+            return [o / "index.html"] + sorted((o / "figures").glob("*.png"))
+        return []
 
     def summary(self) -> dict:
         st = self.state["stages"]

@@ -142,3 +142,119 @@ def test_the_crop_hint_stays_inside_a_non_square_crop_box(tmp_path):
             x, y, w, w2 = (int(v) for v in hint.split("--crop ")[1].split(" ")[0].split(","))
             assert w == w2 and box[0] <= x and x + w <= box[0] + box[2] and box[1] <= y and y + w <= box[1] + box[3], \
                 (box, corner, hint)
+
+
+RUNNER = """
+import sys
+from mitsuba_btf.pipeline import Pipeline, PipelineConfig
+if __name__ == "__main__":
+    cfg = PipelineConfig(grid=(2, 4), work_size=32, synth_size=48, scene_width=96, scene_spp=4, workers=2)
+    Pipeline(sys.argv[2], cfg, source=sys.argv[1], progress=False).run()
+"""
+
+
+def _outputs(out):
+    """What a run leaves, comparable between two folders: file set, and contents where deterministic."""
+    import numpy as np
+    from mitsuba_btf.io.images import read_image
+    files, exr, data = set(), {}, {}
+    for p in sorted(out.rglob("*")):
+        if not p.is_file():
+            continue
+        rel = str(p.relative_to(out))
+        files.add(rel)
+        if p.suffix == ".json" or p.name == "index.html":
+            continue  # times and the folder's own path
+        if p.name == "index.jsonl":
+            data[rel] = {json.loads(ln)["i"]: json.loads(ln)["sha1"] for ln in p.read_text().splitlines()}
+        elif p.suffix in (".exr", ".png") and "scenes" in p.parts:
+            exr[rel] = read_image(p)  # parallel Monte Carlo sums differ in the last float bits (PNG: 1/255)
+        else:
+            data[rel] = p.read_bytes()
+    return files, exr, data
+
+
+def _assert_same_outputs(a, b):
+    import numpy as np
+    fa, ea, da = a
+    fb, eb, db = b
+    assert fa == fb, (sorted(fa ^ fb))
+    assert da.keys() == db.keys() and all(da[k] == db[k] for k in da), [k for k in da if da[k] != db.get(k)]
+    for k in ea:
+        assert np.allclose(ea[k], eb[k], rtol=1e-4, atol=1.5 / 255 if k.endswith(".png") else 1e-5), k
+
+
+def test_kill_9_in_any_stage_then_a_rerun_gives_the_uninterrupted_outputs(tmp_path):
+    """``kill -9`` during recover, btf and scenes; each re-run's outputs equal an uninterrupted run's."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    cap = tmp_path / "cap"
+    r = run_cli("capture", "pebbles", cap, "--size", "48", "--conditions", "curet92", "--spp", "2", "--quiet")
+    assert r.returncode == 0, r.stderr
+    script = tmp_path / "runner.py"
+    script.write_text(RUNNER)
+
+    def run(out):
+        return subprocess.Popen([sys.executable, str(script), str(cap), str(out)], start_new_session=True,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+    ref = run(tmp_path / "ref")
+    assert ref.wait(600) == 0, ref.stderr.read()[-2000:]
+    want = _outputs(tmp_path / "ref")
+
+    def stages(out):
+        try:
+            return json.loads((out / "pipeline.json").read_text())["stages"]
+        except (OSError, ValueError):
+            return {}
+
+    def btf_images(out):
+        try:
+            return len((out / "material.btf" / "index.jsonl").read_text().splitlines())
+        except OSError:
+            return 0
+
+    inside = {  # the stage is running: the one before is done, it is not, and it has begun writing
+        "recover": lambda out, st: "samples" in st and "recover" not in st,
+        "btf": lambda out, st: "heightsynth" in st and "btf" not in st and btf_images(out) >= 3,
+        "scenes": lambda out, st: "btf" in st and "scenes" not in st and (out / "assets").is_dir(),
+    }
+    for stage, now in inside.items():
+        out = tmp_path / f"kill_{stage}"
+        p = run(out)
+        t0 = time.time()
+        while p.poll() is None and not now(out, stages(out)) and time.time() - t0 < 300:
+            time.sleep(0.01)
+        assert p.poll() is None, f"{stage}: the run ended before it was killed: {p.stderr.read()[-2000:]}"
+        os.killpg(p.pid, signal.SIGKILL)
+        p.wait()
+        assert stage not in stages(out), f"{stage}: finished before the kill"
+        again = run(out)
+        assert again.wait(600) == 0, again.stderr.read()[-2000:]
+        _assert_same_outputs(_outputs(out), want)
+
+
+def test_a_rerun_redoes_a_damaged_stage(tmp_path):
+    """A truncated file of a finished stage: the re-run redoes that stage and the later ones, not earlier ones."""
+    import subprocess
+    import sys
+    cap = tmp_path / "cap"
+    r = run_cli("capture", "pebbles", cap, "--size", "48", "--conditions", "curet92", "--spp", "2", "--quiet")
+    assert r.returncode == 0, r.stderr
+    script = tmp_path / "runner.py"
+    script.write_text(RUNNER)
+    out = tmp_path / "out"
+    run = [sys.executable, str(script), str(cap), str(out)]
+    assert subprocess.run(run, capture_output=True).returncode == 0
+    want = _outputs(out)
+    rec = (out / "recovered" / "height.exr").stat().st_mtime_ns
+    img = out / "material.btf" / "images" / "00011.exr"
+    img.write_bytes(img.read_bytes()[:100])
+    r = subprocess.run(run, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "stage btf is redone" in r.stderr and "setting 11" in r.stderr
+    _assert_same_outputs(_outputs(out), want)
+    assert (out / "recovered" / "height.exr").stat().st_mtime_ns == rec  # earlier stages are kept

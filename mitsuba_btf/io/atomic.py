@@ -56,12 +56,14 @@ def write_json_atomic(path, obj) -> None:
     publish(tmp, path)
 
 
-def check_output(path, overwrite: bool, folder: bool = False) -> Path:
+def check_output(path, overwrite: bool, folder: bool = False, inputs=()) -> Path:
     """Refuse, before any work, an output path that cannot or may not be written.
 
     Raises :class:`~mitsuba_btf.errors.InputError` naming ``path`` when the
-    nearest existing ancestor is not a folder, when ``path`` is a folder but
-    a file is expected, or (``overwrite=False``) when it exists at all.
+    nearest existing ancestor is not a folder or not writable, when ``path``
+    is a folder but a file is expected, when it lies inside one of the
+    ``inputs`` folders (which would be read while being written), or
+    (``overwrite=False``) when it exists at all.
     """
     from ..errors import InputError
     p = Path(path)
@@ -70,6 +72,13 @@ def check_output(path, overwrite: bool, folder: bool = False) -> Path:
         anc = anc.parent
     if not anc.is_dir():
         raise InputError(p, f"cannot write here: {anc} is not a folder")
+    if not os.access(anc, os.W_OK | os.X_OK):
+        raise InputError(p, f"cannot write here: no permission to write in {anc}")
+    for src in inputs:
+        if src is not None and Path(src).is_dir():
+            a, b = p.resolve(), Path(src).resolve()
+            if a == b or b in a.parents:
+                raise InputError(p, f"is inside the input {src}; choose an output outside it")
     if p.is_dir() and not folder:
         raise InputError(p, "is a folder, expected a file name")
     if p.exists() and not overwrite:

@@ -7,13 +7,16 @@ Layout (``NAME.btf/``)::
                     height field used, radiometric convention, isotropy, parameters)
     images/00000.exr ... one EXR per setting (half or float; linear radiance),
                     rectified to the surface plane: texel (col, row) <-> surface point
-    index.jsonl     append-only log, one line per finished image: {"i": 12, "sha1": "..."}
+    index.jsonl     append-only log, one line per finished image:
+                    {"i": 12, "sha1": "...", "bytes": 24779}
 
 Each image is written to a temporary file and renamed into place, then its
-SHA-1 is appended to ``index.jsonl``; so a writer killed at any moment (even
-``kill -9``) leaves only finished images, and on resume an image counts as
-done only when its file exists and its checksum matches the log (a truncated,
-corrupt or unlogged image is redone).  Reading one setting opens one file.
+SHA-1 and size are appended to ``index.jsonl``; so a writer killed at any
+moment (even ``kill -9``) leaves only finished images, and on resume an image
+counts as done only when its file exists and its checksum matches the log (a
+truncated, corrupt or unlogged image is redone).  Reading one setting opens
+one file, and refuses it when its size is not the logged one
+(:meth:`BTF.check` tells every damaged image; by checksum with ``verify``).
 
 Images follow the radiometric convention of :mod:`mitsuba_btf.render`:
 outgoing radiance under a unit-irradiance directional light (the stored
@@ -51,6 +54,14 @@ def _sha1(path: Path) -> str:
     return h.hexdigest()
 
 
+def _first_differing(a: np.ndarray, b: np.ndarray) -> str:
+    """``", first at row i: [...] there, [...] now"`` for two settings tables of equal length ("" otherwise)."""
+    if a.shape != b.shape:
+        return ""
+    i = int(np.argmax(np.any(np.abs(a - b) > 1e-5, axis=1)))
+    return f", first at row {i}: {a[i].round(3).tolist()} there, {b[i].round(3).tolist()} now"
+
+
 class BTF:
     """A BTF on disk (see the module doc).  Open with :meth:`open`, create with :meth:`create`.
 
@@ -72,6 +83,7 @@ class BTF:
         self.layout = header.get("layout", "images")
         self.pixel_type = header.get("pixel_type", "half")
         self._model = None
+        self._sizes = None  # logged image sizes, read on the first image_at
 
     # -- creation --------------------------------------------------------------
     @classmethod
@@ -102,9 +114,13 @@ class BTF:
             if not resume:
                 raise InputError(path, "already exists (use --resume to continue it, or remove it)")
             old = cls.open(path)
-            if old.settings.shape != settings.shape or not np.allclose(old.settings, settings, atol=1e-5) \
-                    or tuple(old.shape) != shape:
-                raise InputError(path / HEADER, "cannot resume: settings or image shape differ from this run")
+            if tuple(old.shape) != shape:
+                raise InputError(path / HEADER, f"cannot resume: image shape {list(old.shape)} there, "
+                                                f"{list(shape)} now")
+            if old.settings.shape != settings.shape or not np.allclose(old.settings, settings, atol=1e-5):
+                raise InputError(path / HEADER, f"cannot resume: settings differ ({len(old.settings)} there, "
+                                                f"{len(settings)} now" + _first_differing(old.settings, settings)
+                                 + ")")
             old.remove_temporaries()
             return old
         with atomic_folder(path) as tmp:
@@ -163,17 +179,61 @@ class BTF:
                 gone.append(p)
         return gone
 
-    def _logged(self) -> dict:
+    def _log(self) -> dict:
+        """``{index: (sha1, bytes or None)}`` from ``index.jsonl`` (the last line of an index wins)."""
         done = {}
         p = self.path / INDEX
         if p.is_file():
             for line in p.read_text().splitlines():
                 try:
                     e = json.loads(line)
-                    done[int(e["i"])] = e["sha1"]
+                    done[int(e["i"])] = (str(e["sha1"]), None if e.get("bytes") is None else int(e["bytes"]))
                 except (ValueError, KeyError, TypeError):
                     continue  # a line cut short by a kill: that image is redone
         return done
+
+    def _logged(self) -> dict:
+        return {i: sha for i, (sha, _) in self._log().items()}
+
+    def _damage(self, i: int, entry, verify: bool) -> str | None:
+        """Why logged image ``i`` cannot be served (None: intact).
+
+        Without ``verify`` the file's size is compared with the logged one (a
+        stat); an entry logged before sizes were (no ``bytes``) is checked by
+        its checksum, as everything is with ``verify``.
+        """
+        sha, size = entry
+        p = self.image_path(i)
+        if not p.is_file():
+            return "file missing (logged as written)"
+        if size is not None and p.stat().st_size != size:
+            return f"{p.stat().st_size} bytes, index.jsonl logged {size}"
+        if (verify or size is None) and _sha1(p) != sha:
+            return "checksum differs from index.jsonl"
+        return None
+
+    def check(self, verify: bool = False) -> dict:
+        """The state of every image: ``{"done": [...], "missing": [...], "damaged": {i: reason}}``.
+
+        ``missing``: not written yet (never logged); ``damaged``: logged as
+        written but its file is gone, of another size than logged or (with
+        ``verify``, and always for entries without a logged size) of another
+        checksum.  A compressed (``pca``) BTF has no image files: all done.
+        """
+        if self.layout != "images":
+            return {"done": list(range(len(self))), "missing": [], "damaged": {}}
+        log = self._log()
+        done, missing, damaged = [], [], {}
+        for i in range(len(self)):
+            if i not in log:
+                missing.append(i)
+                continue
+            why = self._damage(i, log[i], verify)
+            if why is None:
+                done.append(i)
+            else:
+                damaged[i] = why
+        return {"done": done, "missing": missing, "damaged": damaged}
 
     def write(self, i: int, img: np.ndarray) -> None:
         """Store the image of setting ``i`` (atomic; then logged with its checksum)."""
@@ -188,17 +248,12 @@ class BTF:
         # No fsync: a killed process loses nothing the OS has accepted; after a power cut
         # an unlogged or mismatching image is simply redone on resume.
         with open(self.path / INDEX, "a") as f:
-            f.write(json.dumps({"i": int(i), "sha1": digest}) + "\n")
+            f.write(json.dumps({"i": int(i), "sha1": digest, "bytes": p.stat().st_size}) + "\n")
+        self._sizes = None
 
     def done(self, verify: bool = True) -> set:
-        """Indices whose image is finished: file present and, with ``verify``, checksum as logged."""
-        logged = self._logged()
-        out = set()
-        for i, digest in logged.items():
-            p = self.image_path(i)
-            if p.is_file() and (not verify or _sha1(p) == digest):
-                out.add(i)
-        return out
+        """Indices whose image is finished and intact: size (with ``verify``: checksum) as logged."""
+        return set(self.check(verify)["done"])
 
     def missing(self, verify: bool = True) -> list:
         """Indices still to do (corrupt or truncated images count as missing)."""
@@ -230,6 +285,12 @@ class BTF:
         p = self.image_path(i)
         if not p.is_file():
             raise InputError(p, f"image of setting {i} not written yet")
+        if self._sizes is None:
+            self._sizes = {k: size for k, (_, size) in self._log().items()}
+        size = self._sizes.get(i)
+        if size is not None and p.stat().st_size != size:
+            raise InputError(p, f"image of setting {i} is damaged: {p.stat().st_size} bytes, index.jsonl logged "
+                                f"{size} (a resumed synthesis redoes it)")
         a = read_image(p)
         a = a[..., None] if a.ndim == 2 else a
         if a.shape != tuple(self.shape):
@@ -268,12 +329,16 @@ class BTF:
             out[i] = self.image_at(i)
         return out
 
-    def info(self) -> dict:
-        """Summary for ``mitsuba-btf info FILE``."""
+    def info(self, verify: bool = False) -> dict:
+        """Summary for ``mitsuba-btf info FILE``, with the images' state (:meth:`check`)."""
         d = {"path": str(self.path), "layout": self.layout, "settings": len(self),
              "shape": list(self.shape), "pixel_type": self.pixel_type, "meta": self.meta}
         if self.layout == "images":
-            d["images_done"] = len(self.done(verify=False))
+            c = self.check(verify)
+            d["images_done"] = len(c["done"])
+            d["images_missing"] = _ranges(c["missing"])
+            d["images_damaged"] = {str(i): why for i, why in c["damaged"].items()}
+            d["verified"] = "checksums" if verify else "sizes"
         s = self.settings
         d["view_theta_range"] = [float(s[:, 0].min()), float(s[:, 0].max())]
         d["light_theta_range"] = [float(s[:, 2].min()), float(s[:, 2].max())]
@@ -283,6 +348,21 @@ class BTF:
         return d
 
 
-def btf_info(path) -> dict:
-    """``mitsuba-btf info FILE``: a BTF's summary."""
-    return BTF.open(path).info()
+def btf_info(path, verify: bool = False) -> dict:
+    """``mitsuba-btf info FILE``: a BTF's summary (``verify``: images checked by checksum)."""
+    return BTF.open(path).info(verify)
+
+
+def _ranges(indices) -> str:
+    """``"0-4, 7, 9-10"`` for sorted indices ("" for none)."""
+    out, run = [], []
+    for i in indices:
+        if run and i == run[-1] + 1:
+            run.append(i)
+            continue
+        if run:
+            out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
+        run = [i]
+    if run:
+        out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
+    return ", ".join(out)

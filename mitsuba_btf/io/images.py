@@ -7,7 +7,10 @@ at the top of the image.  EXR values are linear; 8/16-bit files are scaled to
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
+import threading
 import tempfile
 from pathlib import Path
 
@@ -40,10 +43,63 @@ def to_gray(img: np.ndarray) -> np.ndarray:
     return (img[..., 0] * 0.212671 + img[..., 1] * 0.715160 + img[..., 2] * 0.072169).astype(np.float32)
 
 
+_FD_LOCK = threading.Lock()
+
+
+def _flush_c_streams() -> None:
+    """Flush C stdio buffers (where C++ libraries' std::cout lines wait) before a descriptor changes."""
+    try:
+        import ctypes
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):
+        pass
+
+
+@contextlib.contextmanager
+def _library_messages():
+    """Collect what libraries print meanwhile (a list of lines, filled on exit).
+
+    OpenEXR prints its own diagnostics of a damaged file before it raises:
+    from C++ on descriptor 2, and through Python's ``sys.stdout``.  The caller
+    turns the failure into one line naming the file, so those messages are
+    kept out of the terminal and out of a command's stdout (``info`` prints
+    JSON there).  When the read succeeds, whatever was printed is passed on
+    to stderr.
+    """
+    import io
+    lines: list[str] = []
+    py_out, py_err = sys.stdout, sys.stderr
+    for s in (py_out, py_err):
+        try:
+            s.flush()
+        except (AttributeError, OSError, ValueError):
+            pass
+    # C++ writes to descriptors 1 and 2 whatever Python's sys.stdout is (a capture, a pipe).
+    with _FD_LOCK, tempfile.TemporaryFile() as sink:
+        _flush_c_streams()
+        saved = [(fd, os.dup(fd)) for fd in (1, 2)]
+        for fd, _ in saved:
+            os.dup2(sink.fileno(), fd)
+        sys.stdout, sys.stderr = io.StringIO(), io.StringIO()
+        try:
+            yield lines
+        finally:
+            caught = sys.stdout.getvalue() + sys.stderr.getvalue()
+            sys.stdout, sys.stderr = py_out, py_err
+            _flush_c_streams()
+            for fd, keep in saved:
+                os.dup2(keep, fd)
+                os.close(keep)
+            sink.seek(0)
+            lines.extend(sink.read().decode("utf-8", "replace").splitlines())
+            lines.extend(caught.splitlines())
+
+
 def _read_exr(path: Path) -> np.ndarray:
     import OpenEXR
+    msgs: list[str] = []
     try:
-        with OpenEXR.File(str(path)) as f:
+        with _library_messages() as msgs, OpenEXR.File(str(path)) as f:
             ch = f.channels()
             if "RGB" in ch:
                 a = ch["RGB"].pixels
@@ -60,6 +116,8 @@ def _read_exr(path: Path) -> np.ndarray:
         raise
     except Exception as e:  # OpenEXR raises RuntimeError for truncated/corrupt files
         raise InputError(path, f"unreadable or truncated EXR ({e})") from None
+    for line in msgs:  # a successful read's warnings stay visible
+        print(line, file=sys.stderr)
     if a.ndim == 3 and a.shape[2] == 1:
         a = a[..., 0]
     return a

@@ -301,6 +301,13 @@ def _publish_checked(out: Path, meta: dict, source: Path) -> Path:
     return out
 
 
+def _check_import_out(out) -> None:
+    """An importer's ``out`` (a folder for samples.json) refused before the images are read."""
+    if out is not None:
+        from .atomic import check_output
+        check_output(out, overwrite=True, folder=True)
+
+
 def import_curet(folder, out=None) -> Path:
     """Describe a CUReT material folder (``sampleNN/NN-kkk.bmp``) as a sample set.
 
@@ -323,6 +330,7 @@ def import_curet(folder, out=None) -> Path:
         be read; then nothing is written (an earlier ``samples.json`` stays).
     """
     folder = Path(folder)
+    _check_import_out(out)
     if not folder.is_dir():
         raise InputError(folder, "CUReT folder not found")
     pat = re.compile(r"^(\d+)-(\d{3})\.(bmp|png|tif|tiff|exr)$", re.IGNORECASE)
@@ -388,6 +396,7 @@ def import_light_list(folder, lights=None, out=None, encoding: str = "linear") -
     raises :class:`~mitsuba_btf.errors.InputError` and nothing is written.
     """
     folder = Path(folder)
+    _check_import_out(out)
     if not folder.is_dir():
         raise InputError(folder, "folder not found")
     if lights is None:

@@ -58,6 +58,8 @@ def import_ubo_zip(zip_path, out, progress: bool = False, resume: bool = False) 
     """
     import imageio.v3 as iio
     zip_path = Path(zip_path)
+    if not resume:
+        check_output(out, overwrite=False, folder=True)
     if not zip_path.is_file():
         raise InputError(zip_path, "zip not found")
     try:
@@ -157,6 +159,7 @@ def import_ubo2014(path, out, progress: bool = False) -> BTF:
         raise InputError(path, "reading UBO2014 .btf needs the optional 'btf-extractor' package "
                                "(pip install 'mitsuba-btf[ubo2014]')") from None
     path = Path(path)
+    check_output(out, overwrite=False, folder=True)
     if not path.is_file():
         raise InputError(path, "file not found")
     src = Ubo2014(str(path))

@@ -262,6 +262,8 @@ def write_result(result: RecoveryResult, out) -> Path:
 def recover_to_folder(samples, out, images="auto", method: str = "hfs", size: int | None = None, crop=None,
                       params: HFSParams | None = None) -> RecoveryResult:
     """:func:`recover`, then write the result into ``out`` (nothing is written if recovery fails)."""
+    from ..io.atomic import check_output
+    check_output(out, overwrite=True, folder=True, inputs=(samples.root if isinstance(samples, SampleSet) else samples,))
     res = recover(samples, images=images, method=method, size=size, crop=crop, params=params)
     write_result(res, out)
     return res

@@ -22,9 +22,11 @@ def render_scene(scene_path, out, spp: int | None = None, defines: dict | None =
     raw Monte Carlo estimate (measurements use it).
     """
     import mitsuba as mi
+    from ..io.atomic import check_output
     scene_path = Path(scene_path)
+    check_output(out, overwrite=True)  # before the (long) scene load
     if not scene_path.is_file():
-        raise InputError(scene_path, "scene file not found")
+        raise InputError(scene_path, "is a folder, not a scene file" if scene_path.is_dir() else "scene file not found")
     try:
         scene = mi.load_file(str(scene_path), **(defines or {}))
     except Exception as e:  # Mitsuba reports parse/plugin errors as RuntimeError

@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, describe_differences
 from ..io.atomic import check_output
 from ..io.btf import BTF
 from ..io.images import read_image
@@ -600,7 +600,8 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     BTF
         The opened BTF (complete unless ``limit`` stopped early).
     """
-    check_output(out, overwrite=True, folder=True)  # a parent that is a file: refused before any work
+    # A parent that is a file, or an output inside the samples it reads: refused before any work.
+    check_output(out, overwrite=True, folder=True, inputs=(samples.root if isinstance(samples, SampleSet) else samples,))
     s = samples if isinstance(samples, SampleSet) else load_sample_set(samples)
     h = load_height(height)
     a = None
@@ -672,10 +673,8 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     btf = BTF.create(out, tset, h.shape + (channels,), meta, pixel_type=pixel_type, resume=resume)
     old = btf.meta.get("params") if resume else None
     if old not in (None, params):
-        diff = [f"{k}: {old.get(k)!r} there, {params.get(k)!r} now" for k in sorted(set(old) | set(params))
-                if old.get(k) != params.get(k)]
         raise InputError(Path(out) / "btf.json", "cannot resume: synthesis parameters differ from this run's ("
-                         + "; ".join(diff) + ")")
+                         + describe_differences(old, params) + ")")
     if resume and btf.meta.get("height_file") is None and meta["height_file"] is not None:
         btf.update_meta(height_file=meta["height_file"])  # a BTF begun before the field was recorded
     missing = btf.missing()
