@@ -31,10 +31,11 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError, describe_differences
-from .io.atomic import check_output
+from .io.atomic import check_output, exclusive_writer
 from .runtime import default_workers
 from .io.images import read_image, write_image
-from .io.samples import SAMPLES_JSON, import_curet, import_light_list, load_sample_set, write_sample_set
+from .io.samples import (SAMPLES_JSON, detect_layout, import_curet, import_light_list, load_sample_set,
+                         write_sample_set)
 
 STAGES = ("samples", "recover", "heightsynth", "btf", "scenes", "report")
 
@@ -106,10 +107,20 @@ class Pipeline:
 
     def run(self, until: str | None = None) -> dict:
         """Run every unfinished stage (up to and including ``until``); returns the summary (times, figures)."""
-        from tqdm import tqdm
         if until is not None and until not in STAGES:
             raise ValueError(f"until must be one of {', '.join(STAGES)}, got {until!r}")
         stages = STAGES if until is None else STAGES[:STAGES.index(until) + 1]
+        try:
+            with exclusive_writer(self.out):  # a second run into the same OUT is refused
+                self._run_stages(stages)
+        except InputError:
+            if self._created and not self.state["stages"]:
+                shutil.rmtree(self.out, ignore_errors=True)  # bad input: leave nothing behind
+            raise
+        return self.summary()
+
+    def _run_stages(self, stages) -> None:
+        from tqdm import tqdm
         self._forget_damaged(stages)
         bar = tqdm(stages, desc="pipeline", unit="stage", disable=not self.progress)
         for stage in bar:
@@ -117,17 +128,11 @@ class Pipeline:
             if self.done(stage):
                 continue
             t = time.perf_counter()
-            try:
-                info = getattr(self, f"stage_{stage}")() or {}
-            except InputError:
-                if self._created and not self.state["stages"]:
-                    shutil.rmtree(self.out, ignore_errors=True)  # bad input: leave nothing behind
-                raise
+            info = getattr(self, f"stage_{stage}")() or {}
             info.update(done=True, time_s=round(time.perf_counter() - t, 2))
             self.state["stages"][stage] = info
             self._save()
         bar.close()
-        return self.summary()
 
     def _forget_damaged(self, stages) -> None:
         """Mark the first finished stage whose outputs are damaged, and every later one, as not done.
@@ -337,11 +342,10 @@ def import_any(src: Path, work: Path):
     src = Path(src)
     if (src / SAMPLES_JSON).is_file():
         return load_sample_set(src)
-    names = [p.name for p in src.iterdir()]
-    import re
-    if any(re.match(r"^\d+-\d{3}\.(bmp|png|tif|tiff|exr)$", n, re.I) for n in names):
+    layout = detect_layout(src)
+    if layout == "curet":
         return load_sample_set(import_curet(src, work), check_images=False)  # the importer read them all
-    if any(re.match(r"^.+\.\d+\.(png|tif|tiff|bmp|exr|jpg)$", n, re.I) for n in names):
+    if layout == "lights":
         return load_sample_set(import_light_list(src, out=work), check_images=False)
     raise InputError(src, "no samples.json, CUReT images (NN-kkk.bmp) or light-list photos (NAME.NN.png)")
 

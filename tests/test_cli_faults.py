@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import zipfile
 
 import numpy as np
@@ -48,6 +49,10 @@ def box(tmp_path_factory):
     (d / "broken.xml").write_text("<scene version='3.0.0'><shape type=")
     (d / "settings_bad.txt").write_text("0 0 30\n")
     (d / "curet_like").mkdir()
+    (d / "lightlist").mkdir()  # photos named as a light-list set, without samples.json
+    shutil.copy(d / "ok.png", d / "lightlist" / "stone.00.png")
+    (d / "curet_folder").mkdir()
+    shutil.copy(d / "ok.png", d / "curet_folder" / "08-001.png")
     return d
 
 
@@ -114,6 +119,8 @@ CASES = [
     ("capture-height-folder", "capture pebbles {d}/cap --height {d}/adir", "adir"),
     ("capture-conditions-bad-file", "capture pebbles {d}/cap --conditions {d}/settings_bad.txt",
      "settings_bad.txt"),
+    ("recover-light-list-folder", "recover {d}/lightlist {d}/rec", "mitsuba-btf import lights"),
+    ("synthesize-curet-folder", "synthesize {d}/curet_folder --height {d}/h.exr {d}/o.btf", "mitsuba-btf import curet"),
     ("recover-samples-missing", "recover {d}/nothing {d}/rec", "nothing"),
     ("recover-samples-file", "recover {d}/afile.txt {d}/rec", "afile.txt"),
     ("synth-height-missing", "synth-height {d}/nothing.exr {d}/o.exr", "nothing.exr"),
@@ -215,3 +222,59 @@ def test_a_resume_refusal_names_each_differing_option_with_both_values(tmp_path,
         BTF.create(tmp_path / "a.btf", regular_grid(2, 4), (8, 8, 3), resume=True)
     with pytest.raises(Exception, match=r"settings differ \(64 there, 16 now"):
         BTF.create(tmp_path / "a.btf", regular_grid(1, 4), (4, 4, 3), resume=True)
+
+
+HOLDER = """
+import sys, time
+from mitsuba_btf.synthesis import synthesize_btf
+if __name__ == "__main__":
+    d = sys.argv[1]
+    synthesize_btf(d + "/samples", d + "/h.exr", sys.argv[2], settings="grid:2x4", workers=1, progress=False,
+                   resume=True, callback=lambda i: (print("wrote", i, flush=True), time.sleep(0.3)))
+"""
+
+
+def test_a_second_writer_is_refused_while_the_first_runs_and_a_killed_one_leaves_no_stale_lock(box, tmp_path):
+    import signal
+    import subprocess
+    import sys
+    from mitsuba_btf.io.atomic import exclusive_writer
+    from mitsuba_btf.io.btf import BTF
+    from conftest import run_cli
+    out = tmp_path / "o.btf"
+    script = tmp_path / "holder.py"
+    script.write_text(HOLDER)
+    first = subprocess.Popen([sys.executable, str(script), str(box), str(out)], stdout=subprocess.PIPE, text=True,
+                             start_new_session=True)
+    assert first.stdout.readline().startswith("wrote"), "the first writer did not start"
+    args = ("synthesize", box / "samples", "--height", box / "h.exr", out, "--grid", "2x4", "--resume", "--quiet")
+    r = run_cli(*args)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and f"process {first.pid}" in lines[0], r.stderr
+    os.killpg(first.pid, signal.SIGKILL)
+    first.wait()
+    assert (out / ".lock").exists()  # left by the kill, and not in the way:
+    r = run_cli(*args)
+    assert r.returncode == 0, r.stderr
+    assert BTF.open(out).missing() == [] and not (out / ".lock").exists()
+    # A run into a folder another process writes is refused the same way, before it writes anything.
+    run_out = tmp_path / "run"
+    run_out.mkdir()
+    with exclusive_writer(run_out):
+        r = run_cli("run", box / "samples", run_out, "--quiet")
+        assert r.returncode == 2 and f"process {os.getpid()}" in r.stderr, r.stderr
+        assert sorted(p.name for p in run_out.iterdir()) == [".lock"]
+
+
+def test_the_readme_example_outputs_are_git_ignored():
+    """What the README's commands write into the checkout stays out of `git status`."""
+    import shutil
+    import subprocess
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    if shutil.which("git") is None or not (root / ".git").exists():
+        pytest.skip("not a git checkout")
+    names = ["demo_out/index.html", "demo_coh/material.btf/btf.json", "rock_out/index.html", "assets/a.exr",
+             "fig10.exr", "fig10.png", "out/x", "eval_scene_out/results.json", "pebbles.btf/btf.json"]
+    r = subprocess.run(["git", "check-ignore", "--no-index", *names], cwd=root, capture_output=True, text=True)
+    assert sorted(r.stdout.split()) == sorted(names), r.stdout

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import tempfile
@@ -84,3 +85,50 @@ def check_output(path, overwrite: bool, folder: bool = False, inputs=()) -> Path
     if p.exists() and not overwrite:
         raise InputError(p, "already exists; remove it or choose another output")
     return p
+
+
+#: Name of the lock file a writer holds inside its output folder.
+LOCK_NAME = ".lock"
+
+
+@contextlib.contextmanager
+def exclusive_writer(folder):
+    """Hold ``folder/.lock`` meanwhile: a second writer into ``folder`` is refused, naming the first.
+
+    The lock is the kernel's (``flock``): a writer killed even by ``kill -9``
+    releases it, so a stale lock file never blocks a resume.  The file holds
+    the owner's process id, for the refusal's message, and is removed when the
+    writer finishes.
+
+    Raises
+    ------
+    InputError
+        Another process writes into ``folder``.
+    """
+    import fcntl
+
+    from ..errors import InputError
+    lock = Path(folder) / LOCK_NAME
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            owner = os.pread(fd, 80, 0).decode("utf-8", "replace").strip() or "another process"
+            os.close(fd)
+            raise InputError(folder, f"is being written by {owner} (lock file {lock}); wait for it to finish "
+                                     f"or choose another output") from None
+        try:
+            same = os.fstat(fd).st_ino == os.stat(lock).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)  # the previous owner removed the file we opened as it finished: lock the new one
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"process {os.getpid()}\n".encode(), 0)
+    try:
+        yield lock
+    finally:
+        lock.unlink(missing_ok=True)  # while still held, so that no other writer's file is removed
+        os.close(fd)

@@ -127,6 +127,24 @@ def _looks_like_radians(settings: np.ndarray) -> bool:
                 and (thetas.max() > 0.05 or np.abs(phis).max() > 0.05))
 
 
+#: File names of the folders :func:`detect_layout` recognizes.
+CURET_NAME = re.compile(r"^(\d+)-(\d{3})\.(bmp|png|tif|tiff|exr)$", re.IGNORECASE)
+LIGHT_LIST_NAME = re.compile(r"^.+\.\d+\.(png|tif|tiff|bmp|exr|jpg)$", re.IGNORECASE)
+
+
+def detect_layout(folder) -> str | None:
+    """``"curet"`` (``NN-kkk.bmp`` images), ``"lights"`` (``NAME.NN.png`` photos) or None for a folder."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return None
+    names = [p.name for p in folder.iterdir()]
+    if any(CURET_NAME.match(n) for n in names):
+        return "curet"
+    if any(LIGHT_LIST_NAME.match(n) for n in names):
+        return "lights"
+    return None
+
+
 def load_sample_set(folder, check_images: bool = True) -> SampleSet:
     """Read and validate a sample set folder.
 
@@ -149,7 +167,12 @@ def load_sample_set(folder, check_images: bool = True) -> SampleSet:
     if not root.is_dir():
         raise InputError(root, "sample set folder not found")
     if not jpath.is_file():
-        raise InputError(jpath, "missing samples.json")
+        layout = detect_layout(root)
+        hint = ("" if layout is None else
+                f"; it holds {'CUReT images' if layout == 'curet' else 'light-list photos'}: describe them with "
+                f"`mitsuba-btf import {layout} {root} --out FOLDER`, then give FOLDER (`mitsuba-btf run` imports "
+                f"them itself)")
+        raise InputError(jpath, "missing samples.json" + hint)
     try:
         meta = json.loads(jpath.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
@@ -333,7 +356,7 @@ def import_curet(folder, out=None) -> Path:
     _check_import_out(out)
     if not folder.is_dir():
         raise InputError(folder, "CUReT folder not found")
-    pat = re.compile(r"^(\d+)-(\d{3})\.(bmp|png|tif|tiff|exr)$", re.IGNORECASE)
+    pat = CURET_NAME
     table = curet_conditions()
     found = []
     for f in sorted(folder.iterdir()):

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, describe_differences
-from ..io.atomic import check_output
+from ..io.atomic import check_output, exclusive_writer
 from ..io.btf import BTF
 from ..io.images import read_image
 from ..io.samples import SampleSet, load_sample_set
@@ -671,29 +671,30 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
                           "coherent gather through the geometry-synthesis coordinate map (mitsuba_btf.synthesis.coherent)"),
             "params": params}
     btf = BTF.create(out, tset, h.shape + (channels,), meta, pixel_type=pixel_type, resume=resume)
-    old = btf.meta.get("params") if resume else None
-    if old not in (None, params):
-        raise InputError(Path(out) / "btf.json", "cannot resume: synthesis parameters differ from this run's ("
-                         + describe_differences(old, params) + ")")
-    if resume and btf.meta.get("height_file") is None and meta["height_file"] is not None:
-        btf.update_meta(height_file=meta["height_file"])  # a BTF begun before the field was recorded
-    missing = btf.missing()
-    todo = missing if limit is None else missing[:max(0, int(limit))]
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(tset), initial=len(tset) - len(missing), desc="synthesize", unit="img",
-                   smoothing=0.05)
-    try:
-        for i, img in _run(cfg, s, todo, workers):
-            btf.write(i, img)
+    with exclusive_writer(btf.path):  # a second synthesis into the same BTF is refused
+        old = btf.meta.get("params") if resume else None
+        if old not in (None, params):
+            raise InputError(Path(out) / "btf.json", "cannot resume: synthesis parameters differ from this run's ("
+                             + describe_differences(old, params) + ")")
+        if resume and btf.meta.get("height_file") is None and meta["height_file"] is not None:
+            btf.update_meta(height_file=meta["height_file"])  # a BTF begun before the field was recorded
+        missing = btf.missing()
+        todo = missing if limit is None else missing[:max(0, int(limit))]
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=len(tset), initial=len(tset) - len(missing), desc="synthesize", unit="img",
+                       smoothing=0.05)
+        try:
+            for i, img in _run(cfg, s, todo, workers):
+                btf.write(i, img)
+                if bar is not None:
+                    bar.update(1)
+                if callback is not None:
+                    callback(i)
+        finally:
             if bar is not None:
-                bar.update(1)
-            if callback is not None:
-                callback(i)
-    finally:
-        if bar is not None:
-            bar.close()
+                bar.close()
     return btf
 
 
