@@ -130,6 +130,13 @@ def test_outputs_are_never_overwritten_nor_half_written(small_btf, tmp_path):
     shutil.copytree(small_btf.path, other)
     shutil.copy(capture_btf("pebbles", tmp_path / "tiny.btf", regular_grid(1, 2), size=8, spp=1).image_path(0),
                 other / "images" / "00001.exr")
+    with pytest.raises(InputError, match="00001.exr.*damaged"):  # its size is not the logged one
+        BTF.open(other).image_at(1)
+    # Logged as it is (a writer of another shape), the header's shape check refuses it.
+    from mitsuba_btf.io.btf import _sha1
+    f = other / "images" / "00001.exr"
+    with open(other / "index.jsonl", "a") as log:
+        log.write(json.dumps({"i": 1, "sha1": _sha1(f), "bytes": f.stat().st_size}) + "\n")
     with pytest.raises(InputError, match="00001.exr.*header says 16x16"):
         BTF.open(other).image_at(1)
 

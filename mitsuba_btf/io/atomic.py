@@ -75,15 +75,15 @@ def check_output(path, overwrite: bool, folder: bool = False, inputs=()) -> Path
         raise InputError(p, f"cannot write here: {anc} is not a folder")
     if not os.access(anc, os.W_OK | os.X_OK):
         raise InputError(p, f"cannot write here: no permission to write in {anc}")
+    if p.is_dir() and not folder:
+        raise InputError(p, "is a folder, expected a file name")
+    if p.exists() and not overwrite:
+        raise InputError(p, "already exists; remove it or choose another output")
     for src in inputs:
         if src is not None and Path(src).is_dir():
             a, b = p.resolve(), Path(src).resolve()
             if a == b or b in a.parents:
                 raise InputError(p, f"is inside the input {src}; choose an output outside it")
-    if p.is_dir() and not folder:
-        raise InputError(p, "is a folder, expected a file name")
-    if p.exists() and not overwrite:
-        raise InputError(p, "already exists; remove it or choose another output")
     return p
 
 
