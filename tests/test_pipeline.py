@@ -184,18 +184,26 @@ def _assert_same_outputs(a, b):
         assert np.allclose(ea[k], eb[k], rtol=1e-4, atol=1.5 / 255 if k.endswith(".png") else 1e-5), k
 
 
-def test_kill_9_in_any_stage_then_a_rerun_gives_the_uninterrupted_outputs(tmp_path):
+@pytest.fixture(scope="module")
+def runner_inputs(tmp_path_factory):
+    """A small capture and a script that runs the whole pipeline on it into ``argv[2]``."""
+    d = tmp_path_factory.mktemp("runner")
+    cap = d / "cap"
+    r = run_cli("capture", "pebbles", cap, "--size", "48", "--conditions", "curet92", "--spp", "2", "--quiet")
+    assert r.returncode == 0, r.stderr
+    script = d / "runner.py"
+    script.write_text(RUNNER)
+    return cap, script
+
+
+def test_kill_9_in_any_stage_then_a_rerun_gives_the_uninterrupted_outputs(tmp_path, runner_inputs):
     """``kill -9`` during recover, btf and scenes; each re-run's outputs equal an uninterrupted run's."""
     import os
     import signal
     import subprocess
     import sys
     import time
-    cap = tmp_path / "cap"
-    r = run_cli("capture", "pebbles", cap, "--size", "48", "--conditions", "curet92", "--spp", "2", "--quiet")
-    assert r.returncode == 0, r.stderr
-    script = tmp_path / "runner.py"
-    script.write_text(RUNNER)
+    cap, script = runner_inputs
 
     def run(out):
         return subprocess.Popen([sys.executable, str(script), str(cap), str(out)], start_new_session=True,
@@ -237,15 +245,11 @@ def test_kill_9_in_any_stage_then_a_rerun_gives_the_uninterrupted_outputs(tmp_pa
         _assert_same_outputs(_outputs(out), want)
 
 
-def test_a_rerun_redoes_a_damaged_stage(tmp_path):
+def test_a_rerun_redoes_a_damaged_stage(tmp_path, runner_inputs):
     """A truncated file of a finished stage: the re-run redoes that stage and the later ones, not earlier ones."""
     import subprocess
     import sys
-    cap = tmp_path / "cap"
-    r = run_cli("capture", "pebbles", cap, "--size", "48", "--conditions", "curet92", "--spp", "2", "--quiet")
-    assert r.returncode == 0, r.stderr
-    script = tmp_path / "runner.py"
-    script.write_text(RUNNER)
+    cap, script = runner_inputs
     out = tmp_path / "out"
     run = [sys.executable, str(script), str(cap), str(out)]
     assert subprocess.run(run, capture_output=True).returncode == 0

@@ -3,45 +3,27 @@
 Mitsuba plugin classes derive from the active variant's ``mi.BSDF``, so this
 module is imported once per variant (:func:`mitsuba_btf.plugin.btf_class`
 reloads it when the variant changes); its parameters are documented on the
-class.
+class.  The class wires three parts: a lookup (which stored settings, with
+which weights: :mod:`mitsuba_btf.plugin.interpolation`), the texel store
+(:mod:`mitsuba_btf.plugin.texels`) and the BSDF interface (radiometry,
+sampling), which is here.
 """
 
 from __future__ import annotations
-
-import math
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..directions import covers_azimuths, regular_grid_order
+from ..directions import covers_azimuths
 from ..io.btf import BTF
-from .lookup import build_neighbour_table, canonicalize
-
-_DEG = 180.0 / math.pi
+from .backend import Backend
+from .interpolation import LOOKUPS
+from .texels import load_texels
 
 #: The variant this module was imported for; :func:`mitsuba_btf.plugin.btf_class` reloads it for another.
 VARIANT = mi.variant()
-_SCALAR = VARIANT.startswith("scalar")
-_MONO = "mono" in VARIANT
-
-
-def _gather(arr, idx):
-    # Scalar variants have no dynamic-array gather: index the numpy copy.
-    if _SCALAR:
-        return float(arr[int(idx)])
-    return mi.Float(dr.gather(type(arr), arr, idx))
-
-
-def _as_array(a, dtype=np.float32):
-    a = np.ascontiguousarray(a)
-    if _SCALAR:
-        return a
-    if dtype == np.int32 or dtype == np.uint32:
-        return mi.UInt32(a.astype(np.uint32))
-    if dtype == np.float16:
-        return dr.cuda.ad.Float16(a) if mi.variant().startswith("cuda") else dr.llvm.ad.Float16(a)
-    return mi.Float(a.astype(np.float32))
+_B = Backend(VARIANT)
 
 
 class BTFBSDF(mi.BSDF):
@@ -123,7 +105,11 @@ class BTFBSDF(mi.BSDF):
     rendered from their factors: the Eq. 8 weights are applied to the M
     settings' rows of the small per-setting table first, then one texel's K
     coefficients (one contiguous row) are read and dotted with the blend — the
-    images are never decompressed in memory.
+    images are never decompressed in memory (:mod:`mitsuba_btf.plugin.texels`).
+
+    The interpolation modes are the classes of
+    :data:`mitsuba_btf.plugin.interpolation.LOOKUPS`; texel access (images,
+    PCA factors, filters) is :mod:`mitsuba_btf.plugin.texels`.
 
     XML::
 
@@ -149,293 +135,71 @@ class BTFBSDF(mi.BSDF):
         self.filename = str(mi.file_resolver().resolve(str(props["filename"])))
         self.btf = BTF.open(self.filename)
         self.interpolation = props.get("interpolation", "eq8")
-        if self.interpolation not in ("eq8", "nearest", "quadrilinear"):
-            raise ValueError(f"btf: interpolation must be eq8, nearest or quadrilinear, got {self.interpolation!r}")
-        # ``m`` is read even where ``nearest`` ignores it, so a scene can switch the
-        # interpolation alone without Mitsuba refusing an unreferenced property.
-        m = int(props.get("m", 4))
-        self.m = 1 if self.interpolation == "nearest" else m
-        self.beta = float(props.get("beta", 1.0))
-        self.gamma = dr.opaque(mi.Float, float(props.get("gamma", 8.0))) if not _SCALAR else float(props.get("gamma", 8.0))
-        # Eq. 7 at render time only where the BTF lacks azimuths (module doc, ``isotropic``).
+        if self.interpolation not in LOOKUPS:
+            raise ValueError(f"btf: interpolation must be {', '.join(LOOKUPS)}, got {self.interpolation!r}")
+        # Eq. 7 at render time only where the BTF lacks azimuths (class doc, ``isotropic``).
         reduced = bool(self.btf.meta.get("isotropic", False)) and not covers_azimuths(self.btf.settings)
-        self.isotropic = bool(props.get("isotropic", reduced))
-        self.rotate_texels = bool(props.get("rotate_texels", False)) and self.isotropic
+        # Every property is read, even where a mode ignores it (``nearest`` and ``m``), so that a
+        # scene can switch the interpolation alone without Mitsuba refusing an unreferenced one.
+        options = {"m": int(props.get("m", 4)), "beta": float(props.get("beta", 1.0)),
+                   "gamma": float(props.get("gamma", 8.0)), "isotropic": bool(props.get("isotropic", reduced)),
+                   "rotate_texels": bool(props.get("rotate_texels", False)),
+                   "table_theta": int(props.get("table_theta", 12)), "table_phi": int(props.get("table_phi", 24))}
         # Stochastic filtering needs integer hashing of the query: vectorized variants only.
-        self.stochastic = bool(props.get("stochastic", False)) and not _SCALAR
-        self.filter = props.get("filter", "bilinear")
-        if self.filter not in ("bilinear", "nearest"):
-            raise ValueError(f"btf: filter must be bilinear or nearest, got {self.filter!r}")
+        self.stochastic = bool(props.get("stochastic", False)) and not _B.scalar
         to_uv = props.get("to_uv", mi.ScalarTransform4f())
         M = np.array(to_uv.matrix, dtype=np.float64).reshape(4, 4)
         self.uv_matrix = [float(M[0, 0]), float(M[0, 1]), float(M[0, 3]), float(M[1, 0]), float(M[1, 1]), float(M[1, 3])]
-        self._load_texels()
-        self._build_lookup(int(props.get("table_theta", 12)), int(props.get("table_phi", 24)))
+        self.tex = load_texels(self.btf, props.get("filter", "bilinear"), _B)
+        self.lookup = LOOKUPS[self.interpolation](self.btf.settings, options, _B)
+        self.inv_cos = _B.array(1.0 / np.cos(np.radians(self.btf.settings[:, 2])))
         reflection_flags = mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide | mi.BSDFFlags.SpatiallyVarying
         self.m_components = [reflection_flags]
         self.m_flags = reflection_flags
 
-    # -- loading ---------------------------------------------------------
-    def _load_texels(self):
-        btf = self.btf
-        self.N = len(btf)
-        self.Ht, self.Wt, self.C = btf.shape
-        self.compressed = btf.layout == "pca"
-        if self.compressed:
-            self._load_compressed()
-            return
-        data = btf.load_all(np.float16)
-        self.texels = _as_array(data.reshape(-1), np.float16 if not _SCALAR else np.float32)
-        if not _SCALAR:
-            self.texel3_type = dr.cuda.ad.Array3f16 if mi.variant().startswith("cuda") else dr.llvm.ad.Array3f16
-        self.texel_bytes = int(data.nbytes)
-        del data
+    # -- sizes (benchmarks) -------------------------------------------------
+    @property
+    def N(self) -> int:
+        return self.tex.N
 
-    def _load_compressed(self):
-        # Per texel its K coefficients padded to whole 4-packets (K4 = 4·ceil(K/4)); per
-        # setting and channel the K basis values, same padding, and the mean.  One texel's
-        # channel is K4/4 dot products: one packet gather from the (large) texel table and
-        # one from the (small, cached) setting table each.
-        model = self.btf.model()
-        K = model.k
-        P, C = self.Ht * self.Wt, self.C
-        G = model.groups
-        self.pca_groups = G
-        self.pca_q = -(-K // 4)
-        K4 = 4 * self.pca_q
-        half = model.coef.dtype == np.float16 and not _SCALAR
-        U = np.zeros((G * P, K4), np.float16 if half else np.float32)
-        U[:, :K] = np.asarray(model.coef).reshape(G * P, K)
-        V = np.zeros((self.N, C, K4), np.float32)
-        V[..., :K] = model.basis
-        self.pca_group = _as_array(model.group.astype(np.int32), np.int32)
-        if _SCALAR:
-            self.pca_U, self.pca_V, self.pca_mean = U.astype(np.float32), V, model.mean.astype(np.float32)
-        else:
-            self.pca_U = _as_array(U.reshape(-1), np.float16 if half else np.float32)
-            self.pca_V = _as_array(V.reshape(-1))
-            self.pca_mean = _as_array(model.mean.reshape(-1))
-            mod = getattr(dr, "cuda" if mi.variant().startswith("cuda") else "llvm").ad
-            self.pca_utype = mod.Array4f16 if half else mod.Array4f
-        self.texel_bytes = int(U.nbytes + V.nbytes + model.mean.nbytes)
+    @property
+    def Ht(self) -> int:
+        return self.tex.H
 
-    def _pca_setting(self, weighted):
-        """Σ w_i · (basis, mean) of the settings ``weighted`` = [(j, w), ...]: Eq. 8
-        applied before reconstruction, so all images share one reconstruction."""
-        C, Q = self.C, self.pca_q
-        basis, mean = None, None
-        for j, w in weighted:
-            if _SCALAR:
-                b, m = self.pca_V[int(j)] * w, self.pca_mean[int(j)] * w
-                basis, mean = (b, m) if basis is None else (basis + b, mean + m)
-                continue
-            b = [[dr.gather(mi.Vector4f, self.pca_V, (j * C + c) * Q + q) * w for q in range(Q)]
-                 for c in range(C)]
-            m = [_gather(self.pca_mean, j * C + c) * w for c in range(C)]
-            if basis is None:
-                basis, mean = b, m
-            else:
-                basis = [[x + y for x, y in zip(bc, ac)] for bc, ac in zip(b, basis)]
-                mean = [x + y for x, y in zip(m, mean)]
-        return basis, mean
+    @property
+    def Wt(self) -> int:
+        return self.tex.W
 
-    def _pca_reconstruct(self, setting, taps, j=None):
-        """Colour (list of C values) of the filtered texels ``taps`` for a blended setting;
-        ``j``: a setting of the blend's group (per-view factors), None for global ones."""
-        basis, mean = setting
-        C, Q = self.C, self.pca_q
-        P = self.Ht * self.Wt
-        acc = [mean[c] for c in range(C)]
-        base = 0 if j is None else (int(self.pca_group[int(j)]) if _SCALAR else
-                                    dr.gather(mi.UInt32, self.pca_group, j)) * P
-        for pix, tw in taps:
-            if _SCALAR:
-                val = basis @ self.pca_U[int(base + pix)]
-                acc = [acc[c] + tw * float(val[c]) for c in range(C)]
-                continue
-            row = (base + pix) * Q
-            u = [mi.Vector4f(dr.gather(self.pca_utype, self.pca_U, row + q)) for q in range(Q)]
-            for c in range(C):
-                val = dr.dot(u[0], basis[c][0])
-                for q in range(1, Q):
-                    val = val + dr.dot(u[q], basis[c][q])
-                acc[c] = acc[c] + tw * val
-        return acc
+    @property
+    def C(self) -> int:
+        return self.tex.C
 
-    def _build_lookup(self, n_theta, n_phi):
-        s = self.btf.settings
-        self.inv_cos = _as_array(1.0 / np.cos(np.radians(s[:, 2])))
-        self.grid = None
-        if self.interpolation == "quadrilinear":
-            g = regular_grid_order(s)
-            if g is None:
-                raise ValueError("btf: quadrilinear interpolation needs a BTF on a full regular grid")
-            self.grid = g
-            self.grid_order = _as_array(g[2].astype(np.int32), np.int32)
-            return
-        if self.isotropic:
-            ref, rot, refl = canonicalize(s)
-        else:
-            ref, rot, refl = s, np.zeros(len(s)), np.zeros(len(s), bool)
-        self.table = build_neighbour_table(s, self.m, self.beta, self.isotropic, n_theta, n_phi)
-        self.m = self.table.k
-        # The four angles of each stored setting side by side: one packet gather per neighbour.
-        self.s_angles = _as_array(np.radians(ref).astype(np.float32).reshape(-1))
-        self.s_rot = _as_array(np.radians(rot))
-        self.s_refl = _as_array(refl.astype(np.float32))
-        self.cand = _as_array(self.table.cand.reshape(-1).astype(np.int32), np.int32)
+    @property
+    def texel_bytes(self) -> int:
+        """Bytes of the loaded texels (or factors)."""
+        return self.tex.nbytes
 
     def table_bytes(self) -> int:
         """Bytes of lookup structures besides the texels."""
-        if self.grid is not None:
-            return int(self.grid[2].nbytes // 2)
-        return int(self.table.cand.nbytes + 7 * 4 * self.N)
+        return self.lookup.nbytes()
 
-    # -- directions → (image index, weight, uv transform) ---------------
-    def _angles(self, w):
+    # -- a query -------------------------------------------------------------
+    @staticmethod
+    def _angles(w):
         theta = dr.acos(dr.clip(w.z, -1.0, 1.0))
         phi = dr.atan2(w.y, w.x)
         return theta, phi
 
     def _neighbours(self, wv, wl):
-        """List of (index, weight, rot, mirror) with ``rot``/``mirror`` mapping query uv to image uv."""
-        tv, pv = self._angles(wv)
-        tl, pl = self._angles(wl)
-        if self.grid is not None:
-            return self._quadrilinear(tv, pv, tl, pl)
-        two_pi = 2.0 * math.pi
-        wrap = lambda a: a - two_pi * dr.round(a / two_pi)  # noqa: E731
-        if self.isotropic:
-            rel = wrap(pv - pl)
-            q_refl = rel < 0.0
-            qpv, qlp = dr.abs(rel), 0.0 * pl
-        else:
-            qpv, qlp = pv, pl
-        t = self.table
-        itv = dr.clip(dr.floor(tv * (_DEG / 90.0 * t.n_theta)), 0, t.n_theta - 1)
-        itl = dr.clip(dr.floor(tl * (_DEG / 90.0 * t.n_theta)), 0, t.n_theta - 1)
-        lo, hi = t.phi_view_range
-        fv = dr.floor((qpv * _DEG - lo) / (hi - lo) * t.n_phi_view)
-        ipv = dr.clip(fv, 0, t.n_phi_view - 1) if self.isotropic else fv - t.n_phi_view * dr.floor(fv / t.n_phi_view)
-        fl = dr.floor((qlp * _DEG + 180.0) / 360.0 * t.n_phi_light)
-        ipl = fl - t.n_phi_light * dr.floor(fl / t.n_phi_light)
-        cell = ((itv * t.n_phi_view + ipv) * t.n_theta + itl) * t.n_phi_light + ipl
-        cell = mi.UInt32(cell) if not _SCALAR else int(cell)
-        k_fac = self.beta / (1.0 + self.beta)
-        chosen = []
-        for k in range(self.m):
-            j = int(self.cand[cell * self.m + k]) if _SCALAR else dr.gather(mi.UInt32, self.cand, cell * self.m + k)
-            if _SCALAR:
-                svt, svp, slt, slp = (float(x) for x in self.s_angles[4 * j:4 * j + 4])
-            else:
-                a = dr.gather(mi.Vector4f, self.s_angles, j)
-                svt, svp, slt, slp = a.x, a.y, a.z, a.w
-            dth = (tv - svt) ** 2 + self.beta * (tl - slt) ** 2
-            if self.isotropic:
-                # Eq. 7 on canonical settings: relative azimuths, with the reflected option.
-                d0 = wrap(qpv - svp)
-                d1 = wrap(-qpv - svp)
-                use1 = dr.abs(d1) < dr.abs(d0)
-                dd = dr.select(use1, d1, d0)
-                chosen.append((dr.sqrt(dth + k_fac * dd * dd), j, use1))
-            else:
-                dv = wrap(pv - svp)
-                dl = wrap(pl - slp)
-                chosen.append((dr.sqrt(dth + dv * dv + self.beta * dl * dl), j, False))
-        dmin = chosen[0][0]
-        for d, _, _ in chosen[1:]:
-            dmin = dr.minimum(dmin, d)
-        ws = [dr.exp(-self.gamma * (d - dmin)) for d, _, _ in chosen]
-        total = ws[0]
-        for w in ws[1:]:
-            total = total + w  # not +=: that would alter ws[0] in place
-        out = []
-        for (d, j, a), w in zip(chosen, ws):
-            if self.rotate_texels:
-                # query uv → canonical (rotate by -φl, mirror if reflected) → image i's frame.
-                rot_q = -pl
-                mir = dr.select(q_refl, 1.0, 0.0)
-                mir = dr.select(a, 1.0 - mir, mir)
-                out.append((j, w / total, (rot_q, mir, _gather(self.s_rot, j), _gather(self.s_refl, j))))
-            else:
-                out.append((j, w / total, None))
-        return out
+        return self.lookup.neighbours(*self._angles(wv), *self._angles(wl))
 
-    def _quadrilinear(self, tv, pv, tl, pl):
-        nt, npf, _ = self.grid
-        out = []
-
-        def theta_bracket(t):
-            f = t * (_DEG / 90.0 * nt) - 0.5
-            i0 = dr.clip(dr.floor(f), 0, nt - 1)
-            i1 = dr.minimum(i0 + 1, nt - 1)
-            w = dr.clip(f - i0, 0.0, 1.0)
-            return ((i0, 1.0 - w), (i1, w))
-
-        def phi_bracket(p):
-            f = (p * _DEG) / (360.0 / npf)
-            fl = dr.floor(f)
-            w = f - fl
-            i0 = fl - npf * dr.floor(fl / npf)
-            i1 = dr.select(i0 + 1 >= npf, 0.0 * i0, i0 + 1)
-            return ((i0, 1.0 - w), (i1, w))
-
-        for a, wa in theta_bracket(tv):
-            for b, wb in phi_bracket(pv):
-                for c, wc in theta_bracket(tl):
-                    for d, wd in phi_bracket(pl):
-                        g = ((a * npf + b) * nt + c) * npf + d
-                        g = int(g) if _SCALAR else mi.UInt32(g)
-                        j = int(self.grid_order[g]) if _SCALAR else dr.gather(mi.UInt32, self.grid_order, g)
-                        out.append((j, wa * wb * wc * wd, None))
-        return out
-
-    # -- texels ------------------------------------------------------------
     def _uv(self, si):
         m = self.uv_matrix
         u = m[0] * si.uv.x + m[1] * si.uv.y + m[2]
         v = m[3] * si.uv.x + m[4] * si.uv.y + m[5]
         return u, v
 
-    def _taps(self, u, v):
-        """Texel indices and weights of the filter at uv (wrapping); shared by all images."""
-        W, H = self.Wt, self.Ht
-        x = (u - dr.floor(u)) * W - 0.5
-        y = (v - dr.floor(v)) * H - 0.5
-        if self.filter == "nearest":
-            taps = [(dr.round(x), dr.round(y), 1.0)]
-        else:
-            x0, y0 = dr.floor(x), dr.floor(y)
-            fx, fy = x - x0, y - y0
-            taps = [(x0, y0, (1 - fx) * (1 - fy)), (x0 + 1, y0, fx * (1 - fy)),
-                    (x0, y0 + 1, (1 - fx) * fy), (x0 + 1, y0 + 1, fx * fy)]
-        out = []
-        for tx, ty, tw in taps:
-            tx = tx - W * dr.floor(tx / W)
-            ty = ty - H * dr.floor(ty / H)
-            pix = ty * W + tx
-            out.append((int(pix) if _SCALAR else mi.UInt32(pix), tw))
-        return out
-
-    def _fetch(self, j, taps):
-        """Colour (list of C values) of image ``j`` filtered with ``taps``."""
-        H, W, C = self.Ht, self.Wt, self.C
-        if self.compressed:
-            return self._pca_reconstruct(self._pca_setting([(j, 1.0)]), taps, j if self.pca_groups > 1 else None)
-        acc = [0.0] * C
-        for pix, tw in taps:
-            if C == 3 and not _SCALAR:
-                # One packet gather of the three half-float channels of a texel.
-                px = dr.gather(self.texel3_type, self.texels, j * (H * W) + pix)
-                vals = [mi.Float(px.x), mi.Float(px.y), mi.Float(px.z)]
-            else:
-                base = (j * (H * W) + pix) * C
-                vals = [_gather(self.texels, base + c) for c in range(C)]
-            for c in range(C):
-                acc[c] = acc[c] + tw * vals[c]
-        return acc
-
-    def _lookup(self, si, wv, wl, active):
+    def _lookup(self, si, wv, wl):
         u, v = self._uv(si)
         # BTF frame: x along +u (columns), y toward -v (image rows run down).  Mitsuba's
         # shading frame has t = n x s, which points along +dp/dv on some meshes: mirror y there.
@@ -443,38 +207,39 @@ class BTFBSDF(mi.BSDF):
         wv = mi.Vector3f(wv.x, dr.select(flip, -wv.y, wv.y), wv.z)
         wl = mi.Vector3f(wl.x, dr.select(flip, -wl.y, wl.y), wl.z)
         if self.stochastic:
-            return self._lookup_stochastic(si, u, v, wv, wl)
-        acc = [0.0] * self.C
+            return self._lookup_stochastic(u, v, wv, wl)
+        tex = self.tex
+        acc = [0.0] * tex.C
         shared = None
-        pca_shared = []
+        blended = []
         for j, w, xf in self._neighbours(wv, wl):
-            if xf is None and self.compressed and self.pca_groups == 1:
-                pca_shared.append((j, w * _gather(self.inv_cos, j)))
+            # Each image divided by its own light cosine (class doc).
+            w = w * _B.gather(self.inv_cos, j)
+            if xf is None and tex.shared_blend:
+                blended.append((j, w))
                 continue
             if xf is None:
-                shared = shared or self._taps(u, v)
+                shared = shared or tex.taps(u, v)
                 taps = shared
             else:
-                taps = self._taps(*self._transform_uv(u, v, *xf))
-            vals = self._fetch(j, taps)
-            # Each image divided by its own light cosine (module doc).
-            w = w * _gather(self.inv_cos, j)
-            for c in range(self.C):
+                taps = tex.taps(*self._transform_uv(u, v, *xf))
+            vals = tex.fetch(j, taps)
+            for c in range(tex.C):
                 acc[c] = acc[c] + w * vals[c]
-        if pca_shared:
-            vals = self._pca_reconstruct(self._pca_setting(pca_shared), self._taps(u, v))
+        if blended:
+            vals = tex.reconstruct(tex.blend(blended), tex.taps(u, v))
             acc = [a + b for a, b in zip(acc, vals)]
         return self._colour(acc, dr.maximum(wl.z, 0.0))
 
     def _colour(self, acc, scale):
-        if _MONO:
+        if _B.mono:
             val = acc[0] if self.C == 1 else 0.212671 * acc[0] + 0.715160 * acc[1] + 0.072169 * acc[2]
             return mi.Color1f(val * scale)
         if self.C == 1:
             return mi.Color3f(acc[0] * scale)
         return mi.Color3f(acc[0] * scale, acc[1] * scale, acc[2] * scale)
 
-    def _lookup_stochastic(self, si, u, v, wv, wl):
+    def _lookup_stochastic(self, u, v, wv, wl):
         """Stochastic filtering: one image picked with probability w_i, one texel with the
         bilinear weights.  Its expectation is the Eq. 8 blend of bilinear lookups, so a
         Monte Carlo render converges to the deterministic one, at one gather per call
@@ -499,17 +264,8 @@ class BTFBSDF(mi.BSDF):
         j, xf = picked
         if xf is not None:
             u, v = self._transform_uv(u, v, *xf)
-        W, H = self.Wt, self.Ht
-        x = (u - dr.floor(u)) * W - 0.5
-        y = (v - dr.floor(v)) * H - 0.5
-        if self.filter == "bilinear":
-            x, y = dr.floor(x + xu), dr.floor(y + xv)  # x0 + 1 with probability frac(x)
-        else:
-            x, y = dr.round(x), dr.round(y)
-        x = x - W * dr.floor(x / W)
-        y = y - H * dr.floor(y / H)
-        vals = self._fetch(j, [(mi.UInt32(y * W + x), 1.0)])
-        return self._colour(vals, _gather(self.inv_cos, j) * dr.maximum(wl.z, 0.0))
+        vals = self.tex.fetch(j, self.tex.stochastic_tap(u, v, xu, xv))
+        return self._colour(vals, _B.gather(self.inv_cos, j) * dr.maximum(wl.z, 0.0))
 
     def _transform_uv(self, u, v, rot_q, mir_q, rot_i, mir_i):
         # Texel space about the image centre, x right / y up, square texels.
@@ -533,7 +289,7 @@ class BTFBSDF(mi.BSDF):
     def eval(self, ctx, si, wo, active=True):
         wv, wl = self._roles(ctx, si, wo)
         ok = active & (si.wi.z > 0) & (wo.z > 0)
-        val = self._lookup(si, wv, wl, ok)
+        val = self._lookup(si, wv, wl)
         if ctx.mode == mi.TransportMode.Importance:
             # Adjoint: f(wo→view, wi→light) cos(wo); the stored value carries cos(light)=cos(wi).
             val = val * (wo.z / dr.maximum(si.wi.z, 1e-4))
@@ -552,8 +308,8 @@ class BTFBSDF(mi.BSDF):
         bs.wo = wo
         bs.pdf = mi.warp.square_to_cosine_hemisphere_pdf(wo)
         bs.eta = 1.0
-        bs.sampled_type = mi.UInt32(+mi.BSDFFlags.DiffuseReflection) if not _SCALAR else int(mi.BSDFFlags.DiffuseReflection)
-        bs.sampled_component = mi.UInt32(0) if not _SCALAR else 0
+        bs.sampled_type = int(mi.BSDFFlags.DiffuseReflection) if _B.scalar else mi.UInt32(+mi.BSDFFlags.DiffuseReflection)
+        bs.sampled_component = 0 if _B.scalar else mi.UInt32(0)
         ok = active & (si.wi.z > 0) & (bs.pdf > 0)
         value = self.eval(ctx, si, wo, ok)
         weight = dr.select(ok & (bs.pdf > 0), value / dr.maximum(bs.pdf, 1e-12), 0.0)
@@ -561,12 +317,12 @@ class BTFBSDF(mi.BSDF):
         return bs, weight
 
     def traverse(self, callback):
-        callback.put("gamma", self.gamma, mi.ParamFlags.NonDifferentiable)
+        for name, attr in self.lookup.traversed.items():
+            callback.put(name, getattr(self.lookup, attr), mi.ParamFlags.NonDifferentiable)
 
     def parameters_changed(self, keys):
         pass
 
     def to_string(self):
         return (f"BTFBSDF[filename={self.filename!r}, settings={self.N}, texels={self.Wt}x{self.Ht}x{self.C}, "
-                f"interpolation={self.interpolation}, m={self.m}, isotropic={self.isotropic}, "
-                f"rotate_texels={self.rotate_texels}, filter={self.filter}]")
+                f"interpolation={self.lookup.describe()}, filter={self.tex.filter}, stochastic={self.stochastic}]")
