@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from .errors import InputError
+from .heightsynth.detrend import MAX_DETREND_ORDER
 from .runtime import default_workers
 
 
@@ -55,8 +56,17 @@ SEED = _number(int, 0, 2 ** 32 - 1)
 SPP = _number(int, 1, 1 << 16)
 WORKERS = _number(int, 1, 512)
 SIDE = _number(int, 8, 16384)  # image and height-field sides, pixels
-DETREND = _number(int, 0, 10)
+DETREND = _number(int, 0, MAX_DETREND_ORDER)
 FRACTION = _number(float, 0.0, 1.0)
+
+
+#: Library parameters whose command-line flag is not ``--`` + the name with dashes.
+FLAGS = {"btfs": "--btf", "overwrite": "--force", "settings": "--settings"}
+
+
+def flag(param: str) -> str:
+    """The command-line flag of a library parameter named in an :class:`InputError`."""
+    return FLAGS.get(param, "--" + param.replace("_", "-"))
 
 
 def _cmd_info(args) -> int:
@@ -255,7 +265,7 @@ def _check_detrend(order: int, shape) -> None:
     try:
         check_detrend(order, shape)
     except ValueError as e:
-        raise InputError(None, f"--{e}") from None
+        raise InputError(None, str(e), param="detrend") from None
 
 
 DETREND_HELP = ("before height synthesis, subtract the recovered height's least-squares polynomial surface of "
@@ -521,7 +531,8 @@ def main(argv=None) -> int:
     try:
         return int(args.fn(args) or 0)
     except InputError as e:
-        print(f"mitsuba-btf: error: {e}", file=sys.stderr)
+        where = f"argument {flag(e.param)}: " if e.param and not e.path else ""
+        print(f"mitsuba-btf: error: {where}{e if not where else e.problem}", file=sys.stderr)
         return 2
     except OSError as e:
         # An output (or input) the system refuses: a parent that is a file, no

@@ -38,7 +38,7 @@ def compress_btf(src: BTF, out, components: int = 32, progress: bool = False, ha
     per-texel coefficients per view), a better fit for the same K.
     """
     if components < 1:
-        raise InputError(None, f"--components must be >= 1, got {components}")
+        raise InputError(None, f"must be >= 1, got {components}", param="components")
     check_output(out, overwrite=False, folder=True, inputs=(src.path,))
     if src.layout != "images":
         raise InputError(src.path, "already compressed")
@@ -74,7 +74,7 @@ def read_brdf_table(spec: str) -> tuple[np.ndarray, np.ndarray]:
         try:
             n = int(spec.split(":", 1)[1])
         except ValueError:
-            raise InputError(None, f"--brdf {spec!r}: expected curet:N with N in 1-61") from None
+            raise InputError(None, f"{spec!r}: expected curet:N with N in 1-61", param="brdf") from None
         return curet_conditions(), curet_abrdf(n)
     path = Path(spec)
     if not path.is_file():

@@ -6,14 +6,17 @@ from __future__ import annotations
 class InputError(ValueError):
     """Bad input from a user: a file or value that cannot be used.
 
-    The message is one line that names the file (when there is one) and the
-    problem; the CLI prints it and exits with status 2.
+    The message is one line that names the file (when there is one) or the
+    function's parameter (``param``) and the problem; the CLI prints it,
+    naming the parameter's command-line flag instead, and exits with status 2.
     """
 
-    def __init__(self, path, problem: str):
+    def __init__(self, path, problem: str, param: str | None = None):
         self.path = None if path is None else str(path)
         self.problem = problem
-        super().__init__(f"{self.path}: {problem}" if self.path else problem)
+        self.param = param
+        where = self.path or param
+        super().__init__(f"{where}: {problem}" if where else problem)
 
 
 def describe_differences(before: dict, now: dict, ignore=()) -> str:

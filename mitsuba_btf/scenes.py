@@ -164,10 +164,10 @@ def prepare_assets(folder, btfs: dict | None = None, size: int = 64, grid: tuple
     from .render.capture import capture_btf
     folder = Path(folder)
     if int(size) < 8:
-        raise InputError(None, f"--size must be >= 8 pixels, got {size}")
+        raise InputError(None, f"must be >= 8 pixels, got {size}", param="size")
     for name, path in (btfs or {}).items():
         if not name or "/" in name or name.startswith("."):
-            raise InputError(None, f"--btf {name}={path}: the name must be a plain file stem")
+            raise InputError(None, f"{name}={path}: the name must be a plain file stem", param="btfs")
         b = BTF.open(path)  # raises naming the file: a missing or broken BTF is refused before any writing
         missing = b.missing() if b.layout == "images" else []
         if missing:

@@ -145,6 +145,7 @@ CASES = [
     ("render-define-bad", "render {d}/broken.xml -o {d}/o.exr -D novalue", "novalue"),
     ("scene-assets-btf-missing", "scene-assets {d}/assets --btf pebbles={d}/nothing.btf", "nothing.btf"),
     ("scene-assets-btf-form", "scene-assets {d}/assets --btf pebbles", "--btf"),
+    ("scene-assets-btf-name", "scene-assets {d}/assets --btf .hidden={d}/small.btf", "argument --btf: .hidden"),
     ("ubo-import-missing", "ubo import {d}/nothing.zip {d}/u.btf", "nothing.zip"),
     ("ubo-export-missing", "ubo export {d}/nothing.btf {d}/u.zip", "nothing.btf"),
     # unreadable or corrupt inputs
@@ -278,3 +279,16 @@ def test_the_readme_example_outputs_are_git_ignored():
              "fig10.exr", "fig10.png", "out/x", "eval_scene_out/results.json", "pebbles.btf/btf.json"]
     r = subprocess.run(["git", "check-ignore", "--no-index", *names], cwd=root, capture_output=True, text=True)
     assert sorted(r.stdout.split()) == sorted(names), r.stdout
+
+
+def test_library_errors_name_parameters_and_the_command_line_names_flags(box, tmp_path, capfd):
+    from mitsuba_btf.errors import InputError
+    from mitsuba_btf.render.capture import capture
+    with pytest.raises(InputError, match=r"^spp: must be >= 1, got 0$") as e:
+        capture("pebbles", tmp_path / "c", curet_conditions()[:2], size=8, spp=0, progress=False)
+    assert e.value.param == "spp" and "--" not in str(e.value)
+    assert cli.flag("spp") == "--spp" and cli.flag("btfs") == "--btf" and cli.flag("min_images") == "--min-images"
+    assert cli.main(["run", str(box / "samples"), str(tmp_path / "d"), "--size", "16", "--detrend", "8", "--quiet"]) == 2
+    err = capfd.readouterr().err.strip()
+    assert err.startswith("mitsuba-btf: error: argument --detrend: detrend order 8 needs at least"), err
+    assert not (tmp_path / "d").exists()

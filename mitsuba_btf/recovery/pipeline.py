@@ -126,7 +126,7 @@ def _crop_and_resize(stack: list, valid: np.ndarray, crop, size):
     if size is not None:
         size = int(size)
         if size < 8:
-            raise InputError(None, f"--size must be at least 8 pixels, got {size}")
+            raise InputError(None, f"must be at least 8 pixels, got {size}", param="size")
         from skimage.transform import resize
         h, w = valid.shape
         f = size / max(h, w)  # the longer side becomes `size`; a square region becomes size × size

@@ -106,15 +106,15 @@ def capture(material, out, settings, size: int = 256, seed: int = 0, rectified: 
     out = Path(out)
     settings = np.atleast_2d(np.asarray(settings, dtype=np.float64))
     if int(size) < 8 and height is None:
-        raise InputError(None, f"--size must be >= 8 pixels, got {size}")
+        raise InputError(None, f"must be >= 8 pixels, got {size}", param="size")
     if int(spp) < 1:
-        raise InputError(None, f"--spp must be >= 1, got {spp}")
+        raise InputError(None, f"must be >= 1, got {spp}", param="spp")
     if int(seed) < 0:
-        raise InputError(None, f"--seed must be >= 0, got {seed}")
+        raise InputError(None, f"must be >= 0, got {seed}", param="seed")
     if height is not None and min(np.shape(height)[:2]) < 8:
         raise InputError(None, f"height field {np.shape(height)[1]}x{np.shape(height)[0]} is smaller than 8x8")
     if out.exists() and not overwrite:
-        raise InputError(out, "already exists (use --force to replace it)")
+        raise InputError(out, "already exists (replace it with overwrite=True, the command line's --force)")
     if isinstance(material, Material):
         mat = material
     elif height is not None:

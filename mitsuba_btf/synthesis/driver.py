@@ -461,7 +461,7 @@ def _resample(height: np.ndarray, albedo, size: int, where=None):
     if (H, W) == (size, size):
         return height, albedo
     if H != W:
-        raise InputError(where, f"--size needs a square height field, got {W}x{H} (resample it, or leave --size out)")
+        raise InputError(where, f"size needs a square height field, got {W}x{H} (resample it, or leave size out)")
     f = size / H
     h = resize(height.astype(np.float64), (size, size), order=1, anti_aliasing=f < 1, mode="wrap") * f
     a = None if albedo is None else resize(np.asarray(albedo, np.float64), (size, size) + albedo.shape[2:],
@@ -631,7 +631,7 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
         raise InputError(None, f"coherence must be a finite number >= 0, got {coherence}")
     if size is not None:
         if int(size) < 8:
-            raise InputError(None, f"--size must be >= 8 pixels, got {size}")
+            raise InputError(None, f"must be >= 8 pixels, got {size}", param="size")
         if registered and int(size) != h.shape[0]:
             raise InputError(None, "registered synthesis keeps the samples' grid: do not resample (size)")
         h, a = _resample(h, a, int(size), height if isinstance(height, (str, os.PathLike)) else None)
