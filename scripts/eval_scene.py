@@ -39,12 +39,16 @@ The package's defaults (Eq. 7 references, templates with the albedo,
 colour-aware matching, a specular lobe in the templates where the samples
 show gloss, brightness calibration κ = 0.75, no texel rotation in the
 plugin) were chosen on ``pebbles``, ``plaster`` and ``roughplastic`` (the
-*tuning* materials).  ``terrycloth`` and the held-out ``glazed_tiles`` and
-``woven_ribbon`` are *report* materials: no default was chosen on them.  The
-held-out ones were written for this evaluation.  ``glazed_tiles`` has been
-looked at since (its failure in the previous table was diagnosed on it,
-then confirmed and tuned on ``roughplastic`` only); ``woven_ribbon`` was first
-scored with the defaults fixed.  The table says which row is which.
+*tuning* materials).  ``terrycloth`` and the held-out ``glazed_tiles``,
+``woven_ribbon`` and ``lacquered_cobbles`` are *report* materials: no default
+was tuned on them.  The held-out ones were written for this evaluation.
+``glazed_tiles`` has been looked at since: its failures were diagnosed on it
+(first mirror settings 20-27x too bright, then a fitted coat 17.6x a clear
+one), and each fix was a principled bound checked on ``roughplastic``, not a
+value tuned on the tiles.  ``woven_ribbon`` was first scored with the
+previous defaults fixed; ``lacquered_cobbles`` was written after the last
+change of defaults (the coat's bound) and first scored with them.  The table
+says which row is which.
 
 The floor renders its scene with another sampler seed (7) than every other
 render (0, the reference's), so it also carries the scene's Monte Carlo

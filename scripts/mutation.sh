@@ -1,0 +1,75 @@
+#!/usr/bin/env bash
+# Mutation testing (issue 24) with mutmut: per scope, the share of mutants the tests kill, and the
+# survivors by name.  Too slow for CI (hours for every scope on two cores): run it by hand.
+#
+# Usage: scripts/mutation.sh [SCOPE ...]
+#   SCOPE: directions | io_btf | plugin | synthesis | hfs   (default: all five)
+#   MUTATION_DIR (default /tmp/mitsuba-btf-mutation): one scratch copy per scope, so the checkout
+#   itself is never mutated; a re-run continues where an interrupted one stopped (mutmut's cache).
+#
+# Each scope mutates its modules and runs only the test files that exercise them (mutmut further
+# keeps, per mutant, the tests that call the mutated function).  Targets (issue 24): >= 90 % killed
+# for directions, io_btf and plugin, >= 80 % for synthesis and hfs.  "Killed" counts mutants a test
+# failed on or that timed out; "survived" those every test passed on.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root=$PWD
+py="$root/.venv/bin/python"
+[ -x "$py" ] || { echo "mutation.sh: run scripts/setup.sh first (no .venv)" >&2; exit 2; }
+"$py" -m pip install -q "mutmut==3.10.0"
+mutmut="$root/.venv/bin/mutmut"
+base="${MUTATION_DIR:-/tmp/mitsuba-btf-mutation}"
+
+declare -A SOURCES=(
+  [directions]='"mitsuba_btf/directions.py"'
+  [io_btf]='"mitsuba_btf/io/btf.py"'
+  [plugin]='"mitsuba_btf/plugin/*"'
+  [synthesis]='"mitsuba_btf/synthesis/blockcopy.py", "mitsuba_btf/synthesis/blend.py", "mitsuba_btf/synthesis/driver.py"'
+  [hfs]='"mitsuba_btf/recovery/hfs.py"'
+)
+declare -A TESTS=(
+  [directions]='"tests/test_directions.py"'
+  [io_btf]='"tests/test_synthesis.py", "tests/test_damage.py", "tests/test_compress.py"'
+  [plugin]='"tests/test_plugin.py"'
+  [synthesis]='"tests/test_synthesis.py"'
+  [hfs]='"tests/test_recovery.py"'
+)
+declare -A TARGET=([directions]=90 [io_btf]=90 [plugin]=90 [synthesis]=80 [hfs]=80)
+
+scopes=("$@")
+[ ${#scopes[@]} -gt 0 ] || scopes=(directions io_btf plugin synthesis hfs)
+status=0
+for scope in "${scopes[@]}"; do
+  if [ -z "${SOURCES[$scope]:-}" ]; then
+    echo "mutation.sh: unknown scope '$scope' (choose from ${!SOURCES[*]})" >&2
+    exit 2
+  fi
+  work="$base/$scope"
+  if [ ! -f "$work/pyproject.toml" ]; then
+    mkdir -p "$work"
+    git archive HEAD | tar -x -C "$work"
+    # The whole package is copied (its data files too); only the scope's modules are mutated.
+    printf '\n[tool.mutmut]\nsource_paths = ["mitsuba_btf"]\nalso_copy = ["mitsuba_btf/data", "scripts"]\nonly_mutate = [%s]\npytest_add_cli_args_test_selection = [%s]\n' \
+      "${SOURCES[$scope]}" "${TESTS[$scope]}" >> "$work/pyproject.toml"
+  fi
+  echo "== $scope: mutating ${SOURCES[$scope]} (in $work)"
+  (cd "$work" && "$mutmut" run --max-children "${MUTATION_CHILDREN:-2}" > run.log 2>&1) || true
+  (cd "$work" && "$mutmut" results --all true > results.txt 2>&1) || true
+  # Lines "    name: status"; statuses as mutmut prints them.
+  killed=$(grep -cE ': (killed|timeout)$' "$work/results.txt" || true)
+  survived=$(grep -cE ': survived$' "$work/results.txt" || true)
+  other=$(grep -cE ': (no tests|skipped|suspicious|not checked|segfault)$' "$work/results.txt" || true)
+  total=$((killed + survived))
+  if [ "$total" -eq 0 ]; then
+    echo "   no mutant was tested (see $work/run.log)"
+    status=1
+    continue
+  fi
+  rate=$(( 1000 * killed / total ))
+  verdict="meets"
+  [ "$rate" -ge $(( 10 * TARGET[$scope] )) ] || { verdict="MISSES"; status=1; }
+  printf '   killed %d of %d (%d.%d %%), target %d %%: %s; %d not run (no covering test or skipped)\n' \
+    "$killed" "$total" $((rate / 10)) $((rate % 10)) "${TARGET[$scope]}" "$verdict" "$other"
+  grep -E ': survived$' "$work/results.txt" | sed 's/: survived$//; s/^ */   survivor: /' || true
+done
+exit $status
