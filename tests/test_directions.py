@@ -13,6 +13,15 @@ def test_vector_angle_round_trip():
     t2, p2 = d.vector_to_angles(v)
     assert np.allclose(t2, th) and np.allclose(p2, ph)
     assert np.allclose(d.angles_to_vector(t2, p2), v)
+    # Vectors need not be unit; on the axes, the azimuth is exact (180 along -x, 0 along ±z).
+    t3, p3 = d.vector_to_angles(v * rng.uniform(0.1, 10.0, (200, 1)))
+    assert np.allclose(t3, th) and np.allclose(p3, ph)
+    t4, p4 = d.vector_to_angles([[-2, 0, 2], [0, -3, 0], [0, 0, 5], [0, 0, -1]])
+    assert np.allclose(t4, [45, 90, 0, 180]) and np.allclose(p4, [180, -90, 0, 0])
+    with pytest.raises(ValueError, match="zero-length"):
+        d.vector_to_angles([[1, 0, 0], [0, 0, 0]])
+    assert np.allclose(d.setting_distance([0, 0, 0, 0], [0, 0, 10, 0]),
+                       d.setting_distance([0, 0, 0, 0], [0, 0, 10, 0], beta=1.0))  # beta 1 by default
 
 
 def test_frame_convention():
@@ -53,9 +62,25 @@ def test_regular_grid():
     assert len(np.unique(g[:, 1])) == 12
     assert len(np.unique(g, axis=0)) == 3600
     assert d.regular_grid(2, 3).shape == (36, 4)
-    assert d.parse_grid("5x12") == (5, 12)
-    with pytest.raises(ValueError):
+    assert d.regular_grid().shape == (3600, 4)  # the paper's grid is the default
+    # Azimuths every 360/n_phi degrees, wrapped to (-180, 180]; the light index varies fastest.
+    h = d.hemisphere_grid(2, 4)
+    assert np.allclose(h, [[22.5, 0], [22.5, 90], [22.5, 180], [22.5, -90],
+                           [67.5, 0], [67.5, 90], [67.5, 180], [67.5, -90]])
+    assert np.allclose(d.regular_grid(1, 2), [[45, 0, 45, 0], [45, 0, 45, 180], [45, 180, 45, 0],
+                                              [45, 180, 45, 180]])
+    for bad in ((0, 4), (3, 0)):
+        with pytest.raises(ValueError, match="positive"):
+            d.hemisphere_grid(*bad)
+    assert d.parse_grid("5x12") == (5, 12) and d.parse_grid("3X8") == (3, 8)
+    with pytest.raises(ValueError, match="'5by12': expected NTxNP"):
         d.parse_grid("5by12")
+    for bad in ("0x4", "3x0", "-1x-2"):
+        with pytest.raises(ValueError, match="sizes must be positive"):
+            d.parse_grid(bad)
+    assert d.parse_grid("32x32") == (32, 32)  # MAX_GRID_DIRECTIONS itself is allowed
+    with pytest.raises(ValueError, match="1025 directions, at most 1024"):
+        d.parse_grid("25x41")
 
 
 def test_eq6_symmetry_and_wraparound():
