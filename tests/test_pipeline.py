@@ -13,6 +13,8 @@ def test_run_on_view_plane_capture_end_to_end_and_resume(tmp_path):
     out = tmp_path / "out"
     r = run_cli("run", cap, out, "--grid", "2x4", "--quiet")
     assert r.returncode == 0, r.stderr[-3000:]
+    # The summary reaches stdout after the scenes stage read the BTF on Mitsuba's loader threads.
+    assert f"report: {out / 'index.html'}" in r.stdout, r.stdout[-2000:]
     state = json.loads((out / "pipeline.json").read_text())
     assert all(state["stages"][k]["done"] for k in ("samples", "recover", "heightsynth", "btf", "scenes", "report"))
     assert state["stages"]["samples"]["rectified_input"] is False

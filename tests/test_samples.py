@@ -241,3 +241,20 @@ def test_read_image_tells_a_folder_from_a_missing_file(tmp_path):
         read_image(tmp_path)
     with pytest.raises(InputError, match="file not found"):
         read_image(tmp_path / "none.exr")
+
+
+def test_reads_on_many_threads_leave_stdout_and_stderr_as_they_were(tmp_path):
+    """Mitsuba loads plugins (and so reads their EXRs) on several threads at once."""
+    import os
+    import sys
+    from concurrent.futures import ThreadPoolExecutor
+    rng = np.random.default_rng(0)
+    files = []
+    for i in range(8):
+        files.append(tmp_path / f"{i}.exr")
+        write_image(files[-1], rng.uniform(0, 1, (16, 16, 3)).astype(np.float32))
+    before = (sys.stdout, sys.stderr, os.fstat(1).st_ino, os.fstat(2).st_ino)
+    with ThreadPoolExecutor(8) as ex:
+        imgs = list(ex.map(read_image, files * 50))
+    assert len(imgs) == 400
+    assert (sys.stdout, sys.stderr, os.fstat(1).st_ino, os.fstat(2).st_ino) == before

@@ -68,14 +68,16 @@ def _library_messages():
     """
     import io
     lines: list[str] = []
-    py_out, py_err = sys.stdout, sys.stderr
-    for s in (py_out, py_err):
-        try:
-            s.flush()
-        except (AttributeError, OSError, ValueError):
-            pass
-    # C++ writes to descriptors 1 and 2 whatever Python's sys.stdout is (a capture, a pipe).
+    # Everything happens under the lock: Mitsuba loads a scene's plugins on several threads, and
+    # a thread that saved sys.stdout while another had replaced it would restore the replacement.
     with _FD_LOCK, tempfile.TemporaryFile() as sink:
+        py_out, py_err = sys.stdout, sys.stderr
+        for s in (py_out, py_err):
+            try:
+                s.flush()
+            except (AttributeError, OSError, ValueError):
+                pass
+        # C++ writes to descriptors 1 and 2 whatever Python's sys.stdout is (a capture, a pipe).
         _flush_c_streams()
         saved = [(fd, os.dup(fd)) for fd in (1, 2)]
         for fd, _ in saved:
