@@ -50,7 +50,10 @@ class PipelineConfig:
     work_size: int = 128
     synth_size: int = 192
     grid: tuple = (3, 8)
-    refs: int = 2
+    # Three references per setting: in scenes they render closer to the ground truth than two on
+    # all nine tuning scenes (README, Scene fidelity); the Eq. 8 blend of more copies averages
+    # out the single copy's block seams and misplaced highlights.
+    refs: int = 3
     method: str = "blockcopy"
     workers: int = field(default_factory=lambda: default_workers())
     scene_spp: int = 32
