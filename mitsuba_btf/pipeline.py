@@ -144,7 +144,7 @@ class Pipeline:
         images are made again) rather than serving damaged files as a
         finished run.
         """
-        for k, stage in enumerate(stages):
+        for stage in stages:
             if not self.done(stage):
                 continue
             why = self.damaged(stage)

@@ -54,6 +54,14 @@ def _sha1(path: Path) -> str:
     return h.hexdigest()
 
 
+def _size_mismatch(path: Path, logged) -> str | None:
+    """``"N bytes, index.jsonl logged M"`` when ``path``'s size is not the logged one (None: same, or none logged)."""
+    if logged is None:
+        return None
+    actual = path.stat().st_size
+    return None if actual == logged else f"{actual} bytes, index.jsonl logged {logged}"
+
+
 def _first_differing(a: np.ndarray, b: np.ndarray) -> str:
     """``", first at row i: [...] there, [...] now"`` for two settings tables of equal length ("" otherwise)."""
     if a.shape != b.shape:
@@ -192,9 +200,6 @@ class BTF:
                     continue  # a line cut short by a kill: that image is redone
         return done
 
-    def _logged(self) -> dict:
-        return {i: sha for i, (sha, _) in self._log().items()}
-
     def _damage(self, i: int, entry, verify: bool) -> str | None:
         """Why logged image ``i`` cannot be served (None: intact).
 
@@ -206,8 +211,9 @@ class BTF:
         p = self.image_path(i)
         if not p.is_file():
             return "file missing (logged as written)"
-        if size is not None and p.stat().st_size != size:
-            return f"{p.stat().st_size} bytes, index.jsonl logged {size}"
+        wrong_size = _size_mismatch(p, size)
+        if wrong_size:
+            return wrong_size
         if (verify or size is None) and _sha1(p) != sha:
             return "checksum differs from index.jsonl"
         return None
@@ -287,10 +293,9 @@ class BTF:
             raise InputError(p, f"image of setting {i} not written yet")
         if self._sizes is None:
             self._sizes = {k: size for k, (_, size) in self._log().items()}
-        size = self._sizes.get(i)
-        if size is not None and p.stat().st_size != size:
-            raise InputError(p, f"image of setting {i} is damaged: {p.stat().st_size} bytes, index.jsonl logged "
-                                f"{size} (a resumed synthesis redoes it)")
+        wrong_size = _size_mismatch(p, self._sizes.get(i))
+        if wrong_size:
+            raise InputError(p, f"image of setting {i} is damaged: {wrong_size} (a resumed synthesis redoes it)")
         a = read_image(p)
         a = a[..., None] if a.ndim == 2 else a
         if a.shape != tuple(self.shape):
@@ -355,14 +360,6 @@ def btf_info(path, verify: bool = False) -> dict:
 
 def _ranges(indices) -> str:
     """``"0-4, 7, 9-10"`` for sorted indices ("" for none)."""
-    out, run = [], []
-    for i in indices:
-        if run and i == run[-1] + 1:
-            run.append(i)
-            continue
-        if run:
-            out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
-        run = [i]
-    if run:
-        out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
-    return ", ".join(out)
+    from itertools import groupby
+    runs = [[i for _, i in g] for _, g in groupby(enumerate(indices), key=lambda t: t[1] - t[0])]
+    return ", ".join(f"{r[0]}-{r[-1]}" if len(r) > 1 else str(r[0]) for r in runs)

@@ -44,15 +44,30 @@ def to_gray(img: np.ndarray) -> np.ndarray:
 
 
 _FD_LOCK = threading.Lock()
+# Made once per process (a forked child makes its own: it must not share the parent's file offset),
+# so that a read costs four dup2 calls, not a file creation and a library load.
+_SINK: dict = {"pid": None, "file": None, "libc": None}
 
 
-def _flush_c_streams() -> None:
+def _sink():
+    """This process's scratch file for library messages (empty) and libc (or None)."""
+    if _SINK["pid"] != os.getpid():
+        try:
+            import ctypes
+            libc = ctypes.CDLL(None)
+        except OSError:
+            libc = None
+        _SINK.update(pid=os.getpid(), file=tempfile.TemporaryFile(), libc=libc)
+    f = _SINK["file"]
+    f.seek(0)
+    f.truncate()
+    return f, _SINK["libc"]
+
+
+def _flush_c_streams(libc) -> None:
     """Flush C stdio buffers (where C++ libraries' std::cout lines wait) before a descriptor changes."""
-    try:
-        import ctypes
-        ctypes.CDLL(None).fflush(None)
-    except (OSError, AttributeError):
-        pass
+    if libc is not None:
+        libc.fflush(None)
 
 
 @contextlib.contextmanager
@@ -70,7 +85,8 @@ def _library_messages():
     lines: list[str] = []
     # Everything happens under the lock: Mitsuba loads a scene's plugins on several threads, and
     # a thread that saved sys.stdout while another had replaced it would restore the replacement.
-    with _FD_LOCK, tempfile.TemporaryFile() as sink:
+    with _FD_LOCK:
+        sink, libc = _sink()
         py_out, py_err = sys.stdout, sys.stderr
         for s in (py_out, py_err):
             try:
@@ -78,7 +94,7 @@ def _library_messages():
             except (AttributeError, OSError, ValueError):
                 pass
         # C++ writes to descriptors 1 and 2 whatever Python's sys.stdout is (a capture, a pipe).
-        _flush_c_streams()
+        _flush_c_streams(libc)
         saved = [(fd, os.dup(fd)) for fd in (1, 2)]
         for fd, _ in saved:
             os.dup2(sink.fileno(), fd)
@@ -88,7 +104,7 @@ def _library_messages():
         finally:
             caught = sys.stdout.getvalue() + sys.stderr.getvalue()
             sys.stdout, sys.stderr = py_out, py_err
-            _flush_c_streams()
+            _flush_c_streams(libc)
             for fd, keep in saved:
                 os.dup2(keep, fd)
                 os.close(keep)

@@ -129,7 +129,7 @@ def _looks_like_radians(settings: np.ndarray) -> bool:
 
 #: File names of the folders :func:`detect_layout` recognizes.
 CURET_NAME = re.compile(r"^(\d+)-(\d{3})\.(bmp|png|tif|tiff|exr)$", re.IGNORECASE)
-LIGHT_LIST_NAME = re.compile(r"^.+\.\d+\.(png|tif|tiff|bmp|exr|jpg)$", re.IGNORECASE)
+LIGHT_LIST_NAME = re.compile(r"^(.+)\.(\d+)\.(png|tif|tiff|bmp|exr|jpg)$", re.IGNORECASE)
 
 
 def detect_layout(folder) -> str | None:
@@ -356,11 +356,10 @@ def import_curet(folder, out=None) -> Path:
     _check_import_out(out)
     if not folder.is_dir():
         raise InputError(folder, "CUReT folder not found")
-    pat = CURET_NAME
     table = curet_conditions()
     found = []
     for f in sorted(folder.iterdir()):
-        m = pat.match(f.name)
+        m = CURET_NAME.match(f.name)
         if m:
             k = int(m.group(2))
             if not 1 <= k <= 205:
@@ -430,13 +429,12 @@ def import_light_list(folder, lights=None, out=None, encoding: str = "linear") -
         else:
             raise InputError(folder, "no lights.txt here or in the parent folder (pass --lights)")
     L = read_light_list(lights)
-    pat = re.compile(r"^(.+)\.(\d+)\.(png|tif|tiff|bmp|exr|jpg)$", re.IGNORECASE)
     imgs, mask = [], None
     for f in sorted(folder.iterdir()):
         if re.match(r"^.+\.mask\.(png|bmp|tif|tiff)$", f.name, re.IGNORECASE):
             mask = f
             continue
-        m = pat.match(f.name)
+        m = LIGHT_LIST_NAME.match(f.name)
         if m:
             imgs.append((int(m.group(2)), f))
     if not imgs:
