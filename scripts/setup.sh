@@ -44,7 +44,9 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 .venv/bin/python -m pip install -q --upgrade pip
-.venv/bin/python -m pip install -q -e '.[test]'
+# setuptools' build backend warns on every editable install ("Editable installation ... folders with
+# the same name"), which is noise for this checkout: the warning filter reaches its subprocess.
+PYTHONWARNINGS=ignore .venv/bin/python -m pip install -q -e '.[test]'
 # The whole output is read (no `| head`, which closes the pipe on a still-writing command).
 info="$(.venv/bin/mitsuba-btf info)"
 echo "setup: done (${info%%$'\n'*})"

@@ -105,3 +105,18 @@ def test_setup_refuses_llvm_15_and_finds_19_beside_an_empty_folder(tmp_path):
     # The empty and missing folders come first: under pipefail their failing `ls` must not
     # hide the match in the last one.
     assert _check_llvm([str(empty), str(tmp_path / "missing"), str(old), str(new)]) == 0
+
+
+def test_setup_on_a_set_up_checkout_prints_only_its_done_line():
+    """No pip/setuptools noise, no 'Broken pipe', no apt-get where a usable libLLVM is present."""
+    if not os.access(os.path.join(os.path.dirname(SETUP), "..", ".venv", "bin", "python"), os.X_OK):
+        pytest.skip("no .venv: setup has not run here")
+    if _check_llvm_system() != 0:
+        pytest.skip("no usable libLLVM here: setup would install one")
+    r = subprocess.run(["bash", SETUP], capture_output=True, text=True, timeout=600)
+    lines = [ln for ln in (r.stdout + r.stderr).splitlines() if ln.strip()]
+    assert r.returncode == 0 and len(lines) == 1 and lines[0].startswith("setup: done ("), r.stdout + r.stderr
+
+
+def _check_llvm_system() -> int:
+    return subprocess.run(["bash", SETUP, "--check-llvm"], capture_output=True).returncode
