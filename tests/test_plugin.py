@@ -124,39 +124,46 @@ def test_nearest_reproduces_stored_image(textured_btf):
     assert np.allclose(img, stored, rtol=2e-6, atol=1e-7), np.abs(img - stored).max()
 
 
-def test_eq8_weights_match_brute_force(tmp_path):
-    # Constant images c_i * cos(light_i): the plugin returns sum_i w_i c_i * cos(query light).
-    from mitsuba_btf.plugin.lookup import build_neighbour_table, neighbour_recall
-    S = regular_grid(2, 4)
-    rng = np.random.default_rng(3)
+def _const_btf(path, S, rng):
+    """Constant images ``c_i cos θl_i``: the plugin then returns ``Σ w_i c_i · cos(query θl)``."""
     c = rng.uniform(0.2, 1.0, len(S))
-    btf = BTF.create(tmp_path / "const.btf", S, (4, 4, 3), {"isotropic": False}, pixel_type="float")
+    btf = BTF.create(path, S, (2, 2, 1), {"isotropic": False}, pixel_type="float")
     for i, s in enumerate(S):
-        btf.write(i, np.full((4, 4, 3), c[i] * np.cos(np.radians(s[2])), np.float32))
-    n = 300
-    tv, pv = rng.uniform(0, 89, n), rng.uniform(-180, 180, n)
-    tl, pl = rng.uniform(0, 89, n), rng.uniform(-180, 180, n)
-    Q = np.column_stack([tv, pv, tl, pl])
-    for m, gamma in ((4, 8.0), (2, 3.0)):
-        b = mi.load_dict({"type": "btf", "filename": str(tmp_path / "const.btf"), "m": m, "gamma": gamma})
-        v = _eval(b, rng.uniform(0, 1, (n, 2)), angles_to_vector(tv, pv), angles_to_vector(tl, pl))[:, 0]
-        # Brute force over the whole table: the M nearest and their Eq. 8 weights.
+        btf.write(i, np.full((2, 2, 1), c[i] * np.cos(np.radians(s[2])), np.float32))
+    return c
+
+
+def _queries(rng, n):
+    return np.column_stack([rng.uniform(0, 89, n), rng.uniform(-180, 180, n),
+                            rng.uniform(0, 89, n), rng.uniform(-180, 180, n)])
+
+
+def _ubo_like():
+    """Every view with every light of UBO2003's 81 directions (θ rings 0..75°): 6561 settings."""
+    rings = [(0, 1), (15, 6), (30, 12), (45, 18), (60, 20), (75, 24)]
+    d = np.array([(t, (p + 180) % 360 - 180) for t, k in rings for p in np.arange(k) * 360 / k])
+    return np.array([[*v, *lt] for v in d for lt in d])
+
+
+@pytest.mark.parametrize("name", ["grid", "curet", "random"])
+def test_eq8_weights_match_brute_force(tmp_path, name):
+    """Regular (product: two 2-D tables), CUReT's 205 and 250 random settings (exact 4-D table): at
+    random queries the plugin's value is brute-force Eq. 8 over all settings, its M nearest and weights."""
+    from mitsuba_btf.directions import curet_conditions
+    rng = np.random.default_rng(3)
+    S = {"grid": regular_grid(2, 4), "curet": curet_conditions(),
+         "random": _queries(rng, 250)}[name]
+    c = _const_btf(tmp_path / "const.btf", S, rng)
+    n = 400
+    Q = _queries(rng, n)
+    for m, gamma in ((4, 8.0), (2, 3.0), (1, 8.0)):
+        b = mi.load_dict({"type": "btf", "filename": str(tmp_path / "const.btf"), "m": m, "gamma": gamma,
+                          **({"exact": True} if name == "random" else {})})
+        assert "table=" + ("product" if name == "grid" else "exact 4-D") in b.to_string()
+        v = _eval(b, rng.uniform(0, 1, (n, 2)), angles_to_vector(Q[:, 0], Q[:, 1]), angles_to_vector(Q[:, 2], Q[:, 3]))
         idx, w, _ = eq8_weights(Q, S, m=m, gamma=gamma)
-        assert np.allclose(w.sum(1), 1)
-        expect = (w * c[idx]).sum(1) * np.cos(np.radians(tl))
-        table = build_neighbour_table(S, m)
-        cells = table.cell_index(*Q.T)
-        same_set = np.all(np.sort(table.cand[cells], 1) == np.sort(idx, 1), axis=1)
-        assert same_set.mean() > 0.6 and np.isclose(neighbour_recall(table, S, Q), same_set.mean())
-        # Where the cell's set is the query's own M nearest, the plugin's value is brute-force Eq. 8
-        # (texels are half floats, the kernel's trigonometry float32).
-        assert np.allclose(v[same_set], expect[same_set], rtol=1e-3)
-        # Elsewhere it is Eq. 8 over the cell's set, with the query's true distances.
-        from mitsuba_btf.directions import setting_distance
-        d = setting_distance(Q[:, None, :], S[table.cand[cells]])
-        e = np.exp(-gamma * (d - d.min(1, keepdims=True)))
-        alt = (e / e.sum(1, keepdims=True) * c[table.cand[cells]]).sum(1) * np.cos(np.radians(tl))
-        assert np.allclose(v, alt, rtol=1e-3)
+        expect = (w * c[idx]).sum(1) * np.cos(np.radians(Q[:, 2]))
+        assert np.allclose(v[:, 0], expect, rtol=2e-3), (m, np.abs(v[:, 0] / expect - 1).max())  # float32 angles
     # Weights sum to one: images equal to cos(light) give cos(query light) everywhere.
     ones = BTF.create(tmp_path / "ones.btf", S, (2, 2, 1), {}, pixel_type="float")
     for i, s in enumerate(S):
@@ -164,18 +171,40 @@ def test_eq8_weights_match_brute_force(tmp_path):
     b = mi.load_dict({"type": "btf", "filename": str(tmp_path / "ones.btf")})
     wl = _random_dirs(rng, 200)
     v = _eval(b, rng.uniform(0, 1, (200, 2)), _random_dirs(rng, 200), wl)[:, 0]
-    assert np.allclose(v, wl[:, 2], rtol=1e-3, atol=1e-6)  # texels are held as half floats
+    assert np.allclose(v, wl[:, 2], rtol=1e-3, atol=1e-6)
 
 
-def test_table_recall_on_curet_and_grid():
+def test_nearest_returns_the_stored_image_at_every_stored_setting(tmp_path):
     from mitsuba_btf.directions import curet_conditions
-    from mitsuba_btf.plugin.lookup import build_neighbour_table, neighbour_recall
+    rng = np.random.default_rng(4)
+    for S in (curet_conditions(), regular_grid(3, 8)):
+        c = _const_btf(tmp_path / f"n{len(S)}.btf", S, rng)
+        b = mi.load_dict({"type": "btf", "filename": str(tmp_path / f"n{len(S)}.btf"), "interpolation": "nearest"})
+        inside = S[:, 0] < 89.5  # the plugin's directions are above the horizon
+        v = _eval(b, np.full((len(S), 2), 0.5), angles_to_vector(S[:, 0], S[:, 1]), angles_to_vector(S[:, 2], S[:, 3]))
+        assert np.allclose(v[inside, 0], (c * np.cos(np.radians(S[:, 2])))[inside], rtol=2e-3)  # half texels
+
+
+def test_candidate_tables_are_exact_against_brute_force():
+    """Every table kind at CUReT and UBO densities, and on an irregular set, against a search over all."""
+    from mitsuba_btf.directions import curet_conditions
+    from mitsuba_btf.plugin.lookup import (ProductTable, brute_force_neighbours, build_neighbour_table,
+                                           neighbour_recall, table_neighbours)
     rng = np.random.default_rng(9)
-    Q = np.column_stack([rng.uniform(0, 85, 2000), rng.uniform(-180, 180, 2000),
-                         rng.uniform(0, 85, 2000), rng.uniform(-180, 180, 2000)])
-    for S, least in ((curet_conditions(), 0.78), (regular_grid(3, 8), 0.65)):
-        r1 = neighbour_recall(build_neighbour_table(S, 1), S, Q)
-        assert r1 > least, r1   # the single nearest setting (measured: CUReT 0.83, 3x8 grid 0.70)
+    Q = _queries(rng, 3000)
+    irregular = _queries(rng, 300)
+    cases = [(curet_conditions(), False), (curet_conditions(), True), (regular_grid(3, 8), False),
+             (regular_grid(3, 8), True), (_ubo_like(), False), (irregular, False)]
+    for S, iso in cases:
+        for m in (1, 4):
+            t = build_neighbour_table(S, m, isotropic=iso, exact=True)
+            assert isinstance(t, ProductTable) == (len(S) in (576, 6561) and not iso)
+            assert neighbour_recall(t, S, Q) == 1.0, (len(S), iso, m)
+            if m == 1:  # at the stored settings themselves, each one's own index
+                assert np.array_equal(table_neighbours(t, S)[:, 0], brute_force_neighbours(S, S, 1, isotropic=iso)[:, 0])
+    # The bound matters: cells holding only the M settings nearest their centre are not exact.
+    approx = build_neighbour_table(curet_conditions(), 4, exact=False)
+    assert approx.k == 4 and neighbour_recall(approx, curet_conditions(), Q) < 0.8
 
 
 @pytest.mark.parametrize("opts", [{}, {"interpolation": "nearest"}, {"interpolation": "quadrilinear"},

@@ -83,10 +83,21 @@ class BTFBSDF(mi.BSDF):
          - false
        * - ``table_theta``, ``table_phi``
          - int
-         - Cells per hemisphere (polar, azimuth) of the precomputed neighbour table
-           (:mod:`mitsuba_btf.plugin.lookup`): each cell holds the M settings nearest
-           its centre; the weights use the query's true distances to them.
+         - Cells per hemisphere (polar, azimuth) of the precomputed candidate tables
+           (:mod:`mitsuba_btf.plugin.lookup`): each cell holds every stored setting
+           that can be among the M nearest of a query inside it, and ``eval`` picks
+           the query's own M nearest among them.  A BTF holding every view with
+           every light (a product set: UBO's, the project's grids) uses two 2-D
+           tables at four times this resolution.
          - 12, 24
+       * - ``exact``
+         - bool
+         - Other BTFs (CUReT-like sets, ``isotropic``): true builds the exact
+           4-D or 3-D table whatever it costs; false keeps the M settings nearest
+           each cell's centre (fewer gathers, but a query near a cell's border
+           may get another set than its own).  Product sets are always exact.
+         - exact where it builds within about a second, with at most 160
+           candidates per cell
 
     Radiometry: a stored BTF value is the outgoing radiance under a unit
     irradiance directional light (it contains cos θ_light, see
@@ -144,7 +155,8 @@ class BTFBSDF(mi.BSDF):
         options = {"m": int(props.get("m", 4)), "beta": float(props.get("beta", 1.0)),
                    "gamma": float(props.get("gamma", 8.0)), "isotropic": bool(props.get("isotropic", reduced)),
                    "rotate_texels": bool(props.get("rotate_texels", False)),
-                   "table_theta": int(props.get("table_theta", 12)), "table_phi": int(props.get("table_phi", 24))}
+                   "table_theta": int(props.get("table_theta", 12)), "table_phi": int(props.get("table_phi", 24)),
+                   "exact": None if props.get("exact", None) is None else bool(props.get("exact"))}
         # Stochastic filtering needs integer hashing of the query: vectorized variants only.
         self.stochastic = bool(props.get("stochastic", False)) and not _B.scalar
         to_uv = props.get("to_uv", mi.ScalarTransform4f())

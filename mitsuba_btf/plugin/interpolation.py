@@ -8,9 +8,9 @@ texel rotation (``None``: the texture stays in place).  Adding a mode means
 one class here, registered in :data:`LOOKUPS`, and its test.
 
 * ``eq8`` (:class:`Eq8Lookup`): the M nearest stored settings by Eq. 6 (or
-  Eq. 7 for reduced, isotropic BTFs), found through a precomputed candidate
-  table (:mod:`mitsuba_btf.plugin.lookup`), weighted by Eq. 8 with the
-  query's true distances.
+  Eq. 7 for reduced, isotropic BTFs), picked among a precomputed cell's
+  candidates (:mod:`mitsuba_btf.plugin.lookup`: exactly the query's own M
+  nearest), weighted by Eq. 8 with the query's true distances.
 * ``nearest`` (:class:`NearestLookup`): ``eq8`` with M = 1.
 * ``quadrilinear`` (:class:`QuadrilinearLookup`): the 16 grid nodes around
   the query on a full regular grid BTF, weights linear in each angle.
@@ -26,7 +26,7 @@ import numpy as np
 
 from ..directions import regular_grid_order
 from .backend import Backend
-from .lookup import build_neighbour_table, canonicalize
+from .lookup import ProductTable, build_neighbour_table, canonicalize
 
 _DEG = 180.0 / math.pi
 _TWO_PI = 2.0 * math.pi
@@ -68,20 +68,105 @@ class Lookup:
         return type(self).__name__
 
 
+#: Squared distance of an empty slot of the kernel's M best: larger than any real one.
+_EMPTY = 1.0e30
+
+
+def _keep_best(best: list, item: tuple) -> list:
+    """``best`` (tuples ``(d, *payload)``, increasing ``d``) with ``item`` inserted and the largest dropped.
+
+    One pass of selects: strict ``<``, so among equal distances the earlier
+    item stays first (candidates come in increasing index, as a stable sort).
+    """
+    out = []
+    cur = item
+    for b in best:
+        swap = cur[0] < b[0]
+        out.append(tuple(dr.select(swap, c, x) for c, x in zip(cur, b)))
+        cur = tuple(dr.select(swap, x, c) for c, x in zip(cur, b))
+    return out
+
+
+class _KernelTable:
+    """A :class:`~mitsuba_btf.plugin.lookup.CandidateTable` on the kernel side: its cell and its M nearest."""
+
+    def __init__(self, table, backend: Backend):
+        self.t = table
+        self.b = backend
+        self.dim = len(table.n)
+        self.points = backend.array(table.kernel_points().reshape(-1))
+        self.cand = backend.array(table.cand.reshape(-1).astype(np.int32), np.int32)
+        self.counts = backend.array((table.cand < len(table.points)).sum(axis=1).astype(np.int32), np.int32)
+        self._vec = None if backend.scalar else {2: mi.Vector2f, 3: mi.Vector3f, 4: mi.Vector4f}[self.dim]
+
+    def nbytes(self) -> int:
+        return int(self.t.cand.nbytes + 4 * (self.t.points.size + self.dim + len(self.t.cand)))
+
+    def cell(self, coords):
+        """Cell index of ``coords`` (radians), as :meth:`CandidateTable.cell_index` computes it."""
+        t = self.t
+        idx = 0.0 * coords[0]
+        for d in range(self.dim):
+            f = dr.floor((coords[d] * _DEG - float(t.lo[d])) / float(t.hi[d] - t.lo[d]) * float(t.n[d]))
+            n = float(t.n[d])
+            f = f - n * dr.floor(f / n) if t.periodic[d] else dr.clip(f, 0.0, n - 1.0)
+            idx = idx * n + f
+        return self.b.index(idx)
+
+    def point(self, j):
+        if self.b.scalar:
+            return tuple(float(x) for x in self.points[self.dim * j:self.dim * j + self.dim])
+        p = dr.gather(self._vec, self.points, j)
+        return tuple(p[d] for d in range(self.dim))
+
+    def nearest(self, coords, m: int) -> list:
+        """``[(d², j), ...]``: the ``m`` nearest points of the query among its cell's candidates.
+
+        A loop over the cell's own candidates (:func:`drjit.while_loop`): the
+        kernel's size does not grow with the table's ``k``, and each lane
+        visits only as many candidates as its cell holds.
+        """
+        t, b = self.t, self.b
+        cell = self.cell(coords)
+        base, count = cell * t.k, b.gather_index(self.counts, cell)
+        if b.scalar:
+            state = (0,) + (_EMPTY,) * m + (0,) * m
+        else:
+            n = dr.width(cell)
+            state = ((dr.zeros(mi.UInt32, n),) + tuple(dr.full(mi.Float, _EMPTY, n) for _ in range(m))
+                     + tuple(dr.zeros(mi.UInt32, n) for _ in range(m)))
+
+        def body(i, *best):
+            j = b.gather_index(self.cand, base + i)
+            p = self.point(j)
+            d2 = 0.0
+            for d in range(self.dim):
+                diff = coords[d] - p[d]
+                if t.periodic[d]:
+                    diff = _wrap(diff)
+                d2 = d2 + float(t.weights[d]) * diff * diff
+            kept = _keep_best(list(zip(best[:m], best[m:])), (d2, j))
+            return (i + 1,) + tuple(x[0] for x in kept) + tuple(x[1] for x in kept)
+
+        out = dr.while_loop(state, lambda i, *best: i < count, body)
+        return list(zip(out[1:1 + m], out[1 + m:]))
+
+
 class Eq8Lookup(Lookup):
     """The M nearest stored settings, weighted by Eq. 8 (see the module doc).
 
     Options: ``m`` (4), ``beta`` (1.0, Eq. 6's light weight), ``gamma`` (8.0,
     Eq. 8's falloff per radian), ``isotropic`` (Eq. 7 distances),
     ``rotate_texels`` (Eq. 7 applied to the texture, with ``isotropic``),
-    ``table_theta`` and ``table_phi`` (12, 24: cells of the candidate table).
+    ``table_theta`` and ``table_phi`` (12, 24: cells per hemisphere of the
+    candidate tables), ``exact`` (None = automatic; see
+    :func:`~mitsuba_btf.plugin.lookup.build_neighbour_table`).
     """
 
     traversed = {"gamma": "gamma"}
 
     def __init__(self, settings, options, backend):
         super().__init__(settings, options, backend)
-        self.m = int(options.get("m", 4))
         self.beta = float(options.get("beta", 1.0))
         gamma = float(options.get("gamma", 8.0))
         # Opaque: a traversed parameter, so a change does not recompile the kernels.
@@ -89,86 +174,64 @@ class Eq8Lookup(Lookup):
         self.isotropic = bool(options.get("isotropic", False))
         self.rotate_texels = bool(options.get("rotate_texels", False)) and self.isotropic
         s = np.asarray(settings, np.float64)
-        if self.isotropic:
-            ref, rot, refl = canonicalize(s)
-        else:
-            ref, rot, refl = s, np.zeros(len(s)), np.zeros(len(s), bool)
-        self.table = build_neighbour_table(s, self.m, self.beta, self.isotropic,
-                                           int(options.get("table_theta", 12)), int(options.get("table_phi", 24)))
-        self.m = self.table.k
+        self.table = build_neighbour_table(s, int(options.get("m", 4)), self.beta, self.isotropic,
+                                           int(options.get("table_theta", 12)), int(options.get("table_phi", 24)),
+                                           exact=options.get("exact"))
+        self.m = self.table.m
         b = backend
-        # The four angles of each stored setting side by side: one packet gather per neighbour.
-        self.s_angles = b.array(np.radians(ref).astype(np.float32).reshape(-1))
-        self.s_rot = b.array(np.radians(rot))
-        self.s_refl = b.array(refl.astype(np.float32))
-        self.cand = b.array(self.table.cand.reshape(-1).astype(np.int32), np.int32)
+        if isinstance(self.table, ProductTable):
+            self.views = _KernelTable(self.table.views, b)
+            self.lights = _KernelTable(self.table.lights, b)
+            self.pair = b.array(self.table.pair.astype(np.int32), np.int32)
+            self.n_lights = len(self.table.lights.points)
+        else:
+            self.settings = _KernelTable(self.table.table, b)
+        if self.rotate_texels:
+            _, rot, refl = canonicalize(s)
+            self.s_rot = b.array(np.radians(rot))
+            self.s_refl = b.array(refl.astype(np.float32))
 
     def nbytes(self) -> int:
-        return int(self.table.cand.nbytes + 7 * 4 * self.N)
+        if isinstance(self.table, ProductTable):
+            return self.views.nbytes() + self.lights.nbytes() + int(self.table.pair.nbytes)
+        return self.settings.nbytes() + (8 * self.N if self.rotate_texels else 0)
 
-    def _cell(self, tv, qpv, tl, qlp):
-        """The candidate-table cell of a (canonical, for Eq. 7) query."""
-        t = self.table
-        itv = dr.clip(dr.floor(tv * (_DEG / 90.0 * t.n_theta)), 0, t.n_theta - 1)
-        itl = dr.clip(dr.floor(tl * (_DEG / 90.0 * t.n_theta)), 0, t.n_theta - 1)
-        lo, hi = t.phi_view_range
-        fv = dr.floor((qpv * _DEG - lo) / (hi - lo) * t.n_phi_view)
-        ipv = dr.clip(fv, 0, t.n_phi_view - 1) if self.isotropic else fv - t.n_phi_view * dr.floor(fv / t.n_phi_view)
-        fl = dr.floor((qlp * _DEG + 180.0) / 360.0 * t.n_phi_light)
-        ipl = fl - t.n_phi_light * dr.floor(fl / t.n_phi_light)
-        return self.b.index(((itv * t.n_phi_view + ipv) * t.n_theta + itl) * t.n_phi_light + ipl)
-
-    def _setting(self, j):
-        if self.b.scalar:
-            return tuple(float(x) for x in self.s_angles[4 * j:4 * j + 4])
-        a = dr.gather(mi.Vector4f, self.s_angles, j)
-        return a.x, a.y, a.z, a.w
+    def _nearest(self, tv, pv, tl, pl) -> list:
+        """``[(d², j), ...]``, the query's M nearest settings, nearest first."""
+        if not isinstance(self.table, ProductTable):
+            if self.isotropic:
+                return self.settings.nearest((tv, dr.abs(_wrap(pv - pl)), tl), self.m)
+            return self.settings.nearest((tv, pv, tl, pl), self.m)
+        views = self.views.nearest((tv, pv), min(self.m, len(self.table.views.points)))
+        lights = self.lights.nearest((tl, pl), min(self.m, len(self.table.lights.points)))
+        best = [(_EMPTY, 0, 0)] * self.m
+        for dv2, v in views:
+            for dl2, lt in lights:
+                best = _keep_best(best, (dv2 + self.beta * dl2, v, lt))
+        return [(d2, self.b.gather_index(self.pair, v * self.n_lights + lt)) for d2, v, lt in best]
 
     def neighbours(self, tv, pv, tl, pl) -> list:
-        if self.isotropic:
-            rel = _wrap(pv - pl)
-            q_refl = rel < 0.0
-            qpv, qlp = dr.abs(rel), 0.0 * pl
-        else:
-            qpv, qlp = pv, pl
-        cell = self._cell(tv, qpv, tl, qlp)
-        k_fac = self.beta / (1.0 + self.beta)
-        chosen = []
-        for k in range(self.m):
-            j = self.b.gather_index(self.cand, cell * self.m + k)
-            svt, svp, slt, slp = self._setting(j)
-            dth = (tv - svt) ** 2 + self.beta * (tl - slt) ** 2
-            if self.isotropic:
-                # Eq. 7 on canonical settings: relative azimuths, with the reflected option.
-                d0 = _wrap(qpv - svp)
-                d1 = _wrap(-qpv - svp)
-                use1 = dr.abs(d1) < dr.abs(d0)
-                dd = dr.select(use1, d1, d0)
-                chosen.append((dr.sqrt(dth + k_fac * dd * dd), j, use1))
-            else:
-                dv = _wrap(pv - svp)
-                dl = _wrap(pl - slp)
-                chosen.append((dr.sqrt(dth + dv * dv + self.beta * dl * dl), j, False))
-        dmin = chosen[0][0]
-        for d, _, _ in chosen[1:]:
-            dmin = dr.minimum(dmin, d)
-        ws = [dr.exp(-self.gamma * (d - dmin)) for d, _, _ in chosen]
+        chosen = [(dr.sqrt(d2), j) for d2, j in self._nearest(tv, pv, tl, pl)]
+        dmin = chosen[0][0]  # nearest first
+        ws = [dr.exp(-self.gamma * (d - dmin)) for d, _ in chosen]
         total = ws[0]
         for w in ws[1:]:
             total = total + w  # not +=: that would alter ws[0] in place
         out = []
-        for (d, j, reflected), w in zip(chosen, ws):
+        for (d, j), w in zip(chosen, ws):
             xf = None
             if self.rotate_texels:
-                # query uv → canonical (rotate by -φl, mirror if reflected) → image j's frame.
-                mir = dr.select(q_refl, 1.0, 0.0)
-                mir = dr.select(reflected, 1.0 - mir, mir)
+                # query uv → canonical (rotate by -φl, mirror if the query was reflected) → image j's frame.
+                mir = dr.select(_wrap(pv - pl) < 0.0, 1.0, 0.0)
                 xf = (-pl, mir, self.b.gather(self.s_rot, j), self.b.gather(self.s_refl, j))
             out.append((j, w / total, xf))
         return out
 
     def describe(self) -> str:
-        return f"eq8, m={self.m}, isotropic={self.isotropic}, rotate_texels={self.rotate_texels}"
+        kind = "product" if isinstance(self.table, ProductTable) else \
+            ("exact" if self.table.table.exact else "approximate") + (" 3-D" if self.isotropic else " 4-D")
+        return (f"eq8, m={self.m}, isotropic={self.isotropic}, rotate_texels={self.rotate_texels}, "
+                f"table={kind} ({self.table.k} gathers)")
 
 
 class NearestLookup(Eq8Lookup):
