@@ -8,7 +8,7 @@ from mitsuba_btf.directions import curet_conditions
 from mitsuba_btf.errors import InputError
 from mitsuba_btf.materials import smooth_noise
 from mitsuba_btf.render import HeightFieldRenderer
-from mitsuba_btf.synthesis.gloss import GlossLobe, _box_ls2, fit_gloss, lobe_bsdf
+from mitsuba_btf.synthesis.gloss import GlossLobe, _box_ls2, _fit_weights, _log_residual, fit_gloss, lobe_bsdf
 
 ALPHAS = (0.05, 0.1, 0.2, 0.4)
 
@@ -30,13 +30,18 @@ def _photos(h, albedo, settings, lobe):
 
 def test_fit_finds_the_lobe_that_made_the_images(relief):
     h, albedo, settings = relief
-    truth = GlossLobe(alpha=0.1, specular=1.0, diffuse_scale=0.9, gain=0.0)
+    truth = GlossLobe(alpha=0.1, specular=0.6, diffuse_scale=1.0, gain=0.0)
     lobe = fit_gloss(_photos(h, albedo, settings, truth), settings, h, albedo, alphas=ALPHAS, count=30, spp=4)
     assert lobe is not None
     assert lobe.alpha == 0.1
-    assert lobe.specular == pytest.approx(1.0, rel=0.15)
-    assert lobe.diffuse_scale == pytest.approx(0.9, rel=0.05)
-    assert lobe.gain > 0.5
+    assert lobe.specular == pytest.approx(0.6, rel=0.1)
+    assert lobe.diffuse_scale == 1.0  # the albedo's level (DIFFUSE_RANGE)
+    assert lobe.gain > 0.3
+    # A free scale is still fitted where asked for.
+    dim = GlossLobe(alpha=0.1, specular=0.6, diffuse_scale=0.8, gain=0.0)
+    free = fit_gloss(_photos(h, albedo, settings, dim), settings, h, albedo, alphas=ALPHAS, count=30, spp=4,
+                     diffuse_range=(0.5, 2.0))
+    assert free.diffuse_scale == pytest.approx(0.8, rel=0.05) and free.specular == pytest.approx(0.6, rel=0.15)
 
 
 def test_a_matte_material_keeps_lambertian_templates(relief):
@@ -55,6 +60,41 @@ def test_the_coat_is_never_fitted_stronger_than_a_clear_coat(relief):
     assert lobe is not None and lobe.specular == pytest.approx(1.0)
     free = fit_gloss(photos, settings, h, albedo, alphas=ALPHAS, count=30, spp=4, specular_range=(0.0, np.inf))
     assert free.specular == pytest.approx(3.0, rel=0.15)  # the bound, not the data, stops it
+
+
+def test_one_flash_the_relief_cannot_make_does_not_hide_the_gloss(relief):
+    """Glazed facets flash at one mirror setting far brighter than the recovered relief can render.
+
+    Squared differences let that one sample outweigh all the others and reject
+    every lobe; log ratios still find the material glossy.
+    """
+    h, albedo, settings = relief
+    truth = GlossLobe(alpha=0.1, specular=1.0, diffuse_scale=0.9, gain=0.0)
+    photos = _photos(h, albedo, settings, truth)
+    brightest = int(np.argmax([p.mean() for p in photos]))
+    photos[brightest] = photos[brightest] * 20.0
+    kw = dict(alphas=ALPHAS, count=30, spp=4)
+    lobe = fit_gloss(photos, settings, h, albedo, **kw)
+    assert lobe is not None and lobe.alpha <= 0.1 and lobe.specular == pytest.approx(1.0)
+    assert fit_gloss(photos, settings, h, albedo, loss="squared", **kw) is None
+    with pytest.raises(ValueError, match="loss"):
+        fit_gloss(photos, settings, h, albedo, loss="huber", **kw)
+
+
+def test_log_loss_weights_match_a_bounded_optimizer():
+    from scipy.optimize import minimize
+    rng = np.random.default_rng(1)
+    for trial in range(20):
+        D, S = rng.uniform(0.05, 1.0, 40), rng.uniform(0.0, 1.0, 40) ** 3
+        obs = (rng.uniform(0.6, 1.5) * D + rng.uniform(0.0, 1.2) * S) * rng.lognormal(0, 0.1, 40)
+        box = ((0.5, 2.0), (0.0, 1.0))
+        kd, ks, r = _fit_weights(D, S, obs, "log", *box)
+        assert box[0][0] <= kd <= box[0][1] and box[1][0] <= ks <= box[1][1]
+        assert r == pytest.approx(float(_log_residual(kd * D + ks * S, obs)))
+        best = min((minimize(lambda x: float(_log_residual(x[0] * D + x[1] * S, obs)), x0, bounds=box,
+                             method="L-BFGS-B") for x0 in ([1.0, 0.5], [0.6, 0.1], [1.9, 0.9])),
+                   key=lambda res: res.fun)
+        assert r <= best.fun * (1 + 1e-3) + 1e-9, (trial, r, best.fun)
 
 
 def test_two_weight_box_least_squares_matches_scipy():

@@ -24,16 +24,12 @@ their means (over the valid pixels, or over ``block``-pixel squares): the
 recovered relief is smoother and steeper in places than the real one, so a
 highlight need not fall on the same pixel, but the brightness of a setting
 tells how glossy the material is.  For each ``alpha`` of a grid the two
-weights are the least-squares solution over the chosen samples, with
-``specular`` within :data:`SPECULAR_RANGE` and ``diffuse_scale`` within
-:data:`DIFFUSE_RANGE`; the
-``alpha`` with the smallest residual wins.  A lobe that lowers
-the residual of the diffuse-only fit by less than ``min_gain`` is not kept:
-the material is matte, and its templates stay Lambertian.  The recovered
-relief's own errors (too steep, so too dark at grazing settings) also let a
-broad lobe explain part of a matte material's samples: on the tuning
-materials the drop is 0.04 (pebbles) and 0.26 (plaster), both matte, against
-0.70 for rough plastic, hence the default threshold of 0.4.
+weights minimize the ``loss`` over the chosen samples (by default squared
+log ratios, :data:`LOSSES`), with ``specular`` within :data:`SPECULAR_RANGE`
+and ``diffuse_scale`` within :data:`DIFFUSE_RANGE`; the ``alpha`` with the
+smallest residual wins.  A lobe that improves on the diffuse-only fit by
+less than ``min_gain`` (:data:`MIN_GAIN`) is not kept: the material is matte,
+and its templates stay Lambertian.
 """
 
 from __future__ import annotations
@@ -45,16 +41,19 @@ import numpy as np
 from ..io.images import to_gray
 
 __all__ = ["GlossLobe", "fit_gloss", "fit_gloss_to_recovery", "lobe_bsdf", "DEFAULT_ALPHAS", "DIFFUSE_RANGE",
-           "SPECULAR_RANGE", "INT_IOR"]
+           "SPECULAR_RANGE", "INT_IOR", "LOSSES", "DEFAULT_LOSS", "MIN_GAIN"]
 
 #: GGX roughness values tried by :func:`fit_gloss` (Mitsuba's ``alpha``).
 DEFAULT_ALPHAS = (0.04, 0.07, 0.1, 0.14, 0.2, 0.28, 0.4)
 
-#: Bounds of the fitted ``diffuse_scale``.  The recovered albedo is already in reflectance units,
-#: fitted by the recovery to the same samples: a lobe may take over part of the diffuse base, but
-#: not replace it (unbounded, a glossy material's fit can put all of its brightness in a broad lobe
-#: with diffuse_scale 0, and templates without the albedo's shading).
-DIFFUSE_RANGE = (0.5, 2.0)
+#: Bounds of the fitted ``diffuse_scale``: fixed at 1.  The recovered albedo is already in
+#: reflectance units, fitted by the recovery to the same samples, and the templates must keep its
+#: level (the block copy's calibration moves each copy toward the template's brightness).  A free
+#: scale trades against the recovered relief's own errors instead: log fits took 1.09 (rough
+#: plastic) to 1.2, and templates that much brighter than the albedo made BTFs 10-15 % too bright
+#: at every setting (``scripts/eval_scene.py``: plaster and terrycloth lost 4-7 dB with a level
+#: correction that undid it, so the scale is fixed instead).
+DIFFUSE_RANGE = (1.0, 1.0)
 
 #: Bounds of the fitted ``specular`` weight.  1 is a clear dielectric coat, the most a
 #: ``roughplastic`` coat reflects physically.  Unbounded, the fit on a material whose real facets
@@ -62,6 +61,23 @@ DIFFUSE_RANGE = (0.5, 2.0)
 #: explains the flash by a broad lobe many times too strong (weights of 2.5 to 18 were fitted),
 #: and the templates then put highlights at every near-mirror setting.
 SPECULAR_RANGE = (0.0, 1.0)
+
+#: How :func:`fit_gloss` compares a sample's predicted and observed means.  ``squared``: squared
+#: differences, where the few brightest samples (grazing mirror flashes, tens of times the median)
+#: outweigh all the others, and a recovered relief that cannot make those flashes makes every lobe
+#: look useless.  ``log``: squared log ratios, so that the error of a sample counts relative to its
+#: own brightness, as it does in a displayed image; a lobe is then judged on how it follows the
+#: rise of the mirror settings' brightness with angle, not on one flash.
+LOSSES = ("log", "squared")
+DEFAULT_LOSS = "log"
+
+#: Smallest :attr:`GlossLobe.gain` for which :func:`fit_gloss` keeps a lobe, per loss.  Chosen on the
+#: tuning materials (``scripts/eval_scene.py``; ``scripts/gloss_fits.py`` prints these figures).
+#: ``log``: the diffuse-only fit (its scale free) misses the means by an RMS log ratio of 0.15
+#: (pebbles) and 0.11 (plaster), both matte, and the best lobe over the albedo at scale 1 lowers it
+#: by 0.007 and 0.022; rough plastic's 0.86 drops by 0.50 (α 0.07), hence 0.2.  ``squared`` (with
+#: the scale free in [0.5, 2], as it was chosen): drops of 0.04, 0.26 and 0.70, hence 0.4.
+MIN_GAIN = {"log": 0.2, "squared": 0.4}
 
 #: Interior index of refraction of the coat (a typical dielectric; F0 = 0.039).
 INT_IOR = 1.49
@@ -80,7 +96,10 @@ class GlossLobe:
     diffuse_scale : float
         Factor of the albedo map in the diffuse base.
     gain : float
-        Relative drop of the residual against the best diffuse-only fit (0 to 1).
+        How much the lobe improves on the best diffuse-only fit (:func:`_gain`):
+        for the ``log`` loss, the drop of the root-mean-square log ratio of
+        predicted to observed means (nepers: 0.2 is about 22 %); for
+        ``squared``, the relative drop of the residual (0 to 1).
     """
 
     alpha: float
@@ -116,9 +135,9 @@ def _pick(settings: np.ndarray, count: int) -> np.ndarray:
 
 
 def fit_gloss(images, settings, height: np.ndarray, albedo: np.ndarray, valid: np.ndarray | None = None,
-              alphas=DEFAULT_ALPHAS, count: int = 40, spp: int = 4, margin: int = 4, min_gain: float = 0.4,
+              alphas=DEFAULT_ALPHAS, count: int = 40, spp: int = 4, margin: int = 4, min_gain: float | None = None,
               block: int = 0, diffuse_range=DIFFUSE_RANGE, specular_range=SPECULAR_RANGE,
-              seed: int = 0) -> GlossLobe | None:
+              seed: int = 0, loss: str = DEFAULT_LOSS) -> GlossLobe | None:
     """Fit one GGX lobe to sample images on the geometry recovered from them.
 
     Parameters
@@ -143,8 +162,9 @@ def fit_gloss(images, settings, height: np.ndarray, albedo: np.ndarray, valid: n
         Samples per pixel of the fitting renders.
     margin : int
         Border pixels left out (the renders extend the relief periodically there).
-    min_gain : float
-        Smallest relative residual drop for which the lobe is kept.
+    min_gain : float, optional
+        Smallest :attr:`GlossLobe.gain` for which the lobe is kept; default
+        :data:`MIN_GAIN` of ``loss``.
     block : int
         Side of the squares whose means are compared, pixels; 0 = whole images.
     diffuse_range : (float, float)
@@ -153,6 +173,9 @@ def fit_gloss(images, settings, height: np.ndarray, albedo: np.ndarray, valid: n
         Bounds of ``specular`` (:data:`SPECULAR_RANGE`).
     seed : int
         Sampler seed of the fitting renders.
+    loss : ``"log"`` | ``"squared"``
+        How a sample's predicted mean is compared with its observed one
+        (:data:`LOSSES`; default :data:`DEFAULT_LOSS`).
 
     Returns
     -------
@@ -160,6 +183,8 @@ def fit_gloss(images, settings, height: np.ndarray, albedo: np.ndarray, valid: n
         None when the material is matte (no lobe lowers the residual by ``min_gain``).
     """
     from ..render import HeightFieldRenderer
+    if loss not in LOSSES:
+        raise ValueError(f"loss must be one of {sorted(LOSSES)}, got {loss!r}")
     settings = np.asarray(settings, np.float64)
     h = np.asarray(height, np.float32)
     g = np.clip(to_gray(np.asarray(albedo, np.float32)), 0.0, 1.0)
@@ -179,21 +204,18 @@ def fit_gloss(images, settings, height: np.ndarray, albedo: np.ndarray, valid: n
     diffuse = HeightFieldRenderer(h, g, dict(base, alpha=0.1, specular_reflectance=0.0),
                                   albedo_key="diffuse_reflectance", **common)
     D = np.stack([feat(diffuse.render(settings[i], channels="gray", seed=seed)) for i in idx])
-    dd, dI, II = float(np.sum(D * D)), float(np.sum(D * obs)), float(np.sum(obs * obs))
-    kd0 = max(dI / dd, 0.0) if dd > 0 else 0.0
-    r0 = II - 2 * kd0 * dI + kd0 * kd0 * dd  # residual of the best diffuse-only fit
+    _, _, r0 = _fit_weights(D, np.zeros_like(D), obs, loss, (0.0, np.inf), (0.0, 0.0))  # best diffuse-only fit
     best = None
     for a in alphas:
         spec = HeightFieldRenderer(h, np.zeros_like(g), dict(base, alpha=float(a), specular_reflectance=1.0),
                                    albedo_key="diffuse_reflectance", **common)
         S = np.stack([feat(spec.render(settings[i], channels="gray", seed=seed)) for i in idx])
-        kd, ks = _box_ls2(D, S, obs, diffuse_range, specular_range)
-        r = float(np.sum((kd * D + ks * S - obs) ** 2))
+        kd, ks, r = _fit_weights(D, S, obs, loss, diffuse_range, specular_range)
         if best is None or r < best[0]:
             best = (r, float(a), ks, kd)
     r, a, ks, kd = best
-    gain = 1.0 - r / r0 if r0 > 0 else 0.0
-    if gain < min_gain or ks <= 0:
+    gain = _gain(r0, r, obs.size, loss)
+    if gain < (MIN_GAIN[loss] if min_gain is None else min_gain) or ks <= 0:
         return None
     return GlossLobe(alpha=a, specular=ks, diffuse_scale=kd, gain=float(gain))
 
@@ -215,6 +237,54 @@ def _features(keep: np.ndarray, block: int):
     def feat(img: np.ndarray) -> np.ndarray:
         return (np.bincount(lab, weights=img[keep].astype(np.float64), minlength=len(cnt))[used] / cnt[used])
     return feat
+
+
+def _gain(r0: float, r: float, n: int, loss: str) -> float:
+    """:attr:`GlossLobe.gain` of a lobe of residual ``r`` over ``n`` means, the diffuse-only one's being ``r0``."""
+    if loss == "log":
+        return float(np.sqrt(r0 / n) - np.sqrt(r / n))
+    return float(1.0 - r / r0) if r0 > 0 else 0.0
+
+
+def _log_residual(pred: np.ndarray, obs: np.ndarray) -> np.ndarray:
+    """Sum over the last axis of squared log ratios (a floor of 1e-3 of the mean keeps black samples finite)."""
+    eps = 1e-3 * max(float(np.mean(obs)), 1e-12)
+    return np.sum((np.log(np.maximum(pred, 0.0) + eps) - np.log(obs + eps)) ** 2, axis=-1)
+
+
+def _fit_weights(D: np.ndarray, S: np.ndarray, obs: np.ndarray, loss: str, diffuse_range,
+                 specular_range) -> tuple[float, float, float]:
+    """``(diffuse_scale, specular, residual)`` of ``obs ≈ kd D + ks S`` within the bounds, under ``loss``.
+
+    ``squared`` is solved in closed form (:func:`_box_ls2`).  ``log`` is not
+    linear in the weights; the residual of two weights is cheap, so it is
+    minimized over a grid of both, refined five times around the best node.
+    """
+    D, S, obs = (np.ravel(np.asarray(v, np.float64)) for v in (D, S, obs))
+    if loss == "squared":
+        kd, ks = _box_ls2(D, S, obs, diffuse_range, specular_range)
+        return kd, ks, float(np.sum((kd * D + ks * S - obs) ** 2))
+    lo_d, hi_d = diffuse_range
+    if not np.isfinite(hi_d):  # an unbounded scale: around the log-space optimum of the diffuse term alone
+        pos = (D > 0) & (obs > 0)
+        k = float(np.exp(np.mean(np.log(obs[pos] / D[pos])))) if pos.any() else 1.0
+        lo_d, hi_d = max(lo_d, k / 8), max(k * 8, lo_d)
+    lo_s, hi_s = (float(v) for v in specular_range)
+    if not np.isfinite(hi_s):  # an unbounded coat: up to the weight that explains the brightest sample alone
+        pos = S > 0
+        hi_s = max(lo_s, float(np.max(obs[pos] / S[pos]))) if pos.any() else lo_s
+    # Geometric nodes (and 0 for the coat) cover weights of every scale; each pass then grids the
+    # interval between the best node's neighbours, about tenfold finer.
+    kd_grid = np.geomspace(max(lo_d, 1e-6), max(hi_d, lo_d, 1e-6), 33)
+    ks_grid = np.unique(np.concatenate([[lo_s], np.geomspace(max(lo_s, 1e-4 * hi_s, 1e-9), max(hi_s, 1e-9), 32)]))
+    ks_grid = np.clip(ks_grid, lo_s, hi_s)
+    for _ in range(6):
+        r = _log_residual(kd_grid[:, None, None] * D + ks_grid[None, :, None] * S, obs)
+        i, j = np.unravel_index(int(np.argmin(r)), r.shape)
+        kd, ks, best = float(kd_grid[i]), float(ks_grid[j]), float(r[i, j])
+        kd_grid = np.linspace(kd_grid[max(i - 1, 0)], kd_grid[min(i + 1, len(kd_grid) - 1)], 21)
+        ks_grid = np.linspace(ks_grid[max(j - 1, 0)], ks_grid[min(j + 1, len(ks_grid) - 1)], 21)
+    return kd, ks, best
 
 
 def _box_ls2(D: np.ndarray, S: np.ndarray, y: np.ndarray, a_range=(0.0, np.inf),
