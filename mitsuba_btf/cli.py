@@ -215,7 +215,8 @@ def _cmd_synthesize(args) -> int:
     else:
         settings = "grid:5x12"
     btf = synthesize_btf(args.samples, args.height, args.out, albedo=args.albedo, settings=settings, size=args.size,
-                         refs=args.refs, workers=args.workers, resume=args.resume, seed=args.seed,
+                         **({} if args.refs is None else {"refs": args.refs}), workers=args.workers,
+                         resume=args.resume, seed=args.seed,
                          progress=not args.quiet, isotropic=not args.anisotropic,
                          template_albedo=args.template_albedo, method=args.method, coords=args.coords,
                          recovered=args.recovered, relight=not args.no_relight,
@@ -427,7 +428,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--conditions", help="curet | curet92")
     s.add_argument("--settings", help="settings file")
     s.add_argument("--size", type=SIDE, help="output side in pixels (default: the height field's)")
-    s.add_argument("--refs", type=_number(int, 1, 64), default=1, help="M references blended by Eq. 8 (default 1)")
+    s.add_argument("--refs", type=_number(int, 1, 64), default=None,
+                   help="M references blended by Eq. 8 (default: mitsuba_btf.synthesis.DEFAULT_REFS, as run and demo "
+                        "use; the paper's is 1)")
     s.add_argument("--workers", type=WORKERS, default=default_workers(), help="worker processes (default: one per core)")
     s.add_argument("--seed", type=SEED, default=0)
     s.add_argument("--anisotropic", action="store_true", help="Eq. 6 instead of the isotropic Eq. 7")

@@ -50,9 +50,8 @@ class PipelineConfig:
     work_size: int = 128
     synth_size: int = 192
     grid: tuple = (3, 8)
-    # Three references per setting: in scenes they render closer to the ground truth than two on
-    # all nine tuning scenes (README, Scene fidelity); the Eq. 8 blend of more copies averages
-    # out the single copy's block seams and misplaced highlights.
+    # mitsuba_btf.synthesis.DEFAULT_REFS (not imported here: the pipeline loads Mitsuba lazily; a
+    # test checks that the two agree).
     refs: int = 3
     method: str = "blockcopy"
     workers: int = field(default_factory=lambda: default_workers())

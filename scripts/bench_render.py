@@ -5,6 +5,10 @@ bitmap materials (llvm, 256², 64 spp, median of 5, same run), and the memory of
 Target: BTF / diffuse time ratio <= 1.5.  Assets (meshes, textures, ground-truth BTFs) are made
 in ASSETS (default /tmp/mitsuba_btf_bench_assets) unless present; ``--btf-size`` sets their texels.
 
+The BTF scene is rendered twice, interleaved: with the plugin's exact lookup (the default:
+the query's own M nearest settings, :mod:`mitsuba_btf.plugin.lookup`) and with the former
+approximate one (``--approximate``: the M settings nearest each 4-D cell's centre, 4 gathers).
+
     .venv/bin/python scripts/bench_render.py [--assets DIR] [--res 256] [--spp 64] [--repeats 5]
 """
 
@@ -34,14 +38,18 @@ def main():
     ap.add_argument("--spp", type=int, default=64)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--btf-size", type=int, default=64)
+    ap.add_argument("--no-approximate", dest="approximate", action="store_false",
+                    help="skip the render with the approximate lookup")
     a = ap.parse_args()
     prepare_assets(a.assets, size=a.btf_size, progress=False)
     print(f"variant {mi.variant()}, {a.res}x{a.res}, {a.spp} spp, median of {a.repeats}")
     defs = {"assets": a.assets, "width": str(a.res), "height": str(a.res), "spp": str(a.spp)}
     scenes, loaded = {}, {}
-    for name in ("fig10_diffuse", "fig10_still_life"):
+    names = ["fig10_diffuse", "fig10_still_life"] + (["fig10_still_life approximate"] if a.approximate else [])
+    for name in names:
         before = rss_bytes()
-        scenes[name] = mi.load_file(str(scenes_dir() / f"{name}.xml"), **defs)
+        with _approximate_lookup(name.endswith("approximate")):
+            scenes[name] = mi.load_file(str(scenes_dir() / f"{name.split()[0]}.xml"), **defs)
         loaded[name] = rss_bytes() - before
         t = time.perf_counter()
         np.array(mi.render(scenes[name], seed=0))  # compiles
@@ -72,6 +80,28 @@ def main():
           f"= {btf_rss / texel_total:.2f} x (target <= 1.1)")
     ratio = results["fig10_still_life"][0] / results["fig10_diffuse"][0]
     print(f"BTF / diffuse render time: {ratio:.2f}  (target <= 1.5: {'PASS' if ratio <= 1.5 else 'FAIL'})")
+    if a.approximate:
+        r = results["fig10_still_life approximate"][0] / results["fig10_diffuse"][0]
+        print(f"approximate lookup / diffuse: {r:.2f}; exact / approximate: {ratio / r:.2f}")
+
+
+class _approximate_lookup:
+    """While active, BTF plugins built get the former approximate 4-D table (no product tables)."""
+
+    def __init__(self, on: bool):
+        self.on = on
+
+    def __enter__(self):
+        from mitsuba_btf.plugin import interpolation, lookup
+        self._saved = interpolation.build_neighbour_table
+        if self.on:
+            def approximate(*args, **kw):
+                return lookup.build_neighbour_table(*args, **{**kw, "product": False, "exact": False})
+            interpolation.build_neighbour_table = approximate
+
+    def __exit__(self, *exc):
+        from mitsuba_btf.plugin import interpolation
+        interpolation.build_neighbour_table = self._saved
 
 
 if __name__ == "__main__":

@@ -264,3 +264,16 @@ def test_a_rerun_redoes_a_damaged_stage(tmp_path, runner_inputs):
     assert "stage btf is redone" in r.stderr and "setting 11" in r.stderr
     _assert_same_outputs(_outputs(out), want)
     assert (out / "recovered" / "height.exr").stat().st_mtime_ns == rec  # earlier stages are kept
+
+
+def test_run_demo_and_synthesize_share_the_default_reference_count():
+    """``run``/``demo`` (PipelineConfig), ``synthesize_btf`` and the ``synthesize`` CLI: one default M."""
+    import inspect
+
+    from mitsuba_btf.cli import build_parser
+    from mitsuba_btf.pipeline import PipelineConfig
+    from mitsuba_btf.synthesis import DEFAULT_REFS, synthesize_btf
+    assert PipelineConfig().refs == DEFAULT_REFS
+    assert inspect.signature(synthesize_btf).parameters["refs"].default == DEFAULT_REFS
+    args = build_parser().parse_args(["synthesize", "s", "--height", "h.exr", "o.btf"])
+    assert args.refs is None  # synthesize_btf's default applies

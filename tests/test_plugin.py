@@ -174,6 +174,42 @@ def test_eq8_weights_match_brute_force(tmp_path, name):
     assert np.allclose(v, wl[:, 2], rtol=1e-3, atol=1e-6)
 
 
+def test_btf_image_has_the_plugins_modes_and_default(tmp_path):
+    """``BTF.image`` (numpy) and the plugin give the same value for every mode, the same default."""
+    rng = np.random.default_rng(6)
+    S = regular_grid(2, 4)
+    _const_btf(tmp_path / "g.btf", S, rng)
+    btf = BTF.open(tmp_path / "g.btf")
+    Q = _queries(rng, 40)
+    wv, wl = angles_to_vector(Q[:, 0], Q[:, 1]), angles_to_vector(Q[:, 2], Q[:, 3])
+    uv = np.full((len(Q), 2), 0.5)
+    raw = np.array([btf.image_at(i).mean() for i in range(len(S))])
+    unit = raw / np.cos(np.radians(S[:, 2]))  # the plugin relights each image by its own cos θl
+    for mode in (None, "eq8", "nearest", "quadrilinear"):
+        b = mi.load_dict({"type": "btf", "filename": str(tmp_path / "g.btf"), **({} if mode is None else
+                                                                                {"interpolation": mode})})
+        plugin = _eval(b, uv, wv, wl)[:, 0] / np.cos(np.radians(Q[:, 2]))
+        numpy_ = np.array([(btf.image(q[:2], q[2:]) if mode is None else
+                            btf.image(q[:2], q[2:], interpolation=mode)).mean() for q in Q])
+        if mode == "quadrilinear":
+            idx, w = map(np.array, zip(*[_quad(btf, q) for q in Q]))
+        elif mode == "nearest":
+            idx, w = np.array([[btf.nearest(q[:2], q[2:], isotropic=False)] for q in Q]), np.ones((len(Q), 1))
+        else:
+            idx, w, _ = eq8_weights(Q, S)
+        assert np.allclose(plugin, (w * unit[idx]).sum(1), rtol=2e-3), mode
+        assert np.allclose(numpy_, (w * raw[idx]).sum(1), rtol=1e-5), mode
+    with pytest.raises(ValueError, match="interpolation"):
+        btf.image([0, 0], [0, 0], interpolation="bilinear")
+
+
+def _quad(btf, q):
+    from mitsuba_btf.directions import quadrilinear_weights, regular_grid_order
+    nt, npf, order = regular_grid_order(btf.settings)
+    g, w = quadrilinear_weights(q, nt, npf)
+    return order[g], w
+
+
 def test_nearest_returns_the_stored_image_at_every_stored_setting(tmp_path):
     from mitsuba_btf.directions import curet_conditions
     rng = np.random.default_rng(4)

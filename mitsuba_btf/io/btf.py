@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..directions import eq8_weights, setting_distance
+from ..directions import eq8_weights, quadrilinear_weights, regular_grid_order, setting_distance
 from ..errors import InputError
 from .atomic import atomic_folder, write_json_atomic
 from .images import read_image, write_image
@@ -311,21 +311,32 @@ class BTF:
     def _iso(self, isotropic):
         return bool(self.meta.get("isotropic", False)) if isotropic is None else bool(isotropic)
 
-    def image(self, view, light, interpolation: str = "nearest", m: int = 4, beta: float = 1.0,
+    def image(self, view, light, interpolation: str = "eq8", m: int = 4, beta: float = 1.0,
               gamma: float = 8.0) -> np.ndarray:
         """The BTF image for a view and light direction, each ``[θ, φ]`` in degrees.
 
-        ``interpolation="nearest"`` returns the stored image of the nearest
-        setting (exact at a stored setting); ``"eq8"`` blends the ``m`` nearest
-        with the Eq. 8 weights (Eq. 6 distances: images are not rotated).
+        The modes and defaults are the ``btf`` plugin's (without its texel
+        rotation): ``"eq8"`` blends the ``m`` nearest settings with the Eq. 8
+        weights (Eq. 6 distances); ``"nearest"`` returns the stored image of
+        the nearest setting (exact at a stored setting); ``"quadrilinear"``
+        interpolates the 16 surrounding nodes of a full regular grid BTF.
         """
         t = list(view) + list(light)
         if interpolation == "nearest":
             return self.image_at(self.nearest(view, light, isotropic=False))
-        if interpolation != "eq8":
-            raise ValueError("interpolation must be 'nearest' or 'eq8'")
-        idx, w, _ = eq8_weights(t, self.settings, m, beta, gamma)
-        return sum(wk * self.image_at(int(i)) for i, wk in zip(idx[0], w[0])).astype(np.float32)
+        if interpolation == "eq8":
+            idx, w, _ = eq8_weights(t, self.settings, m, beta, gamma)
+            idx, w = idx[0], w[0]
+        elif interpolation == "quadrilinear":
+            grid = regular_grid_order(self.settings)
+            if grid is None:
+                raise ValueError("quadrilinear interpolation needs a BTF on a full regular grid")
+            n_theta, n_phi, order = grid
+            g, w = quadrilinear_weights(t, n_theta, n_phi)
+            idx = order[g]
+        else:
+            raise ValueError(f"interpolation must be 'eq8', 'nearest' or 'quadrilinear', got {interpolation!r}")
+        return sum(wk * self.image_at(int(i)) for i, wk in zip(idx, w) if wk > 0).astype(np.float32)
 
     def load_all(self, dtype=np.float16) -> np.ndarray:
         """All images as one array ``(N, H, W, C)`` (for the plugin)."""

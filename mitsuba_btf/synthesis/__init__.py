@@ -27,11 +27,11 @@ The Fig. 5 (stages) and Fig. 8 (one view, many lights) plates are drawn by
 from .blend import ImageResult, quadrilinear_choices, synthesize_image
 from .blockcopy import BlockCopyParams, BlockCopyResult, ReferenceIndex, block_copy
 from .gloss import GlossLobe, fit_gloss, fit_gloss_to_recovery
-from .driver import DEFAULT_CALIBRATION, SynthesisConfig, Synthesizer, synthesize_btf
+from .driver import DEFAULT_CALIBRATION, DEFAULT_REFS, SynthesisConfig, Synthesizer, synthesize_btf
 from .reference import ReferenceChoice, WarpedReference, choose_references, warp_reference
 from .template import TemplateRenderer
 
 __all__ = ["synthesize_btf", "synthesize_image", "block_copy", "BlockCopyParams", "BlockCopyResult",
            "ReferenceIndex", "choose_references", "warp_reference", "ReferenceChoice", "WarpedReference",
            "quadrilinear_choices", "ImageResult", "TemplateRenderer", "SynthesisConfig", "Synthesizer",
-           "GlossLobe", "fit_gloss", "fit_gloss_to_recovery", "DEFAULT_CALIBRATION"]
+           "GlossLobe", "fit_gloss", "fit_gloss_to_recovery", "DEFAULT_CALIBRATION", "DEFAULT_REFS"]

@@ -54,7 +54,7 @@ from .reference import ReferenceChoice, choose_references, warp_reference
 from .template import TemplateRenderer, template_seed
 
 __all__ = ["SynthesisConfig", "Synthesizer", "synthesize_btf", "REGISTERED_SPATIAL_WEIGHT", "DEFAULT_COLOUR_WEIGHT",
-           "DEFAULT_CALIBRATION", "calibrated_gain", "relight_gain", "load_height"]
+           "DEFAULT_CALIBRATION", "DEFAULT_REFS", "calibrated_gain", "relight_gain", "load_height"]
 
 #: λ of the spatial term used with ``registered=True`` (see :class:`BlockCopyParams`):
 #: a 3-pixel displacement costs about as much as a typical good match (normalized SSD ~0.01).
@@ -71,6 +71,12 @@ DEFAULT_COLOUR_WEIGHT = 1.0
 #: 35.5/37.8/38.8, plaster 30.3/32.1/35.9 → 35.7/37.8/36.5 → 35.3/38.4/37.8, rough plastic (glossy
 #: templates) 29.3/32.4/22.2 → 28.1/33.2/26.3 → 28.7/33.8/27.5.
 DEFAULT_CALIBRATION = 0.75
+
+#: ``M``, references blended per synthesized image (Eq. 8), in ``synthesize_btf``, ``synthesize``
+#: and the pipeline.  Three render closer to the ground truth than one or two in scenes
+#: (``scripts/eval_scene.py``: higher PSNR and lower FLIP on all nine tuning scenes than two): the
+#: Eq. 8 blend of more copies averages out a single copy's block seams and misplaced highlights.
+DEFAULT_REFS = 3
 
 
 @dataclass
@@ -480,7 +486,7 @@ def _resolve_settings(settings) -> np.ndarray:
 
 
 def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size: int | None = None,
-                   refs: int = 1, workers: int = 1, resume: bool = False, seed: int = 0, progress: bool = True,
+                   refs: int = DEFAULT_REFS, workers: int = 1, resume: bool = False, seed: int = 0, progress: bool = True,
                    beta: float = 1.0, gamma: float = 8.0, isotropic: bool = True, interpolation: str = "eq8",
                    template_albedo: bool | None = None, template_spp: int = 8,
                    block: BlockCopyParams | dict | None = None,
@@ -509,7 +515,7 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
         it, heights scaled by the same factor (slopes, hence shading, kept).
         Default: the height field's own size.
     refs : int
-        ``M`` references per image, blended with Eq. 8.
+        ``M`` references per image, blended with Eq. 8 (:data:`DEFAULT_REFS`; the paper uses 1).
     workers : int
         Parallel worker processes.
     resume : bool
