@@ -345,13 +345,17 @@ def _cmd_ubo(args) -> int:
     from .io.btf import BTF
     from .io.ubo import export_ubo_zip, import_ubo2014, import_ubo_zip
     if args.direction == "import":
+        if args.exposure is not None:
+            raise InputError(None, "applies to ubo export only (imported values are stored unscaled)",
+                             param="exposure")
         if str(args.src).lower().endswith(".btf") and Path(args.src).is_file():
             b = import_ubo2014(args.src, args.dst, progress=not args.quiet)
         else:
             b = import_ubo_zip(args.src, args.dst, progress=not args.quiet, resume=args.resume)
         print(f"wrote {args.dst}: {len(b)} settings, {b.shape[1]}x{b.shape[0]}")
     else:
-        export_ubo_zip(BTF.open(args.src), args.dst, progress=not args.quiet)
+        export_ubo_zip(BTF.open(args.src), args.dst, progress=not args.quiet,
+                       exposure=1.0 if args.exposure is None else args.exposure)
         print(f"wrote {args.dst}: 6561 images (81 x 81 UBO directions)")
     return 0
 
@@ -522,6 +526,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("direction", choices=["import", "export"])
     s.add_argument("src", help="import: ZIP or .btf file; export: our BTF folder")
     s.add_argument("dst", help="import: BTF folder to write; export: ZIP to write")
+    s.add_argument("--exposure", type=_number(float, 1e-6, 1e6), default=None,
+                   help="export: factor on the linear values before 8-bit sRGB encoding (default 1: a pixel is "
+                        "our radiance under unit irradiance, rho*cos/pi for a Lambertian plane; readers that "
+                        "return pixel/pi, such as pixel^2.2/pi, want pi)")
     s.add_argument("--resume", action="store_true")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_ubo)

@@ -90,3 +90,24 @@ def test_bad_first_member_and_channel_mismatch(tmp_path):
     r = run_cli("ubo", "import", tmp_path / "gray.zip", tmp_path / "g.btf")
     assert r.returncode == 2 and "tl030" in r.stderr and "channel" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "g.btf").exists()
+
+
+def test_cli_export_exposure_scales_the_values(tmp_path):
+    from mitsuba_btf.directions import regular_grid
+    S = regular_grid(2, 4)
+    src = BTF.create(tmp_path / "g.btf", S, (4, 4, 3), {}, pixel_type="float")
+    for i in range(len(S)):
+        src.write(i, np.full((4, 4, 3), 0.1, np.float32))
+    for exposure in ("1", "3.14159"):
+        r = run_cli("ubo", "export", tmp_path / "g.btf", tmp_path / f"e{exposure}.zip", "--exposure", exposure,
+                    "--quiet")
+        assert r.returncode == 0, r.stderr
+    one = import_ubo_zip(tmp_path / "e1.zip", tmp_path / "one.btf")
+    pi = import_ubo_zip(tmp_path / "e3.14159.zip", tmp_path / "pi.btf")
+    a, b = one.image_at(100).mean(), pi.image_at(100).mean()
+    assert a == pytest.approx(0.1, rel=0.03) and b / a == pytest.approx(np.pi, rel=0.03)
+    r = run_cli("ubo", "import", tmp_path / "e1.zip", tmp_path / "x.btf", "--exposure", "2")
+    assert r.returncode == 2 and "--exposure" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "x.btf").exists()
+    r = run_cli("ubo", "export", tmp_path / "g.btf", tmp_path / "z.zip", "--exposure", "0")
+    assert r.returncode == 2 and "--exposure" in r.stderr and not (tmp_path / "z.zip").exists()

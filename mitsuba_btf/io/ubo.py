@@ -117,10 +117,16 @@ def export_ubo_zip(btf: BTF, out, m: int = 4, gamma: float = 8.0, exposure: floa
                    progress: bool = False) -> Path:
     """Resample a BTF to the 81 × 81 UBO directions (Eq. 8) and write a UBO2003-style zip.
 
-    ``exposure`` scales linear values before sRGB encoding (values above 1 clip).
+    ``exposure`` scales linear values before sRGB encoding (values above 1 clip).  The zips
+    carry no absolute scale: with ``exposure`` 1 a pixel decodes (sRGB) to this package's value,
+    the outgoing radiance under a unit-irradiance light (``ρ cos θl / π`` for a Lambertian plane),
+    which :func:`import_ubo_zip` reads back unscaled.  A reader that takes ``pixel / π`` as that
+    value (e.g. ``pixel^2.2 / π``) renders such a zip π× darker: export with ``exposure=π`` for it.
     """
     import imageio.v3 as iio
     from ..directions import eq8_weights, wrap_deg
+    if not (np.isfinite(exposure) and exposure > 0):
+        raise InputError(None, f"must be a finite number > 0, got {exposure}", param="exposure")
     out = check_output(out, overwrite=False)
     d = ubo_directions()
     pairs = [(v, l) for v in d for l in d]
