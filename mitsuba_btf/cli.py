@@ -341,6 +341,13 @@ def _cmd_scene_assets(args) -> int:
     return 0
 
 
+def _cmd_pack(args) -> int:
+    from .io.btf import BTF
+    out = BTF.open(args.btf).pack(progress=not args.quiet)
+    print(f"wrote {out} ({out.stat().st_size / 2**20:.1f} MiB): loads memory-mapped instead of decoding each image")
+    return 0
+
+
 def _cmd_ubo(args) -> int:
     from .io.btf import BTF
     from .io.ubo import export_ubo_zip, import_ubo2014, import_ubo_zip
@@ -521,6 +528,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--size", type=SIDE, default=64, help="texel size of ground-truth BTFs made here (default 64)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_scene_assets)
+
+    s = sub.add_parser("pack", help="pack a BTF's images into one memory-mapped file (texels.npy) for fast loading")
+    s.add_argument("btf", help="BTF folder (every image written)")
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(fn=_cmd_pack)
 
     s = sub.add_parser("ubo", help="import a Bonn UBO2003/ATRIUM zip (or UBO2014 .btf) into a BTF, or export one")
     s.add_argument("direction", choices=["import", "export"])

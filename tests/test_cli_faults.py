@@ -148,6 +148,8 @@ CASES = [
     ("scene-assets-btf-name", "scene-assets {d}/assets --btf .hidden={d}/small.btf", "argument --btf: .hidden"),
     ("ubo-import-missing", "ubo import {d}/nothing.zip {d}/u.btf", "nothing.zip"),
     ("ubo-export-missing", "ubo export {d}/nothing.btf {d}/u.zip", "nothing.btf"),
+    ("pack-missing", "pack {d}/nothing.btf", "nothing.btf"),
+    ("pack-bad-json", "pack {d}/badjson.btf", "btf.json"),
     # unreadable or corrupt inputs
     ("synth-height-truncated-exr", "synth-height {d}/truncated.exr {d}/o.exr", "truncated.exr"),
     ("synth-height-garbage-exr", "synth-height {d}/garbage.exr {d}/o.exr", "garbage.exr"),

@@ -24,6 +24,18 @@ value includes cos θ_light).
 
 Compressed BTFs (``layout: "pca"``) keep the same header with their factors
 instead of ``images/``; :class:`BTF` reads both.
+
+A BTF of many images loads faster packed (:meth:`BTF.pack`, ``mitsuba-btf pack``)::
+
+    texels.npy      every image, half floats, (N, H, W, C): read memory-mapped by
+                    :meth:`BTF.load_all` instead of N EXR decodes
+    texels.json     what the pack was made from: the SHA-1 of ``index.jsonl`` at
+                    packing time, the file's size and SHA-1
+
+The images stay the source of truth: a pack whose ``index.jsonl`` has changed
+since (an image rewritten), or whose size or header is not the recorded one,
+is not used (the images are decoded instead, with a warning), and
+:meth:`BTF.check` with ``verify`` compares its checksum.
 """
 
 from __future__ import annotations
@@ -42,6 +54,8 @@ from .images import read_image, write_image
 BTF_VERSION = 1
 HEADER = "btf.json"
 INDEX = "index.jsonl"
+PACK = "texels.npy"
+PACK_INFO = "texels.json"
 RADIOMETRY = ("outgoing radiance under a directional light of unit irradiance normal to its direction; "
               "a flat Lambertian surface of albedo rho gives rho*cos(theta_light)/pi")
 
@@ -249,6 +263,8 @@ class BTF:
         if img.shape != self.shape:
             raise ValueError(f"image {i}: shape {img.shape} differs from the BTF's {self.shape}")
         p = self.image_path(i)
+        (self.path / PACK_INFO).unlink(missing_ok=True)  # a pack no longer holds every image as stored
+        (self.path / PACK).unlink(missing_ok=True)
         write_image(p, img[..., 0] if self.shape[2] == 1 else img, half=self.pixel_type == "half")
         digest = _sha1(p)
         # No fsync: a killed process loses nothing the OS has accepted; after a power cut
@@ -339,11 +355,95 @@ class BTF:
         return sum(wk * self.image_at(int(i)) for i, wk in zip(idx, w) if wk > 0).astype(np.float32)
 
     def load_all(self, dtype=np.float16) -> np.ndarray:
-        """All images as one array ``(N, H, W, C)`` (for the plugin)."""
+        """All images as one array ``(N, H, W, C)`` (for the plugin).
+
+        Half floats from a valid pack (:meth:`pack`) come memory-mapped and
+        read-only, without decoding the images.
+        """
+        if np.dtype(dtype) == np.float16:
+            packed = self.packed()
+            if packed is not None:
+                return packed
         out = np.empty((len(self),) + self.shape, dtype=dtype)
         for i in range(len(self)):
             out[i] = self.image_at(i)
         return out
+
+    # -- the packed layout -----------------------------------------------------
+    def pack(self, progress: bool = False) -> Path:
+        """Write every image into ``texels.npy`` (half floats) for fast loading (see the module doc).
+
+        Every image must be written and intact (sizes as logged).  The pack is
+        written to a temporary file and renamed into place, then described in
+        ``texels.json``; a kill at any moment leaves no pack or a complete one.
+        """
+        import os
+        if self.layout != "images":
+            raise InputError(self.path / HEADER, f"a {self.layout!r} BTF has no images to pack")
+        state = self.check()
+        if state["missing"] or state["damaged"]:
+            bad = len(state["missing"]) + len(state["damaged"])
+            raise InputError(self.path, f"cannot pack: {bad} of {len(self)} images missing or damaged "
+                                        "(finish or redo them first: synthesize --resume)")
+        index_sha1 = _sha1(self.path / INDEX)
+        (self.path / PACK_INFO).unlink(missing_ok=True)
+        tmp = self.path / f".{PACK}.tmp"
+        arr = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float16, shape=(len(self),) + self.shape)
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=len(self), desc="pack", unit="img")
+        try:
+            for i in range(len(self)):
+                arr[i] = self.image_at(i)
+                if bar is not None:
+                    bar.update(1)
+            arr.flush()
+        finally:
+            del arr
+            if bar is not None:
+                bar.close()
+        os.replace(tmp, self.path / PACK)
+        write_json_atomic(self.path / PACK_INFO, {"index_sha1": index_sha1, "bytes": (self.path / PACK).stat().st_size,
+                                                  "sha1": _sha1(self.path / PACK), "dtype": "float16",
+                                                  "shape": [len(self), *self.shape]})
+        return self.path / PACK
+
+    def _pack_problem(self, verify: bool = False) -> str | None:
+        """Why the pack cannot be used (None: it can; ``"none"``: there is none)."""
+        info_p, pack_p = self.path / PACK_INFO, self.path / PACK
+        if not info_p.is_file():
+            return "none"
+        try:
+            info = json.loads(info_p.read_text())
+            if not pack_p.is_file():
+                return f"{PACK} missing"
+            if pack_p.stat().st_size != int(info["bytes"]):
+                return f"{PACK} is {pack_p.stat().st_size} bytes, {PACK_INFO} recorded {info['bytes']}"
+            if _sha1(self.path / INDEX) != info["index_sha1"]:
+                return f"{INDEX} changed since packing"
+            if verify and _sha1(pack_p) != info["sha1"]:
+                return f"{PACK} checksum differs from {PACK_INFO}"
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            return f"unreadable {PACK_INFO} ({e})"
+        return None
+
+    def packed(self) -> np.ndarray | None:
+        """The pack, memory-mapped read-only ``(N, H, W, C)`` float16, or None (none, or not usable: warned)."""
+        why = self._pack_problem()
+        if why == "none":
+            return None
+        if why is None:
+            try:
+                a = np.load(self.path / PACK, mmap_mode="r")
+                if a.dtype == np.float16 and a.shape == (len(self),) + self.shape:
+                    return a
+                why = f"{PACK} holds {a.dtype} {a.shape}, not float16 {(len(self),) + self.shape}"
+            except (OSError, ValueError) as e:
+                why = f"unreadable {PACK} ({e})"
+        import warnings
+        warnings.warn(f"{self.path}: the pack is not used ({why}); decoding the images", stacklevel=2)
+        return None
 
     def info(self, verify: bool = False) -> dict:
         """Summary for ``mitsuba-btf info FILE``, with the images' state (:meth:`check`)."""
@@ -355,6 +455,8 @@ class BTF:
             d["images_missing"] = _ranges(c["missing"])
             d["images_damaged"] = {str(i): why for i, why in c["damaged"].items()}
             d["verified"] = "checksums" if verify else "sizes"
+            why = self._pack_problem(verify)
+            d["pack"] = "none" if why == "none" else "ok" if why is None else f"not used: {why}"
         s = self.settings
         d["view_theta_range"] = [float(s[:, 0].min()), float(s[:, 0].max())]
         d["light_theta_range"] = [float(s[:, 2].min()), float(s[:, 2].max())]

@@ -1,0 +1,88 @@
+#!/usr/bin/env python
+"""Load time and memory of the ``btf`` plugin on a UBO-density BTF: per-image EXRs against the pack.
+
+Makes (once, in ``--out``) a BTF of every view with every light of UBO2003's 81 directions
+(6561 settings) with ``--size``² RGB half-float images of smooth noise, then loads it with
+the plugin in fresh processes, interleaved: as images (6561 EXR decodes) and packed
+(``mitsuba-btf pack``: one memory-mapped ``texels.npy``).  Prints the median load time, the
+peak RSS of the loading process against the texel bytes, and their ratio (issue 20's targets:
+≤ 3 s at 128², peak ≤ 1.2 × texels + 100 MiB).
+
+    .venv/bin/python scripts/bench_load.py [--out /tmp/bench_load] [--size 64] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+CHILD = r"""
+import json, resource, sys, time
+import mitsuba_btf, mitsuba as mi
+t = time.perf_counter()
+b = mi.load_dict({"type": "btf", "filename": sys.argv[1]})
+dt = time.perf_counter() - t
+print(json.dumps({"load_s": dt, "peak_rss": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+                  "texel_bytes": int(b.texel_bytes), "table": b.lookup.describe()}))
+"""
+
+
+def make(path: Path, size: int) -> None:
+    from bench_lookup import ubo_like
+    from mitsuba_btf.io.btf import BTF
+    from tqdm import tqdm
+    S = ubo_like()
+    b = BTF.create(path, S, (size, size, 3), {"material": "bench"}, resume=path.exists())
+    rng = np.random.default_rng(0)
+    base = rng.uniform(0.2, 0.8, (size, size, 3)).astype(np.float32)
+    todo = b.missing(verify=False)
+    for i in tqdm(todo, desc="write", unit="img", disable=not todo):
+        b.write(i, base * (0.5 + 0.5 * np.cos(np.radians(S[i, 2]))))
+
+
+def load(path: Path) -> dict:
+    r = subprocess.run([sys.executable, "-c", CHILD, str(path)], capture_output=True, text=True, check=True)
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", type=Path, default=Path("/tmp/bench_load"))
+    ap.add_argument("--size", type=int, default=64)
+    ap.add_argument("--repeats", type=int, default=3)
+    a = ap.parse_args()
+    import shutil
+    from mitsuba_btf.io.btf import BTF
+    a.out.mkdir(parents=True, exist_ok=True)
+    images, packed = a.out / f"ubo{a.size}.btf", a.out / f"ubo{a.size}_packed.btf"
+    make(images, a.size)
+    if not (packed / "texels.json").is_file():
+        shutil.rmtree(packed, ignore_errors=True)
+        shutil.copytree(images, packed)
+        BTF.open(packed).pack(progress=True)
+    runs = {"images": [], "packed": []}
+    for _ in range(a.repeats):
+        for name, p in (("images", images), ("packed", packed)):
+            runs[name].append(load(p))
+    for name, rs in runs.items():
+        t = statistics.median(r["load_s"] for r in rs)
+        rss = statistics.median(r["peak_rss"] for r in rs)
+        tex = rs[0]["texel_bytes"]
+        print(f"{name}: load {t:.2f} s (median of {len(rs)}), peak RSS {rss / 2**20:.0f} MiB for "
+              f"{tex / 2**20:.0f} MiB of texels ({rss / tex:.2f} x; target <= 1.2 x + 100 MiB = "
+              f"{(1.2 * tex + 100 * 2**20) / 2**20:.0f} MiB); {rs[0]['table']}")
+    ratio = statistics.median(r["load_s"] for r in runs["images"]) / statistics.median(r["load_s"] for r in runs["packed"])
+    print(f"images / packed load time: {ratio:.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
