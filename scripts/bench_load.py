@@ -8,7 +8,11 @@ the plugin in fresh processes, interleaved: as images (6561 EXR decodes) and pac
 peak RSS of the loading process against the texel bytes, and their ratio (issue 20's targets:
 ≤ 3 s at 128², peak ≤ 1.2 × texels + 100 MiB).
 
-    .venv/bin/python scripts/bench_load.py [--out /tmp/bench_load] [--size 64] [--repeats 3]
+``--render`` then renders a sphere under a point light (256², 16 spp, llvm, interleaved, median
+of ``--repeats``) with the packed BTF (deterministic ``eq8`` + bilinear, and ``stochastic``)
+against ``diffuse`` with a bitmap of the same texel size (issue 20's targets: ≤ 1.3× and ≤ 1.1×).
+
+    .venv/bin/python scripts/bench_load.py [--out /tmp/bench_load] [--size 64] [--repeats 3] [--render]
 """
 
 from __future__ import annotations
@@ -58,6 +62,7 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=Path("/tmp/bench_load"))
     ap.add_argument("--size", type=int, default=64)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--render", action="store_true", help="also time renders against diffuse + bitmap")
     a = ap.parse_args()
     import shutil
     from mitsuba_btf.io.btf import BTF
@@ -81,7 +86,43 @@ def main() -> int:
               f"{(1.2 * tex + 100 * 2**20) / 2**20:.0f} MiB); {rs[0]['table']}")
     ratio = statistics.median(r["load_s"] for r in runs["images"]) / statistics.median(r["load_s"] for r in runs["packed"])
     print(f"images / packed load time: {ratio:.1f}")
+    if a.render:
+        render_ratios(packed, a.size, max(a.repeats, 5))
     return 0
+
+
+def _sphere(bsdf: dict) -> dict:
+    import mitsuba as mi
+    return {"type": "scene", "integrator": {"type": "path", "max_depth": 3},
+            "sensor": {"type": "perspective", "fov": 30, "film": {"type": "hdrfilm", "width": 256, "height": 256},
+                       "sampler": {"type": "independent", "sample_count": 16},
+                       "to_world": mi.ScalarTransform4f().look_at(origin=[0, -4.5, 1.5], target=[0, 0, 0], up=[0, 0, 1])},
+            "light": {"type": "point", "position": [3, -3, 4], "intensity": {"type": "rgb", "value": 40.0}},
+            "sphere": {"type": "sphere", "bsdf": bsdf}}
+
+
+def render_ratios(btf_path: Path, size: int, repeats: int) -> None:
+    import time
+
+    import mitsuba as mi
+    from mitsuba_btf.io.btf import BTF
+    img = np.asarray(BTF.open(btf_path).image_at(0), np.float32)
+    bitmap = {"type": "bitmap", "bitmap": mi.Bitmap(img), "raw": True}
+    scenes = {"diffuse + bitmap": mi.load_dict(_sphere({"type": "diffuse", "reflectance": bitmap})),
+              "btf eq8 + bilinear": mi.load_dict(_sphere({"type": "btf", "filename": str(btf_path)})),
+              "btf stochastic": mi.load_dict(_sphere({"type": "btf", "filename": str(btf_path), "stochastic": True}))}
+    times = {k: [] for k in scenes}
+    for k, s in scenes.items():
+        mi.render(s, seed=0)  # compiles
+    for r in range(repeats):
+        for k, s in scenes.items():
+            t = time.perf_counter()
+            np.array(mi.render(s, seed=r + 1))
+            times[k].append(time.perf_counter() - t)
+    base = statistics.median(times["diffuse + bitmap"])
+    print(f"sphere 256², 16 spp, {mi.variant()}, {len(BTF.open(btf_path))} settings of {size}², median of {repeats}:")
+    for k, v in times.items():
+        print(f"  {k}: {statistics.median(v):.3f} s ({statistics.median(v) / base:.2f} x diffuse + bitmap)")
 
 
 if __name__ == "__main__":
