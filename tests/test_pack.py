@@ -68,6 +68,15 @@ def test_a_changed_damaged_or_stale_pack_is_not_served(tmp_path):
         assert BTF.open(tmp_path / "a.btf").packed() is None
 
 
+def test_a_pack_cut_short_is_removed_on_resume(tmp_path):
+    b = _btf(tmp_path / "a.btf")
+    cut = tmp_path / "a.btf" / f".{PACK}.tmp"
+    cut.write_bytes(b"\x93NUMPY partial")
+    assert BTF.open(tmp_path / "a.btf").packed() is None  # never read
+    again = BTF.create(tmp_path / "a.btf", b.settings, b.shape, {}, resume=True)
+    assert not cut.exists() and len(again.check()["done"]) == len(b)
+
+
 def test_an_unfinished_btf_is_not_packed(tmp_path):
     b = _btf(tmp_path / "u.btf", n_missing=2)
     with pytest.raises(InputError, match="2 of .* images missing"):

@@ -192,10 +192,11 @@ class BTF:
         Image writes go to ``.NAME.*`` beside their target and are renamed into
         place; a kill between the two leaves the temporary behind.  Resuming
         removes them, so they neither pile up nor count toward the BTF's size.
-        Returns the removed paths.
+        A :meth:`pack` killed before its rename leaves ``.texels.npy.tmp``:
+        removed too.  Returns the removed paths.
         """
         gone = []
-        for p in (self.path / "images").glob(".*"):
+        for p in [*(self.path / "images").glob(".*"), self.path / f".{PACK}.tmp"]:  # and a pack cut short
             if p.is_file():
                 p.unlink(missing_ok=True)
                 gone.append(p)
@@ -388,19 +389,19 @@ class BTF:
         index_sha1 = _sha1(self.path / INDEX)
         (self.path / PACK_INFO).unlink(missing_ok=True)
         tmp = self.path / f".{PACK}.tmp"
-        arr = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.float16, shape=(len(self),) + self.shape)
         bar = None
         if progress:
             from tqdm import tqdm
             bar = tqdm(total=len(self), desc="pack", unit="img")
         try:
-            for i in range(len(self)):
-                arr[i] = self.image_at(i)
-                if bar is not None:
-                    bar.update(1)
-            arr.flush()
+            with open(tmp, "wb") as f:  # streamed, one image at a time: memory stays one image
+                np.lib.format.write_array_header_2_0(f, {"descr": np.lib.format.dtype_to_descr(np.dtype(np.float16)),
+                                                         "fortran_order": False, "shape": (len(self),) + self.shape})
+                for i in range(len(self)):
+                    f.write(np.ascontiguousarray(self.image_at(i), dtype=np.float16).tobytes())
+                    if bar is not None:
+                        bar.update(1)
         finally:
-            del arr
             if bar is not None:
                 bar.close()
         os.replace(tmp, self.path / PACK)
