@@ -205,9 +205,12 @@ class Eq8Lookup(Lookup):
         views = self.views.nearest((tv, pv), min(self.m, len(self.table.views.points)))
         lights = self.lights.nearest((tl, pl), min(self.m, len(self.table.lights.points)))
         best = [(_EMPTY, 0, 0)] * self.m
-        for dv2, v in views:
-            for dl2, lt in lights:
-                best = _keep_best(best, (dv2 + self.beta * dl2, v, lt))
+        # Both lists are sorted, so a pair (a, b) among the M nearest has the a·b pairs (a' <= a,
+        # b' <= b) before it: only pairs with (a + 1)(b + 1) <= M can be (8 of 16 for M = 4).
+        for a, (dv2, v) in enumerate(views):
+            for b, (dl2, lt) in enumerate(lights):
+                if (a + 1) * (b + 1) <= self.m:
+                    best = _keep_best(best, (dv2 + self.beta * dl2, v, lt))
         return [(d2, self.b.gather_index(self.pair, v * self.n_lights + lt)) for d2, v, lt in best]
 
     def neighbours(self, tv, pv, tl, pl) -> list:
