@@ -29,7 +29,7 @@ declare -A SOURCES=(
 )
 declare -A TESTS=(
   [directions]='"tests/test_directions.py"'
-  [io_btf]='"tests/test_synthesis.py", "tests/test_damage.py", "tests/test_compress.py"'
+  [io_btf]='"tests/test_btf.py", "tests/test_pack.py", "tests/test_synthesis.py", "tests/test_damage.py", "tests/test_compress.py", "tests/test_plugin.py"'
   [plugin]='"tests/test_plugin.py"'
   [synthesis]='"tests/test_synthesis.py"'
   [hfs]='"tests/test_recovery.py"'
