@@ -95,6 +95,16 @@ def test_log_loss_weights_match_a_bounded_optimizer():
                              method="L-BFGS-B") for x0 in ([1.0, 0.5], [0.6, 0.1], [1.9, 0.9])),
                    key=lambda res: res.fun)
         assert r <= best.fun * (1 + 1e-3) + 1e-9, (trial, r, best.fun)
+    # An unbounded coat over a fixed diffuse scale, with samples the lobe barely reaches (S near 0):
+    # the grid must still cover the optimum, which a dense search finds.
+    for trial in range(25):
+        D = rng.uniform(0.05, 0.3, 40)
+        S = rng.gamma(0.3, 1, 40) * rng.uniform(0, 1)
+        S[rng.random(40) < 0.3] = 0
+        obs = np.maximum(rng.uniform(0.7, 1.3) * D + rng.uniform(0, 1.5) * S + rng.normal(0, 0.01, 40), 0)
+        kd, ks, r = _fit_weights(D, S, obs, "log", (1.0, 1.0), (0.0, np.inf))
+        dense = np.linspace(0, 50, 20001)
+        assert kd == 1.0 and r <= 1.01 * _log_residual(D + dense[:, None] * S, obs).min() + 1e-9, trial
 
 
 def test_two_weight_box_least_squares_matches_scipy():

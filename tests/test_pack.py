@@ -50,6 +50,14 @@ def test_a_changed_damaged_or_stale_pack_is_not_served(tmp_path):
     with pytest.warns(UserWarning, match="pack is not used"):
         got = BTF.open(tmp_path / "a.btf").load_all()
     assert not isinstance(got, np.memmap) and np.array_equal(got, decoded)
+    # Another header of the same size (the images transposed): reported and not used.
+    b = BTF.open(tmp_path / "a.btf")
+    b.pack()
+    np.save(p, np.ascontiguousarray(np.swapaxes(decoded, 1, 2)))
+    assert (tmp_path / "a.btf" / PACK).stat().st_size == json.loads((tmp_path / "a.btf" / PACK_INFO).read_text())["bytes"]
+    assert "not float16" in BTF.open(tmp_path / "a.btf").info()["pack"]
+    with pytest.warns(UserWarning, match="not float16"):
+        assert BTF.open(tmp_path / "a.btf").packed() is None
     # An image rewritten after packing: the pack is dropped with it.
     b = BTF.open(tmp_path / "a.btf")
     b.pack()

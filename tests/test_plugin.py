@@ -229,12 +229,15 @@ def test_candidate_tables_are_exact_against_brute_force():
     rng = np.random.default_rng(9)
     Q = _queries(rng, 3000)
     irregular = _queries(rng, 300)
-    cases = [(curet_conditions(), False), (curet_conditions(), True), (regular_grid(3, 8), False),
+    turned = curet_conditions().copy()
+    turned[:, [1, 3]] = np.mod(turned[:, [1, 3]], 360.0)  # azimuths written in [0, 360)
+    cases = [(curet_conditions(), False), (turned, False), (curet_conditions(), True), (regular_grid(3, 8), False),
              (regular_grid(3, 8), True), (_ubo_like(), False), (irregular, False)]
     for S, iso in cases:
         for m in (1, 4):
             t = build_neighbour_table(S, m, isotropic=iso, exact=True)
             assert isinstance(t, ProductTable) == (len(S) in (576, 6561) and not iso)
+            assert t.k <= 130 or len(S) != 205  # the turned azimuths do not widen CUReT's cells
             assert neighbour_recall(t, S, Q) == 1.0, (len(S), iso, m)
             if m == 1:  # at the stored settings themselves, each one's own index
                 assert np.array_equal(table_neighbours(t, S)[:, 0], brute_force_neighbours(S, S, 1, isotropic=iso)[:, 0])

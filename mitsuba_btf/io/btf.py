@@ -423,10 +423,13 @@ class BTF:
                 return f"{PACK} is {pack_p.stat().st_size} bytes, {PACK_INFO} recorded {info['bytes']}"
             if _sha1(self.path / INDEX) != info["index_sha1"]:
                 return f"{INDEX} changed since packing"
+            a = np.load(pack_p, mmap_mode="r")
+            if a.dtype != np.float16 or a.shape != (len(self),) + self.shape:
+                return f"{PACK} holds {a.dtype} {a.shape}, not float16 {(len(self),) + self.shape}"
             if verify and _sha1(pack_p) != info["sha1"]:
                 return f"{PACK} checksum differs from {PACK_INFO}"
         except (OSError, ValueError, KeyError, TypeError) as e:
-            return f"unreadable {PACK_INFO} ({e})"
+            return f"unreadable {PACK_INFO} or {PACK} ({e})"
         return None
 
     def packed(self) -> np.ndarray | None:
@@ -435,13 +438,7 @@ class BTF:
         if why == "none":
             return None
         if why is None:
-            try:
-                a = np.load(self.path / PACK, mmap_mode="r")
-                if a.dtype == np.float16 and a.shape == (len(self),) + self.shape:
-                    return a
-                why = f"{PACK} holds {a.dtype} {a.shape}, not float16 {(len(self),) + self.shape}"
-            except (OSError, ValueError) as e:
-                why = f"unreadable {PACK} ({e})"
+            return np.load(self.path / PACK, mmap_mode="r")
         import warnings
         warnings.warn(f"{self.path}: the pack is not used ({why}); decoding the images", stacklevel=2)
         return None

@@ -147,9 +147,12 @@ def build_candidate_table(points, m: int, lo, hi, n, periodic, weights, exact: b
     ``k = m`` gathers, but a query near a cell's border may get another set
     than its own M nearest.
     """
-    pts = np.asarray(points, np.float64).reshape(len(points), -1)
+    pts = np.asarray(points, np.float64).reshape(len(points), -1).copy()
     lo, hi, n = (np.asarray(v, np.float64) for v in (lo, hi, n))
     periodic, w = np.asarray(periodic, bool), np.asarray(weights, np.float64)
+    # Azimuths into (-180, 180], as the cell centres are: the bound below takes |wrapped
+    # difference| as min(d, 360 - d), which holds only for differences within one turn.
+    pts[:, periodic] = wrap_deg(pts[:, periodic])
     P, D = pts.shape
     m = int(min(max(m, 1), P))
     axes = [lo[d] + (np.arange(int(n[d])) + 0.5) * (hi[d] - lo[d]) / n[d] for d in range(D)]

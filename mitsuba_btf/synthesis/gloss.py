@@ -270,13 +270,16 @@ def _fit_weights(D: np.ndarray, S: np.ndarray, obs: np.ndarray, loss: str, diffu
         k = float(np.exp(np.mean(np.log(obs[pos] / D[pos])))) if pos.any() else 1.0
         lo_d, hi_d = max(lo_d, k / 8), max(k * 8, lo_d)
     lo_s, hi_s = (float(v) for v in specular_range)
-    if not np.isfinite(hi_s):  # an unbounded coat: up to the weight that explains the brightest sample alone
+    low_s = max(lo_s, 1e-4 * hi_s, 1e-9)
+    if not np.isfinite(hi_s):  # an unbounded coat: the weights that explain single samples span it
         pos = S > 0
-        hi_s = max(lo_s, float(np.max(obs[pos] / S[pos]))) if pos.any() else lo_s
+        need = obs[pos] / S[pos] if pos.any() else np.array([max(lo_s, 1.0)])
+        hi_s = max(lo_s, float(np.max(need)))
+        low_s = max(lo_s, 1e-3 * float(np.min(need)), 1e-9)
     # Geometric nodes (and 0 for the coat) cover weights of every scale; each pass then grids the
     # interval between the best node's neighbours, about tenfold finer.
     kd_grid = np.geomspace(max(lo_d, 1e-6), max(hi_d, lo_d, 1e-6), 33)
-    ks_grid = np.unique(np.concatenate([[lo_s], np.geomspace(max(lo_s, 1e-4 * hi_s, 1e-9), max(hi_s, 1e-9), 32)]))
+    ks_grid = np.unique(np.concatenate([[lo_s], np.geomspace(min(low_s, max(hi_s, 1e-9)), max(hi_s, 1e-9), 48)]))
     ks_grid = np.clip(ks_grid, lo_s, hi_s)
     for _ in range(6):
         r = _log_residual(kd_grid[:, None, None] * D + ks_grid[None, :, None] * S, obs)
