@@ -87,7 +87,8 @@ def test_a_pack_cut_short_is_removed_on_resume(tmp_path):
 
 def test_an_unfinished_btf_is_not_packed(tmp_path):
     b = _btf(tmp_path / "u.btf", n_missing=2)
-    with pytest.raises(InputError, match="2 of .* images missing"):
+    (tmp_path / "u.btf" / "images" / "00000.exr").write_bytes(b"cut")  # and one damaged
+    with pytest.raises(InputError, match="3 of 9 images missing or damaged"):
         b.pack()
     assert not (tmp_path / "u.btf" / PACK).exists() and not list((tmp_path / "u.btf").glob(".*tmp"))
     r = run_cli("pack", tmp_path / "u.btf")

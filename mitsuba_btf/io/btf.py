@@ -405,9 +405,9 @@ class BTF:
             if bar is not None:
                 bar.close()
         os.replace(tmp, self.path / PACK)
+        # The npy header holds the dtype and shape (checked on every use); this file what the header cannot.
         write_json_atomic(self.path / PACK_INFO, {"index_sha1": index_sha1, "bytes": (self.path / PACK).stat().st_size,
-                                                  "sha1": _sha1(self.path / PACK), "dtype": "float16",
-                                                  "shape": [len(self), *self.shape]})
+                                                  "sha1": _sha1(self.path / PACK)})
         return self.path / PACK
 
     def _pack_problem(self, verify: bool = False) -> str | None:
