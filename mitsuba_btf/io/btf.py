@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -378,7 +379,6 @@ class BTF:
         written to a temporary file and renamed into place, then described in
         ``texels.json``; a kill at any moment leaves no pack or a complete one.
         """
-        import os
         if self.layout != "images":
             raise InputError(self.path / HEADER, f"a {self.layout!r} BTF has no images to pack")
         state = self.check()
@@ -410,38 +410,35 @@ class BTF:
                                                   "sha1": _sha1(self.path / PACK)})
         return self.path / PACK
 
-    def _pack_problem(self, verify: bool = False) -> str | None:
-        """Why the pack cannot be used (None: it can; ``"none"``: there is none)."""
+    def _open_pack(self, verify: bool = False) -> tuple[np.ndarray | None, str | None]:
+        """``(pack, None)`` memory-mapped when it can be used, else ``(None, why)`` (``"none"``: there is none)."""
         info_p, pack_p = self.path / PACK_INFO, self.path / PACK
         if not info_p.is_file():
-            return "none"
+            return None, "none"
         try:
             info = json.loads(info_p.read_text())
             if not pack_p.is_file():
-                return f"{PACK} missing"
+                return None, f"{PACK} missing"
             if pack_p.stat().st_size != int(info["bytes"]):
-                return f"{PACK} is {pack_p.stat().st_size} bytes, {PACK_INFO} recorded {info['bytes']}"
+                return None, f"{PACK} is {pack_p.stat().st_size} bytes, {PACK_INFO} recorded {info['bytes']}"
             if _sha1(self.path / INDEX) != info["index_sha1"]:
-                return f"{INDEX} changed since packing"
+                return None, f"{INDEX} changed since packing"
             a = np.load(pack_p, mmap_mode="r")
             if a.dtype != np.float16 or a.shape != (len(self),) + self.shape:
-                return f"{PACK} holds {a.dtype} {a.shape}, not float16 {(len(self),) + self.shape}"
+                return None, f"{PACK} holds {a.dtype} {a.shape}, not float16 {(len(self),) + self.shape}"
             if verify and _sha1(pack_p) != info["sha1"]:
-                return f"{PACK} checksum differs from {PACK_INFO}"
+                return None, f"{PACK} checksum differs from {PACK_INFO}"
         except (OSError, ValueError, KeyError, TypeError) as e:
-            return f"unreadable {PACK_INFO} or {PACK} ({e})"
-        return None
+            return None, f"unreadable {PACK_INFO} or {PACK} ({e})"
+        return a, None
 
     def packed(self) -> np.ndarray | None:
         """The pack, memory-mapped read-only ``(N, H, W, C)`` float16, or None (none, or not usable: warned)."""
-        why = self._pack_problem()
-        if why == "none":
-            return None
-        if why is None:
-            return np.load(self.path / PACK, mmap_mode="r")
-        import warnings
-        warnings.warn(f"{self.path}: the pack is not used ({why}); decoding the images", stacklevel=2)
-        return None
+        a, why = self._open_pack()
+        if why not in (None, "none"):
+            import warnings
+            warnings.warn(f"{self.path}: the pack is not used ({why}); decoding the images", stacklevel=2)
+        return a
 
     def info(self, verify: bool = False) -> dict:
         """Summary for ``mitsuba-btf info FILE``, with the images' state (:meth:`check`)."""
@@ -453,7 +450,7 @@ class BTF:
             d["images_missing"] = _ranges(c["missing"])
             d["images_damaged"] = {str(i): why for i, why in c["damaged"].items()}
             d["verified"] = "checksums" if verify else "sizes"
-            why = self._pack_problem(verify)
+            why = self._open_pack(verify)[1]
             d["pack"] = "none" if why == "none" else "ok" if why is None else f"not used: {why}"
         s = self.settings
         d["view_theta_range"] = [float(s[:, 0].min()), float(s[:, 0].max())]

@@ -347,7 +347,13 @@ def _stable_by(d: np.ndarray, index: np.ndarray) -> np.ndarray:
 
 
 def brute_force_neighbours(settings, queries, m: int, beta: float = 1.0, isotropic: bool = False) -> np.ndarray:
-    """The M nearest settings of each query by a search over all of them (the reference of the tables)."""
+    """The M nearest settings of each query by a search over all of them (the reference of the tables).
+
+    Not :func:`~mitsuba_btf.directions.eq8_weights`: Eq. 7 is computed here on
+    canonical settings, as the tables do, so that the rotated copies of one
+    setting tie exactly and ties go to the lower index in both (on raw
+    settings their distances differ in the last bits).
+    """
     s = np.asarray(settings, np.float64).reshape(-1, 4)
     q = np.asarray(queries, np.float64).reshape(-1, 4)
     if isotropic:
