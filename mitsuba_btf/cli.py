@@ -13,7 +13,7 @@ from pathlib import Path
 
 from .errors import InputError
 from .heightsynth.detrend import MAX_DETREND_ORDER
-from .runtime import default_workers
+from .execution import SCHEDULER_ENV, default_scheduler, default_workers
 
 
 class _Parser(argparse.ArgumentParser):
@@ -67,6 +67,26 @@ FLAGS = {"btfs": "--btf", "overwrite": "--force", "settings": "--settings"}
 def flag(param: str) -> str:
     """The command-line flag of a library parameter named in an :class:`InputError`."""
     return FLAGS.get(param, "--" + param.replace("_", "-"))
+
+
+def _add_execution(s) -> None:
+    """``--workers`` and ``--scheduler``: where a command's images are made (:mod:`mitsuba_btf.execution`)."""
+    s.add_argument("--workers", type=WORKERS, default=None,
+                   help="local worker processes (default: one per core; not with --scheduler)")
+    s.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help=f"run the images on this Dask scheduler's workers, e.g. tcp://host:8786 (default: "
+                        f"${SCHEDULER_ENV} when set; needs pip install 'mitsuba-btf[dask]')")
+
+
+def _execution(args) -> dict:
+    """The ``workers``/``scheduler`` keyword arguments of a command (flags, else the environment's default)."""
+    scheduler = args.scheduler or default_scheduler()
+    if scheduler:
+        if args.workers is not None:
+            raise InputError(None, "applies to local processes; with a scheduler (--scheduler or "
+                             f"${SCHEDULER_ENV}) the cluster's workers run the images", param="workers")
+        return {"workers": 1, "scheduler": scheduler}
+    return {"workers": default_workers() if args.workers is None else args.workers}
 
 
 def _cmd_info(args) -> int:
@@ -131,7 +151,7 @@ def _cmd_capture(args) -> int:
                                       f"{height.shape[1]}x{height.shape[0]}")
     out = capture(args.material, args.out, settings, size=args.size, seed=args.seed,
                   rectified=not args.unrectified, spp=args.spp, height=height, albedo=albedo,
-                  preview=args.preview, overwrite=args.force, progress=not args.quiet)
+                  preview=args.preview, overwrite=args.force, progress=not args.quiet, **_execution(args))
     print(f"wrote {out}: {len(settings)} images" + (f", contact sheet {out / 'contact_sheet.png'}" if args.preview else ""))
     return 0
 
@@ -215,7 +235,7 @@ def _cmd_synthesize(args) -> int:
     else:
         settings = "grid:5x12"
     btf = synthesize_btf(args.samples, args.height, args.out, albedo=args.albedo, settings=settings, size=args.size,
-                         **({} if args.refs is None else {"refs": args.refs}), workers=args.workers,
+                         **({} if args.refs is None else {"refs": args.refs}), **_execution(args),
                          resume=args.resume, seed=args.seed,
                          progress=not args.quiet, isotropic=not args.anisotropic,
                          template_albedo=args.template_albedo, method=args.method, coords=args.coords,
@@ -235,7 +255,9 @@ def _pipeline(args, demo: bool) -> int:
         grid = parse_grid(args.grid)
     except ValueError as e:
         raise InputError(None, str(e)) from None
-    cfg = PipelineConfig(grid=grid, workers=args.workers, demo=demo, method=args.method, detrend=args.detrend)
+    ex = _execution(args)
+    cfg = PipelineConfig(grid=grid, workers=ex["workers"], scheduler=ex.get("scheduler"), demo=demo,
+                         method=args.method, detrend=args.detrend)
     if demo:
         from .materials import MATERIALS
         if args.material not in MATERIALS:
@@ -358,11 +380,11 @@ def _cmd_ubo(args) -> int:
         if str(args.src).lower().endswith(".btf") and Path(args.src).is_file():
             b = import_ubo2014(args.src, args.dst, progress=not args.quiet)
         else:
-            b = import_ubo_zip(args.src, args.dst, progress=not args.quiet, resume=args.resume)
+            b = import_ubo_zip(args.src, args.dst, progress=not args.quiet, resume=args.resume, **_execution(args))
         print(f"wrote {args.dst}: {len(b)} settings, {b.shape[1]}x{b.shape[0]}")
     else:
         export_ubo_zip(BTF.open(args.src), args.dst, progress=not args.quiet,
-                       exposure=1.0 if args.exposure is None else args.exposure)
+                       exposure=1.0 if args.exposure is None else args.exposure, **_execution(args))
         print(f"wrote {args.dst}: 6561 images (81 x 81 UBO directions)")
     return 0
 
@@ -402,6 +424,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--preview", action="store_true", help="also write contact_sheet.png of ~12 settings")
     s.add_argument("--force", action="store_true", help="replace OUT if it exists")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_execution(s)
     s.set_defaults(fn=_cmd_capture)
 
     s = sub.add_parser("recover", help="height field and albedo from a few images (paper Sec. 4)")
@@ -442,7 +465,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--refs", type=_number(int, 1, 64), default=None,
                    help="M references blended by Eq. 8 (default: mitsuba_btf.synthesis.DEFAULT_REFS, as run and demo "
                         "use; the paper's is 1)")
-    s.add_argument("--workers", type=WORKERS, default=default_workers(), help="worker processes (default: one per core)")
+    _add_execution(s)
     s.add_argument("--seed", type=SEED, default=0)
     s.add_argument("--anisotropic", action="store_true", help="Eq. 6 instead of the isotropic Eq. 7")
     s.add_argument("--template-albedo", dest="template_albedo", action="store_true", default=None,
@@ -479,7 +502,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--method", choices=("blockcopy", "coherent"), default="blockcopy",
                    help="BTF synthesis method (see `synthesize --help`)")
     s.add_argument("--detrend", type=DETREND, default=2, metavar="ORDER", help=DETREND_HELP)
-    s.add_argument("--workers", type=WORKERS, default=default_workers(), help="worker processes (default: one per core)")
+    _add_execution(s)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_demo)
 
@@ -492,7 +515,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--size", type=_number(int, 16, 16384), help="working size of the recovered height field (pixels)")
     s.add_argument("--crop", help="x,y,w,h of the material in the images (default: largest square in the mask)")
     s.add_argument("--detrend", type=DETREND, default=2, metavar="ORDER", help=DETREND_HELP)
-    s.add_argument("--workers", type=WORKERS, default=default_workers(), help="worker processes (default: one per core)")
+    _add_execution(s)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_run)
 
@@ -544,6 +567,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "return pixel/pi, such as pixel^2.2/pi, want pi)")
     s.add_argument("--resume", action="store_true")
     s.add_argument("--quiet", action="store_true")
+    _add_execution(s)
     s.set_defaults(fn=_cmd_ubo)
     return p
 

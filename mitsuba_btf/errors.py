@@ -18,6 +18,10 @@ class InputError(ValueError):
         where = self.path or param
         super().__init__(f"{where}: {problem}" if where else problem)
 
+    def __reduce__(self):
+        # Raised in a worker process, it crosses back to the caller pickled: keep its parts.
+        return (type(self), (self.path, self.problem, self.param))
+
 
 def describe_differences(before: dict, now: dict, ignore=()) -> str:
     """``"key: A there, B now; ..."`` for the keys whose values differ ("" when none do).

@@ -32,7 +32,7 @@ import numpy as np
 
 from .errors import InputError, describe_differences
 from .io.atomic import check_output, exclusive_writer
-from .runtime import default_workers
+from .execution import default_workers
 from .io.images import read_image, write_image
 from .io.samples import (SAMPLES_JSON, detect_layout, import_curet, import_light_list, load_sample_set,
                          write_sample_set)
@@ -55,6 +55,8 @@ class PipelineConfig:
     refs: int = 3
     method: str = "blockcopy"
     workers: int = field(default_factory=lambda: default_workers())
+    #: A Dask scheduler address: the ``btf`` stage's images are synthesized on its cluster (``workers`` unused).
+    scheduler: str | None = None
     scene_spp: int = 32
     scene_width: int = 384
     seed: int = 0
@@ -84,12 +86,13 @@ class Pipeline:
                 # A run folder whose config predates detrend and that has not synthesized heights yet:
                 # it resumes with the current detrend default.
                 old["config"] = oc = {**oc, "detrend": self.state["config"]["detrend"]}
-            # The worker count changes speed, not results (the BTF is bit-identical for any count).
-            diff = describe_differences(oc, self.state["config"], ignore=("workers",))
+            # Where the work runs changes speed, not results (the BTF is bit-identical for any count).
+            diff = describe_differences(oc, self.state["config"], ignore=("workers", "scheduler"))
             if diff:
                 raise InputError(self.state_path, f"was written with other options ({diff}); use a new OUT folder")
             self.state = old
             self.state["config"]["workers"] = self.cfg.workers
+            self.state["config"]["scheduler"] = self.cfg.scheduler
         self._created = not self.out.exists()
         self.out.mkdir(parents=True, exist_ok=True)
 
@@ -205,7 +208,7 @@ class Pipeline:
             if dst.exists():
                 shutil.rmtree(dst)
             capture(self.cfg.material, dst, curet_conditions(), size=self.cfg.capture_size, seed=self.cfg.seed,
-                    spp=self.cfg.capture_spp, progress=False)
+                    spp=self.cfg.capture_spp, progress=False, **self._execution())
             return {"images": 205, "material": self.cfg.material}
         s = import_any(self.source, self.out / "import")
         if len(s) < 3:  # recovery's minimum: refuse here, naming the user's folder, before writing the copy
@@ -286,6 +289,10 @@ class Pipeline:
         y = min(round(box[1] + r * sy), box[1] + box[3] - w)
         return f"; the most uniform square of 3/4 its side is --crop {x},{y},{w},{w} ({spread:.2f})"
 
+    def _execution(self) -> dict:
+        """Where the capture and BTF stages run their images (:class:`mitsuba_btf.execution.Executor`)."""
+        return {"workers": 1, "scheduler": self.cfg.scheduler} if self.cfg.scheduler else {"workers": self.cfg.workers}
+
     def btf_arguments(self) -> dict:
         """The keyword arguments of :func:`mitsuba_btf.synthesis.synthesize_btf` this run's ``btf`` stage uses.
 
@@ -295,7 +302,7 @@ class Pipeline:
         g = self.cfg.grid
         hs = self.out / "heightsynth"
         return dict(samples=self.out / "samples", height=hs / "height.exr", albedo=hs / "albedo.exr",
-                    settings=f"grid:{g[0]}x{g[1]}", refs=self.cfg.refs, workers=self.cfg.workers, resume=True,
+                    settings=f"grid:{g[0]}x{g[1]}", refs=self.cfg.refs, resume=True, **self._execution(),
                     seed=self.cfg.seed, progress=self.progress, height_source=str(hs / "height.exr"),
                     method=self.cfg.method, coords=hs / "coords.exr", recovered=self.out / "recovered")
 

@@ -269,8 +269,3 @@ def info() -> dict:
         "python": sys.version.split()[0],
         "variants_available": list(mi.variants()),
     }
-
-
-def default_workers() -> int:
-    """Worker processes used when none are asked for: one per core."""
-    return max(1, os.cpu_count() or 1)

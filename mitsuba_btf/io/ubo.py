@@ -25,11 +25,13 @@ import re
 import shutil
 import tempfile
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
+from ..execution import Executor
 from .atomic import check_output, publish
 from .btf import BTF
 from .images import linear_to_srgb, srgb_to_linear
@@ -49,14 +51,39 @@ def ubo_name(index: int, setting) -> str:
     return f"tv{tv:03d}_pv{pv:03d}/{index:05d} tl{tl:03d} pl{pl:03d} tv{tv:03d} pv{pv:03d}.jpg"
 
 
-def import_ubo_zip(zip_path, out, progress: bool = False, resume: bool = False) -> BTF:
+@dataclass(frozen=True)
+class _DecodeJob:
+    """Task factory of an import: a task is ``(index, member name)``, its result the linear image."""
+
+    zip_path: str  # absolute: a cluster's worker runs elsewhere
+    label: str  # the path as the user gave it, for messages
+
+    def __call__(self):
+        zf = zipfile.ZipFile(self.zip_path)  # one open per worker process
+        return lambda task: srgb_to_linear(_read_member(zf, self.label, task[1]).astype(np.float32) / 255.0)
+
+
+def _read_member(zf: zipfile.ZipFile, zip_path, name: str) -> np.ndarray:
+    """One member's 8-bit pixels ``(H, W, C)``; an unreadable one raises InputError naming it."""
+    import imageio.v3 as iio
+    try:
+        a = iio.imread(zf.read(name), extension=".jpg")
+    except Exception as e:
+        raise InputError(f"{zip_path}:{name}", f"unreadable image ({e})".splitlines()[0]) from None
+    return a if a.ndim == 3 else a[..., None]
+
+
+def import_ubo_zip(zip_path, out, progress: bool = False, resume: bool = False, workers: int = 1,
+                   scheduler: str | None = None) -> BTF:
     """Convert a UBO2003/ATRIUM zip into a BTF file (images linearised from sRGB).
 
     A member that cannot be read raises :class:`~mitsuba_btf.errors.InputError`
     naming it; the BTF this call created is then removed (a ``resume`` run
     keeps the images it already held, so that a repaired zip continues it).
+    The images are decoded where ``workers`` and ``scheduler`` say
+    (:class:`~mitsuba_btf.execution.Executor`; a cluster's workers read the
+    zip at its path, so they need to see this machine's file) and written here.
     """
-    import imageio.v3 as iio
     zip_path = Path(zip_path)
     if not resume:
         check_output(out, overwrite=False, folder=True)
@@ -66,7 +93,7 @@ def import_ubo_zip(zip_path, out, progress: bool = False, resume: bool = False) 
         zf = zipfile.ZipFile(zip_path)
     except zipfile.BadZipFile as e:
         raise InputError(zip_path, f"not a readable zip ({e})") from None
-    with zf:
+    with zf, Executor(workers, scheduler) as ex:
         members = []
         for name in zf.namelist():
             m = _NAME.search(os.path.basename(name))
@@ -80,41 +107,76 @@ def import_ubo_zip(zip_path, out, progress: bool = False, resume: bool = False) 
                              for (tv, pv, tl, pl), _ in members], dtype=np.float64)
         if np.any(settings[:, [0, 2]] >= 90):
             raise InputError(zip_path, "polar angle >= 90 degrees in a member name")
-
-        def read_member(name: str) -> np.ndarray:
-            try:
-                a = iio.imread(zf.read(name), extension=".jpg")
-            except Exception as e:
-                raise InputError(f"{zip_path}:{name}", f"unreadable image ({e})".splitlines()[0]) from None
-            return a if a.ndim == 3 else a[..., None]
-
-        shape = read_member(members[0][1]).shape
+        shape = _read_member(zf, zip_path, members[0][1]).shape
         meta = {"source": str(zip_path), "format_in": "UBO2003/ATRIUM zip", "isotropic": False,
                 "radiometry": "relative (as captured), sRGB-decoded to linear"}
         created = not Path(out).exists()
         btf = BTF.create(out, settings, shape, meta, resume=resume)
         todo = btf.missing()
-        it = todo
+        bar = None
         if progress:
             from tqdm import tqdm
-            it = tqdm(todo, desc="import UBO", unit="img")
+            bar = tqdm(total=len(settings), initial=len(settings) - len(todo), desc="import UBO", unit="img")
         try:
-            for i in it:
-                a = read_member(members[i][1])
+            for (i, name), a in ex.map(_DecodeJob(str(zip_path.resolve()), str(zip_path)), [(i, members[i][1]) for i in todo],
+                                       chunk=16):
                 if a.shape != shape:
-                    raise InputError(f"{zip_path}:{members[i][1]}",
+                    raise InputError(f"{zip_path}:{name}",
                                      f"{a.shape[1]}x{a.shape[0]}, {a.shape[2]} channel(s) differs from the first "
                                      f"image's {shape[1]}x{shape[0]}, {shape[2]} channel(s)")
-                btf.write(i, srgb_to_linear(a.astype(np.float32) / 255.0))
+                btf.write(i, a)
+                if bar is not None:
+                    bar.update(1)
         except InputError:
             if created:  # nothing half-written: a bad member is in the input, not an interruption
                 shutil.rmtree(btf.path, ignore_errors=True)
             raise
+        finally:
+            if bar is not None:
+                bar.close()
     return btf
 
 
+@dataclass(frozen=True)
+class _ExportJob:
+    """Task factory of an export: a task is a target index ``k``, its result the JPEG bytes.
+
+    Each worker opens the BTF at its path (a cluster's workers need to see it)
+    and keeps about 256 MiB of decoded images, since consecutive targets
+    share most of their Eq. 8 neighbours.
+    """
+
+    btf_path: str
+    idx: np.ndarray
+    wts: np.ndarray
+    exposure: float
+    quality: int
+
+    def __call__(self):
+        import functools
+        btf = BTF.open(self.btf_path)
+        packed = btf.packed()
+        if packed is not None:
+            fetch = lambda i: np.asarray(packed[i], np.float32)  # noqa: E731  (pages shared between workers)
+        else:
+            per_image = int(np.prod(btf.shape)) * 4
+            fetch = functools.lru_cache(maxsize=max(16, 2 ** 28 // per_image))(btf.image_at)
+        return lambda k: _encode_target(fetch, self.idx[k], self.wts[k], self.exposure, self.quality)
+
+
+def _encode_target(fetch, idx, wts, exposure: float, quality: int) -> bytes:
+    """The Eq. 8 blend of the stored images ``idx`` with weights ``wts``, as 8-bit sRGB JPEG bytes."""
+    import imageio.v3 as iio
+    img = sum(w * fetch(int(i)) for i, w in zip(idx, wts))
+    img = img if img.shape[2] == 3 else np.repeat(img, 3, 2)
+    enc = np.round(linear_to_srgb(img * exposure) * 255).astype(np.uint8)
+    buf = io.BytesIO()
+    iio.imwrite(buf, enc, extension=".jpg", quality=quality, subsampling=0)  # 4:4:4 chroma
+    return buf.getvalue()
+
+
 def export_ubo_zip(btf: BTF, out, m: int = 4, gamma: float = 8.0, exposure: float = 1.0, quality: int = 95,
-                   progress: bool = False) -> Path:
+                   progress: bool = False, workers: int = 1, scheduler: str | None = None) -> Path:
     """Resample a BTF to the 81 × 81 UBO directions (Eq. 8) and write a UBO2003-style zip.
 
     ``exposure`` scales linear values before sRGB encoding (values above 1 clip).  The zips
@@ -122,8 +184,12 @@ def export_ubo_zip(btf: BTF, out, m: int = 4, gamma: float = 8.0, exposure: floa
     the outgoing radiance under a unit-irradiance light (``ρ cos θl / π`` for a Lambertian plane),
     which :func:`import_ubo_zip` reads back unscaled.  A reader that takes ``pixel / π`` as that
     value (e.g. ``pixel^2.2 / π``) renders such a zip π× darker: export with ``exposure=π`` for it.
+
+    The images are blended and encoded where ``workers`` and ``scheduler`` say
+    (:class:`~mitsuba_btf.execution.Executor`; a cluster's workers open the BTF
+    at its path) and the zip is written here, its members in the UBO order
+    whatever order they are finished in, so the file's bytes do not depend on either.
     """
-    import imageio.v3 as iio
     from ..directions import eq8_weights, wrap_deg
     if not (np.isfinite(exposure) and exposure > 0):
         raise InputError(None, f"must be a finite number > 0, got {exposure}", param="exposure")
@@ -132,28 +198,31 @@ def export_ubo_zip(btf: BTF, out, m: int = 4, gamma: float = 8.0, exposure: floa
     pairs = [(v, l) for v in d for l in d]
     targets = np.array([[v[0], wrap_deg(v[1]), l[0], wrap_deg(l[1])] for v, l in pairs])
     idx, wts, _ = eq8_weights(targets, btf.settings, m, gamma=gamma)
-    nbytes = len(btf) * int(np.prod(btf.shape)) * 4
-    cache = btf.load_all(np.float32) if nbytes < 2 ** 31 else None
-    fetch = (lambda i: cache[i]) if cache is not None else btf.image_at  # noqa: E731
-    fd, tmp = tempfile.mkstemp(prefix="." + out.name + ".", dir=out.parent if str(out.parent) else ".")
-    os.close(fd)
-    it = enumerate(pairs)
-    if progress:
-        from tqdm import tqdm
-        it = tqdm(it, total=len(pairs), desc="export UBO", unit="img")
-    try:
-        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as zf:
-            for k, (v, l) in it:
-                img = sum(w * fetch(int(i)) for i, w in zip(idx[k], wts[k]))
-                img = img if img.shape[2] == 3 else np.repeat(img, 3, 2)
-                enc = np.round(linear_to_srgb(img * exposure) * 255).astype(np.uint8)
-                buf = io.BytesIO()
-                iio.imwrite(buf, enc, extension=".jpg", quality=quality, subsampling=0)  # 4:4:4 chroma
-                zf.writestr(ubo_name(k, [v[0], v[1], l[0], l[1]]), buf.getvalue())
-        publish(tmp, out)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    job = _ExportJob(str(Path(btf.path).resolve()), idx, wts, float(exposure), int(quality))
+    with Executor(workers, scheduler) as ex:
+        fd, tmp = tempfile.mkstemp(prefix="." + out.name + ".", dir=out.parent if str(out.parent) else ".")
+        os.close(fd)
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=len(pairs), desc="export UBO", unit="img")
+        try:
+            with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as zf:
+                pending, nxt = {}, 0
+                for k, data in ex.map(job, range(len(pairs)), chunk=81):
+                    pending[k] = data
+                    while nxt in pending:  # members in the UBO order: the zip's bytes do not depend on timing
+                        v, l = pairs[nxt]
+                        zf.writestr(ubo_name(nxt, [v[0], v[1], l[0], l[1]]), pending.pop(nxt))
+                        nxt += 1
+                    if bar is not None:
+                        bar.update(1)
+            publish(tmp, out)
+        finally:
+            if bar is not None:
+                bar.close()
+            if os.path.exists(tmp):
+                os.unlink(tmp)
     return out
 
 

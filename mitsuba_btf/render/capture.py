@@ -16,12 +16,14 @@ the ground truth the images came from::
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..directions import curet_conditions
 from ..errors import InputError
+from ..execution import Executor
 from ..io.atomic import atomic_folder
 from ..io.images import read_image, tonemap, write_image, write_png
 from ..materials import Material, generate, material_bsdf
@@ -80,10 +82,37 @@ def pick_spread(settings: np.ndarray, n: int = 12) -> list[int]:
     return chosen
 
 
+@dataclass(frozen=True)
+class RenderJob:
+    """The task factory of a capture (:meth:`mitsuba_btf.execution.Executor.map`).
+
+    Called once per worker process: builds the :class:`HeightFieldRenderer` of
+    the material and returns the function that renders setting ``i`` of
+    ``settings`` with the seed ``seed * 100003 + i`` (so an image depends on
+    its index only, wherever it is rendered).
+    """
+
+    material: Material
+    settings: np.ndarray
+    spp: int
+    max_depth: int
+    seed: int
+    plane: str = "surface"
+    channels: str = "rgb"
+
+    def __call__(self):
+        m = self.material
+        r = HeightFieldRenderer(m.height, m.albedo, m.bsdf, m.albedo_key, spp=self.spp, max_depth=self.max_depth,
+                                max_theta_deg=float(self.settings[:, [0, 2]].max()),
+                                view_plane=self.plane == "view")
+        return lambda i: r.render(self.settings[i], plane=self.plane, channels=self.channels,
+                                  seed=self.seed * 100003 + int(i))
+
+
 def capture(material, out, settings, size: int = 256, seed: int = 0, rectified: bool = True,
             spp: int = 32, height: np.ndarray | None = None, albedo: np.ndarray | None = None,
             preview: bool = False, overwrite: bool = False, progress: bool = True,
-            max_depth: int = 3, half: bool = False) -> Path:
+            max_depth: int = 3, half: bool = False, workers: int = 1, scheduler: str | None = None) -> Path:
     """Render a ground-truth sample set of a material (see the module doc for the layout).
 
     Parameters
@@ -102,6 +131,9 @@ def capture(material, out, settings, size: int = 256, seed: int = 0, rectified: 
     height, albedo : ndarray, optional
         A given height field (pixel units) and albedo to render with the
         named material's BSDF instead of its generator's.
+    workers, scheduler
+        Where the images are rendered (:class:`~mitsuba_btf.execution.Executor`):
+        local processes, or a Dask scheduler's workers; this process writes them.
     """
     out = Path(out)
     settings = np.atleast_2d(np.asarray(settings, dtype=np.float64))
@@ -132,35 +164,41 @@ def capture(material, out, settings, size: int = 256, seed: int = 0, rectified: 
         mat = Material(material, h, a, bsdf, key, {"given_height": True})
     else:
         mat = generate(material, size, seed)
-    r = HeightFieldRenderer(mat.height, mat.albedo, mat.bsdf, mat.albedo_key, spp=spp, max_depth=max_depth,
-                            max_theta_deg=float(settings[:, [0, 2]].max()), view_plane=not rectified)
+    plane = "surface" if rectified else "view"
+    job = RenderJob(mat, settings, int(spp), int(max_depth), int(seed), plane)
     names = _condition_names(settings)
-    with atomic_folder(out) as tmp:
+    with Executor(workers, scheduler) as ex, atomic_folder(out) as tmp:
         (tmp / "truth").mkdir()
         (tmp / "previews").mkdir()
         write_image(tmp / "truth" / "height.exr", mat.height)
         write_image(tmp / "truth" / "albedo.exr", mat.albedo)
         write_image(tmp / "truth" / "normals.exr", normals_from_height(mat.height))
-        plane = "surface" if rectified else "view"
-        entries, exposure = [], None
-        it = range(len(settings))
+        bar = None
         if progress:
             from tqdm import tqdm
-            it = tqdm(it, desc=f"capture {mat.name}", unit="img")
+            bar = tqdm(total=len(settings), desc=f"capture {mat.name}", unit="img")
         keep = set(pick_spread(settings)) if preview else set()
-        sheet = {}
-        for i in it:
-            img = r.render(settings[i], plane=plane, seed=seed * 100003 + i)
+        sheet, early = {}, {}
+        exposure = None
+        for i, img in ex.map(job, range(len(settings)), first=0):
             write_image(tmp / names[i], img, half=half)
-            if exposure is None:
-                p = float(np.percentile(img, 99.0))
-                exposure = 0.9 / p if p > 0 else 1.0
-            write_png(tmp / "previews" / (names[i][:-4] + ".png"), img, exposure)
-            c = settings[i]
-            entries.append({"file": names[i], "view": [round(float(c[0]), 6), round(float(c[1]), 6)],
-                            "light": [round(float(c[2]), 6), round(float(c[3]), 6)]})
+            if exposure is None and i != 0:
+                early[i] = img  # previews share image 0's exposure, whatever order the images come in
+            else:
+                if exposure is None:
+                    p = float(np.percentile(img, 99.0))
+                    exposure = 0.9 / p if p > 0 else 1.0
+                for k, im in [*early.items(), (i, img)]:
+                    write_png(tmp / "previews" / (names[k][:-4] + ".png"), im, exposure)
+                early.clear()
             if i in keep:
                 sheet[i] = img
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+        entries = [{"file": names[i], "view": [round(float(c[0]), 6), round(float(c[1]), 6)],
+                    "light": [round(float(c[2]), 6), round(float(c[3]), 6)]} for i, c in enumerate(settings)]
         meta = {"version": 1, "angles": "degrees", "rectified": bool(rectified), "encoding": "linear",
                 "images": entries, "material": mat.name,
                 "capture": {"simulator": "mitsuba_btf.render.capture", "size": int(mat.height.shape[0]),
@@ -183,13 +221,15 @@ def load_truth(folder) -> dict:
 
 def capture_btf(material, out, settings, size: int = 64, seed: int = 0, spp: int = 16,
                 height: np.ndarray | None = None, albedo: np.ndarray | None = None, channels: str = "rgb",
-                pixel_type: str = "half", progress: bool = False, resume: bool = False, max_depth: int = 3):
+                pixel_type: str = "half", progress: bool = False, resume: bool = False, max_depth: int = 3,
+                workers: int = 1, scheduler: str | None = None):
     """Render a ground-truth BTF file straight from the capture simulator.
 
     The rendered images of a material (or a given height field with a named
     material's BSDF) under ``settings`` are the BTF: what a perfect synthesis
     would produce.  Used to test the ``btf`` plugin and as the reference of
-    later stages.  Resumable like any BTF write.
+    later stages.  Resumable like any BTF write; rendered where ``workers`` and
+    ``scheduler`` say (:class:`~mitsuba_btf.execution.Executor`), written here.
     """
     from ..io.btf import BTF
     settings = np.atleast_2d(np.asarray(settings, dtype=np.float64))
@@ -201,18 +241,21 @@ def capture_btf(material, out, settings, size: int = 64, seed: int = 0, spp: int
         mat = Material(material, np.asarray(height, np.float32), a, bsdf, key, {"given_height": True})
     else:
         mat = generate(material, size, seed)
-    r = HeightFieldRenderer(mat.height, mat.albedo, mat.bsdf, mat.albedo_key, spp=spp, max_depth=max_depth,
-                            max_theta_deg=float(settings[:, [0, 2]].max()))
     H, W = mat.height.shape
     shape = (H, W, 3 if channels == "rgb" else 1)
     meta = {"material": mat.name, "source": "capture simulator (ground truth)", "seed": int(seed),
             "spp": int(spp), "isotropic": False}
-    btf = BTF.create(out, settings, shape, meta, pixel_type=pixel_type, resume=resume)
-    todo = btf.missing()
-    it = todo
-    if progress:
-        from tqdm import tqdm
-        it = tqdm(todo, desc=f"btf {mat.name}", unit="img")
-    for i in it:
-        btf.write(i, r.render(settings[i], channels=channels, seed=seed * 100003 + i))
+    with Executor(workers, scheduler) as ex:
+        btf = BTF.create(out, settings, shape, meta, pixel_type=pixel_type, resume=resume)
+        todo = btf.missing()
+        bar = None
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=len(settings), initial=len(settings) - len(todo), desc=f"btf {mat.name}", unit="img")
+        for i, img in ex.map(RenderJob(mat, settings, int(spp), int(max_depth), int(seed), channels=channels), todo):
+            btf.write(i, img)
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
     return btf

@@ -22,17 +22,19 @@ images are found by the BTF's checksum log and redone.
 
 Parallelism
 -----------
-``workers > 1`` starts that many processes (``spawn``), each with its own
-Mitsuba renderer and caches; they return images and the parent alone writes,
-so a killed parent leaves no writer behind (workers also exit when their
-parent disappears).
+One setting is one task of :class:`mitsuba_btf.execution.Executor`:
+``workers > 1`` local processes (``spawn``), or the workers of a Dask
+cluster (``scheduler``), each with its own :class:`Synthesizer` (Mitsuba
+template renderer and caches) built once.  They return images and the caller
+alone writes them, so the BTF's index stays the one record of what is done,
+and a killed caller leaves no writer behind (local workers also exit when
+their parent disappears).
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
-import threading
 from collections import OrderedDict
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -40,6 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, describe_differences
+from ..execution import Executor
 from ..io.atomic import check_output, exclusive_writer
 from ..io.btf import BTF
 from ..io.images import read_image
@@ -430,30 +433,22 @@ class Synthesizer:
         return res, tpl, ch
 
 
-# ----------------------------------------------------------------------------- workers
-_WORKER: Synthesizer | None = None
+# ----------------------------------------------------------------------------- jobs
+@dataclass(frozen=True)
+class SynthesisJob:
+    """The task factory of a synthesis (:meth:`mitsuba_btf.execution.Executor.map`).
 
+    Called once per worker process: builds the :class:`Synthesizer` (from
+    ``samples``, or from ``cfg.samples``' folder when None) and returns the
+    function that synthesizes one setting's image by index.
+    """
 
-def _watch_parent(ppid: int) -> None:
-    import time
-    while True:
-        if os.getppid() != ppid:
-            os._exit(1)  # orphaned (the parent was killed): stop at once
-        time.sleep(0.5)
+    cfg: SynthesisConfig
+    samples: SampleSet | None = None
 
-
-def _worker_init(cfg: SynthesisConfig, ppid: int, threads: int) -> None:
-    global _WORKER
-    threading.Thread(target=_watch_parent, args=(ppid,), daemon=True).start()
-    import mitsuba_btf  # noqa: F401  (selects the Mitsuba variant in this process)
-    import drjit as dr
-    dr.set_thread_count(threads)
-    _WORKER = Synthesizer(cfg)
-
-
-def _worker_run(i: int):
-    res, _, _ = _WORKER.image(i)
-    return i, res.image
+    def __call__(self):
+        syn = Synthesizer(self.cfg, self.samples)
+        return lambda i: syn.image(i)[0].image
 
 
 # ----------------------------------------------------------------------------- entry point
@@ -486,7 +481,7 @@ def _resolve_settings(settings) -> np.ndarray:
 
 
 def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size: int | None = None,
-                   refs: int = DEFAULT_REFS, workers: int = 1, resume: bool = False, seed: int = 0, progress: bool = True,
+                   refs: int = DEFAULT_REFS, workers: int = 1, scheduler: str | None = None, resume: bool = False, seed: int = 0, progress: bool = True,
                    beta: float = 1.0, gamma: float = 8.0, isotropic: bool = True, interpolation: str = "eq8",
                    template_albedo: bool | None = None, template_spp: int = 8,
                    block: BlockCopyParams | dict | None = None,
@@ -517,7 +512,11 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     refs : int
         ``M`` references per image, blended with Eq. 8 (:data:`DEFAULT_REFS`; the paper uses 1).
     workers : int
-        Parallel worker processes.
+        Local worker processes (1: this process).
+    scheduler : str, optional
+        Address of a Dask scheduler whose workers synthesize the images
+        (:mod:`mitsuba_btf.execution`; then leave ``workers`` at 1).  The
+        samples travel with the job, so the cluster needs no access to them.
     resume : bool
         Continue an unfinished BTF with the same settings and parameters.
     seed : int
@@ -676,32 +675,41 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
             "synthesis": ("Liu, Yu & Shum 2001, Sec. 6 (mitsuba_btf.synthesis)" if method == "blockcopy" else
                           "coherent gather through the geometry-synthesis coordinate map (mitsuba_btf.synthesis.coherent)"),
             "params": params}
-    btf = BTF.create(out, tset, h.shape + (channels,), meta, pixel_type=pixel_type, resume=resume)
-    with exclusive_writer(btf.path):  # a second synthesis into the same BTF is refused
-        old = btf.meta.get("params") if resume else None
-        if old not in (None, params):
-            raise InputError(Path(out) / "btf.json", "cannot resume: synthesis parameters differ from this run's ("
-                             + describe_differences(old, params) + ")")
-        if resume and btf.meta.get("height_file") is None and meta["height_file"] is not None:
-            btf.update_meta(height_file=meta["height_file"])  # a BTF begun before the field was recorded
-        missing = btf.missing()
-        todo = missing if limit is None else missing[:max(0, int(limit))]
-        bar = None
-        if progress:
-            from tqdm import tqdm
-            bar = tqdm(total=len(tset), initial=len(tset) - len(missing), desc="synthesize", unit="img",
-                       smoothing=0.05)
-        try:
-            for i, img in _run(cfg, s, todo, workers):
-                btf.write(i, img)
-                if bar is not None:
-                    bar.update(1)
-                if callback is not None:
-                    callback(i)
-        finally:
-            if bar is not None:
-                bar.close()
+    with Executor(workers, scheduler) as ex:  # an unreachable scheduler is refused before anything is written
+        btf = BTF.create(out, tset, h.shape + (channels,), meta, pixel_type=pixel_type, resume=resume)
+        with exclusive_writer(btf.path):  # a second synthesis into the same BTF is refused
+            _synthesize_missing(btf, cfg, s, params, meta, ex, resume, limit, progress, callback)
     return btf
+
+
+def _synthesize_missing(btf: BTF, cfg: SynthesisConfig, samples: SampleSet, params: dict, meta: dict,
+                        ex: Executor, resume: bool, limit, progress: bool, callback) -> None:
+    """Synthesize the BTF's missing images (at most ``limit``) on ``ex`` and write them as they come."""
+    old = btf.meta.get("params") if resume else None
+    if old not in (None, params):
+        raise InputError(Path(btf.path) / "btf.json", "cannot resume: synthesis parameters differ from this run's ("
+                         + describe_differences(old, params) + ")")
+    if resume and btf.meta.get("height_file") is None and meta["height_file"] is not None:
+        btf.update_meta(height_file=meta["height_file"])  # a BTF begun before the field was recorded
+    missing = btf.missing()
+    todo = missing if limit is None else missing[:max(0, int(limit))]
+    if not todo:
+        return
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(cfg.settings), initial=len(cfg.settings) - len(missing), desc="synthesize", unit="img",
+                   smoothing=0.05)
+    try:
+        for i, img in ex.map(SynthesisJob(cfg, _job_samples(cfg, samples, ex, len(todo))), todo):
+            btf.write(i, img)
+            if bar is not None:
+                bar.update(1)
+            if callback is not None:
+                callback(i)
+    finally:
+        if bar is not None:
+            bar.close()
 
 
 def _template_lobe(template_gloss, samples: SampleSet, recovered, template_albedo: bool, method: str,
@@ -773,28 +781,15 @@ def _source_map(coords, recovered, samples: SampleSet, height_shape) -> np.ndarr
     return check_coords(c, ref.shape, where)
 
 
-def _run(cfg: SynthesisConfig, samples: SampleSet, todo: list, workers: int):
-    """Yield ``(index, image)`` for ``todo``, in process or from a pool of workers."""
-    if not todo:
-        return
-    workers = max(1, min(int(workers), len(todo)))
-    if workers == 1:
-        syn = Synthesizer(cfg, samples)
-        for i in todo:
-            res, _, _ = syn.image(i)
-            yield i, res.image
-        return
+def _job_samples(cfg: SynthesisConfig, samples: SampleSet, ex: Executor, n_tasks: int) -> SampleSet | None:
+    """The sample set a job carries: all of it for a cluster, none for local processes (they read its folder)."""
+    if ex.remote:
+        samples.images()  # loaded here: the cluster's workers may not see this machine's files
+        return samples
+    if ex.workers == 1 or n_tasks == 1:
+        return samples
     on_disk = load_sample_set(cfg.samples, check_images=False)
     if on_disk.settings.shape != samples.settings.shape or not np.allclose(on_disk.settings, samples.settings):
-        # Workers load the set from its folder; an edited in-memory set would silently differ.
+        # Local workers load the set from its folder; an edited in-memory set would silently differ.
         raise ValueError("workers > 1 need the sample set as written in its folder (this one was modified)")
-    import multiprocessing as mp
-    threads = max(1, (os.cpu_count() or 1) // workers)
-    ctx = mp.get_context("spawn")
-    pool = ctx.Pool(workers, initializer=_worker_init, initargs=(cfg, os.getpid(), threads))
-    try:
-        yield from pool.imap_unordered(_worker_run, todo, chunksize=1)
-        pool.close()
-    finally:
-        pool.terminate()
-        pool.join()
+    return None

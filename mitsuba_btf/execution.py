@@ -1,0 +1,279 @@
+"""Where a job's tasks run: in this process, in a local process pool, or on a Dask cluster.
+
+A *job* is a picklable task factory and a list of small, picklable tasks (a
+setting's index, a zip member's bytes).  Each worker process calls the
+factory once, keeps what it returns (a synthesizer with its template
+renderer and caches, a capture renderer) and runs every task it gets with
+it.  Results come back to the calling process in completion order; the
+caller alone writes them (its BTF, sample folder or zip), so:
+
+- the output's index and resume logic stay the single source of truth, and a
+  cluster needs no shared file system for its outputs (nor for the inputs the
+  factory carries);
+- results cannot depend on the number of workers or on the order they finish
+  in, as long as a task's result is a function of the task (every stage seeds
+  its random choices from the setting's index);
+- a killed caller leaves no half-written output behind: what it wrote is
+  atomic, and ``resume`` finishes the job.
+
+Where the tasks run (:class:`Executor`):
+
+- ``scheduler``: the address of a Dask ``distributed`` scheduler (``tcp://host:8786``; any
+  cluster: dask-jobqueue, dask-kubernetes, ``dask scheduler`` by hand).  Each
+  Dask worker process selects this process's Mitsuba variant itself, sets
+  drjit's thread count to its own thread count, and builds the job's factory
+  once.  A worker that dies mid-task (even ``kill -9``) has its tasks
+  rescheduled by Dask on the others.  Needs ``pip install 'mitsuba-btf[dask]'``.
+  The command line's ``--scheduler`` defaults to ``MITSUBA_BTF_SCHEDULER``.
+- else ``workers > 1``: that many local processes (``spawn``); they exit when
+  this process disappears.
+- else this process.
+
+The factory travels to a cluster once, as a task of its own that the
+scheduler keeps (so a worker lost with it can have it recomputed), not with
+each task.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import pickle
+import sys
+import threading
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
+
+from .errors import InputError
+
+#: Environment variable naming the default Dask scheduler address.
+SCHEDULER_ENV = "MITSUBA_BTF_SCHEDULER"
+#: Seconds to wait for the scheduler before refusing the run (environment override).
+CONNECT_TIMEOUT_ENV = "MITSUBA_BTF_CONNECT_TIMEOUT"
+DEFAULT_CONNECT_TIMEOUT_S = 10.0
+
+
+def default_workers() -> int:
+    """Local worker processes used when none are asked for: one per core."""
+    return max(1, os.cpu_count() or 1)
+
+
+def default_scheduler() -> str | None:
+    """The scheduler address of ``MITSUBA_BTF_SCHEDULER`` (None when unset or empty)."""
+    return os.environ.get(SCHEDULER_ENV) or None
+
+
+def _connect_timeout() -> float:
+    raw = os.environ.get(CONNECT_TIMEOUT_ENV)
+    if not raw:
+        return DEFAULT_CONNECT_TIMEOUT_S
+    try:
+        t = float(raw)
+    except ValueError:
+        t = -1.0
+    if not t > 0:
+        raise InputError(None, f"{CONNECT_TIMEOUT_ENV} must be a number of seconds > 0, got {raw!r}")
+    return t
+
+
+class Executor:
+    """Runs the tasks of jobs here, in a local process pool or on a Dask cluster.
+
+    Parameters
+    ----------
+    workers : int
+        Local worker processes; 1 (default) runs the tasks in this process.
+        Leave it at 1 with ``scheduler``: the cluster's workers run the tasks.
+    scheduler : str, optional
+        A Dask scheduler address (``tcp://host:8786``).  Connected at
+        construction, so an unreachable one is refused before anything is
+        written.  The command line's default is ``MITSUBA_BTF_SCHEDULER``
+        (:func:`default_scheduler`); the library reads no environment.
+
+    Use as a context manager; :meth:`map` runs one job.
+    """
+
+    def __init__(self, workers: int = 1, scheduler: str | None = None):
+        if not (isinstance(workers, int) and not isinstance(workers, bool) and workers >= 1):
+            raise InputError(None, f"must be an integer >= 1, got {workers!r}", param="workers")
+        if scheduler is not None and workers != 1:
+            raise InputError(None, "applies to local processes; with a scheduler the cluster's workers run the "
+                                   "tasks", param="workers")
+        if scheduler is not None and not (isinstance(scheduler, str) and scheduler.strip()):
+            raise InputError(None, f"must be a scheduler address such as tcp://host:8786, got {scheduler!r}",
+                             param="scheduler")
+        self.scheduler = scheduler
+        self.workers = int(workers)
+        self.client = None
+        if scheduler is not None:
+            self.client = _connect(scheduler)
+
+    @property
+    def remote(self) -> bool:
+        """True when the tasks run on a cluster (which may not share this machine's files)."""
+        return self.client is not None
+
+    def __enter__(self) -> "Executor":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Disconnect from the scheduler (the cluster itself keeps running)."""
+        if self.client is not None:
+            self.client.close()
+            self.client = None
+
+    def describe(self) -> str:
+        """Where the tasks run, in words (logs, benchmark output)."""
+        if self.client is not None:
+            n = len(self.client.scheduler_info().get("workers", {}))
+            return f"Dask scheduler {self.scheduler} ({n} workers)"
+        return "this process" if self.workers == 1 else f"{self.workers} local processes"
+
+    def map(self, factory: Callable[[], Callable[[Any], Any]], tasks: Iterable, chunk: int = 1,
+            first: int | None = None) -> Iterator[tuple[Any, Any]]:
+        """Yield ``(task, factory()(task))`` for every task, in completion order.
+
+        Parameters
+        ----------
+        factory : picklable callable
+            Called once per worker process; returns the function a task is run with.
+        tasks : iterable of picklable objects
+        chunk : int
+            Tasks per cluster task (fewer, larger messages when tasks are tiny).
+        first : int, optional
+            Submit this task first (a caller that needs one result early, e.g.
+            to fix a preview exposure), as far as the executor orders anything.
+
+        An exception raised by a task is raised here (the rest are cancelled).
+        """
+        tasks = list(tasks)
+        if first is not None and first in tasks:
+            tasks.remove(first)
+            tasks.insert(0, first)
+        if not tasks:
+            return iter(())
+        if self.client is not None:
+            return _map_dask(self.client, factory, tasks, max(1, int(chunk)))
+        workers = max(1, min(self.workers, len(tasks)))
+        if workers == 1:
+            return _map_here(factory, tasks)
+        return _map_pool(factory, tasks, workers)
+
+
+# ----------------------------------------------------------------------------- this process
+def _map_here(factory, tasks):
+    fn = factory()
+    for t in tasks:
+        yield t, fn(t)
+
+
+# ----------------------------------------------------------------------------- local pool
+_LOCAL: Callable | None = None
+
+
+def _watch_parent(ppid: int) -> None:
+    import time
+    while True:
+        if os.getppid() != ppid:
+            os._exit(1)  # orphaned (the caller was killed): stop at once
+        time.sleep(0.5)
+
+
+def _prepare_process(variant: str | None, threads: int) -> None:
+    """Select ``variant`` (the caller's) in this worker process and size drjit's thread pool."""
+    from . import runtime
+    import mitsuba_btf  # noqa: F401  (selects a variant and registers the plugins)
+    if variant and sys.modules["mitsuba"].variant() != variant:
+        runtime.set_variant(variant)
+    import drjit as dr
+    dr.set_thread_count(max(1, int(threads)))
+
+
+def _caller_variant() -> str | None:
+    mi = sys.modules.get("mitsuba")
+    return mi.variant() if mi is not None else None
+
+
+def _pool_init(factory, ppid: int, threads: int, variant: str | None) -> None:
+    global _LOCAL
+    threading.Thread(target=_watch_parent, args=(ppid,), daemon=True).start()
+    _prepare_process(variant, threads)
+    _LOCAL = factory()
+
+
+def _pool_run(task):
+    return task, _LOCAL(task)
+
+
+def _map_pool(factory, tasks, workers: int):
+    import multiprocessing as mp
+    threads = max(1, default_workers() // workers)
+    pool = mp.get_context("spawn").Pool(workers, initializer=_pool_init,
+                                        initargs=(factory, os.getpid(), threads, _caller_variant()))
+    try:
+        yield from pool.imap_unordered(_pool_run, tasks, chunksize=1)
+        pool.close()
+    finally:
+        pool.terminate()
+        pool.join()
+
+
+# ----------------------------------------------------------------------------- Dask
+def _connect(address: str):
+    try:
+        from distributed import Client
+    except ImportError:
+        raise InputError(None, f"{address}: a Dask scheduler needs the distributed package "
+                               "(pip install 'mitsuba-btf[dask]')", param="scheduler") from None
+    timeout = _connect_timeout()
+    try:
+        return Client(address, timeout=timeout, set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as e:
+        why = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise InputError(None, f"cannot reach the Dask scheduler {address} within {timeout:g} s ({why})",
+                         param="scheduler") from None
+
+
+#: Per worker process: built factories by token (a worker runs many tasks of one job).
+_BUILT: dict = {}
+_BUILT_LOCK = threading.Lock()
+
+
+def _factory_holder(factory):
+    """The cluster task holding a job's factory (its result is the factory itself)."""
+    return factory
+
+
+def _dask_run(factory, token: str, variant: str | None, chunk: list) -> list:
+    fn = _built(factory, token, variant)
+    return [(t, fn(t)) for t in chunk]
+
+
+def _built(factory, token: str, variant: str | None):
+    with _BUILT_LOCK:  # a worker with several threads builds each job's factory once
+        fn = _BUILT.get(token)
+        if fn is None:
+            from distributed import get_worker
+            _prepare_process(variant, get_worker().state.nthreads)
+            _BUILT.clear()  # one job at a time per worker: the previous job's renderer can go
+            fn = _BUILT[token] = factory()
+        return fn
+
+
+def _map_dask(client, factory, tasks, chunk: int):
+    from distributed import as_completed
+    token = hashlib.sha1(pickle.dumps(factory)).hexdigest() + f"-{os.getpid()}-{id(factory)}"
+    held = client.submit(_factory_holder, factory, pure=False, key=f"mitsuba-btf-factory-{token}")
+    variant = _caller_variant()
+    chunks = [tasks[k:k + chunk] for k in range(0, len(tasks), chunk)]
+    futures = [client.submit(_dask_run, held, token, variant, c, pure=False) for c in chunks]
+    done = as_completed(futures, with_results=True, loop=client.loop)
+    try:
+        for fut, results in done:
+            fut.release()
+            yield from results
+    finally:
+        client.cancel(futures + [held])
