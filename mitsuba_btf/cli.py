@@ -134,21 +134,17 @@ def _cmd_import(args) -> int:
 
 
 def _cmd_capture(args) -> int:
-    from .io.images import read_image
     from .io.settings import resolve_settings
     from .materials import MATERIALS
     from .render.capture import capture
     if args.material not in MATERIALS:
         raise InputError(None, f"unknown material {args.material!r}; choose one of {', '.join(sorted(MATERIALS))}")
     settings = resolve_settings(args.conditions)
-    from .surface import load_height
+    from .surface import load_albedo, load_height
     height = load_height(args.height) if args.height else None
-    albedo = read_image(args.albedo) if args.albedo else None
-    if albedo is not None and height is None:
+    if args.albedo is not None and height is None:
         raise InputError(args.albedo, "--albedo needs --height")
-    if albedo is not None and albedo.shape[:2] != height.shape:
-        raise InputError(args.albedo, f"albedo {albedo.shape[1]}x{albedo.shape[0]} differs from the height field "
-                                      f"{height.shape[1]}x{height.shape[0]}")
+    albedo = load_albedo(args.albedo, height.shape) if args.albedo else None
     out = capture(args.material, args.out, settings, size=args.size, seed=args.seed,
                   rectified=not args.unrectified, spp=args.spp, height=height, albedo=albedo,
                   preview=args.preview, overwrite=args.force, progress=not args.quiet, **_execution(args))
@@ -187,18 +183,12 @@ def _cmd_recover(args) -> int:
 
 def _cmd_synth_height(args) -> int:
     from .heightsynth import synthesize_height, write_coords
-    from .io.images import read_image, write_image
+    from .io.images import write_image
     if (args.albedo is None) != (args.albedo_out is None):
         raise InputError(args.albedo or args.albedo_out, "--albedo and --albedo-out go together")
-    h = read_image(args.height)
-    if h.ndim == 3:
-        h = h[..., 0]
-    extra = None
-    if args.albedo:
-        a = read_image(args.albedo)
-        if a.shape[:2] != h.shape:
-            raise InputError(args.albedo, f"size {a.shape[1]}x{a.shape[0]} differs from the height field's {h.shape[1]}x{h.shape[0]}")
-        extra = [a]
+    from .surface import load_albedo, load_height
+    h = load_height(args.height)
+    extra = [load_albedo(args.albedo, h.shape)] if args.albedo else None
     if args.detrend is not None:
         _check_detrend(args.detrend, h.shape)
     from .io.atomic import check_output
@@ -579,7 +569,9 @@ def main(argv=None) -> int:
         return int(args.fn(args) or 0)
     except InputError as e:
         where = f"argument {flag(e.param)}: " if e.param and not e.path else ""
-        print(f"mitsuba-btf: error: {where}{e if not where else e.problem}", file=sys.stderr)
+        text = e.message(lambda name, value: flag(name) if value is True else f"{flag(name)} {value}",
+                         with_where=not where)
+        print(f"mitsuba-btf: error: {where}{text}", file=sys.stderr)
         return 2
     except OSError as e:
         # An output (or input) the system refuses: a parent that is a file, no

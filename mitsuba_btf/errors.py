@@ -9,18 +9,32 @@ class InputError(ValueError):
     The message is one line that names the file (when there is one) or the
     function's parameter (``param``) and the problem; the CLI prints it,
     naming the parameter's command-line flag instead, and exits with status 2.
+
+    ``fixes`` maps the parameters a remedy in the message names to their
+    value (``True`` for a switch, else a placeholder such as ``"FILE"``); the
+    problem refers to them as ``{name}``.  The library's message shows them as
+    arguments (``resume=True``), the CLI's as flags (``--resume``), so neither
+    names the other's spelling.
     """
 
-    def __init__(self, path, problem: str, param: str | None = None):
+    def __init__(self, path, problem: str, param: str | None = None, fixes: dict | None = None):
         self.path = None if path is None else str(path)
         self.problem = problem
         self.param = param
-        where = self.path or param
-        super().__init__(f"{where}: {problem}" if where else problem)
+        self.fixes = dict(fixes or {})
+        super().__init__(self.message())
+
+    def message(self, spell=None, with_where: bool = True) -> str:
+        """The one-line message, each fix spelled by ``spell(name, value)`` (default: as an argument)."""
+        spell = spell or (lambda name, value: f"{name}={value}")
+        problem = self.problem.format(**{k: spell(k, v) for k, v in self.fixes.items()}) if self.fixes \
+            else self.problem
+        where = self.path or self.param
+        return f"{where}: {problem}" if where and with_where else problem
 
     def __reduce__(self):
         # Raised in a worker process, it crosses back to the caller pickled: keep its parts.
-        return (type(self), (self.path, self.problem, self.param))
+        return (type(self), (self.path, self.problem, self.param, self.fixes))
 
 
 def describe_differences(before: dict, now: dict, ignore=()) -> str:

@@ -41,6 +41,7 @@ import os
 import pickle
 import sys
 import threading
+import warnings
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
@@ -51,6 +52,8 @@ SCHEDULER_ENV = "MITSUBA_BTF_SCHEDULER"
 #: Seconds to wait for the scheduler before refusing the run (environment override).
 CONNECT_TIMEOUT_ENV = "MITSUBA_BTF_CONNECT_TIMEOUT"
 DEFAULT_CONNECT_TIMEOUT_S = 10.0
+#: The most tasks one cluster task carries when ``chunk`` is not given.
+MAX_AUTO_CHUNK = 8
 
 
 def default_workers() -> int:
@@ -128,11 +131,11 @@ class Executor:
     def describe(self) -> str:
         """Where the tasks run, in words (logs, benchmark output)."""
         if self.client is not None:
-            n = len(self.client.scheduler_info().get("workers", {}))
-            return f"Dask scheduler {self.scheduler} ({n} workers)"
+            n = self.client.nthreads()
+            return f"Dask scheduler {self.scheduler} ({len(n)} workers, {sum(n.values())} threads)"
         return "this process" if self.workers == 1 else f"{self.workers} local processes"
 
-    def map(self, factory: Callable[[], Callable[[Any], Any]], tasks: Iterable, chunk: int = 1,
+    def map(self, factory: Callable[[], Callable[[Any], Any]], tasks: Iterable, chunk: int | None = None,
             first: int | None = None) -> Iterator[tuple[Any, Any]]:
         """Yield ``(task, factory()(task))`` for every task, in completion order.
 
@@ -141,8 +144,10 @@ class Executor:
         factory : picklable callable
             Called once per worker process; returns the function a task is run with.
         tasks : iterable of picklable objects
-        chunk : int
-            Tasks per cluster task (fewer, larger messages when tasks are tiny).
+        chunk : int, optional
+            Tasks per cluster task.  Default: up to 8, keeping at least 8
+            cluster tasks per worker thread; each costs the scheduler about 3 ms
+            (``scripts/bench_distributed.py``), a tenth of a 64² image.
         first : int, optional
             Submit this task first (a caller that needs one result early, e.g.
             to fix a preview exposure), as far as the executor orders anything.
@@ -156,6 +161,9 @@ class Executor:
         if not tasks:
             return iter(())
         if self.client is not None:
+            if chunk is None:
+                n = max(1, sum(self.client.nthreads().values()))  # tasks that run at once
+                chunk = min(MAX_AUTO_CHUNK, len(tasks) // (8 * n))
             return _map_dask(self.client, factory, tasks, max(1, int(chunk)))
         workers = max(1, min(self.workers, len(tasks)))
         if workers == 1:
@@ -266,7 +274,10 @@ def _built(factory, token: str, variant: str | None):
 def _map_dask(client, factory, tasks, chunk: int):
     from distributed import as_completed
     token = hashlib.sha1(pickle.dumps(factory)).hexdigest() + f"-{os.getpid()}-{id(factory)}"
-    held = client.submit(_factory_holder, factory, pure=False, key=f"mitsuba-btf-factory-{token}")
+    with warnings.catch_warnings():
+        # "Sending large graph": the job's data (samples, height field) is sent once, on purpose.
+        warnings.filterwarnings("ignore", message="Sending large graph")
+        held = client.submit(_factory_holder, factory, pure=False, key=f"mitsuba-btf-factory-{token}")
     variant = _caller_variant()
     chunks = [tasks[k:k + chunk] for k in range(0, len(tasks), chunk)]
     futures = [client.submit(_dask_run, held, token, variant, c, pure=False) for c in chunks]

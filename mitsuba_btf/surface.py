@@ -54,6 +54,28 @@ def load_height(height, min_size: int = MIN_HEIGHT_SIZE) -> np.ndarray:
         raise InputError(height if is_path else None, str(e)) from None
 
 
+def load_albedo(albedo, height_shape) -> np.ndarray:
+    """An albedo map from an array or an image file, checked against its height field's ``(H, W)``.
+
+    Returns float32 ``(H, W[, C])``; raises :class:`mitsuba_btf.errors.InputError`
+    naming the file when its size is not the height field's or a value is not finite.
+    """
+    from .errors import InputError
+    is_path = isinstance(albedo, (str, os.PathLike))
+    if is_path:
+        from .io.images import read_image
+        a = read_image(albedo)
+    else:
+        a = np.asarray(albedo, dtype=np.float32)
+    where = albedo if is_path else None
+    if a.ndim not in (2, 3) or a.shape[:2] != tuple(height_shape):
+        raise InputError(where, f"albedo {'x'.join(map(str, a.shape[1::-1]))} differs from the height field "
+                                f"{height_shape[1]}x{height_shape[0]}")
+    if not np.all(np.isfinite(a)):
+        raise InputError(where, "albedo contains NaN or infinite values")
+    return a.astype(np.float32, copy=False)
+
+
 def height_gradients(height: np.ndarray, periodic: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Central-difference slopes ``(dz/dx, dz/dy)`` in the material frame (dimensionless).
 

@@ -40,23 +40,33 @@ class _Empty:
         return lambda t: None
 
 
-def _job(samples: Path, out: Path, size: int, limit: int | None, grid: str, **where) -> tuple[float, int]:
-    """Synthesize (the first ``limit`` settings of) the grid into ``out``; (seconds, images)."""
+def _job(samples: Path, out: Path, size: int, limit: int | None, grid: str, **where) -> dict:
+    """Synthesize (the first ``limit`` settings of) the grid into ``out``.
+
+    Returns the wall seconds, the images made, and the steady-state seconds per image: the
+    time from the first tenth of the images to the last over the images in between (start-up
+    excluded; cluster tasks of several settings return their images together).
+    """
     from mitsuba_btf.render.capture import load_truth
     from mitsuba_btf.synthesis import synthesize_btf
     t = load_truth(samples)
+    shutil.rmtree(out, ignore_errors=True)  # a kept work folder's earlier run
+    stamps = []
     start = time.perf_counter()
-    b = synthesize_btf(samples, t["height"], out, albedo=t["albedo"], settings=f"grid:{grid}", size=size,
-                       progress=False, limit=limit, **where)
-    return time.perf_counter() - start, len(b.settings) - len(b.missing(verify=False))
+    synthesize_btf(samples, t["height"], out, albedo=t["albedo"], settings=f"grid:{grid}", size=size,
+                   progress=False, limit=limit, callback=lambda i: stamps.append(time.perf_counter()), **where)
+    wall = time.perf_counter() - start
+    k = len(stamps) // 10
+    steady = (stamps[-1] - stamps[k]) / (len(stamps) - 1 - k) if len(stamps) - 1 > k else float("nan")
+    return {"wall": wall, "images": len(stamps), "steady": steady}
 
 
-def _per_task(ex, n: int) -> float:
+def _per_task(ex, n: int, chunk: int | None = None) -> float:
     """Median wall seconds per empty task over 3 rounds of ``n`` through ``ex.map``."""
     times = []
     for _ in range(3):
         t = time.perf_counter()
-        for _ in ex.map(_Empty(), range(n)):
+        for _ in ex.map(_Empty(), range(n), chunk=chunk):
             pass
         times.append((time.perf_counter() - t) / n)
     return statistics.median(times)
@@ -66,6 +76,7 @@ def _write_cost(size: int, folder: Path) -> float:
     """Median seconds of one ``BTF.write`` of a size² RGB half image (what the client does per image)."""
     from mitsuba_btf.io.btf import BTF
     rng = np.random.default_rng(0)
+    shutil.rmtree(folder / "w.btf", ignore_errors=True)
     b = BTF.create(folder / "w.btf", np.zeros((9, 4)), (size, size, 3), {})
     img = rng.random((size, size, 3), dtype=np.float32)
     times = []
@@ -76,19 +87,52 @@ def _write_cost(size: int, folder: Path) -> float:
     return statistics.median(times)
 
 
+def _speedup(args, samples: Path, work: Path) -> None:
+    """Part 1: the grid by this process, the local pool, and 1 and 2 Dask workers."""
+    from distributed import LocalCluster
+    runs = {}
+    if not args.skip_reference:
+        runs["this process (drjit on every core)"] = _job(samples, work / "here.btf", args.size, args.limit,
+                                                         args.grid)
+        runs["local pool, 2 processes"] = _job(samples, work / "pool.btf", args.size, args.limit, args.grid,
+                                               workers=2)
+    for n in (1, 2):
+        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as c:
+            runs[f"Dask LocalCluster, {n} worker(s)"] = _job(samples, work / f"dask{n}.btf", args.size,
+                                                             args.limit, args.grid, scheduler=c.scheduler_address)
+    images = {v["images"] for v in runs.values()}
+    print(f"\n1. synthesis, grid {args.grid}, {args.size}x{args.size}, images per run {sorted(images)}"
+          + (" (limited)" if args.limit else ""))
+    for name, r in runs.items():
+        print(f"   {name:40s} {r['wall']:8.1f} s  {r['wall'] / r['images'] * 1000:7.1f} ms/image overall, "
+              f"{r['steady'] * 1000:7.1f} ms between images in steady state")
+    d1, d2 = runs["Dask LocalCluster, 1 worker(s)"], runs["Dask LocalCluster, 2 worker(s)"]
+    print(f"   speed-up 1 -> 2 Dask workers: {d1['wall'] / d2['wall']:.2f}x wall (target >= 1.8x), "
+          f"{d1['steady'] / d2['steady']:.2f}x steady state")
+    same = {p.name: {q.name: q.read_bytes() for q in (p / "images").glob("*.exr")}
+            for p in (work / "dask1.btf", work / "dask2.btf", *(() if args.skip_reference else
+                                                                (work / "here.btf", work / "pool.btf")))}
+    ref = same["dask1.btf"]
+    print("   images bit-identical across runs: " + ", ".join(f"{k} {v == ref}" for k, v in same.items()))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=64, help="BTF side in pixels (default 64)")
     ap.add_argument("--grid", default="5x12", help="NTxNP per hemisphere (default 5x12: 3600 settings)")
     ap.add_argument("--limit", type=int, default=None, help="synthesize only this many settings per run")
+    ap.add_argument("--scale-sizes", type=lambda v: [int(x) for x in v.split(",")], default=[128, 256],
+                    help="two sides the per-image time is measured at for the projection (default 128,256)")
+    ap.add_argument("--scale-limit", type=int, default=60, help="settings per scaling run (default 60)")
     ap.add_argument("--skip-reference", action="store_true", help="no in-process and local-pool runs")
+    ap.add_argument("--no-speedup", action="store_true", help="skip part 1 (the 3600-setting runs)")
     ap.add_argument("--keep", help="work in this folder and keep it (default: a temporary one)")
     args = ap.parse_args(argv)
 
     from distributed import LocalCluster
     import mitsuba_btf
     from mitsuba_btf.directions import curet_conditions
-    from mitsuba_btf.execution import Executor
+    from mitsuba_btf.execution import MAX_AUTO_CHUNK, Executor
     from mitsuba_btf.render.capture import capture
 
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_distributed."))
@@ -99,63 +143,43 @@ def main(argv=None) -> int:
         if not (samples / "samples.json").is_file():
             capture("pebbles", samples, curet_conditions(), size=args.size, seed=0, spp=8, progress=False,
                     workers=2)
-        runs = {}
-        if not args.skip_reference:
-            runs["this process (drjit on every core)"] = _job(samples, work / "here.btf", args.size, args.limit,
-                                                             args.grid)
-            runs["local pool, 2 processes"] = _job(samples, work / "pool.btf", args.size, args.limit, args.grid,
-                                                   workers=2)
-        for n in (1, 2):
-            with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as c:
-                runs[f"Dask LocalCluster, {n} worker(s)"] = _job(samples, work / f"dask{n}.btf", args.size,
-                                                                 args.limit, args.grid, scheduler=c.scheduler_address)
-        images = {v[1] for v in runs.values()}
-        print(f"\n1. synthesis, grid {args.grid}, {args.size}x{args.size}, images per run {sorted(images)}"
-              + (" (limited)" if args.limit else ""))
-        for name, (sec, n) in runs.items():
-            print(f"   {name:40s} {sec:8.1f} s  {sec / n * 1000:7.1f} ms/image")
-        d1, d2 = runs["Dask LocalCluster, 1 worker(s)"][0], runs["Dask LocalCluster, 2 worker(s)"][0]
-        print(f"   speed-up 1 -> 2 Dask workers: {d1 / d2:.2f}x (target >= 1.8x)")
-        same = {}
-        for p in (work / "dask1.btf", work / "dask2.btf", work / "here.btf", work / "pool.btf"):
-            if p.is_dir():
-                same[p.name] = {q.name: q.read_bytes() for q in (p / "images").glob("*.exr")}
-        ref = same["dask1.btf"]
-        print("   images bit-identical across runs: " + ", ".join(f"{k} {v == ref}" for k, v in same.items()))
+        if not args.no_speedup:
+            _speedup(args, samples, work)
 
-        print("\n2. overhead per task (empty tasks, wall time / task, median of 3 rounds)")
+        print("\n2. overhead per task (2000 empty tasks, wall time / task, median of 3 rounds)")
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as c:
             with Executor(scheduler=c.scheduler_address) as ex:
                 list(ex.map(_Empty(), range(20)))  # worker start-up is not per task
+                o_one = _per_task(ex, 2000, chunk=1)
                 o_dask = _per_task(ex, 2000)
         with Executor(workers=2) as ex:
             o_pool = _per_task(ex, 2000)
-        print(f"   Dask, 2 workers: {o_dask * 1e3:.2f} ms/task;  local pool, 2 processes: {o_pool * 1e3:.3f} ms/task")
+        print(f"   Dask, 2 workers, one setting per cluster task: {o_one * 1e3:.2f} ms/task; with the default "
+              f"chunks (up to {MAX_AUTO_CHUNK} settings): {o_dask * 1e3:.2f} ms/task")
+        print(f"   local pool, 2 processes: {o_pool * 1e3:.3f} ms/task")
 
         print("\n3. client cost per image (BTF.write, half RGB, median of 9)")
         w512 = _write_cost(512, work)
         print(f"   512x512: {w512 * 1e3:.1f} ms")
 
-        # Per-image compute time at 512², scaled from two measured sizes (the same first 200 settings):
-        # t = a * pixels^b.
-        half = max(16, args.size // 2)
-        samples_half = work / "samples_half"
-        if not (samples_half / "samples.json").is_file():
-            capture("pebbles", samples_half, curet_conditions(), size=half, seed=0, spp=8, progress=False,
-                    workers=2)
+        # Per-image compute time at 512², scaled from two measured sizes (the same first settings,
+        # one worker, steady state): t = a * pixels^b.
         per = {}
         with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as c:
-            for side, src in ((half, samples_half), (args.size, samples)):
-                sec, n = _job(src, work / f"scale{side}.btf", side, 200, args.grid, scheduler=c.scheduler_address)
-                per[side] = sec / n
-        t_half, t_small = per[half], per[args.size]
-        b = float(np.log(t_small / t_half) / np.log((args.size / half) ** 2))
-        b = min(max(b, 1.0), 2.0)  # at least linear in pixels (block matching is superlinear)
-        t512 = t_small * ((512 / args.size) ** 2) ** b
+            for side in args.scale_sizes:
+                src = work / f"samples{side}"
+                if not (src / "samples.json").is_file():
+                    capture("pebbles", src, curet_conditions(), size=side, seed=0, spp=8, progress=False, workers=2)
+                per[side] = _job(src, work / f"scale{side}.btf", side, args.scale_limit, args.grid,
+                                 scheduler=c.scheduler_address)["steady"]
+        (s0, t0), (s1, t1) = sorted(per.items())
+        b = float(np.log(t1 / t0) / np.log((s1 / s0) ** 2))
+        t512 = t1 * ((512 / s1) ** 2) ** max(b, 1.0)
         n_ubo = 151 * 151
         print(f"\n4. projection: UBO2014-sized grid, {n_ubo} settings at 512x512")
-        print(f"   measured per image (1 worker, 1 thread): {half}^2 {t_half * 1e3:.0f} ms, {args.size}^2 "
-              f"{t_small * 1e3:.0f} ms -> pixels^{b:.2f} -> 512^2 {t512:.1f} s")
+        print(f"   measured per image (1 worker, 1 thread, steady state, first {args.scale_limit} settings): "
+              f"{s0}^2 {t0 * 1e3:.0f} ms, {s1}^2 {t1 * 1e3:.0f} ms -> pixels^{b:.2f} "
+              f"-> 512^2 {t512:.2f} s (exponent taken as max({b:.2f}, 1))")
         serial = o_dask + w512 + 512 * 512 * 3 * 4 / 1e9  # scheduler + write + 1 GB/s transfer of a float image
         for w in (8, 32, 128):
             compute = n_ubo * t512 / w
@@ -164,7 +188,8 @@ def main(argv=None) -> int:
             print(f"   {w:4d} workers: {total / 3600:7.2f} h  (compute {compute / 3600:.2f} h, client-serial "
                   f"{client / 3600:.2f} h: {'compute' if compute >= client else 'client'}-bound)")
         print("   assumptions: workers as fast as this machine's cores, one thread each; per-image time scaled "
-              "by the pixel exponent measured between the two sizes (clamped to [1, 2]); the caller's writes, "
+              "from the larger measured size by the pixel exponent measured between the two (at least 1: the "
+              "fixed per-image costs of small sizes do not shrink the large ones); the caller's writes, "
               "the scheduler's per-task cost and a 1 GB/s transfer of each float32 image are serial; no "
               "stragglers or failures; the samples and geometry travel once per worker (not counted).")
     finally:

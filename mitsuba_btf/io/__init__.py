@@ -1,4 +1,4 @@
-"""File formats: images, sample sets and (later) BTF files."""
+"""File formats: images, sample sets, settings lists, BTF files and the Bonn UBO interchange."""
 
 from .images import read_image, write_image, write_png, to_gray
 from .samples import SampleSet, load_sample_set, write_sample_set

@@ -135,7 +135,8 @@ class BTF:
                   "angles": "degrees", "plane": "surface", "radiometry": RADIOMETRY, "meta": meta or {}}
         if path.exists():
             if not resume:
-                raise InputError(path, "already exists (use --resume to continue it, or remove it)")
+                raise InputError(path, "already exists (pass {resume} to continue it, or remove it)",
+                                 fixes={"resume": True})
             old = cls.open(path)
             if tuple(old.shape) != shape:
                 raise InputError(path / HEADER, f"cannot resume: image shape {list(old.shape)} there, "
@@ -385,7 +386,7 @@ class BTF:
         if state["missing"] or state["damaged"]:
             bad = len(state["missing"]) + len(state["damaged"])
             raise InputError(self.path, f"cannot pack: {bad} of {len(self)} images missing or damaged "
-                                        "(finish or redo them first: synthesize --resume)")
+                                        "(finish or redo them first: resume the run that writes them)")
         index_sha1 = _sha1(self.path / INDEX)
         (self.path / PACK_INFO).unlink(missing_ok=True)
         tmp = self.path / f".{PACK}.tmp"

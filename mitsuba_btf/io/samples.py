@@ -263,7 +263,7 @@ def write_sample_set(folder, images: list, settings, rectified: bool = True, nam
     if len(images) != len(settings):
         raise ValueError("one setting per image required")
     if folder.exists() and not overwrite:
-        raise InputError(folder, "already exists (pass overwrite=True / --force to replace it)")
+        raise InputError(folder, "already exists (pass {overwrite} to replace it)", fixes={"overwrite": True})
     with atomic_folder(folder) as tmp:
         entries = []
         for i, (img, c) in enumerate(zip(images, settings)):
@@ -427,7 +427,8 @@ def import_light_list(folder, lights=None, out=None, encoding: str = "linear") -
                 lights = cand
                 break
         else:
-            raise InputError(folder, "no lights.txt here or in the parent folder (pass --lights)")
+            raise InputError(folder, "no lights.txt here or in the parent folder (pass {lights})",
+                             fixes={"lights": "FILE"})
     L = read_light_list(lights)
     imgs, mask = [], None
     for f in sorted(folder.iterdir()):

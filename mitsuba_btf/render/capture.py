@@ -27,7 +27,7 @@ from ..execution import Executor
 from ..io.atomic import atomic_folder
 from ..io.images import read_image, tonemap, write_image, write_png
 from ..materials import Material, generate, material_bsdf
-from ..surface import normals_from_height
+from ..surface import load_albedo, load_height, normals_from_height
 from .renderer import HeightFieldRenderer
 
 
@@ -143,24 +143,18 @@ def capture(material, out, settings, size: int = 256, seed: int = 0, rectified: 
         raise InputError(None, f"must be >= 1, got {spp}", param="spp")
     if int(seed) < 0:
         raise InputError(None, f"must be >= 0, got {seed}", param="seed")
-    if height is not None and min(np.shape(height)[:2]) < 8:
-        raise InputError(None, f"height field {np.shape(height)[1]}x{np.shape(height)[0]} is smaller than 8x8")
     if out.exists() and not overwrite:
-        raise InputError(out, "already exists (replace it with overwrite=True, the command line's --force)")
+        raise InputError(out, "already exists (replace it with {overwrite})", fixes={"overwrite": True})
     if isinstance(material, Material):
         mat = material
     elif height is not None:
         bsdf, key = material_bsdf(material)
-        h = np.asarray(height, dtype=np.float32)
-        if h.ndim == 3:
-            h = h[..., 0]
+        h = load_height(height)
         if albedo is None:
             albedo = generate(material, 8, seed).albedo.mean(axis=(0, 1))[None, None, :] * np.ones(h.shape + (1,))
-        a = np.asarray(albedo, dtype=np.float32)
+        a = load_albedo(albedo, h.shape)
         if a.ndim == 2:
             a = np.repeat(a[..., None], 3, axis=2)
-        if a.shape[:2] != h.shape:
-            raise InputError(None, f"albedo size {a.shape[1]}x{a.shape[0]} differs from height {h.shape[1]}x{h.shape[0]}")
         mat = Material(material, h, a, bsdf, key, {"given_height": True})
     else:
         mat = generate(material, size, seed)

@@ -45,7 +45,7 @@ def fig3(out: Path, figs: Path, detrend: int) -> list:
               {"path": "figures/fig3_albedo.png", "caption": "recovered albedo"},
               {"path": "figures/fig3d_synthesized_relief.png", "caption": f"(d) synthesized height, shaded ({hs.shape[1]}²)"}]
     exemplar = out / "heightsynth" / "exemplar.exr"
-    if exemplar.is_file():  # runs before detrending existed have none
+    if exemplar.is_file():  # a run folder whose height synthesis kept no exemplar has none
         write_png(figs / "fig3d_exemplar_relief.png", shaded_relief(read_image(exemplar)), linear=False)
         images.insert(4, {"path": "figures/fig3d_exemplar_relief.png",
                           "caption": f"(d) synthesized from: the recovered height minus its degree-{detrend} "

@@ -47,7 +47,7 @@ from ..io.atomic import check_output, exclusive_writer
 from ..io.btf import BTF
 from ..io.images import read_image
 from ..io.samples import SampleSet, load_sample_set
-from ..surface import load_height
+from ..surface import load_albedo, load_height
 from .blend import ImageResult, detect_regular_grid, quadrilinear_choices, synthesize_image
 from .blockcopy import BlockCopyParams, ReferenceIndex, chromaticity
 from .gloss import GlossLobe, fit_gloss_to_recovery, lobe_bsdf
@@ -214,7 +214,8 @@ class SynthesisConfig:
                 "coords_sha1": None if self.coords is None else _sha1(self.coords),
                 "height_sha1": _sha1(self.height),
                 "albedo_sha1": None if self.albedo is None else _sha1(self.albedo),
-                # Only present with a lobe, so that BTFs with Lambertian templates keep their header.
+                # Only present with a lobe: the parameters of a BTF with Lambertian templates compare
+                # equal to those of a header written without the field (resume).
                 **({} if self.template_lobe is None else {"template_lobe": dict(self.template_lobe)}),
                 **({} if self.calibration == 0 else {"calibration": float(self.calibration)})}
 
@@ -609,12 +610,7 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     check_output(out, overwrite=True, folder=True, inputs=(samples.root if isinstance(samples, SampleSet) else samples,))
     s = samples if isinstance(samples, SampleSet) else load_sample_set(samples)
     h = load_height(height)
-    a = None
-    if albedo is not None:
-        a = read_image(albedo) if isinstance(albedo, (str, os.PathLike)) else np.asarray(albedo, np.float32)
-        if a.shape[:2] != h.shape:
-            raise InputError(albedo if isinstance(albedo, (str, os.PathLike)) else None,
-                             f"albedo {a.shape[1]}x{a.shape[0]} differs from the height field {h.shape[1]}x{h.shape[0]}")
+    a = None if albedo is None else load_albedo(albedo, h.shape)
     if template_albedo and a is None:
         raise InputError(None, "template_albedo needs an albedo map")
     if template_albedo is None:
@@ -690,7 +686,7 @@ def _synthesize_missing(btf: BTF, cfg: SynthesisConfig, samples: SampleSet, para
         raise InputError(Path(btf.path) / "btf.json", "cannot resume: synthesis parameters differ from this run's ("
                          + describe_differences(old, params) + ")")
     if resume and btf.meta.get("height_file") is None and meta["height_file"] is not None:
-        btf.update_meta(height_file=meta["height_file"])  # a BTF begun before the field was recorded
+        btf.update_meta(height_file=meta["height_file"])  # a header without the field gets it
     missing = btf.missing()
     todo = missing if limit is None else missing[:max(0, int(limit))]
     if not todo:
@@ -759,7 +755,8 @@ def _source_map(coords, recovered, samples: SampleSet, height_shape) -> np.ndarr
     import json
     where = coords if isinstance(coords, (str, os.PathLike)) else None
     if coords is None:
-        raise InputError(None, "method='coherent' needs coords (synth-height --coords-out)")
+        raise InputError(None, "{method} needs {coords}: the height synthesis' coordinate map",
+                         fixes={"method": "coherent", "coords": "MAP"})
     c = read_image(coords) if where is not None else np.asarray(coords)
     if c.ndim != 3 or c.shape[2] < 2:
         raise InputError(where, f"coordinate map must have (row, col) channels, got shape {c.shape}")
