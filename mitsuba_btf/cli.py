@@ -72,21 +72,28 @@ def flag(param: str) -> str:
 def _add_execution(s) -> None:
     """``--workers`` and ``--scheduler``: where a command's images are made (:mod:`mitsuba_btf.execution`)."""
     s.add_argument("--workers", type=WORKERS, default=None,
-                   help="local worker processes (default: one per core; not with --scheduler)")
+                   help="local worker processes (default: one per core; not with --scheduler; given, it "
+                        f"overrides ${SCHEDULER_ENV})")
     s.add_argument("--scheduler", metavar="ADDRESS", default=None,
                    help=f"run the images on this Dask scheduler's workers, e.g. tcp://host:8786 (default: "
                         f"${SCHEDULER_ENV} when set; needs pip install 'mitsuba-btf[dask]')")
 
 
 def _execution(args) -> dict:
-    """The ``workers``/``scheduler`` keyword arguments of a command (flags, else the environment's default)."""
-    scheduler = args.scheduler or default_scheduler()
-    if scheduler:
+    """The ``workers``/``scheduler`` keyword arguments of a command.
+
+    ``--scheduler`` first; else an explicit ``--workers`` (local processes, whatever the
+    environment says); else ``$MITSUBA_BTF_SCHEDULER``; else one local process per core.
+    """
+    if args.scheduler:
         if args.workers is not None:
-            raise InputError(None, "applies to local processes; with a scheduler (--scheduler or "
-                             f"${SCHEDULER_ENV}) the cluster's workers run the images", param="workers")
-        return {"workers": 1, "scheduler": scheduler}
-    return {"workers": default_workers() if args.workers is None else args.workers}
+            raise InputError(None, "applies to local processes; with --scheduler the cluster's workers run the "
+                                   "images", param="workers")
+        return {"workers": 1, "scheduler": args.scheduler}
+    if args.workers is not None:
+        return {"workers": args.workers}
+    env = default_scheduler()
+    return {"workers": 1, "scheduler": env} if env else {"workers": default_workers()}
 
 
 def _cmd_info(args) -> int:

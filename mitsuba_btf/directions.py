@@ -133,6 +133,11 @@ def regular_grid(n_theta: int = 5, n_phi: int = 12) -> np.ndarray:
     return np.concatenate([v, l], axis=1)
 
 
+#: Decimals of a degree to which two directions are the same one when settings are matched
+#: (grid and product structure tests): 1e-4°, far below any measured angle's precision.
+ANGLE_DECIMALS = 4
+
+
 def regular_grid_order(settings) -> tuple[int, int, np.ndarray] | None:
     """``(n_theta, n_phi, order)`` when ``settings`` are a full :func:`regular_grid` in any order, else None.
 
@@ -142,9 +147,10 @@ def regular_grid_order(settings) -> tuple[int, int, np.ndarray] | None:
     quadrilinear lookup and the synthesis' quadrilinear references use it.
     """
     s = _as_settings(settings).reshape(-1, 4)
-    key = lambda a: tuple(np.round([a[0], a[1] % 360.0, a[2], a[3] % 360.0], 4) % [1e9, 360.0, 1e9, 360.0])  # noqa: E731
-    nt = len(np.unique(np.round(s[:, [0, 2]], 4)))
-    nphi = len(np.unique(np.round(np.mod(s[:, [1, 3]], 360.0), 4) % 360.0))
+    dec = ANGLE_DECIMALS
+    key = lambda a: tuple(np.round([a[0], a[1] % 360.0, a[2], a[3] % 360.0], dec) % [1e9, 360.0, 1e9, 360.0])  # noqa: E731
+    nt = len(np.unique(np.round(s[:, [0, 2]], dec)))
+    nphi = len(np.unique(np.round(np.mod(s[:, [1, 3]], 360.0), dec) % 360.0))
     if nt < 1 or nphi < 1 or (nt * nphi) ** 2 != len(s):
         return None
     where = {key(c): k for k, c in enumerate(s)}

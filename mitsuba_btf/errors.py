@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 
 class InputError(ValueError):
     """Bad input from a user: a file or value that cannot be used.
@@ -27,8 +29,9 @@ class InputError(ValueError):
     def message(self, spell=None, with_where: bool = True) -> str:
         """The one-line message, each fix spelled by ``spell(name, value)`` (default: as an argument)."""
         spell = spell or (lambda name, value: f"{name}={value}")
-        problem = self.problem.format(**{k: spell(k, v) for k, v in self.fixes.items()}) if self.fixes \
-            else self.problem
+        # Only ``{name}`` of a fix is replaced: other braces (a quoted file's JSON) stay as they are.
+        problem = re.sub(r"\{(\w+)\}", lambda m: spell(m[1], self.fixes[m[1]]) if m[1] in self.fixes else m[0],
+                         self.problem)
         where = self.path or self.param
         return f"{where}: {problem}" if where and with_where else problem
 

@@ -21,14 +21,18 @@ Where the tasks run (:class:`Executor`):
 - ``scheduler``: the address of a Dask ``distributed`` scheduler (``tcp://host:8786``; any
   cluster: dask-jobqueue, dask-kubernetes, ``dask scheduler`` by hand).  Each
   Dask worker process selects this process's Mitsuba variant itself, sets
-  drjit's thread count to its own thread count, and builds the job's factory
-  once.  A worker that dies mid-task (even ``kill -9``) has its tasks
+  drjit's thread count to its own thread count, builds the job's factory
+  once, and runs one task of the job at a time (renderers and caches are not
+  thread-safe; the threads serve drjit).  A worker that dies mid-task (even ``kill -9``) has its tasks
   rescheduled by Dask on the others.  Needs ``pip install 'mitsuba-btf[dask]'``.
   The command line's ``--scheduler`` defaults to ``MITSUBA_BTF_SCHEDULER``.
 - else ``workers > 1``: that many local processes (``spawn``); they exit when
-  this process disappears.
+  this process disappears, and one that dies fails the job with an error
+  (never a hang).
 - else this process.
 
+A few tasks per worker are in flight at a time (:data:`IN_FLIGHT_PER_WORKER`),
+so finished results never pile up in the caller's memory ahead of its writes.
 The factory travels to a cluster once, as a task of its own that the
 scheduler keeps (so a worker lost with it can have it recomputed), not with
 each task.
@@ -36,9 +40,8 @@ each task.
 
 from __future__ import annotations
 
-import hashlib
+import itertools
 import os
-import pickle
 import sys
 import threading
 import warnings
@@ -54,11 +57,17 @@ CONNECT_TIMEOUT_ENV = "MITSUBA_BTF_CONNECT_TIMEOUT"
 DEFAULT_CONNECT_TIMEOUT_S = 10.0
 #: The most tasks one cluster task carries when ``chunk`` is not given.
 MAX_AUTO_CHUNK = 8
+#: Tasks (cluster tasks) submitted ahead per worker: enough to keep it busy, few enough that
+#: finished results do not pile up in the caller's memory ahead of its writes.
+IN_FLIGHT_PER_WORKER = 4
 
 
 def default_workers() -> int:
-    """Local worker processes used when none are asked for: one per core."""
-    return max(1, os.cpu_count() or 1)
+    """Local worker processes used when none are asked for: one per core this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))  # a container's or taskset's cores, not the host's
+    except AttributeError:  # no affinity on this platform
+        return max(1, os.cpu_count() or 1)
 
 
 def default_scheduler() -> str | None:
@@ -146,7 +155,7 @@ class Executor:
         tasks : iterable of picklable objects
         chunk : int, optional
             Tasks per cluster task.  Default: up to 8, keeping at least 8
-            cluster tasks per worker thread; each costs the scheduler about 3 ms
+            cluster tasks per worker; each costs the scheduler about 3 ms
             (``scripts/bench_distributed.py``), a tenth of a 64² image.
         first : int, optional
             Submit this task first (a caller that needs one result early, e.g.
@@ -162,7 +171,7 @@ class Executor:
             return iter(())
         if self.client is not None:
             if chunk is None:
-                n = max(1, sum(self.client.nthreads().values()))  # tasks that run at once
+                n = max(1, len(self.client.nthreads()))  # workers (a worker runs one task of a job at a time)
                 chunk = min(MAX_AUTO_CHUNK, len(tasks) // (8 * n))
             return _map_dask(self.client, factory, tasks, max(1, int(chunk)))
         workers = max(1, min(self.workers, len(tasks)))
@@ -179,6 +188,7 @@ def _map_here(factory, tasks):
 
 
 # ----------------------------------------------------------------------------- local pool
+_FACTORY: Callable | None = None
 _LOCAL: Callable | None = None
 
 
@@ -206,27 +216,55 @@ def _caller_variant() -> str | None:
 
 
 def _pool_init(factory, ppid: int, threads: int, variant: str | None) -> None:
-    global _LOCAL
+    global _FACTORY
     threading.Thread(target=_watch_parent, args=(ppid,), daemon=True).start()
     _prepare_process(variant, threads)
-    _LOCAL = factory()
+    _FACTORY = factory
 
 
 def _pool_run(task):
+    global _LOCAL
+    if _LOCAL is None:  # built by the first task, so that its errors reach the caller as that task's
+        _LOCAL = _FACTORY()
     return task, _LOCAL(task)
 
 
 def _map_pool(factory, tasks, workers: int):
     import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
     threads = max(1, default_workers() // workers)
-    pool = mp.get_context("spawn").Pool(workers, initializer=_pool_init,
-                                        initargs=(factory, os.getpid(), threads, _caller_variant()))
+    pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_pool_init,
+                               initargs=(factory, os.getpid(), threads, _caller_variant()))
+    todo = iter(tasks)
+    running: set = set()
     try:
-        yield from pool.imap_unordered(_pool_run, tasks, chunksize=1)
-        pool.close()
+        while True:
+            # A bounded window: the caller writes the results one by one, so they are not let
+            # pile up in its memory ahead of it.
+            for t in todo:
+                running.add(pool.submit(_pool_run, t))
+                if len(running) >= IN_FLIGHT_PER_WORKER * workers:
+                    break
+            if not running:
+                break
+            done, running = wait(running, return_when=FIRST_COMPLETED)
+            for f in done:
+                try:
+                    yield f.result()
+                except BrokenProcessPool:
+                    raise RuntimeError("a local worker process died while running a task (killed, or out of "
+                                       "memory?); what was written is kept, resume to finish") from None
     finally:
-        pool.terminate()
-        pool.join()
+        for f in running:
+            f.cancel()
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:  # an early stop or an error: the workers' current tasks are not waited for
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join()
 
 
 # ----------------------------------------------------------------------------- Dask
@@ -245,7 +283,8 @@ def _connect(address: str):
                          param="scheduler") from None
 
 
-#: Per worker process: built factories by token (a worker runs many tasks of one job).
+#: Per worker process: built factories by token (a worker runs many tasks of one job), and the
+#: lock that runs one task of a job at a time there (renderers and caches are not thread-safe).
 _BUILT: dict = {}
 _BUILT_LOCK = threading.Lock()
 
@@ -256,35 +295,57 @@ def _factory_holder(factory):
 
 
 def _dask_run(factory, token: str, variant: str | None, chunk: list) -> list:
-    fn = _built(factory, token, variant)
-    return [(t, fn(t)) for t in chunk]
+    fn, lock = _built(factory, token, variant)
+    with lock:
+        return [(t, fn(t)) for t in chunk]
 
 
 def _built(factory, token: str, variant: str | None):
     with _BUILT_LOCK:  # a worker with several threads builds each job's factory once
-        fn = _BUILT.get(token)
-        if fn is None:
+        got = _BUILT.get(token)
+        if got is None:
             from distributed import get_worker
             _prepare_process(variant, get_worker().state.nthreads)
-            _BUILT.clear()  # one job at a time per worker: the previous job's renderer can go
-            fn = _BUILT[token] = factory()
-        return fn
+            _BUILT.clear()  # the previous job's renderer and samples can go
+            got = _BUILT[token] = (factory(), threading.Lock())
+        return got
+
+
+def _forget(token: str) -> None:
+    """Drop a finished job's built factory from this worker's memory."""
+    with _BUILT_LOCK:
+        _BUILT.pop(token, None)
 
 
 def _map_dask(client, factory, tasks, chunk: int):
+    import uuid
     from distributed import as_completed
-    token = hashlib.sha1(pickle.dumps(factory)).hexdigest() + f"-{os.getpid()}-{id(factory)}"
+    token = uuid.uuid4().hex  # one per call: two maps of one factory never share a key or a build
     with warnings.catch_warnings():
         # "Sending large graph": the job's data (samples, height field) is sent once, on purpose.
         warnings.filterwarnings("ignore", message="Sending large graph")
         held = client.submit(_factory_holder, factory, pure=False, key=f"mitsuba-btf-factory-{token}")
     variant = _caller_variant()
-    chunks = [tasks[k:k + chunk] for k in range(0, len(tasks), chunk)]
-    futures = [client.submit(_dask_run, held, token, variant, c, pure=False) for c in chunks]
-    done = as_completed(futures, with_results=True, loop=client.loop)
+    chunks = iter([tasks[k:k + chunk] for k in range(0, len(tasks), chunk)])
+    window = IN_FLIGHT_PER_WORKER * max(1, len(client.nthreads()))
+    live = [client.submit(_dask_run, held, token, variant, c, pure=False) for c in itertools.islice(chunks, window)]
+    done = as_completed(live, with_results=True, loop=client.loop)
     try:
         for fut, results in done:
+            if fut.cancelled() or isinstance(results, BaseException):
+                raise RuntimeError("a task was cancelled on the cluster (its scheduler restarted, or another "
+                                   "client cancelled it); what was written is kept, resume to finish")
+            live.remove(fut)
             fut.release()
+            nxt = next(chunks, None)
+            if nxt is not None:  # a bounded window: results do not pile up ahead of the caller's writes
+                f = client.submit(_dask_run, held, token, variant, nxt, pure=False)
+                live.append(f)
+                done.add(f)
             yield from results
     finally:
-        client.cancel(futures + [held])
+        client.cancel(live + [held])
+        try:
+            client.run(_forget, token)
+        except Exception:  # noqa: BLE001  (a closing cluster: its workers' memory goes with them)
+            pass

@@ -75,3 +75,66 @@ def test_resume_refusals_name_the_first_differing_setting(tmp_path):
         BTF.create(tmp_path / "r.btf", b.settings[:15], (3, 2, 1), resume=True)
     with pytest.raises(InputError, match=r"image shape \[3, 2, 1\] there, \[3, 2, 3\] now"):
         BTF.create(tmp_path / "r.btf", b.settings, (3, 2, 3), resume=True)
+
+
+def test_image_modes_follow_their_own_rules(tmp_path):
+    """``BTF.image``: nearest ignores Eq. 7 even on an isotropic BTF; eq8 uses the given γ; float32 out."""
+    from mitsuba_btf.directions import eq8_weights
+    S = np.array([[30, 0, 30, 180], [30, 80, 30, -80], [60, 0, 30, 0]], np.float64)
+    b = BTF.create(tmp_path / "i.btf", S, (2, 2, 1), {"isotropic": True})
+    for i in range(3):
+        b.write(i, np.full((2, 2, 1), float(i + 1), np.float32))
+    b = BTF.open(tmp_path / "i.btf")
+    q = ([30.0, 90.0], [30.0, -90.0])  # setting 0 rotated by 90°: Eq. 7 distance 0, Eq. 6 nearest is 1
+    assert b.nearest(*q) == 0 and b.nearest(*q, isotropic=False) == 1
+    assert b.image(*q, interpolation="nearest")[0, 0, 0] == 2.0  # the stored setting nearest by Eq. 6
+    for gamma in (2.0, 20.0):
+        idx, w, _ = eq8_weights(q[0] + q[1], S, 3, 1.0, gamma)
+        want = sum(wk * (int(i) + 1) for i, wk in zip(idx[0], w[0]))
+        got = b.image(*q, m=3, gamma=gamma)
+        assert got.dtype == np.float32 and got[0, 0, 0] == pytest.approx(want, rel=1e-6)
+    with pytest.raises(ValueError, match="quadrilinear interpolation needs a BTF on a full regular grid"):
+        b.image(*q, interpolation="quadrilinear")
+
+
+def test_quadrilinear_at_a_node_reads_no_other_image(tmp_path):
+    b = _partial(tmp_path / "q.btf", range(16))
+    for i in set(range(16)) - {7}:  # every other image damaged: none of them is needed
+        (tmp_path / "q.btf" / "images" / f"{i:05d}.exr").write_bytes(b"cut")
+    got = b.image(b.settings[7, :2], b.settings[7, 2:], interpolation="quadrilinear")
+    assert np.allclose(got, 0.8, atol=1e-3)  # image 7 alone (weight 1; the others weigh 0)
+
+
+def test_summary_of_one_setting_and_defaults_of_the_checks(tmp_path):
+    one = BTF.create(tmp_path / "one.btf", np.array([[10.0, 0, 20, 0]]), (2, 2, 1), {})
+    one.write(0, np.ones((2, 2, 1), np.float32))
+    d = BTF.open(tmp_path / "one.btf").info()
+    assert d["settings"] == 1 and "median_neighbour_distance_deg" not in d
+    b = _partial(tmp_path / "d.btf", [0, 1, 2])
+    p = b.image_path(1)
+    raw = bytearray(p.read_bytes())
+    raw[-3] ^= 0x10  # same size, other bytes
+    p.write_bytes(bytes(raw))
+    assert 1 not in BTF.open(tmp_path / "d.btf").done()  # checksums by default
+    assert 1 in BTF.open(tmp_path / "d.btf").done(verify=False)
+    assert "1" not in btf_info(tmp_path / "d.btf")["images_damaged"]  # sizes by default: cheap
+    planted = [tmp_path / "d.btf" / "images" / f".{k:05d}.exr.x.tmp.exr" for k in (4, 5)]
+    for q in planted:
+        q.write_bytes(b"0")
+    assert sorted(BTF.open(tmp_path / "d.btf").remove_temporaries()) == sorted(planted)
+    assert not any(q.exists() for q in planted)
+
+
+def test_median_neighbour_distance_is_the_nearest_other_setting(tmp_path):
+    # Light azimuths 0, 10, 30, 60, 100°: nearest others 10, 10, 20, 30, 40 -> median 20.
+    S = np.array([[0.0, 0, 40, a] for a in (0, 10, 30, 60, 100)])
+    b = BTF.create(tmp_path / "nn.btf", S, (2, 2, 1), {})
+    assert b.info()["median_neighbour_distance_deg"] == pytest.approx(20.0, abs=1e-6)
+    # The resume refusal shows both rows to three decimals.
+    S[2, 3] = 30.12345
+    BTF.create(tmp_path / "r.btf", S, (2, 2, 1), {})
+    other = S.copy()
+    other[2, 3] = 30.45678
+    with pytest.raises(InputError, match=r"first at row 2: \[0.0, 0.0, 40.0, 30.123\] there, "
+                                         r"\[0.0, 0.0, 40.0, 30.457\] now"):
+        BTF.create(tmp_path / "r.btf", other, (2, 2, 1), resume=True)

@@ -106,6 +106,102 @@ def test_a_task_error_reaches_the_caller_with_its_parts(cluster):
     assert str(e) == "workers: bad" and e.param == "workers"
 
 
+class _BadFactory:
+    def __call__(self):
+        raise InputError(None, "cannot build", param="interpolation")
+
+
+def _die(t):
+    if t == 3:
+        os._exit(7)  # a worker killed mid-task (out of memory, kill -9)
+    return t
+
+
+class _Dies:
+    def __call__(self):
+        return _die
+
+
+@pytest.mark.timeout(120)
+def test_the_pool_fails_instead_of_hanging(cluster):
+    """A factory that raises, or a local worker that dies, fails the job (they used to hang)."""
+    for ex in (Executor(workers=2), Executor(scheduler=cluster.scheduler_address)):
+        with ex, pytest.raises(InputError, match="interpolation: cannot build"):
+            list(ex.map(_BadFactory(), range(6)))
+    with Executor(workers=2) as ex, pytest.raises(RuntimeError, match="worker process died"):
+        list(ex.map(_Dies(), range(8)))
+
+
+class _Reads:
+    """A factory whose tasks return a file's text as read when the factory was built."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __call__(self):
+        text = Path(self.path).read_text()
+        return lambda t: text
+
+
+class _Overlap:
+    """Tasks that record how many of them run at once in their process."""
+
+    def __call__(self):
+        import threading
+        state = {"now": 0, "most": 0}
+        lock = threading.Lock()
+
+        def run(t):
+            with lock:
+                state["now"] += 1
+                state["most"] = max(state["most"], state["now"])
+            time.sleep(0.05)
+            with lock:
+                state["now"] -= 1
+            return state["most"]
+        return run
+
+
+def test_maps_on_one_cluster_never_share_a_build(cluster, tmp_path):
+    f = tmp_path / "f.txt"
+    with Executor(scheduler=cluster.scheduler_address) as ex:
+        for text in ("OLD", "NEW", "NEWER"):  # the same path and factory bytes each time
+            f.write_text(text)
+            assert {r for _, r in ex.map(_Reads(f), range(4))} == {text}
+        job = _Pid()
+        g1, g2 = ex.map(job, range(10), chunk=1), ex.map(job, range(10, 20), chunk=1)
+        first = [next(g1), next(g2)]
+        rest1 = list(g1)  # finishing (and cancelling what is left of) the first does not touch the second
+        rest2 = list(g2)
+        assert sorted(t for t, _ in first + rest1 + rest2) == list(range(20))
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=True, dashboard_address=None) as c:
+        with Executor(scheduler=c.scheduler_address) as ex:
+            assert max(r for _, r in ex.map(_Overlap(), range(8), chunk=1)) == 1  # one task of a job at a time
+
+
+def test_a_sample_set_sent_to_a_cluster_carries_its_mask(tmp_path):
+    from mitsuba_btf.io.samples import load_sample_set, write_sample_set
+    imgs = [np.full((8, 8), 0.1 * (k + 1), np.float32) for k in range(3)]
+    m = np.zeros((8, 8), bool)
+    m[2:6, 2:6] = True
+    write_sample_set(tmp_path / "s", imgs, np.array([[0, 0, 30, 0], [0, 0, 30, 90], [0, 0, 30, 180]], float),
+                     mask=m)
+    s = load_sample_set(tmp_path / "s")
+    s.images()
+    want = s.mask()
+    moved = pickle.loads(pickle.dumps(s))
+    for p in (tmp_path / "s").iterdir():
+        p.unlink()  # a worker that cannot see the folder
+    assert np.array_equal(moved.mask(), want) and want.sum() == 16
+    assert np.array_equal(moved.image(2), imgs[2])
+
+
+def test_a_remedy_keeps_other_braces():
+    e = InputError("a.json", 'cannot parse {"a": 1}; pass {resume}', fixes={"resume": True})
+    assert str(e) == 'a.json: cannot parse {"a": 1}; pass resume=True'
+    assert e.message(lambda n, v: "--" + n) == 'a.json: cannot parse {"a": 1}; pass --resume'
+
+
 def test_bad_arguments_and_an_unreachable_scheduler_are_refused(monkeypatch):
     for bad in (0, -1, 1.5, True, "2"):
         with pytest.raises(InputError, match="workers"):
@@ -236,3 +332,6 @@ def test_cli_scheduler_unreachable_is_one_line_exit_2_and_nothing_written(captur
         assert not (tmp_path / "o.btf").exists() and not (tmp_path / "cap").exists()
     r = run_cli(*args[:-2], env={**env, "MITSUBA_BTF_SCHEDULER": "tcp://127.0.0.1:9"})
     assert r.returncode == 2 and "cannot reach the Dask scheduler tcp://127.0.0.1:9" in r.stderr, r.stderr
+    # An explicit worker count is a request for local processes, whatever the environment says.
+    r = run_cli(*args, "--grid", "1x1", "--quiet", env={**env, "MITSUBA_BTF_SCHEDULER": "tcp://127.0.0.1:9"})
+    assert r.returncode == 0 and (tmp_path / "o.btf" / "index.jsonl").is_file(), r.stderr

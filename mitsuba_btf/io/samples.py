@@ -87,9 +87,10 @@ class SampleSet:
         """Boolean mask ``(H, W)`` (True = material), or None."""
         if self.mask_file is None:
             return None
-        m = read_image(self.mask_file)
-        m = m if m.ndim == 2 else m.max(axis=2)
-        return m > 0.5
+        if "mask" not in self._cache:  # kept, so a set sent to a cluster's workers carries it
+            m = read_image(self.mask_file)
+            self._cache["mask"] = (m if m.ndim == 2 else m.max(axis=2)) > 0.5
+        return self._cache["mask"].copy()
 
     def require(self, n: int, what: str) -> None:
         """Raise :class:`InputError` unless the set has at least ``n`` images."""

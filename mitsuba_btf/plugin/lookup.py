@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..directions import isotropic_distance, setting_distance, wrap_deg
+from ..directions import ANGLE_DECIMALS, isotropic_distance, setting_distance, wrap_deg
 
 #: Slack added to every bound (radians): float32 queries on a cell border may land in the
 #: neighbouring cell, and the kernel's float32 distances differ from numpy's float64 ones.
@@ -222,11 +222,12 @@ def product_structure(settings) -> tuple[np.ndarray, np.ndarray, np.ndarray] | N
     """``(views, lights, pair)`` when the settings hold every view with every light once, else None.
 
     ``views`` ``(V, 2)`` and ``lights`` ``(L, 2)`` are the distinct directions
-    (degrees, to 1e-6°); ``pair`` ``(V * L,)`` the setting index of each pair.
+    (degrees, the same to :data:`~mitsuba_btf.directions.ANGLE_DECIMALS`); ``pair``
+    ``(V * L,)`` the setting index of each pair.
     """
     s = np.asarray(settings, np.float64).reshape(-1, 4)
-    key = np.round(s, 6)
-    key[:, [1, 3]] = np.round(wrap_deg(key[:, [1, 3]]), 6)
+    key = np.round(s, ANGLE_DECIMALS)
+    key[:, [1, 3]] = np.round(wrap_deg(key[:, [1, 3]]), ANGLE_DECIMALS)
     views, vi = np.unique(key[:, :2], axis=0, return_inverse=True)
     lights, li = np.unique(key[:, 2:], axis=0, return_inverse=True)
     V, L = len(views), len(lights)

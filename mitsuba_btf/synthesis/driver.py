@@ -781,7 +781,8 @@ def _source_map(coords, recovered, samples: SampleSet, height_shape) -> np.ndarr
 def _job_samples(cfg: SynthesisConfig, samples: SampleSet, ex: Executor, n_tasks: int) -> SampleSet | None:
     """The sample set a job carries: all of it for a cluster, none for local processes (they read its folder)."""
     if ex.remote:
-        samples.images()  # loaded here: the cluster's workers may not see this machine's files
+        samples.images()  # loaded here (and the mask): the cluster's workers may not see this machine's files
+        samples.mask()
         return samples
     if ex.workers == 1 or n_tasks == 1:
         return samples
