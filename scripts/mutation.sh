@@ -29,7 +29,9 @@ declare -A SOURCES=(
 )
 declare -A TESTS=(
   [directions]='"tests/test_directions.py"'
-  [io_btf]='"tests/test_btf.py", "tests/test_pack.py", "tests/test_synthesis.py", "tests/test_damage.py", "tests/test_compress.py", "tests/test_plugin.py"'
+  # The BTF file's own tests; the synthesis, compression and plugin files reach io/btf.py through
+  # whole pipelines (minutes per mutant) and are left out: a slower scope could only kill more.
+  [io_btf]='"tests/test_btf.py", "tests/test_pack.py", "tests/test_damage.py"'
   [plugin]='"tests/test_plugin.py"'
   [synthesis]='"tests/test_synthesis.py"'
   [hfs]='"tests/test_recovery.py"'
