@@ -17,6 +17,11 @@ Prints every figure it measures:
    from the fitted circle of its mask) and a 200² patch of the rock, with a
    shaded relief of the recovered height and the albedo next to an input.
 3. Time: median of 3 recoveries of a 200² patch from 4 images.
+4. Held-out surface families (``scripts/heldout_surfaces.py``: creased sheets, ridged rock,
+   woven fabric, brushed metal, stepped relief; albedo variation and gloss) rendered by the
+   independent numpy renderer (:mod:`mitsuba_btf.render.independent`, not Mitsuba, not
+   ``materials``), 12 lights, frontal view; seed 0 of each family is for tuning, seeds 1 and 2
+   are the report.  Normal errors against the renderer's own surface normals.
 
 Usage::
 
@@ -221,13 +226,70 @@ def bench_time(out: Path, seed: int, spp: int) -> None:
     print(f"   (auto-pick over all 205 images, not included above: {time.perf_counter() - t:.2f} s)")
 
 
+#: Lights of the held-out renders: frontal view, three rings of four (θ 30°, 45°, 60°).
+HELDOUT_SETTINGS = np.array([[0.0, 0.0, t, p] for t in (30.0, 45.0, 60.0) for p in (20.0, 110.0, 200.0, 290.0)])
+
+
+def heldout_set(out: Path, family: str, seed: int, size: int) -> tuple[Path, np.ndarray]:
+    """A sample set of one held-out surface rendered by the independent numpy renderer, and its normals."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from heldout_surfaces import HeldoutRender, surface
+    from mitsuba_btf.execution import Executor, default_workers
+    from mitsuba_btf.io.samples import write_sample_set
+    from mitsuba_btf.render import independent
+    folder = out / "heldout" / f"{family}_s{seed}_{size}"
+    h, a, lobe = surface(family, size, seed)
+    if not (folder / "samples.json").is_file():
+        with Executor(workers=default_workers()) as ex:  # the renders on every core
+            got = dict(ex.map(HeldoutRender(family, seed, size, HELDOUT_SETTINGS), range(len(HELDOUT_SETTINGS))))
+        write_sample_set(folder, [got[i] for i in range(len(HELDOUT_SETTINGS))], HELDOUT_SETTINGS, rectified=True,
+                         material=f"heldout-{family}", overwrite=True,
+                         extra={"renderer": "mitsuba_btf.render.independent", "lobe": lobe})
+    return folder, independent.normals(h)
+
+
+def bench_heldout(out: Path, size: int) -> dict:
+    print(f"\n== 4. Held-out surface families ({size}², numpy renderer: Lambert + GGX, cast shadows, no "
+          "interreflection; frontal view, 12 lights at θ 30/45/60°), 4 auto-picked images ==")
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from heldout_surfaces import FAMILIES, REPORT_SEEDS, TUNING_SEEDS
+    print(f"   tuning seeds {list(TUNING_SEEDS)} (printed, not summarized), report seeds {list(REPORT_SEEDS)}; "
+          "no recovery parameter was tuned on these families")
+    inner = np.s_[BORDER:-BORDER, BORDER:-BORDER]
+    rows = {}
+    for seed in list(TUNING_SEEDS) + list(REPORT_SEEDS):
+        tag = "tuning" if seed in TUNING_SEEDS else "report"
+        for fam in FAMILIES:
+            t = time.perf_counter()
+            folder, nt = heldout_set(out, fam, seed, size)
+            s = load_sample_set(folder)
+            idx = choose_images(s, "auto")
+            res = {}
+            for m in ("ps", "hfs-basic", "hfs"):
+                r = recover(s, images=idx, method=m)
+                res[m] = angular_error_deg(r.normals[inner], nt[inner])
+            rows[(seed, fam)] = res
+            print(f"   seed {seed} ({tag:6s}) {fam:9s} ps {res['ps']:6.2f}°  hfs-basic {res['hfs-basic']:6.2f}°  "
+                  f"hfs {res['hfs']:6.2f}°  hfs/ps {res['hfs'] / res['ps']:.2f}  images {idx}  "
+                  f"({time.perf_counter() - t:.0f} s)", flush=True)
+    print("   -- report seeds: mean normal error (°); targets hfs ≤ 0.70 × ps and hfs ≤ hfs-basic --")
+    for fam in FAMILIES:
+        ks = [(sd, fam) for sd in REPORT_SEEDS]
+        mean = {m: float(np.mean([rows[k][m] for k in ks])) for m in ("ps", "hfs-basic", "hfs")}
+        ok = mean["hfs"] <= 0.7 * mean["ps"] and mean["hfs"] <= mean["hfs-basic"]
+        print(f"   {fam:9s} ps {mean['ps']:6.2f}  hfs-basic {mean['hfs-basic']:6.2f}  hfs {mean['hfs']:6.2f}  "
+              f"hfs/ps {mean['hfs'] / mean['ps']:.2f}  {'met' if ok else 'MISSED'}")
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", nargs="?", default="/tmp/bench_recover")
     ap.add_argument("--seeds", default="1,2", help="held-out capture seeds (default 1,2)")
     ap.add_argument("--tune-seeds", default="0,3", help="the seeds the parameters were tuned on (printed first)")
     ap.add_argument("--spp", type=int, default=16)
-    ap.add_argument("--skip", default="", help="comma list of sections to skip: captures,photos,time")
+    ap.add_argument("--skip", default="", help="comma list of sections to skip: captures,photos,time,heldout")
+    ap.add_argument("--heldout-size", type=int, default=128, help="side of the held-out surfaces (default 128)")
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -242,6 +304,8 @@ def main(argv=None) -> int:
         bench_rock(out)
     if "time" not in skip:
         bench_time(out, seeds[0] if seeds else tune_seeds[0], a.spp)
+    if "heldout" not in skip:
+        bench_heldout(out, a.heldout_size)
     print(f"\n(total {time.perf_counter() - t0:.0f} s)")
     return 0
 
