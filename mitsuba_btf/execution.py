@@ -155,8 +155,8 @@ class Executor:
         tasks : iterable of picklable objects
         chunk : int, optional
             Tasks per cluster task.  Default: up to 8, keeping at least 8
-            cluster tasks per worker; each costs the scheduler about 3 ms
-            (``scripts/bench_distributed.py``), a tenth of a 64² image.
+            cluster tasks per worker; each costs about 4–5 ms of scheduling
+            (``scripts/bench_distributed.py``), a twentieth of a 64² image.
         first : int, optional
             Submit this task first (a caller that needs one result early, e.g.
             to fix a preview exposure), as far as the executor orders anything.
