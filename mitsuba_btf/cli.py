@@ -375,6 +375,10 @@ def _cmd_ubo(args) -> int:
             raise InputError(None, "applies to ubo export only (imported values are stored unscaled)",
                              param="exposure")
         if str(args.src).lower().endswith(".btf") and Path(args.src).is_file():
+            for name in ("workers", "scheduler"):
+                if getattr(args, name) is not None:  # not silently ignored
+                    raise InputError(None, "applies to UBO2003/ATRIUM zips; a UBO2014 file is read in this process "
+                                           "(btf-extractor)", param=name)
             b = import_ubo2014(args.src, args.dst, progress=not args.quiet)
         else:
             b = import_ubo_zip(args.src, args.dst, progress=not args.quiet, resume=args.resume, **_execution(args))

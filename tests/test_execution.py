@@ -335,3 +335,13 @@ def test_cli_scheduler_unreachable_is_one_line_exit_2_and_nothing_written(captur
     # An explicit worker count is a request for local processes, whatever the environment says.
     r = run_cli(*args, "--grid", "1x1", "--quiet", env={**env, "MITSUBA_BTF_SCHEDULER": "tcp://127.0.0.1:9"})
     assert r.returncode == 0 and (tmp_path / "o.btf" / "index.jsonl").is_file(), r.stderr
+
+
+def test_a_ubo2014_import_refuses_the_execution_flags_it_cannot_use(tmp_path):
+    (tmp_path / "x.btf").write_bytes(b"\0" * 64)
+    for flag, value in (("--workers", "2"), ("--scheduler", "tcp://127.0.0.1:9")):
+        r = run_cli("ubo", "import", tmp_path / "x.btf", tmp_path / "out.btf", flag, value)
+        assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+            f"mitsuba-btf: error: argument {flag}: applies to UBO2003/ATRIUM zips; a UBO2014 file is read in "
+            "this process (btf-extractor)"], r.stderr
+        assert not (tmp_path / "out.btf").exists()
