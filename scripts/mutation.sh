@@ -4,6 +4,8 @@
 #
 # Usage: scripts/mutation.sh [SCOPE ...]
 #   SCOPE: directions | io_btf | plugin | synthesis | hfs   (default: all five)
+#   MUTATION_TESTS: the test files to run instead of the scope's list (quoted, comma-separated, as
+#   in TESTS below), e.g. '"tests/test_btf.py", "tests/test_pack.py"' for a quick partial figure.
 #   MUTATION_DIR (default /tmp/mitsuba-btf-mutation): one scratch copy per scope, so the checkout
 #   itself is never mutated; a re-run continues where an interrupted one stopped (mutmut's cache).
 #
@@ -29,9 +31,7 @@ declare -A SOURCES=(
 )
 declare -A TESTS=(
   [directions]='"tests/test_directions.py"'
-  # The BTF file's own tests; the synthesis, compression and plugin files reach io/btf.py through
-  # whole pipelines (minutes per mutant) and are left out: a slower scope could only kill more.
-  [io_btf]='"tests/test_btf.py", "tests/test_pack.py", "tests/test_damage.py"'
+  [io_btf]='"tests/test_btf.py", "tests/test_pack.py", "tests/test_synthesis.py", "tests/test_damage.py", "tests/test_compress.py", "tests/test_plugin.py"'
   [plugin]='"tests/test_plugin.py"'
   [synthesis]='"tests/test_synthesis.py"'
   [hfs]='"tests/test_recovery.py"'
@@ -52,7 +52,7 @@ for scope in "${scopes[@]}"; do
     git archive HEAD | tar -x -C "$work"
     # The whole package is copied (its data files too); only the scope's modules are mutated.
     printf '\n[tool.mutmut]\nsource_paths = ["mitsuba_btf"]\nalso_copy = ["mitsuba_btf/data", "scripts"]\nonly_mutate = [%s]\npytest_add_cli_args_test_selection = [%s]\n' \
-      "${SOURCES[$scope]}" "${TESTS[$scope]}" >> "$work/pyproject.toml"
+      "${SOURCES[$scope]}" "${MUTATION_TESTS:-${TESTS[$scope]}}" >> "$work/pyproject.toml"
   fi
   echo "== $scope: mutating ${SOURCES[$scope]} (in $work)"
   (cd "$work" && "$mutmut" run --max-children "${MUTATION_CHILDREN:-2}" > run.log 2>&1) || true
