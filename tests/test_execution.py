@@ -345,3 +345,19 @@ def test_a_ubo2014_import_refuses_the_execution_flags_it_cannot_use(tmp_path):
             f"mitsuba-btf: error: argument {flag}: applies to UBO2003/ATRIUM zips; a UBO2014 file is read in "
             "this process (btf-extractor)"], r.stderr
         assert not (tmp_path / "out.btf").exists()
+
+
+def test_the_demo_pipeline_on_a_cluster_makes_the_one_process_samples_and_btf(cluster, tmp_path):
+    from mitsuba_btf.pipeline import Pipeline, PipelineConfig
+    small = dict(grid=(2, 4), capture_size=32, work_size=32, synth_size=48, scene_width=96, scene_spp=4, demo=True)
+    def cluster_tasks_done():
+        p = cluster.scheduler.task_prefixes.get("dask_run")
+        return 0 if p is None else p.state_counts["memory"]
+    Pipeline(tmp_path / "here", PipelineConfig(workers=1, **small), progress=False).run(until="btf")
+    before = cluster_tasks_done()
+    Pipeline(tmp_path / "dask", PipelineConfig(scheduler=cluster.scheduler_address, **small), progress=False).run(
+        until="btf")
+    assert cluster_tasks_done() - before >= 205 // 8  # the capture and the BTF went through the cluster
+    for sub in ("samples", "material.btf/images"):
+        here, there = _images(tmp_path / "here" / sub), _images(tmp_path / "dask" / sub)
+        assert here == there and len(here) in (205, 64), sub
