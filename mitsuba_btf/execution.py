@@ -46,6 +46,7 @@ import sys
 import threading
 import warnings
 from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 from .errors import InputError
@@ -68,6 +69,25 @@ def default_workers() -> int:
         return max(1, len(os.sched_getaffinity(0)))  # a container's or taskset's cores, not the host's
     except AttributeError:  # no affinity on this platform
         return max(1, os.cpu_count() or 1)
+
+
+@contextmanager
+def progress_bar(enabled: bool, total: int, desc: str, initial: int = 0, **tqdm_options) -> Iterator[Callable[[], None]]:
+    """A tqdm bar of images (``unit="img"``) while the block runs, when ``enabled``; yields ``advance()``.
+
+    The one progress display of the package's long loops: ``advance()`` counts
+    one finished image (a no-op when disabled), and the bar is closed however
+    the block ends.
+    """
+    if not enabled:
+        yield lambda: None
+        return
+    from tqdm import tqdm
+    bar = tqdm(total=total, initial=initial, desc=desc, unit="img", **tqdm_options)
+    try:
+        yield lambda: bar.update(1)
+    finally:
+        bar.close()
 
 
 def default_scheduler() -> str | None:

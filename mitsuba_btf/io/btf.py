@@ -49,6 +49,7 @@ import numpy as np
 
 from ..directions import eq8_weights, quadrilinear_weights, regular_grid_order, setting_distance
 from ..errors import InputError
+from ..execution import progress_bar
 from .atomic import atomic_folder, write_json_atomic
 from .images import read_image, write_image
 
@@ -390,21 +391,13 @@ class BTF:
         index_sha1 = _sha1(self.path / INDEX)
         (self.path / PACK_INFO).unlink(missing_ok=True)
         tmp = self.path / f".{PACK}.tmp"
-        bar = None
-        if progress:
-            from tqdm import tqdm
-            bar = tqdm(total=len(self), desc="pack", unit="img")
-        try:
-            with open(tmp, "wb") as f:  # streamed, one image at a time: memory stays one image
-                np.lib.format.write_array_header_2_0(f, {"descr": np.lib.format.dtype_to_descr(np.dtype(np.float16)),
-                                                         "fortran_order": False, "shape": (len(self),) + self.shape})
-                for i in range(len(self)):
-                    f.write(np.ascontiguousarray(self.image_at(i), dtype=np.float16).tobytes())
-                    if bar is not None:
-                        bar.update(1)
-        finally:
-            if bar is not None:
-                bar.close()
+        with progress_bar(progress, len(self), "pack") as advance, \
+                open(tmp, "wb") as f:  # streamed, one image at a time: memory stays one image
+            np.lib.format.write_array_header_2_0(f, {"descr": np.lib.format.dtype_to_descr(np.dtype(np.float16)),
+                                                     "fortran_order": False, "shape": (len(self),) + self.shape})
+            for i in range(len(self)):
+                f.write(np.ascontiguousarray(self.image_at(i), dtype=np.float16).tobytes())
+                advance()
         os.replace(tmp, self.path / PACK)
         # The npy header holds the dtype and shape (checked on every use); this file what the header cannot.
         write_json_atomic(self.path / PACK_INFO, {"index_sha1": index_sha1, "bytes": (self.path / PACK).stat().st_size,

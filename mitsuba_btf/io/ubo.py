@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..execution import Executor
+from ..execution import Executor, progress_bar
 from .atomic import check_output, publish
 from .btf import BTF
 from .images import linear_to_srgb, srgb_to_linear
@@ -113,27 +113,20 @@ def import_ubo_zip(zip_path, out, progress: bool = False, resume: bool = False, 
         created = not Path(out).exists()
         btf = BTF.create(out, settings, shape, meta, resume=resume)
         todo = btf.missing()
-        bar = None
-        if progress:
-            from tqdm import tqdm
-            bar = tqdm(total=len(settings), initial=len(settings) - len(todo), desc="import UBO", unit="img")
+        job = _DecodeJob(str(zip_path.resolve()), str(zip_path))
         try:
-            for (i, name), a in ex.map(_DecodeJob(str(zip_path.resolve()), str(zip_path)), [(i, members[i][1]) for i in todo],
-                                       chunk=16):
-                if a.shape != shape:
-                    raise InputError(f"{zip_path}:{name}",
-                                     f"{a.shape[1]}x{a.shape[0]}, {a.shape[2]} channel(s) differs from the first "
-                                     f"image's {shape[1]}x{shape[0]}, {shape[2]} channel(s)")
-                btf.write(i, a)
-                if bar is not None:
-                    bar.update(1)
+            with progress_bar(progress, len(settings), "import UBO", len(settings) - len(todo)) as advance:
+                for (i, name), a in ex.map(job, [(i, members[i][1]) for i in todo], chunk=16):
+                    if a.shape != shape:
+                        raise InputError(f"{zip_path}:{name}",
+                                         f"{a.shape[1]}x{a.shape[0]}, {a.shape[2]} channel(s) differs from the first "
+                                         f"image's {shape[1]}x{shape[0]}, {shape[2]} channel(s)")
+                    btf.write(i, a)
+                    advance()
         except InputError:
             if created:  # nothing half-written: a bad member is in the input, not an interruption
                 shutil.rmtree(btf.path, ignore_errors=True)
             raise
-        finally:
-            if bar is not None:
-                bar.close()
     return btf
 
 
@@ -202,12 +195,9 @@ def export_ubo_zip(btf: BTF, out, m: int = 4, gamma: float = 8.0, exposure: floa
     with Executor(workers, scheduler) as ex:
         fd, tmp = tempfile.mkstemp(prefix="." + out.name + ".", dir=out.parent if str(out.parent) else ".")
         os.close(fd)
-        bar = None
-        if progress:
-            from tqdm import tqdm
-            bar = tqdm(total=len(pairs), desc="export UBO", unit="img")
         try:
-            with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as zf:
+            with progress_bar(progress, len(pairs), "export UBO") as advance, \
+                    zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED) as zf:
                 pending, nxt = {}, 0
                 for k, data in ex.map(job, range(len(pairs)), chunk=81):
                     pending[k] = data
@@ -215,12 +205,9 @@ def export_ubo_zip(btf: BTF, out, m: int = 4, gamma: float = 8.0, exposure: floa
                         v, l = pairs[nxt]
                         zf.writestr(ubo_name(nxt, [v[0], v[1], l[0], l[1]]), pending.pop(nxt))
                         nxt += 1
-                    if bar is not None:
-                        bar.update(1)
+                    advance()
             publish(tmp, out)
         finally:
-            if bar is not None:
-                bar.close()
             if os.path.exists(tmp):
                 os.unlink(tmp)
     return out

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..directions import curet_conditions
 from ..errors import InputError
-from ..execution import Executor
+from ..execution import Executor, progress_bar
 from ..io.atomic import atomic_folder
 from ..io.images import read_image, tonemap, write_image, write_png
 from ..materials import Material, generate, material_bsdf
@@ -167,30 +167,24 @@ def capture(material, out, settings, size: int = 256, seed: int = 0, rectified: 
         write_image(tmp / "truth" / "height.exr", mat.height)
         write_image(tmp / "truth" / "albedo.exr", mat.albedo)
         write_image(tmp / "truth" / "normals.exr", normals_from_height(mat.height))
-        bar = None
-        if progress:
-            from tqdm import tqdm
-            bar = tqdm(total=len(settings), desc=f"capture {mat.name}", unit="img")
         keep = set(pick_spread(settings)) if preview else set()
         sheet, early = {}, {}
         exposure = None
-        for i, img in ex.map(job, range(len(settings)), first=0):
-            write_image(tmp / names[i], img, half=half)
-            if exposure is None and i != 0:
-                early[i] = img  # previews share image 0's exposure, whatever order the images come in
-            else:
-                if exposure is None:
-                    p = float(np.percentile(img, 99.0))
-                    exposure = 0.9 / p if p > 0 else 1.0
-                for k, im in [*early.items(), (i, img)]:
-                    write_png(tmp / "previews" / (names[k][:-4] + ".png"), im, exposure)
-                early.clear()
-            if i in keep:
-                sheet[i] = img
-            if bar is not None:
-                bar.update(1)
-        if bar is not None:
-            bar.close()
+        with progress_bar(progress, len(settings), f"capture {mat.name}") as advance:
+            for i, img in ex.map(job, range(len(settings)), first=0):
+                write_image(tmp / names[i], img, half=half)
+                if exposure is None and i != 0:
+                    early[i] = img  # previews share image 0's exposure, whatever order the images come in
+                else:
+                    if exposure is None:
+                        p = float(np.percentile(img, 99.0))
+                        exposure = 0.9 / p if p > 0 else 1.0
+                    for k, im in [*early.items(), (i, img)]:
+                        write_png(tmp / "previews" / (names[k][:-4] + ".png"), im, exposure)
+                    early.clear()
+                if i in keep:
+                    sheet[i] = img
+                advance()
         entries = [{"file": names[i], "view": [round(float(c[0]), 6), round(float(c[1]), 6)],
                     "light": [round(float(c[2]), 6), round(float(c[3]), 6)]} for i, c in enumerate(settings)]
         meta = {"version": 1, "angles": "degrees", "rectified": bool(rectified), "encoding": "linear",
@@ -242,14 +236,9 @@ def capture_btf(material, out, settings, size: int = 64, seed: int = 0, spp: int
     with Executor(workers, scheduler) as ex:
         btf = BTF.create(out, settings, shape, meta, pixel_type=pixel_type, resume=resume)
         todo = btf.missing()
-        bar = None
-        if progress:
-            from tqdm import tqdm
-            bar = tqdm(total=len(settings), initial=len(settings) - len(todo), desc=f"btf {mat.name}", unit="img")
-        for i, img in ex.map(RenderJob(mat, settings, int(spp), int(max_depth), int(seed), channels=channels), todo):
-            btf.write(i, img)
-            if bar is not None:
-                bar.update(1)
-        if bar is not None:
-            bar.close()
+        job = RenderJob(mat, settings, int(spp), int(max_depth), int(seed), channels=channels)
+        with progress_bar(progress, len(settings), f"btf {mat.name}", len(settings) - len(todo)) as advance:
+            for i, img in ex.map(job, todo):
+                btf.write(i, img)
+                advance()
     return btf

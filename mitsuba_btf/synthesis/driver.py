@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, describe_differences
-from ..execution import Executor
+from ..execution import Executor, progress_bar
 from ..io.atomic import check_output, exclusive_writer
 from ..io.btf import BTF
 from ..io.images import read_image
@@ -691,21 +691,13 @@ def _synthesize_missing(btf: BTF, cfg: SynthesisConfig, samples: SampleSet, para
     todo = missing if limit is None else missing[:max(0, int(limit))]
     if not todo:
         return
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=len(cfg.settings), initial=len(cfg.settings) - len(missing), desc="synthesize", unit="img",
-                   smoothing=0.05)
-    try:
+    with progress_bar(progress, len(cfg.settings), "synthesize", len(cfg.settings) - len(missing),
+                      smoothing=0.05) as advance:
         for i, img in ex.map(SynthesisJob(cfg, _job_samples(cfg, samples, ex, len(todo))), todo):
             btf.write(i, img)
-            if bar is not None:
-                bar.update(1)
+            advance()
             if callback is not None:
                 callback(i)
-    finally:
-        if bar is not None:
-            bar.close()
 
 
 def _template_lobe(template_gloss, samples: SampleSet, recovered, template_albedo: bool, method: str,
