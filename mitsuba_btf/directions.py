@@ -15,6 +15,29 @@ per radian.
 
 A *setting* is ``(view_theta, view_phi, light_theta, light_phi)`` in degrees;
 arrays of settings have shape ``(N, 4)``.
+
+Names used across the package
+-----------------------------
+``m``
+    The ``M`` of Eq. 8: how many nearest stored settings a blend uses
+    (:func:`eq8_weights`, :func:`~mitsuba_btf.synthesis.choose_references`,
+    ``BTF.image``, the ``btf`` plugin's ``m``).
+``refs``
+    The synthesis option (:class:`~mitsuba_btf.synthesis.SynthesisOptions`)
+    giving that ``m`` for the *sample* references copied into each
+    synthesized image.  It is independent of the plugin's ``m``, which blends
+    the *stored* images at render time.
+``k``
+    A candidate-table cell's capacity (``plugin.lookup``), not a neighbour count.
+``isotropic``
+    Eq. 7 distances instead of Eq. 6.  The formulas (:func:`eq8_weights`,
+    :func:`~mitsuba_btf.synthesis.choose_references`) default to False, the plain
+    Eq. 6, and so does the plugin unless the BTF is marked isotropic and does not
+    cover the azimuths (a reduced set); the material-level choices default to True, the
+    paper's isotropic materials: the synthesis option, the baselines that stand
+    in for the synthesis (``synthesis.baselines``) and the per-material
+    calibration (``compress.calibrate_btf``).  A BTF's ``isotropic`` mark is
+    what its synthesis used.
 """
 
 from __future__ import annotations
@@ -358,8 +381,12 @@ def eq8_weights(target, settings, m: int = 4, beta: float = 1.0, gamma: float = 
         Stored settings in degrees.
     m : int
         Number of neighbours (clipped to N).
+    beta : float
+        Light weight of Eq. 6.
     gamma : float
         Per radian (distances are in radians).
+    isotropic : bool
+        Eq. 7 distances (rotations about the normal and reflections) instead of Eq. 6.
 
     Returns
     -------

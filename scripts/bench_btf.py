@@ -53,7 +53,7 @@ def load() -> str:
 
 def per_image(samples, truth, settings, out: Path) -> dict:
     cfg = SynthesisConfig(samples=str(samples.root), height=truth["height"], albedo=None, settings=settings,
-                          periodic=True)
+                          periodic=True, refs=1, calibration=0.0)
     syn = Synthesizer(cfg, samples)
     syn.template(0)  # compile the kernel outside the timings
     t_tpl, t_ref, t_bc, c_bc = [], [], [], []

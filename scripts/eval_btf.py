@@ -154,7 +154,7 @@ def scores(gts, imgs):
 
 def synth_images(samples, height, albedo, settings, refs, **kw):
     kw.setdefault("block", BlockCopyParams(**BLOCK))
-    for k, v in RELIGHT.items():
+    for k, v in {"calibration": 0.0, **RELIGHT}.items():  # per-image figures: the brightness ratio alone
         kw.setdefault(k, v)
     cfg = SynthesisConfig(samples=str(samples.root), height=height, albedo=albedo, settings=settings,
                           refs=refs, periodic=True, template_albedo=albedo is not None, **kw)
@@ -353,7 +353,7 @@ def fig5(work: Path, material: str, size: int, out: Path) -> None:
     truth = load_truth(full.root)
     t = full.settings[hidx[:1]]
     cfg = SynthesisConfig(samples=str(samples.root), height=truth["height"], albedo=truth["albedo"], settings=t,
-                          periodic=True, template_albedo=True, refs=1)
+                          periodic=True, template_albedo=True, refs=1, calibration=0.0)
     syn = Synthesizer(cfg, samples)
     res, tpl, ch = syn.image(0, trace=True)
     ref = syn.reference(ch[0], t[0]).colour

@@ -272,8 +272,10 @@ def test_run_demo_and_synthesize_share_the_default_reference_count():
 
     from mitsuba_btf.cli import build_parser
     from mitsuba_btf.pipeline import PipelineConfig
-    from mitsuba_btf.synthesis import DEFAULT_REFS, synthesize_btf
+    from mitsuba_btf.synthesis import DEFAULT_REFS, SynthesisOptions, synthesize_btf
     assert PipelineConfig().refs == DEFAULT_REFS
-    assert inspect.signature(synthesize_btf).parameters["refs"].default == DEFAULT_REFS
+    assert SynthesisOptions().refs == DEFAULT_REFS  # synthesize_btf's options, unless given
+    assert "refs" not in inspect.signature(synthesize_btf).parameters  # one declaration: the options'
+    assert "options" in inspect.signature(synthesize_btf).parameters
     args = build_parser().parse_args(["synthesize", "s", "--height", "h.exr", "o.btf"])
     assert args.refs is None  # synthesize_btf's default applies

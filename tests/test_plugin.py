@@ -527,3 +527,24 @@ def test_isotropic_btf_covering_azimuths_renders_as_without_rotation(tmp_path):
     assert np.abs(a - b).mean() <= 1.5 * noise + 1e-6
     swirl = np.array(mi.render(cylinder({"isotropic": True, "rotate_texels": True}), seed=1))
     assert np.abs(swirl - b).mean() > 3 * noise  # a swirling lookup is far outside the noise
+
+
+@pytest.mark.skipif(not vectorized, reason="lane masks need a vectorized variant")
+@pytest.mark.parametrize("props", [{}, {"stochastic": True}, {"interpolation": "nearest"},
+                                   {"interpolation": "quadrilinear"}])
+def test_eval_honours_its_lane_mask(textured_btf, props):
+    """Lanes outside ``active`` are zero and skip the lookup's search; the others are unchanged."""
+    b = mi.load_dict({"type": "btf", "filename": str(textured_btf), **props})
+    rng = np.random.default_rng(5)
+    n = 400
+    uv, wi, wo = rng.uniform(0, 1, (n, 2)), _random_dirs(rng, n, 80), _random_dirs(rng, n, 80)
+    keep = rng.random(n) < 0.5
+    ctx = mi.BSDFContext()
+    wo_ = mi.Vector3f(wo[:, 0], wo[:, 1], wo[:, 2])
+    full = b.eval(ctx, _si(n, uv, wi), wo_)
+    part = b.eval(ctx, _si(n, uv, wi), wo_, mi.Bool(keep))
+    full = np.stack([full.x.numpy(), full.y.numpy(), full.z.numpy()], -1)
+    part = np.stack([part.x.numpy(), part.y.numpy(), part.z.numpy()], -1)
+    assert np.mean(full[keep].max(1) > 0) > 0.75  # lit texels (some are in cast shadow): the comparison is not of zeros
+    assert np.array_equal(part[keep], full[keep])
+    assert np.all(part[~keep] == 0)

@@ -670,3 +670,73 @@ def test_a_stored_configuration_is_read_back_exactly_and_checked_against_its_inp
         SynthesisConfig.from_description(d, "x", h + 1, a, cfg.settings, c)
     with pytest.raises(ValueError, match="coords"):
         SynthesisConfig.from_description(d, "x", h, a, cfg.settings, None)
+
+
+def test_synthesis_config_takes_its_defaults_from_the_options():
+    """One source of the defaults: every field the configuration shares with the options has the
+    options' default (the resolved ones are resolved from the options' default inputs)."""
+    from dataclasses import MISSING, fields
+    from mitsuba_btf.synthesis import SynthesisConfig, SynthesisOptions
+    opts = {f.name: f.default for f in fields(SynthesisOptions)}
+    shared = [f for f in fields(SynthesisConfig) if f.name in opts and f.default is not MISSING]
+    assert {f.name for f in shared} >= {"refs", "beta", "gamma", "isotropic", "interpolation", "calibration",
+                                        "template_spp", "seed", "method", "relight", "coherence", "resample"}
+    for f in shared:
+        if f.name in ("template_albedo", "periodic"):  # None = automatic, resolved from the inputs
+            continue
+        assert f.default == opts[f.name], f.name
+    cfg = SynthesisConfig(samples="x", height=np.zeros((8, 8), np.float32), albedo=None, settings=regular_grid(1, 2))
+    assert cfg.template_albedo is False and cfg.refs == SynthesisOptions().refs == 3
+    with_albedo = SynthesisConfig(samples="x", height=np.zeros((8, 8), np.float32),
+                                  albedo=np.zeros((8, 8), np.float32), settings=regular_grid(1, 2))
+    assert with_albedo.template_albedo is True  # as the options' None: "on whenever an albedo is given"
+
+
+@pytest.mark.parametrize("name, value, words", [
+    ("refs", 0, "an integer >= 1"), ("refs", 2.5, "an integer"), ("seed", -1, "an integer >= 0"),
+    ("calibration", 1.5, "in [0, 1]"), ("calibration", float("nan"), "in [0, 1]"),
+    ("coherence", -0.1, ">= 0"), ("gamma", float("inf"), "finite"), ("beta", -1.0, ">= 0"),
+    ("template_spp", 0, ">= 1"), ("interpolation", "linear", "'eq8', 'quadrilinear'"),
+    ("method", "quilt", "'blockcopy', 'coherent'"), ("resample", "cubic", "'nearest', 'bilinear'"),
+    ("pixel_type", "int8", "'half', 'float'"), ("isotropic", "yes", "True or False"),
+    ("template_albedo", 1, "True or False"), ("size", 4, ">= 8"), ("size", 16.0, "an integer"),
+    ("block", {"sizez": (5,)}, "unknown block-copy parameter(s) sizez"), ("block", 3, "BlockCopyParams"),
+    ("template_gloss", "shiny", "'auto', a bool or a lobe"), ("settings", [[10, 0, 20]], "(N, 4) array"),
+])
+def test_every_synthesis_option_is_checked_by_name_before_anything_is_written(capture_set, tmp_path, name, value,
+                                                                            words):
+    from mitsuba_btf.synthesis import SynthesisOptions
+    with pytest.raises(InputError) as e:
+        SynthesisOptions(**{name: value})
+    assert e.value.param == name and words in e.value.problem, e.value.message()
+    assert e.value.message().startswith(f"{name}: must be") or name == "block"
+    with pytest.raises(InputError, match="^" + name + ": "):
+        synthesize_btf(capture_set, np.zeros((32, 32), np.float32), tmp_path / "x.btf", progress=False,
+                       **{name: value})
+    assert not (tmp_path / "x.btf").exists()
+
+
+def test_options_object_and_keywords_combine(capture_set, tmp_path):
+    """Keywords replace the values of ``options``; the result is what the BTF stores; a misspelt
+    option is a TypeError, as any unknown keyword in Python."""
+    from mitsuba_btf.synthesis import SynthesisOptions
+    h = np.zeros((32, 32), np.float32)
+    opts = SynthesisOptions(settings=regular_grid(1, 1)[:1], refs=1, seed=5, calibration=0.5)
+    btf = synthesize_btf(capture_set, h, tmp_path / "a.btf", options=opts, refs=2, progress=False)
+    p = btf.meta["params"]
+    assert (p["refs"], p["seed"], p["calibration"]) == (2, 5, 0.5)
+    assert opts.refs == 1  # the options object is not changed
+    with pytest.raises(TypeError, match="refz"):
+        synthesize_btf(capture_set, h, tmp_path / "b.btf", options=opts, refz=2, progress=False)
+    assert not (tmp_path / "b.btf").exists()
+
+
+def test_cli_names_the_flag_of_an_option_refused_by_the_library(capture_set, tmp_path):
+    from conftest import run_cli
+    from mitsuba_btf.io.images import write_image
+    write_image(tmp_path / "h.exr", np.zeros((32, 32), np.float32))
+    r = run_cli("synthesize", capture_set, "--height", tmp_path / "h.exr", tmp_path / "y.btf", "--method",
+                "coherent", "--size", 16, "--quiet")
+    last = r.stderr.strip().splitlines()[-1]
+    assert r.returncode == 2 and last.startswith("mitsuba-btf: error: argument --size: "), r.stderr
+    assert "leave it out" in r.stderr and not (tmp_path / "y.btf").exists()

@@ -1,8 +1,9 @@
 """The few operations the ``btf`` plugin's kernels need that differ between scalar and vector variants.
 
-Kernels are written once with drjit; only reading a table at an index and
-building a table from numpy differ: scalar variants have no dynamic arrays,
-so they index the numpy copy.  One :class:`Backend` is made per variant, when
+Kernels are written once with drjit; only reading a table at an index,
+building a table from numpy, a loop's initial state and an opaque parameter
+differ: scalar variants have no dynamic arrays, so they index the numpy copy.
+Every such difference of the lookups and the image texels lives here.  One :class:`Backend` is made per variant, when
 the plugin module is imported for it (:func:`mitsuba_btf.plugin.btf_class`),
 and handed to the texel store and the lookups.
 """
@@ -61,6 +62,40 @@ class Backend:
             return int(table[int(idx)])
         return dr.gather(mi.UInt32, table, idx)
 
+    def gather_vector(self, table, idx, n: int) -> tuple:
+        """``table[idx·n : idx·n + n]`` as ``n`` Floats: one packet gather (floats in scalar variants).
+
+        A half-float table is read as half packets and widened, so an RGB
+        texel costs one gather rather than three.
+        """
+        if self.scalar:
+            i = int(idx) * n
+            return tuple(float(x) for x in table[i:i + n])
+        if n == 1:
+            return (self.gather(table, idx),)
+        half = isinstance(table, self._ad.Float16)
+        p = dr.gather(self.packet_type(f"Array{n}f16" if half else f"Array{n}f"), table, idx)
+        return tuple(mi.Float(p[d]) for d in range(n))
+
     def index(self, x):
-        """A float-valued index as an index (UInt32, or int in scalar variants)."""
+        """A float- or int-valued index as an index (UInt32, or int in scalar variants)."""
         return int(x) if self.scalar else mi.UInt32(x)
+
+    # -- kernel values ------------------------------------------------------
+    def opaque(self, x: float):
+        """``x`` as a kernel parameter that is not baked into the kernels (a float in scalar variants).
+
+        Traversed parameters are opaque, so that changing them does not recompile.
+        """
+        return float(x) if self.scalar else dr.opaque(mi.Float, float(x))
+
+    def loop_state(self, like, values) -> tuple:
+        """The initial state of a :func:`drjit.while_loop` over the lanes of ``like``.
+
+        Each value is broadcast to the lanes: an ``int`` as a UInt32, a
+        ``float`` as a Float (plain values in scalar variants).
+        """
+        if self.scalar:
+            return tuple(values)
+        n = dr.width(like)
+        return tuple(dr.full(mi.UInt32 if isinstance(v, int) else mi.Float, v, n) for v in values)

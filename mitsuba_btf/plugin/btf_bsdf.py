@@ -202,8 +202,8 @@ class BTFBSDF(mi.BSDF):
         phi = dr.atan2(w.y, w.x)
         return theta, phi
 
-    def _neighbours(self, wv, wl):
-        return self.lookup.neighbours(*self._angles(wv), *self._angles(wl))
+    def _neighbours(self, wv, wl, active):
+        return self.lookup.neighbours(*self._angles(wv), *self._angles(wl), active)
 
     def _uv(self, si):
         m = self.uv_matrix
@@ -211,7 +211,7 @@ class BTFBSDF(mi.BSDF):
         v = m[3] * si.uv.x + m[4] * si.uv.y + m[5]
         return u, v
 
-    def _lookup(self, si, wv, wl):
+    def _lookup(self, si, wv, wl, active=True):
         u, v = self._uv(si)
         # BTF frame: x along +u (columns), y toward -v (image rows run down).  Mitsuba's
         # shading frame has t = n x s, which points along +dp/dv on some meshes: mirror y there.
@@ -219,12 +219,12 @@ class BTFBSDF(mi.BSDF):
         wv = mi.Vector3f(wv.x, dr.select(flip, -wv.y, wv.y), wv.z)
         wl = mi.Vector3f(wl.x, dr.select(flip, -wl.y, wl.y), wl.z)
         if self.stochastic:
-            return self._lookup_stochastic(u, v, wv, wl)
+            return self._lookup_stochastic(u, v, wv, wl, active)
         tex = self.tex
         acc = [0.0] * tex.C
         shared = None
         blended = []
-        for j, w, xf in self._neighbours(wv, wl):
+        for j, w, xf in self._neighbours(wv, wl, active):
             # Each image divided by its own light cosine (class doc).
             w = w * _B.gather(self.inv_cos, j)
             if xf is None and tex.shared_blend:
@@ -251,7 +251,7 @@ class BTFBSDF(mi.BSDF):
             return mi.Color3f(acc[0] * scale)
         return mi.Color3f(acc[0] * scale, acc[1] * scale, acc[2] * scale)
 
-    def _lookup_stochastic(self, u, v, wv, wl):
+    def _lookup_stochastic(self, u, v, wv, wl, active=True):
         """Stochastic filtering: one image picked with probability w_i, one texel with the
         bilinear weights.  Its expectation is the Eq. 8 blend of bilinear lookups, so a
         Monte Carlo render converges to the deterministic one, at one gather per call
@@ -264,7 +264,7 @@ class BTFBSDF(mi.BSDF):
         xi, xu, xv = to_unit(h2), to_unit(h3), to_unit(h0 ^ h3)
         picked = None
         acc_w = 0.0
-        for k, (j, w, xf) in enumerate(self._neighbours(wv, wl)):
+        for k, (j, w, xf) in enumerate(self._neighbours(wv, wl, active)):
             hit = (xi >= acc_w) if k else True
             acc_w = acc_w + w
             if picked is None:
@@ -301,7 +301,7 @@ class BTFBSDF(mi.BSDF):
     def eval(self, ctx, si, wo, active=True):
         wv, wl = self._roles(ctx, si, wo)
         ok = active & (si.wi.z > 0) & (wo.z > 0)
-        val = self._lookup(si, wv, wl)
+        val = self._lookup(si, wv, wl, ok)  # the lookup skips its search on lanes not kept
         if ctx.mode == mi.TransportMode.Importance:
             # Adjoint: f(wo→view, wi→light) cos(wo); the stored value carries cos(light)=cos(wi).
             val = val * (wo.z / dr.maximum(si.wi.z, 1e-4))
@@ -320,8 +320,8 @@ class BTFBSDF(mi.BSDF):
         bs.wo = wo
         bs.pdf = mi.warp.square_to_cosine_hemisphere_pdf(wo)
         bs.eta = 1.0
-        bs.sampled_type = int(mi.BSDFFlags.DiffuseReflection) if _B.scalar else mi.UInt32(+mi.BSDFFlags.DiffuseReflection)
-        bs.sampled_component = 0 if _B.scalar else mi.UInt32(0)
+        bs.sampled_type = _B.index(+mi.BSDFFlags.DiffuseReflection)
+        bs.sampled_component = _B.index(0)
         ok = active & (si.wi.z > 0) & (bs.pdf > 0)
         value = self.eval(ctx, si, wo, ok)
         weight = dr.select(ok & (bs.pdf > 0), value / dr.maximum(bs.pdf, 1e-12), 0.0)

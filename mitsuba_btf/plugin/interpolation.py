@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 
 import drjit as dr
-import mitsuba as mi
 import numpy as np
 
 from ..directions import regular_grid_order
@@ -56,8 +55,12 @@ class Lookup:
         self.b = backend
         self.N = len(settings)
 
-    def neighbours(self, tv, pv, tl, pl) -> list:
-        """``[(j, w, xf), ...]`` for the query ``(θv, φv, θl, φl)``, radians."""
+    def neighbours(self, tv, pv, tl, pl, active=True) -> list:
+        """``[(j, w, xf), ...]`` for the query ``(θv, φv, θl, φl)``, radians.
+
+        ``active``: the lanes whose result is used; a lookup may skip work on
+        the others (their ``j`` and ``w`` are then arbitrary but in range).
+        """
         raise NotImplementedError
 
     def nbytes(self) -> int:
@@ -97,7 +100,6 @@ class _KernelTable:
         self.points = backend.array(table.kernel_points().reshape(-1))
         self.cand = backend.array(table.cand.reshape(-1).astype(np.int32), np.int32)
         self.counts = backend.array((table.cand < len(table.points)).sum(axis=1).astype(np.int32), np.int32)
-        self._vec = None if backend.scalar else {2: mi.Vector2f, 3: mi.Vector3f, 4: mi.Vector4f}[self.dim]
 
     def nbytes(self) -> int:
         return int(self.t.cand.nbytes + 4 * (self.t.points.size + self.dim + len(self.t.cand)))
@@ -113,28 +115,22 @@ class _KernelTable:
             idx = idx * n + f
         return self.b.index(idx)
 
-    def point(self, j):
-        if self.b.scalar:
-            return tuple(float(x) for x in self.points[self.dim * j:self.dim * j + self.dim])
-        p = dr.gather(self._vec, self.points, j)
-        return tuple(p[d] for d in range(self.dim))
+    def point(self, j) -> tuple:
+        """Kernel coordinates of table point ``j`` (one packet gather)."""
+        return self.b.gather_vector(self.points, j, self.dim)
 
-    def nearest(self, coords, m: int) -> list:
+    def nearest(self, coords, m: int, active=True) -> list:
         """``[(d², j), ...]``: the ``m`` nearest points of the query among its cell's candidates.
 
         A loop over the cell's own candidates (:func:`drjit.while_loop`): the
         kernel's size does not grow with the table's ``k``, and each lane
-        visits only as many candidates as its cell holds.
+        visits only as many candidates as its cell holds; inactive lanes
+        (``active`` false) visit none.
         """
         t, b = self.t, self.b
         cell = self.cell(coords)
         base, count = cell * t.k, b.gather_index(self.counts, cell)
-        if b.scalar:
-            state = (0,) + (_EMPTY,) * m + (0,) * m
-        else:
-            n = dr.width(cell)
-            state = ((dr.zeros(mi.UInt32, n),) + tuple(dr.full(mi.Float, _EMPTY, n) for _ in range(m))
-                     + tuple(dr.zeros(mi.UInt32, n) for _ in range(m)))
+        state = b.loop_state(cell, (0,) + (float(_EMPTY),) * m + (0,) * m)
 
         def body(i, *best):
             j = b.gather_index(self.cand, base + i)
@@ -148,7 +144,7 @@ class _KernelTable:
             kept = _keep_best(list(zip(best[:m], best[m:])), (d2, j))
             return (i + 1,) + tuple(x[0] for x in kept) + tuple(x[1] for x in kept)
 
-        out = dr.while_loop(state, lambda i, *best: i < count, body)
+        out = dr.while_loop(state, lambda i, *best: (i < count) & active, body)
         return list(zip(out[1:1 + m], out[1 + m:]))
 
 
@@ -170,7 +166,7 @@ class Eq8Lookup(Lookup):
         self.beta = float(options.get("beta", 1.0))
         gamma = float(options.get("gamma", 8.0))
         # Opaque: a traversed parameter, so a change does not recompile the kernels.
-        self.gamma = gamma if backend.scalar else dr.opaque(mi.Float, gamma)
+        self.gamma = backend.opaque(gamma)
         self.isotropic = bool(options.get("isotropic", False))
         self.rotate_texels = bool(options.get("rotate_texels", False)) and self.isotropic
         s = np.asarray(settings, np.float64)
@@ -196,14 +192,14 @@ class Eq8Lookup(Lookup):
             return self.views.nbytes() + self.lights.nbytes() + int(self.table.pair.nbytes)
         return self.settings.nbytes() + (8 * self.N if self.rotate_texels else 0)
 
-    def _nearest(self, tv, pv, tl, pl) -> list:
+    def _nearest(self, tv, pv, tl, pl, active=True) -> list:
         """``[(d², j), ...]``, the query's M nearest settings, nearest first."""
         if not isinstance(self.table, ProductTable):
             if self.isotropic:
-                return self.settings.nearest((tv, dr.abs(_wrap(pv - pl)), tl), self.m)
-            return self.settings.nearest((tv, pv, tl, pl), self.m)
-        views = self.views.nearest((tv, pv), min(self.m, len(self.table.views.points)))
-        lights = self.lights.nearest((tl, pl), min(self.m, len(self.table.lights.points)))
+                return self.settings.nearest((tv, dr.abs(_wrap(pv - pl)), tl), self.m, active)
+            return self.settings.nearest((tv, pv, tl, pl), self.m, active)
+        views = self.views.nearest((tv, pv), min(self.m, len(self.table.views.points)), active)
+        lights = self.lights.nearest((tl, pl), min(self.m, len(self.table.lights.points)), active)
         best = [(_EMPTY, 0, 0)] * self.m
         # Both lists are sorted, so a pair (a, b) among the M nearest has the a·b pairs (a' <= a,
         # b' <= b) before it: only pairs with (a + 1)(b + 1) <= M can be (8 of 16 for M = 4).
@@ -213,8 +209,8 @@ class Eq8Lookup(Lookup):
                     best = _keep_best(best, (dv2 + self.beta * dl2, v, lt))
         return [(d2, self.b.gather_index(self.pair, v * self.n_lights + lt)) for d2, v, lt in best]
 
-    def neighbours(self, tv, pv, tl, pl) -> list:
-        chosen = [(dr.sqrt(d2), j) for d2, j in self._nearest(tv, pv, tl, pl)]
+    def neighbours(self, tv, pv, tl, pl, active=True) -> list:
+        chosen = [(dr.sqrt(d2), j) for d2, j in self._nearest(tv, pv, tl, pl, active)]
         dmin = chosen[0][0]  # nearest first
         ws = [dr.exp(-self.gamma * (d - dmin)) for d, _ in chosen]
         total = ws[0]
@@ -278,7 +274,7 @@ class QuadrilinearLookup(Lookup):
         i1 = dr.select(i0 + 1 >= npf, 0.0 * i0, i0 + 1)
         return ((i0, 1.0 - w), (i1, w))
 
-    def neighbours(self, tv, pv, tl, pl) -> list:
+    def neighbours(self, tv, pv, tl, pl, active=True) -> list:  # a fixed 16 gathers: nothing to skip
         nt, npf = self.n_theta, self.n_phi
         out = []
         for a, wa in self._theta(tv):

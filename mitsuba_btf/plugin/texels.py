@@ -46,7 +46,6 @@ class ImageTexels:
     def _load(self, btf) -> None:
         data = btf.load_all(np.float16)
         self.texels = self.b.array(data.reshape(-1), np.float16)
-        self.texel3 = None if self.b.scalar else self.b.packet_type("Array3f16")
         self.nbytes = int(data.nbytes)
 
     # -- the filter ---------------------------------------------------------
@@ -88,12 +87,7 @@ class ImageTexels:
         H, W, C = self.H, self.W, self.C
         acc = [0.0] * C
         for pix, tw in taps:
-            if C == 3 and not self.b.scalar:
-                px = dr.gather(self.texel3, self.texels, j * (H * W) + pix)  # the three channels at once
-                vals = [mi.Float(px.x), mi.Float(px.y), mi.Float(px.z)]
-            else:
-                base = (j * (H * W) + pix) * C
-                vals = [self.b.gather(self.texels, base + c) for c in range(C)]
+            vals = self.b.gather_vector(self.texels, j * (H * W) + pix, C)  # the channels at once
             for c in range(C):
                 acc[c] = acc[c] + tw * vals[c]
         return acc

@@ -15,6 +15,8 @@ Modules, one concern each:
 - :mod:`.coherent` — the alternative ``method="coherent"``: every setting read
   through the geometry-synthesis coordinate map, relit by template ratios
   (a low-rank, compressible BTF);
+- :mod:`.options` — :class:`SynthesisOptions`, the validated options of a
+  synthesis, each with its default (no Mitsuba import);
 - :mod:`.driver` — :func:`synthesize_btf`, the driver over a list of settings
   writing a resumable BTF file;
 - :mod:`.baselines` — what the paper compares against (Fig. 4: independent
@@ -27,11 +29,12 @@ The Fig. 5 (stages) and Fig. 8 (one view, many lights) plates are drawn by
 from .blend import ImageResult, quadrilinear_choices, synthesize_image
 from .blockcopy import BlockCopyParams, BlockCopyResult, ReferenceIndex, block_copy
 from .gloss import GlossLobe, fit_gloss, fit_gloss_to_recovery
-from .driver import DEFAULT_CALIBRATION, DEFAULT_REFS, SynthesisConfig, Synthesizer, synthesize_btf
+from .driver import SynthesisConfig, Synthesizer, synthesize_btf
+from .options import DEFAULT_CALIBRATION, DEFAULT_REFS, SynthesisOptions
 from .reference import ReferenceChoice, WarpedReference, choose_references, warp_reference
 from .template import TemplateRenderer
 
 __all__ = ["synthesize_btf", "synthesize_image", "block_copy", "BlockCopyParams", "BlockCopyResult",
            "ReferenceIndex", "choose_references", "warp_reference", "ReferenceChoice", "WarpedReference",
-           "quadrilinear_choices", "ImageResult", "TemplateRenderer", "SynthesisConfig", "Synthesizer",
+           "quadrilinear_choices", "ImageResult", "TemplateRenderer", "SynthesisConfig", "SynthesisOptions", "Synthesizer",
            "GlossLobe", "fit_gloss", "fit_gloss_to_recovery", "DEFAULT_CALIBRATION", "DEFAULT_REFS"]

@@ -54,6 +54,8 @@ from .gloss import GlossLobe, fit_gloss_to_recovery, lobe_bsdf
 from .coherent import (RATIO_MAX, check_coords, coherent_image, exemplar_to_sample_coords, relight_confidence,
                        relight_ratio)
 from .reference import ReferenceChoice, choose_references, warp_reference
+from .options import (DEFAULT_CALIBRATION, DEFAULT_COLOUR_WEIGHT, DEFAULT_REFS, SynthesisOptions,  # noqa: F401
+                      check_options)
 from .template import TemplateRenderer, template_seed
 
 __all__ = ["SynthesisConfig", "Synthesizer", "synthesize_btf", "REGISTERED_SPATIAL_WEIGHT", "DEFAULT_COLOUR_WEIGHT",
@@ -63,28 +65,16 @@ __all__ = ["SynthesisConfig", "Synthesizer", "synthesize_btf", "REGISTERED_SPATI
 #: a 3-pixel displacement costs about as much as a typical good match (normalized SSD ~0.01).
 REGISTERED_SPATIAL_WEIGHT = 0.03
 
-#: λ_c of the colour term when an RGB albedo is given and ``block`` does not set it: the copies
-#: of a texel then come from sample points of its colour at every setting, so scenes that blend
-#: settings keep the colours (``scripts/eval_scene.py``: pebbles +1.6 to +3.2 dB over gray matching).
-DEFAULT_COLOUR_WEIGHT = 1.0
-
-#: κ of :func:`calibrated_gain` in ``synthesize_btf``: how far each copy's brightness moves from its
-#: sample's toward the template's.  Chosen on the tuning materials (``scripts/eval_scene.py``, PSNR dB,
-#: cylinder / sphere / plane): κ 0 → 1 → 0.75 gives pebbles 33.9/36.2/37.7 → 35.6/37.9/38.7 →
-#: 35.5/37.8/38.8, plaster 30.3/32.1/35.9 → 35.7/37.8/36.5 → 35.3/38.4/37.8, rough plastic (glossy
-#: templates) 29.3/32.4/22.2 → 28.1/33.2/26.3 → 28.7/33.8/27.5.
-DEFAULT_CALIBRATION = 0.75
-
-#: ``M``, references blended per synthesized image (Eq. 8), in ``synthesize_btf``, ``synthesize``
-#: and the pipeline.  Three render closer to the ground truth than one or two in scenes
-#: (``scripts/eval_scene.py``: higher PSNR and lower FLIP on all nine tuning scenes than two): the
-#: Eq. 8 blend of more copies averages out a single copy's block seams and misplaced highlights.
-DEFAULT_REFS = 3
 
 
 @dataclass
 class SynthesisConfig:
-    """Everything one synthesis process needs (picklable; sent to workers).
+    """:class:`.options.SynthesisOptions` resolved against the inputs: what one synthesis process needs.
+
+    Picklable; sent to the workers.  The attributes named as the options'
+    mean the same and have the same defaults (one source:
+    :mod:`.options`); the others are the options' values after
+    :func:`synthesize_btf` has read and checked the inputs:
 
     Attributes
     ----------
@@ -93,86 +83,99 @@ class SynthesisConfig:
     height : ndarray ``(H, W)``
         Height field on the output grid, pixel-spacing units.
     albedo : ndarray ``(H, W[, 3])`` or None
+        On the output grid.
     settings : ndarray ``(N, 4)``
         Target settings, degrees.
-    refs : int
-        ``M``, references per image (Eq. 8).
-    beta, gamma : float
-        Eq. 6 light weight; Eq. 8 coefficient (per radian).
-    isotropic : bool
-        Eq. 7 (rotated/reflected references) instead of Eq. 6.
-    interpolation : ``"eq8"`` | ``"quadrilinear"``
     template_albedo : bool
-        Templates rendered with the albedo's luminance instead of a constant.
-    template_spp : int
+        Resolved: ``None`` becomes "an albedo is given".
     block : BlockCopyParams
-    registered : bool
-        The height field lies on the samples' pixel grid (recovered from
-        them): unwarped references get the spatial term.
+        Resolved (the colour term's default applied).
     periodic : bool
-        Sample images wrap at their borders.
-    seed : int
-    cache_size : int
-        Warped references kept (with their search trees).
-    resample : ``"nearest"`` | ``"bilinear"``
-        Interpolation of the reference rotation (:func:`.reference.warp_reference`).
-    irradiance : bool
-        ``cos θ_lT / cos θ_lS`` scaling of the references (off in the paper).
-    method : ``"blockcopy"`` | ``"coherent"``
-        The paper's template-guided block copy, or the coherent gather of
-        :mod:`.coherent` (needs ``coords``; templates only for relighting).
+        Resolved (False when not given).
     coords : ndarray ``(h, w, 2)`` or None
-        Sample-image ``(row, col)`` of every output texel (the geometry
-        synthesis' coordinate map): ``coherent`` reads through it;
-        ``blockcopy`` uses it as the anchor of its spatial term (``coherence``).
-    coherence : float
-        ``blockcopy`` with ``coords``: λ of the spatial term that pulls each
-        block of an unrotated, rectified reference toward the sample point
-        the coordinate map gives its centre (:func:`.blockcopy.block_copy`'s
-        ``anchor``; normalized-SSD units per pixel of displacement).  The
-        images of all settings then copy the same sample points wherever the
-        template allows it, so render-time blending of neighbouring settings
-        does not average unrelated texture; 0 = the paper's free choice.
-    calibration : float
-        ``blockcopy`` with ``relight``: exponent ``κ`` of the calibration of
-        each reference's gain to the template's brightness, 0 to 1 (see
-        :func:`calibrated_gain`); 0 = the brightness ratio alone.
+        Sample-image ``(row, col)`` of every output texel (the map of
+        ``coords``/``recovered``, in sample-image pixels).
     template_lobe : dict or None
-        A :class:`.gloss.GlossLobe` (as a dict) the templates are rendered
-        with, over the albedo; None = Lambertian templates (the paper's).
-    relight : bool
-        ``coherent``: scale each reference by the template shading ratio
-        (:func:`.coherent.relight_ratio`), so its light direction becomes the
-        target's.  ``blockcopy``: scale each reference's copied pixels by the
-        ratio of the template's mean at the target to its mean at the
-        reference's own setting (:func:`relight_gain`), so the image gets the
-        target's brightness instead of the nearest sample's.
+        The :class:`.gloss.GlossLobe` (as a dict) the templates are rendered
+        with, over the albedo (``template_gloss`` resolved: fitted, given or
+        none); None = Lambertian templates (the paper's).
+    calibration : float
+        0 unless ``method="blockcopy"`` and ``relight``.
+    cache_size : int
+        Warped references kept (with their search trees) per process.
     """
 
     samples: str
     height: np.ndarray
     albedo: np.ndarray | None
     settings: np.ndarray
-    refs: int = 1
-    beta: float = 1.0
-    gamma: float = 8.0
-    isotropic: bool = True
-    interpolation: str = "eq8"
-    template_albedo: bool = False
-    template_spp: int = 8
+    refs: int = SynthesisOptions.refs
+    beta: float = SynthesisOptions.beta
+    gamma: float = SynthesisOptions.gamma
+    isotropic: bool = SynthesisOptions.isotropic
+    interpolation: str = SynthesisOptions.interpolation
+    template_albedo: bool | None = None
+    template_spp: int = SynthesisOptions.template_spp
     block: BlockCopyParams = field(default_factory=BlockCopyParams)
-    registered: bool = False
+    registered: bool = SynthesisOptions.registered
     periodic: bool = False
-    seed: int = 0
+    seed: int = SynthesisOptions.seed
     cache_size: int = 8
-    resample: str = "nearest"
-    irradiance: bool = False
-    method: str = "blockcopy"
+    resample: str = SynthesisOptions.resample
+    irradiance: bool = SynthesisOptions.irradiance
+    method: str = SynthesisOptions.method
     coords: np.ndarray | None = None
-    relight: bool = True
-    coherence: float = 0.0
+    relight: bool = SynthesisOptions.relight
+    coherence: float = SynthesisOptions.coherence
     template_lobe: dict | None = None
-    calibration: float = 0.0
+    calibration: float = SynthesisOptions.calibration
+
+    def __post_init__(self):
+        if self.template_albedo is None:
+            self.template_albedo = self.albedo is not None
+        check_options(self)
+        if self.method == "coherent" and (self.coords is None or self.isotropic):
+            raise InputError(None, "coherent synthesis needs coords and Eq. 6 references (isotropic=False)",
+                             param="method")
+
+    @classmethod
+    def resolve(cls, options: SynthesisOptions, samples: SampleSet, height, albedo=None) -> "SynthesisConfig":
+        """The configuration ``options`` give with these inputs, read and checked (InputError otherwise).
+
+        ``height`` and ``albedo`` are arrays or files (resampled to
+        ``options.size``); the settings, the coordinate map and the templates'
+        lobe (fitted to the samples for ``template_gloss="auto"``) are resolved
+        here, so workers receive only arrays and plain values.
+        """
+        o = options
+        h = load_height(height)
+        a = None if albedo is None else load_albedo(albedo, h.shape)
+        if o.template_albedo and a is None:
+            raise InputError(None, "needs an albedo map", param="template_albedo")
+        # Templates with the albedo let the matching see which sample points are light and dark
+        # material, not only lit and shadowed relief: without it, the copies of one texel at
+        # different settings come from unrelated points, and scenes blending them lose the colours.
+        template_albedo = a is not None if o.template_albedo is None else bool(o.template_albedo)
+        settings = _resolve_settings(o.settings)
+        src_map = None
+        if o.method == "coherent":
+            src_map = _source_map(o.coords, o.recovered, samples, h.shape)
+        if o.size is not None:
+            if o.registered and int(o.size) != h.shape[0]:
+                raise InputError(None, "registered synthesis keeps the samples' grid: do not resample (size)")
+            h, a = _resample(h, a, int(o.size), height if isinstance(height, (str, os.PathLike)) else None)
+        if o.method == "blockcopy" and o.coords is not None:
+            src_map = _source_map(o.coords, o.recovered, samples, h.shape)
+        lobe = _template_lobe(o.template_gloss, samples, o.recovered, template_albedo, o.method, o.relight)
+        periodic = bool(samples.rectified and "capture" in samples.meta) if o.periodic is None else bool(o.periodic)
+        return cls(samples=str(samples.root), height=h, albedo=a, settings=settings,
+                   refs=int(o.refs), beta=float(o.beta), gamma=float(o.gamma),
+                   isotropic=bool(o.isotropic) and o.method != "coherent", interpolation=o.interpolation,
+                   template_albedo=template_albedo, template_spp=int(o.template_spp),
+                   block=_block_params(o, a, samples), registered=bool(o.registered), periodic=periodic,
+                   seed=int(o.seed), resample=o.resample, irradiance=bool(o.irradiance), method=o.method,
+                   coords=src_map, relight=bool(o.relight), coherence=float(o.coherence), template_lobe=lobe,
+                   calibration=float(o.calibration) if o.method == "blockcopy" and o.relight else 0.0)
 
     @classmethod
     def from_description(cls, params: dict, samples: str, height: np.ndarray, albedo, settings,
@@ -274,11 +277,7 @@ class Synthesizer:
         self.cfg = cfg
         self.samples = samples if samples is not None else load_sample_set(cfg.samples)
         self.mask = self.samples.mask()
-        if cfg.method not in ("blockcopy", "coherent"):
-            raise ValueError(f"method must be 'blockcopy' or 'coherent', got {cfg.method!r}")
-        self.templates = None
-        if cfg.method == "coherent" and (cfg.coords is None or cfg.isotropic):
-            raise ValueError("coherent synthesis needs coords and Eq. 6 references (isotropic=False)")
+        self.templates = None  # options are checked by SynthesisConfig itself
         if cfg.method == "blockcopy" or cfg.relight:
             maxt = float(np.max(cfg.settings[:, [0, 2]])) if len(cfg.settings) else 81.0
             if cfg.relight:  # the samples' own settings are rendered too (relighting templates)
@@ -293,8 +292,6 @@ class Synthesizer:
         if cfg.interpolation == "quadrilinear" and self.grid is None:
             raise InputError(self.samples.root / "samples.json",
                              "quadrilinear interpolation needs samples on a full regular grid")
-        if cfg.interpolation not in ("eq8", "quadrilinear"):
-            raise ValueError(f"interpolation must be 'eq8' or 'quadrilinear', got {cfg.interpolation!r}")
         self._cache: OrderedDict = OrderedDict()
         #: The albedo's chromaticity: the colour the block copy matches (``block.colour_weight``).
         self.target_chroma = None
@@ -472,25 +469,16 @@ def _resample(height: np.ndarray, albedo, size: int, where=None):
 
 
 def _resolve_settings(settings) -> np.ndarray:
+    """Degrees ``(N, 4)`` of a settings name or file, or of an array (its shape checked by the options)."""
     if isinstance(settings, (str, os.PathLike)):
         from ..io.settings import resolve_settings
         return resolve_settings(str(settings))
-    s = np.asarray(settings, dtype=np.float64)
-    if s.ndim != 2 or s.shape[1] != 4 or len(s) == 0:
-        raise InputError(None, f"settings must be an (N, 4) array of degrees, got shape {s.shape}")
-    return s
+    return np.asarray(settings, dtype=np.float64)
 
 
-def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size: int | None = None,
-                   refs: int = DEFAULT_REFS, workers: int = 1, scheduler: str | None = None, resume: bool = False, seed: int = 0, progress: bool = True,
-                   beta: float = 1.0, gamma: float = 8.0, isotropic: bool = True, interpolation: str = "eq8",
-                   template_albedo: bool | None = None, template_spp: int = 8,
-                   block: BlockCopyParams | dict | None = None,
-                   registered: bool = False, periodic: bool | None = None, resample: str = "nearest",
-                   irradiance: bool = False, pixel_type: str = "half",
-                   height_source: str | None = None, limit: int | None = None, callback=None,
-                   method: str = "blockcopy", coords=None, recovered=None, relight: bool = True,
-                   coherence: float = 0.0, template_gloss="auto", calibration: float = DEFAULT_CALIBRATION) -> BTF:
+def synthesize_btf(samples, height, out, albedo=None, options: SynthesisOptions | None = None, *,
+                   workers: int = 1, scheduler: str | None = None, resume: bool = False, progress: bool = True,
+                   height_source: str | None = None, limit: int | None = None, callback=None, **option_values) -> BTF:
     """Synthesize a BTF (paper Sec. 6) and write it to ``out``.
 
     Parameters
@@ -502,16 +490,14 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
     out : path-like
         The BTF folder to create (or to continue with ``resume``).
     albedo : ndarray ``(H, W[, 3])`` or path-like, optional
-        Used by the templates with ``template_albedo``.
-    settings : str or array_like ``(N, 4)``
-        ``"grid:5x12"`` (the paper's 3600), any ``"grid:NTxNP"``, ``"curet"``,
-        a settings file, or an array of degrees.
-    size : int, optional
-        Output side in pixels; the height field (and albedo) is resampled to
-        it, heights scaled by the same factor (slopes, hence shading, kept).
-        Default: the height field's own size.
-    refs : int
-        ``M`` references per image, blended with Eq. 8 (:data:`DEFAULT_REFS`; the paper uses 1).
+        Used by the templates (``template_albedo``) and the colour-aware
+        matching; must have the height field's size.
+    options : SynthesisOptions, optional
+        The synthesis choices, each documented with its default in
+        :class:`.options.SynthesisOptions` (default: all defaults).
+    **option_values
+        Any attribute of :class:`.options.SynthesisOptions` by name
+        (``settings="grid:3x8", refs=2``), replacing the value in ``options``.
     workers : int
         Local worker processes (1: this process).
     scheduler : str, optional
@@ -519,163 +505,60 @@ def synthesize_btf(samples, height, out, albedo=None, settings="grid:5x12", size
         (:mod:`mitsuba_btf.execution`; then leave ``workers`` at 1).  The
         samples travel with the job, so the cluster needs no access to them.
     resume : bool
-        Continue an unfinished BTF with the same settings and parameters.
-    seed : int
-        Images depend on ``(seed, setting index)`` only.
+        Continue an unfinished BTF with the same settings and options.
     progress : bool
         tqdm bar: settings done, images/s, ETA.
-    beta, gamma : float
-        Eq. 6 light weight; Eq. 8 coefficient per radian.
-    isotropic : bool
-        Eq. 7 nearest references (rotation about the normal, reflection).
-    interpolation : ``"eq8"`` | ``"quadrilinear"``
-        Quadrilinear needs samples on a full regular grid.
-    template_albedo : bool, optional
-        Templates with the given albedo (luminance) instead of a constant.
-        Default: on whenever an albedo is given (``scripts/eval_scene.py``:
-        scenes keep the material's colours; off, they turn gray).
-    template_spp : int
-        Samples per pixel of the templates.
-    block : BlockCopyParams or dict, optional
-        Block-copy tuning.  A dict (or None) that leaves ``colour_weight`` out
-        gets :data:`DEFAULT_COLOUR_WEIGHT` when the albedo and the samples are
-        RGB (colour-aware matching), else 0.
-    registered : bool
-        The height field was recovered from these samples on their pixel
-        grid: unwarped references prefer blocks near the same surface point.
-    periodic : bool, optional
-        Sample images wrap at their borders; default: True for sets written
-        by the capture simulator of periodic materials.
-    resample : ``"nearest"`` | ``"bilinear"``
-        Interpolation of rotated references (nearest keeps sample pixels).
-    irradiance : bool
-        Scale references by ``cos θ_lT / cos θ_lS`` (not in the paper).
-    pixel_type : ``"half"`` | ``"float"``
     height_source : str, optional
-        What to record as the height field's origin (default: its path, or "array").  The
-        metadata's ``height_file`` is the absolute path of the height EXR when ``height`` is
-        one (None for an array: ``height_source`` may name heights that were cropped or
-        detrended since).
+        What the BTF header records as its height field (default: ``height``'s path).
     limit : int, optional
         Synthesize at most this many missing images now (benchmarks; resume later).
     callback : callable, optional
         Called as ``callback(index)`` after each image is written.
-    method : ``"blockcopy"`` | ``"coherent"``
-        The paper's template-guided block copy (default), or the coherent
-        gather of :mod:`.coherent`: all settings read through one coordinate
-        map, Eq. 6 references (``isotropic`` is ignored), relit by template
-        ratios (``relight``): a BTF close to low rank (it compresses).
-    coords : ndarray ``(h, w, 2)`` or path-like, optional
-        The source map, ``(row, col)`` per output texel — an array or the EXR
-        of ``synth-height --coords-out`` (it must have the output's size).
-        ``coherent`` reads every setting through it; ``blockcopy`` anchors its
-        blocks to it with weight ``coherence``.
-    recovered : path-like, optional
-        ``coherent``: the recovery folder (or its ``recover.json``) of the
-        exemplar ``coords`` points into; its crop and size map the positions
-        onto the sample images.  Default: ``coords`` are sample-image pixels.
-    relight : bool
-        Template-ratio relighting (default on): ``coherent``, a per-pixel
-        shading ratio per reference; ``blockcopy``, a brightness gain per
-        reference (:func:`relight_gain`).  Off: the images' pixels are the
-        sample pixels themselves (the paper).
-    coherence : float
-        ``blockcopy`` with ``coords``: weight of the pull toward the map's
-        sample points (see :class:`SynthesisConfig`); 0 = off.
-    template_gloss : ``"auto"``, bool, dict or GlossLobe
-        Templates with a specular lobe over the albedo, so that they show
-        where highlights fall and the relighting gains follow them.
-        ``"auto"`` (default): fitted to the samples on the ``recovered``
-        geometry (:func:`.gloss.fit_gloss_to_recovery`) when a recovery folder
-        is given, the samples are rectified and the templates use the albedo;
-        kept only where it explains the samples better than a matte surface.
-        ``True``: the same, and an error where it cannot be fitted.  A dict or
-        :class:`.gloss.GlossLobe`: that lobe.  ``None``/``False``: Lambertian
-        templates (the paper's).
-    calibration : float
-        ``blockcopy`` with ``relight``: ``κ`` in ``[0, 1]``, how far each
-        reference's brightness moves from the sample's own toward the
-        template's (:func:`calibrated_gain`); 0 = off (the brightness ratio
-        alone).  Default :data:`DEFAULT_CALIBRATION`: where the sample's
-        brightness comes from relief the synthesized height field does not
-        have (a highlight off facets it lacks), the copy follows the
-        rendering of the relief it is for.
 
     Returns
     -------
     BTF
         The opened BTF (complete unless ``limit`` stopped early).
+
+    Raises
+    ------
+    InputError
+        An option (named) or an input file that cannot be used, before anything is written.
     """
+    opts = replace(options or SynthesisOptions(), **option_values)
     # A parent that is a file, or an output inside the samples it reads: refused before any work.
     check_output(out, overwrite=True, folder=True, inputs=(samples.root if isinstance(samples, SampleSet) else samples,))
     s = samples if isinstance(samples, SampleSet) else load_sample_set(samples)
-    h = load_height(height)
-    a = None if albedo is None else load_albedo(albedo, h.shape)
-    if template_albedo and a is None:
-        raise InputError(None, "template_albedo needs an albedo map")
-    if template_albedo is None:
-        # Templates with the albedo let the matching see which sample points are light and dark
-        # material, not only lit and shadowed relief: without it, the copies of one texel at
-        # different settings come from unrelated points, and scenes blending them lose the colours.
-        template_albedo = a is not None
-    src_map = None
-    if method == "coherent":
-        if size is not None:
-            raise InputError(None, "coherent synthesis keeps the coordinate map's size: do not pass size")
-        src_map = _source_map(coords, recovered, s, h.shape)
-        isotropic = False
-    elif method != "blockcopy":
-        raise InputError(None, f"method must be 'blockcopy' or 'coherent', got {method!r}")
-    if not (np.isfinite(calibration) and 0 <= calibration <= 1):
-        raise InputError(None, f"calibration must be a number in [0, 1], got {calibration}")
-    if not (np.isfinite(coherence) and coherence >= 0):
-        raise InputError(None, f"coherence must be a finite number >= 0, got {coherence}")
-    if size is not None:
-        if int(size) < 8:
-            raise InputError(None, f"must be >= 8 pixels, got {size}", param="size")
-        if registered and int(size) != h.shape[0]:
-            raise InputError(None, "registered synthesis keeps the samples' grid: do not resample (size)")
-        h, a = _resample(h, a, int(size), height if isinstance(height, (str, os.PathLike)) else None)
-    if method == "blockcopy" and coords is not None:
-        src_map = _source_map(coords, recovered, s, h.shape)
-    tset = _resolve_settings(settings)
-    lobe = _template_lobe(template_gloss, s, recovered, bool(template_albedo), method, relight)
-    if periodic is None:
-        periodic = bool(s.rectified and "capture" in s.meta)
-    if isinstance(block, BlockCopyParams):
-        bp = block
-    else:
-        colour = a is not None and a.ndim == 3 and a.shape[2] == 3 and s.image(0).ndim == 3 and method == "blockcopy"
-        bp = BlockCopyParams(**{"colour_weight": DEFAULT_COLOUR_WEIGHT if colour else 0.0, **(block or {})})
-    cfg = SynthesisConfig(samples=str(s.root), height=h, albedo=a, settings=tset, refs=int(refs), beta=beta,
-                          gamma=gamma, isotropic=bool(isotropic), interpolation=interpolation,
-                          template_albedo=bool(template_albedo), template_spp=int(template_spp), block=bp,
-                          registered=bool(registered), periodic=bool(periodic), seed=int(seed),
-                          resample=resample, irradiance=bool(irradiance), method=method, coords=src_map,
-                          relight=bool(relight), coherence=float(coherence), template_lobe=lobe,
-                          calibration=float(calibration) if method == "blockcopy" and relight else 0.0)
+    cfg = SynthesisConfig.resolve(opts, s, height, albedo)
     channels = s.image(0).shape[2] if s.image(0).ndim == 3 else 1
     params = cfg.describe()
     meta = {"material": s.material, "source_samples": str(s.root),
             "height_field": height_source or (str(height) if isinstance(height, (str, os.PathLike)) else "array"),
             # Where readers of the BTF (scene-assets' Fig. 9 bump map) find these very heights again.
             "height_file": _existing_file(height),
-            "albedo": (str(albedo) if isinstance(albedo, (str, os.PathLike)) else ("array" if a is not None else None)),
-            "radiometry": (("pixels are copied from the sample images" if not relight else
-                            "pixels are sample pixels times template shading ratios" if method == "coherent" else
-                            "pixels are sample pixels times one template brightness ratio per reference")
-                           + ", so values keep their radiometric convention"
-                           + (" (linear radiance under a unit-irradiance directional light, the capture simulator's)"
-                              if "capture" in s.meta else f" ({s.encoding} decoded to linear)")),
-            "isotropic": bool(isotropic),
-            "synthesis": ("Liu, Yu & Shum 2001, Sec. 6 (mitsuba_btf.synthesis)" if method == "blockcopy" else
+            "albedo": (str(albedo) if isinstance(albedo, (str, os.PathLike)) else ("array" if cfg.albedo is not None
+                                                                                   else None)),
+            "radiometry": _radiometry(s, cfg),
+            "isotropic": bool(cfg.isotropic),
+            "synthesis": ("Liu, Yu & Shum 2001, Sec. 6 (mitsuba_btf.synthesis)" if cfg.method == "blockcopy" else
                           "coherent gather through the geometry-synthesis coordinate map (mitsuba_btf.synthesis.coherent)"),
             "params": params}
     with Executor(workers, scheduler) as ex:  # an unreachable scheduler is refused before anything is written
-        btf = BTF.create(out, tset, h.shape + (channels,), meta, pixel_type=pixel_type, resume=resume)
+        btf = BTF.create(out, cfg.settings, cfg.height.shape + (channels,), meta, pixel_type=opts.pixel_type,
+                         resume=resume)
         with exclusive_writer(btf.path):  # a second synthesis into the same BTF is refused
             _synthesize_missing(btf, cfg, s, params, meta, ex, resume, limit, progress, callback)
     return btf
+
+
+def _radiometry(samples: SampleSet, cfg: SynthesisConfig) -> str:
+    """The BTF header's sentence on what its pixel values are."""
+    how = ("pixels are copied from the sample images" if not cfg.relight else
+           "pixels are sample pixels times template shading ratios" if cfg.method == "coherent" else
+           "pixels are sample pixels times one template brightness ratio per reference")
+    return (how + ", so values keep their radiometric convention"
+            + (" (linear radiance under a unit-irradiance directional light, the capture simulator's)"
+               if "capture" in samples.meta else f" ({samples.encoding} decoded to linear)"))
 
 
 def _synthesize_missing(btf: BTF, cfg: SynthesisConfig, samples: SampleSet, params: dict, meta: dict,
@@ -730,6 +613,15 @@ def _template_lobe(template_gloss, samples: SampleSet, recovered, template_albed
         return None
     lobe = fit_gloss_to_recovery(samples, recovered)
     return None if lobe is None else lobe.as_dict()
+
+
+def _block_params(options: SynthesisOptions, albedo, samples: SampleSet) -> BlockCopyParams:
+    """``options.block`` as BlockCopyParams; a dict or None without ``colour_weight`` gets the colour default."""
+    if isinstance(options.block, BlockCopyParams):
+        return options.block
+    colour = (albedo is not None and albedo.ndim == 3 and albedo.shape[2] == 3 and samples.image(0).ndim == 3
+              and options.method == "blockcopy")
+    return BlockCopyParams(**{"colour_weight": DEFAULT_COLOUR_WEIGHT if colour else 0.0, **(options.block or {})})
 
 
 def _existing_file(path) -> str | None:

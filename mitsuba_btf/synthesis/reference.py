@@ -116,7 +116,7 @@ class WarpedReference:
 
 
 def choose_references(target, settings, m: int = 1, beta: float = 1.0, gamma: float = 8.0,
-                      isotropic: bool = True) -> list[ReferenceChoice]:
+                      isotropic: bool = False) -> list[ReferenceChoice]:
     """The ``m`` samples nearest to ``target``, with Eq. 8 weights and Eq. 7 rotations.
 
     Parameters
@@ -132,7 +132,9 @@ def choose_references(target, settings, m: int = 1, beta: float = 1.0, gamma: fl
     gamma : float
         Eq. 8 coefficient, per radian.
     isotropic : bool
-        Eq. 7 (rotations and reflections allowed) instead of Eq. 6.
+        Eq. 7 (rotations and reflections allowed) instead of Eq. 6 (default,
+        as :func:`~mitsuba_btf.directions.eq8_weights`; the synthesis passes
+        its ``isotropic`` option).
 
     Returns
     -------

@@ -1,0 +1,256 @@
+"""The options of BTF synthesis: one validated configuration object, each option with its default.
+
+:class:`SynthesisOptions` is what a user chooses (the keyword arguments of
+:func:`mitsuba_btf.synthesis.synthesize_btf`, the ``synthesize`` command's
+flags, the pipeline's ``btf`` stage); :class:`.driver.SynthesisConfig` is the
+same choices resolved against the inputs (settings as an array, the albedo's
+``template_albedo``, the fitted template lobe…) and sent to the workers.  Both
+take their defaults and their checks from this module, so the two cannot
+drift apart (``tests/test_synthesis.py`` compares them field by field).
+
+Usage::
+
+    from mitsuba_btf.synthesis import SynthesisOptions, synthesize_btf
+
+    opts = SynthesisOptions(settings="grid:3x8", refs=2)   # checked here, by parameter name
+    synthesize_btf("samples", "height.exr", "out.btf", albedo="albedo.exr", options=opts)
+    synthesize_btf("samples", "height.exr", "out.btf", refs=2)   # the same options as keywords
+
+This module imports neither Mitsuba nor the synthesis stages: options can be
+built and checked before anything heavy loads.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from ..errors import InputError
+
+#: ``M``, references blended per synthesized image (Eq. 8), in ``synthesize_btf``, ``synthesize``
+#: and the pipeline.  Three render closer to the ground truth than one or two in scenes
+#: (``scripts/eval_scene.py``: higher PSNR and lower FLIP on all nine tuning scenes than two): the
+#: Eq. 8 blend of more copies averages out a single copy's block seams and misplaced highlights.
+DEFAULT_REFS = 3
+
+#: κ of :func:`.driver.calibrated_gain`: how far each copy's brightness moves from its sample's
+#: toward the template's.  Chosen on the tuning materials (``scripts/eval_scene.py``, PSNR dB,
+#: cylinder / sphere / plane): κ 0 → 1 → 0.75 gives pebbles 33.9/36.2/37.7 → 35.6/37.9/38.7 →
+#: 35.5/37.8/38.8, plaster 30.3/32.1/35.9 → 35.7/37.8/36.5 → 35.3/38.4/37.8, rough plastic (glossy
+#: templates) 29.3/32.4/22.2 → 28.1/33.2/26.3 → 28.7/33.8/27.5.
+DEFAULT_CALIBRATION = 0.75
+
+#: λ_c of the colour term when an RGB albedo is given and ``block`` does not set it: the copies
+#: of a texel then come from sample points of its colour at every setting, so scenes that blend
+#: settings keep the colours (``scripts/eval_scene.py``: pebbles +1.6 to +3.2 dB over gray matching).
+DEFAULT_COLOUR_WEIGHT = 1.0
+
+#: Accepted values of the options that name a mode.
+METHODS = ("blockcopy", "coherent")
+INTERPOLATIONS = ("eq8", "quadrilinear")
+RESAMPLINGS = ("nearest", "bilinear")
+PIXEL_TYPES = ("half", "float")
+
+
+@dataclass(frozen=True)
+class SynthesisOptions:
+    """The choices of one BTF synthesis, checked on construction.
+
+    Every attribute is a keyword of :func:`.synthesize_btf`; invalid values
+    raise :class:`mitsuba_btf.errors.InputError` naming the attribute
+    (``refs: must be an integer >= 1, got 0``), which the CLI reports with
+    the attribute's flag.
+
+    Attributes
+    ----------
+    settings : str or array_like ``(N, 4)``, default ``"grid:5x12"``
+        Target settings: ``"grid:5x12"`` (the paper's 3600), any
+        ``"grid:NTxNP"``, ``"curet"``, a settings file, or an array of degrees
+        ``(θ_v, φ_v, θ_l, φ_l)``.
+    size : int or None, default None
+        Output side in pixels (>= 8); the height field (and albedo) is
+        resampled to it, heights scaled by the same factor (slopes, hence
+        shading, kept).  None: the height field's own size.
+    refs : int, default :data:`DEFAULT_REFS`
+        ``M`` references per image, blended with Eq. 8 (the paper uses 1).
+    seed : int, default 0
+        Images depend on ``(seed, setting index)`` only.
+    beta : float, default 1.0
+        Eq. 6 weight of the light direction's distance against the view's (>= 0).
+    gamma : float, default 8.0
+        Eq. 8 coefficient, per radian (>= 0).
+    isotropic : bool, default True
+        Eq. 7 nearest references (rotation about the normal, reflection)
+        instead of Eq. 6.  Ignored by ``method="coherent"`` (Eq. 6).
+    interpolation : ``"eq8"`` | ``"quadrilinear"``, default ``"eq8"``
+        How the references are weighted; quadrilinear needs samples on a
+        full regular grid.
+    method : ``"blockcopy"`` | ``"coherent"``, default ``"blockcopy"``
+        The paper's template-guided block copy, or the coherent gather of
+        :mod:`.coherent`: all settings read through one coordinate map, Eq. 6
+        references, relit by template ratios (a BTF close to low rank).
+    coords : ndarray ``(h, w, 2)`` or path-like, default None
+        The geometry synthesis' source map, ``(row, col)`` per output texel
+        (an array or the EXR of ``synth-height --coords-out``; the output's
+        size).  ``coherent`` reads every setting through it (required);
+        ``blockcopy`` anchors its blocks to it with weight ``coherence``.
+    recovered : path-like, default None
+        The recovery folder (or its ``recover.json``) of the samples: the
+        exemplar ``coords`` point into (its crop and size map them onto the
+        sample images), and the geometry the templates' lobe is fitted on
+        (``template_gloss="auto"``).
+    coherence : float, default 0.0
+        ``blockcopy`` with ``coords``: λ of the pull of each block of an
+        unrotated, rectified reference toward the sample point the map gives
+        its centre (normalized-SSD units per pixel of displacement; >= 0).
+        The images of all settings then copy the same sample points wherever
+        the template allows it; 0 = the paper's free choice.
+    relight : bool, default True
+        Template-ratio relighting: ``coherent``, a per-pixel shading ratio per
+        reference; ``blockcopy``, one brightness gain per reference
+        (:func:`.driver.relight_gain`).  False: the images' pixels are the
+        sample pixels themselves (the paper).
+    calibration : float, default :data:`DEFAULT_CALIBRATION`
+        ``blockcopy`` with ``relight``: ``κ`` in ``[0, 1]``, how far each
+        reference's brightness moves from the sample's own toward the
+        template's (:func:`.driver.calibrated_gain`); 0 = the brightness ratio
+        alone.  Where the sample's brightness comes from relief the
+        synthesized height field does not have (a highlight off facets it
+        lacks), the copy follows the rendering of the relief it is for.
+    template_albedo : bool or None, default None
+        Templates rendered with the albedo (luminance) instead of a constant.
+        None: on whenever an albedo is given (off, scenes turn gray:
+        ``scripts/eval_scene.py``).  True needs an albedo.
+    template_gloss : ``"auto"``, bool, dict, GlossLobe or None, default ``"auto"``
+        Templates with a specular lobe over the albedo, so that they show
+        where highlights fall.  ``"auto"``: fitted to the samples on the
+        ``recovered`` geometry (:func:`.gloss.fit_gloss_to_recovery`) when a
+        recovery folder is given, the samples are rectified and the templates
+        use the albedo; kept only where it explains the samples better than a
+        matte surface.  True: the same, and an error where it cannot be
+        fitted.  A dict or :class:`.gloss.GlossLobe`: that lobe.
+        None/False: Lambertian templates (the paper's).
+    template_spp : int, default 8
+        Samples per pixel of the templates (>= 1).
+    block : BlockCopyParams, dict or None, default None
+        Block-copy tuning (:class:`.blockcopy.BlockCopyParams`).  A dict (or
+        None) that leaves ``colour_weight`` out gets
+        :data:`DEFAULT_COLOUR_WEIGHT` when the albedo and the samples are RGB
+        (colour-aware matching), else 0.
+    registered : bool, default False
+        The height field was recovered from these samples on their pixel
+        grid: unrotated references get a spatial term (no ``size`` then).
+    periodic : bool or None, default None
+        The sample images wrap at their borders.  None: true for rectified
+        simulator captures.
+    resample : ``"nearest"`` | ``"bilinear"``, default ``"nearest"``
+        Interpolation of the Eq. 7 reference rotation.
+    irradiance : bool, default False
+        ``cos θ_lT / cos θ_lS`` scaling of the references (off in the paper).
+    pixel_type : ``"half"`` | ``"float"``, default ``"half"``
+        The BTF's stored pixels.
+    """
+
+    settings: object = "grid:5x12"
+    size: int | None = None
+    refs: int = DEFAULT_REFS
+    seed: int = 0
+    beta: float = 1.0
+    gamma: float = 8.0
+    isotropic: bool = True
+    interpolation: str = "eq8"
+    method: str = "blockcopy"
+    coords: object = None
+    recovered: object = None
+    coherence: float = 0.0
+    relight: bool = True
+    calibration: float = DEFAULT_CALIBRATION
+    template_albedo: bool | None = None
+    template_gloss: object = "auto"
+    template_spp: int = 8
+    block: object = None
+    registered: bool = False
+    periodic: bool | None = None
+    resample: str = "nearest"
+    irradiance: bool = False
+    pixel_type: str = "half"
+
+    def __post_init__(self):
+        check_options(self)
+        if self.size is not None and self.method == "coherent":
+            raise InputError(None, "coherent synthesis keeps the coordinate map's size: leave it out", param="size")
+        if self.block is not None and not isinstance(self.block, dict):
+            from .blockcopy import BlockCopyParams
+            if not isinstance(self.block, BlockCopyParams):
+                raise InputError(None, f"must be a BlockCopyParams, a dict or None, got {type(self.block).__name__}",
+                                 param="block")
+        if isinstance(self.block, dict):
+            from .blockcopy import BlockCopyParams
+            unknown = sorted(set(self.block) - {f.name for f in fields(BlockCopyParams)})
+            if unknown:
+                raise InputError(None, "unknown block-copy parameter(s) " + ", ".join(unknown), param="block")
+        if not (self.template_gloss in ("auto", True, False, None) or isinstance(self.template_gloss, dict)
+                or type(self.template_gloss).__name__ == "GlossLobe"):
+            raise InputError(None, f"must be 'auto', a bool or a lobe, got {self.template_gloss!r}",
+                             param="template_gloss")
+        if not isinstance(self.settings, (str, os.PathLike)):
+            s = np.asarray(self.settings, dtype=np.float64)
+            if s.ndim != 2 or s.shape[1] != 4 or len(s) == 0:
+                raise InputError(None, f"must be an (N, 4) array of degrees, got shape {s.shape}", param="settings")
+
+
+def _integer(lo: int):
+    def ok(v) -> bool:
+        return isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= lo
+    return ok, f"an integer >= {lo}"
+
+
+def _number(lo: float, hi: float = math.inf):
+    def ok(v) -> bool:
+        return (isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+                and math.isfinite(float(v)) and lo <= float(v) <= hi)
+    return ok, f"a number in [{lo:g}, {hi:g}]" if math.isfinite(hi) else f"a finite number >= {lo:g}"
+
+
+def _one_of(choices: tuple):
+    return (lambda v: v in choices), "one of " + ", ".join(repr(c) for c in choices)
+
+
+def _flag(optional: bool = False):
+    return (lambda v: isinstance(v, (bool, np.bool_)) or (optional and v is None)), \
+        "True or False" + (" (or None: automatic)" if optional else "")
+
+
+#: The check of each option that has a simple one: ``name: (predicate, what it must be)``.
+CHECKS = {
+    "refs": _integer(1),
+    "seed": _integer(0),
+    "template_spp": _integer(1),
+    "beta": _number(0.0),
+    "gamma": _number(0.0),
+    "coherence": _number(0.0),
+    "calibration": _number(0.0, 1.0),
+    "interpolation": _one_of(INTERPOLATIONS),
+    "method": _one_of(METHODS),
+    "resample": _one_of(RESAMPLINGS),
+    "pixel_type": _one_of(PIXEL_TYPES),
+    "isotropic": _flag(),
+    "relight": _flag(),
+    "registered": _flag(),
+    "irradiance": _flag(),
+    "template_albedo": _flag(optional=True),
+    "periodic": _flag(optional=True),
+}
+
+
+def check_options(obj) -> None:
+    """Check the attributes of ``obj`` that :data:`CHECKS` knows; InputError naming the first bad one."""
+    for name, (ok, what) in CHECKS.items():
+        if hasattr(obj, name) and not ok(getattr(obj, name)):
+            raise InputError(None, f"must be {what}, got {getattr(obj, name)!r}", param=name)
+    size = getattr(obj, "size", None)
+    if size is not None and not (_integer(8)[0](size)):
+        raise InputError(None, f"must be an integer >= 8 (pixels), got {size!r}", param="size")
