@@ -3,7 +3,7 @@
 # survivors by name.  Too slow for CI (hours for every scope on two cores): run it by hand.
 #
 # Usage: scripts/mutation.sh [SCOPE ...]
-#   SCOPE: directions | io_btf | plugin | synthesis | hfs   (default: all five)
+#   SCOPE: directions | io_btf | plugin | synthesis | options | hfs   (default: all six)
 #   MUTATION_TESTS: the test files to run instead of the scope's list (quoted, comma-separated, as
 #   in TESTS below), e.g. '"tests/test_btf.py", "tests/test_pack.py"' for a quick partial figure.
 #   MUTATION_DIR (default /tmp/mitsuba-btf-mutation): one scratch copy per scope, so the checkout
@@ -27,6 +27,7 @@ declare -A SOURCES=(
   [io_btf]='"mitsuba_btf/io/btf.py"'
   [plugin]='"mitsuba_btf/plugin/*"'
   [synthesis]='"mitsuba_btf/synthesis/blockcopy.py", "mitsuba_btf/synthesis/blend.py", "mitsuba_btf/synthesis/driver.py"'
+  [options]='"mitsuba_btf/synthesis/options.py"'
   [hfs]='"mitsuba_btf/recovery/hfs.py"'
 )
 declare -A TESTS=(
@@ -34,12 +35,13 @@ declare -A TESTS=(
   [io_btf]='"tests/test_btf.py", "tests/test_pack.py", "tests/test_synthesis.py", "tests/test_damage.py", "tests/test_compress.py", "tests/test_plugin.py"'
   [plugin]='"tests/test_plugin.py"'
   [synthesis]='"tests/test_synthesis.py"'
+  [options]='"tests/test_synthesis.py", "-k", "option or defaults_from"'
   [hfs]='"tests/test_recovery.py"'
 )
-declare -A TARGET=([directions]=90 [io_btf]=90 [plugin]=90 [synthesis]=80 [hfs]=80)
+declare -A TARGET=([directions]=90 [io_btf]=90 [plugin]=90 [synthesis]=80 [options]=90 [hfs]=80)
 
 scopes=("$@")
-[ ${#scopes[@]} -gt 0 ] || scopes=(directions io_btf plugin synthesis hfs)
+[ ${#scopes[@]} -gt 0 ] || scopes=(directions io_btf plugin synthesis options hfs)
 status=0
 for scope in "${scopes[@]}"; do
   if [ -z "${SOURCES[$scope]:-}" ]; then
