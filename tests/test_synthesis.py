@@ -740,3 +740,28 @@ def test_cli_names_the_flag_of_an_option_refused_by_the_library(capture_set, tmp
     last = r.stderr.strip().splitlines()[-1]
     assert r.returncode == 2 and last.startswith("mitsuba-btf: error: argument --size: "), r.stderr
     assert "leave it out" in r.stderr and not (tmp_path / "y.btf").exists()
+
+
+def test_synthesis_options_accept_every_documented_form_and_name_what_they_refuse():
+    """The edges of the checks: the smallest valid values pass, each documented form of
+    ``template_gloss`` and ``block`` passes, and refusals say what was given."""
+    from mitsuba_btf.synthesis import GlossLobe, SynthesisOptions
+    for ok in (dict(size=8), dict(size=np.int64(64)), dict(refs=1), dict(seed=0), dict(template_spp=1),
+               dict(calibration=0.0), dict(calibration=1), dict(coherence=0), dict(method="coherent"),
+               dict(template_gloss=True), dict(template_gloss=False), dict(template_gloss=None),
+               dict(template_gloss={"alpha": 0.1, "specular": 1.0, "diffuse_scale": 1.0, "gain": 0.5}),
+               dict(template_gloss=GlossLobe(alpha=0.1, specular=1.0, diffuse_scale=1.0, gain=0.5)),
+               dict(block=BlockCopyParams()), dict(block={"sizes": (5, 3)}), dict(settings=[[0, 0, 30, 90]]),
+               dict(settings="curet"), dict(isotropic=np.bool_(False)), dict(periodic=None)):
+        SynthesisOptions(**ok)
+    with pytest.raises(InputError, match="^size: coherent synthesis keeps the coordinate map's size") as e:
+        SynthesisOptions(method="coherent", size=16)
+    assert e.value.param == "size" and e.value.path is None
+    with pytest.raises(InputError, match=r"^block: must be a BlockCopyParams, a dict or None, got int$"):
+        SynthesisOptions(block=3)
+    with pytest.raises(InputError, match=r"^block: unknown block-copy parameter\(s\) bar, foo$"):
+        SynthesisOptions(block={"foo": 1, "bar": 2, "sizes": (3,)})
+    with pytest.raises(InputError, match="^settings: .*not numbers"):
+        SynthesisOptions(settings=[["a", "b", "c", "d"]])
+    with pytest.raises(InputError, match=r"^settings: .*got shape \(0, 4\)"):
+        SynthesisOptions(settings=np.zeros((0, 4)))

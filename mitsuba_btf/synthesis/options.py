@@ -197,7 +197,11 @@ class SynthesisOptions:
             raise InputError(None, f"must be 'auto', a bool or a lobe, got {self.template_gloss!r}",
                              param="template_gloss")
         if not isinstance(self.settings, (str, os.PathLike)):
-            s = np.asarray(self.settings, dtype=np.float64)
+            try:
+                s = np.asarray(self.settings, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise InputError(None, "must be an (N, 4) array of degrees, got values that are not numbers",
+                                 param="settings") from None
             if s.ndim != 2 or s.shape[1] != 4 or len(s) == 0:
                 raise InputError(None, f"must be an (N, 4) array of degrees, got shape {s.shape}", param="settings")
 
