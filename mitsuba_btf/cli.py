@@ -182,7 +182,7 @@ def _cmd_recover(args) -> int:
         except ValueError as e:
             raise InputError(None, f"--footprint: {e}") from None
     res = recover_to_folder(args.samples, args.out, images=images, method=args.method, size=args.size, crop=crop,
-                            params=params)
+                            params=params, gloss={"auto": "auto", "on": True, "off": False}[args.gloss])
     print(f"wrote {args.out}: height.exr, albedo.exr, normals.exr, recover.json "
           f"(images {res.info.get('images')}, {res.info.get('time_s', 0):.2f} s)")
     return 0
@@ -438,6 +438,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--footprint", type=_number(float, 0.0, 0.5),
                    help="hfs: side weight a of the pixel-footprint kernel [a, 1-2a, a] (default 1/8: box pixels "
                         "over a surface interpolated between texels; 0: point samples, as the paper)")
+    s.add_argument("--gloss", choices=("auto", "on", "off"), default="auto",
+                   help="hfs: fit a global glossy lobe with the heights (on), not (off, the paper's Lambertian "
+                        "model), or keep whichever predicts held-out images of the set better (default auto)")
     s.set_defaults(fn=_cmd_recover)
 
     s = sub.add_parser("synth-height", help="synthesize a new, larger height field (paper Sec. 5)")

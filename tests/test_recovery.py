@@ -72,15 +72,21 @@ def write_set(folder, imgs, lights_deg, views=None, rectified=True):
 
 # --- the energy ------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("constant_albedo,footprint", [(False, 0.0), (True, 0.0), (False, 0.125)])
-def test_energy_gradient_matches_finite_differences(constant_albedo, footprint):
+@pytest.mark.parametrize("constant_albedo,footprint,gloss", [(False, 0.0, False), (True, 0.0, False),
+                                                            (False, 0.125, False), (False, 0.125, True)])
+def test_energy_gradient_matches_finite_differences(constant_albedo, footprint, gloss):
     rng = np.random.default_rng(1)
     K, H, Wd = 3, 7, 9
     L = rng.normal(size=(K, 3))
     L[:, 2] = np.abs(L[:, 2]) + 1.0
     L /= np.linalg.norm(L, axis=1, keepdims=True)
+    halves = None
+    if gloss:  # half vectors of frontal views
+        halves = L + np.array([0.0, 0.0, 1.0])
+        halves /= np.linalg.norm(halves, axis=1, keepdims=True)
     prob = HFSProblem(rng.random((K, H, Wd)), L, rng.random((K, H, Wd)), rng.random((H, Wd)),
-                      mu=rng.random((H, Wd)), constant_albedo=constant_albedo, footprint=footprint)
+                      mu=rng.random((H, Wd)), constant_albedo=constant_albedo, footprint=footprint,
+                      halves=halves, gloss=np.log([0.4, 0.3]) if gloss else None)
     x = prob.pack(rng.normal(size=(H, Wd)), 0.5 + rng.random((H, Wd)))
     e, g = energy_and_gradient(x, prob)
     num = np.empty_like(x)
@@ -99,6 +105,36 @@ def test_energy_is_zero_at_the_truth_of_a_noise_free_scene():
     prob = HFSProblem(I, LIGHTS4, np.ones_like(I), np.zeros(h.shape), mu=0.0)
     e, g = energy_and_gradient(prob.pack(h, rho / np.pi), prob)
     assert e < 1e-12 and np.abs(g).max() < 1e-6  # float32 normals in the rendering
+
+
+def test_a_lambertian_fit_steepens_a_glossy_relief_and_the_lobe_undoes_it():
+    # Rough-plastic-like relief under the lights and views the automatic choice takes from CUReT's
+    # conditions (38, 48, 53, 80), Lambertian plus a GGX-shaped lobe around each half vector.
+    from mitsuba_btf.materials import smooth_noise
+    from mitsuba_btf.recovery.hfs import reflectance, slopes
+    rng = np.random.default_rng(3)
+    h = 2.6 * smooth_noise((64, 64), rng, 5.0) + 0.5 * smooth_noise((64, 64), rng, 1.5)
+    rho = 0.48 + 0.02 * smooth_noise((64, 64), rng, 3.0)
+    S = np.array([[24, -80, 35, -39], [0, 180, 22, 0], [11, 180, 11, 0], [0, 0, 45, 0]], float)
+    lights, views = angles_to_vector(S[:, 2], S[:, 3]), S[:, :2]
+    v = angles_to_vector(views[:, 0], views[:, 1])
+    c = np.clip(reflectance(*slopes(h), (v + lights) / np.linalg.norm(v + lights, axis=1, keepdims=True)), 0, 1)
+    m = 0.12
+    I = render(h, rho, lights) + 0.15 * (m * m / (c * c * (m * m - 1) + 1)) ** 2
+    I = I / np.percentile(I, 99)
+
+    def slope_rms(z):
+        gy, gx = np.gradient(remove_plane(z))
+        return float(np.sqrt(np.mean(gx ** 2 + gy ** 2)))
+
+    lam = fit(I, lights, None, "hfs", HFSParams(parallax=False), views=views)
+    glo = fit(I, lights, None, "hfs", HFSParams(parallax=False, gloss=True), views=views)
+    true = slope_rms(h)
+    assert slope_rms(lam.height) > 1.15 * true  # highlights read as tilt toward the light
+    assert abs(slope_rms(glo.height) / true - 1.0) < 0.06
+    assert glo.log["gloss"]["alpha"] == pytest.approx(m, rel=0.25)
+    with pytest.raises(ValueError, match="views"):
+        fit(I, lights, None, "hfs", HFSParams(gloss=True))
 
 
 def test_footprint_filter_is_a_symmetric_mean_preserving_blur():
@@ -410,3 +446,64 @@ def test_pcg_minimises_an_ill_conditioned_quadratic():
                        precond=1.0 / d, maxiter=50, ftol=1e-14)
     np.testing.assert_allclose(res.x, b / d, rtol=1e-6, atol=1e-8)
     assert res.nfev <= 2 * res.nit + 2
+
+
+@pytest.fixture(scope="module")
+def independent_sets(tmp_path_factory):
+    """A relief rendered by the numpy renderer (not Mitsuba), matte and with a GGX lobe (α 0.15),
+    frontal view, 12 lights: four for recovery, eight held out to decide the glossy lobe."""
+    from mitsuba_btf.materials import smooth_noise
+    from mitsuba_btf.render import independent
+    rng = np.random.default_rng(3)
+    h = 2.0 * smooth_noise((40, 40), rng, 4.0)
+    a = np.full((40, 40, 3), 0.5, np.float32)
+    S = np.array([[0.0, 0.0, t, p] for t in (30.0, 45.0, 60.0) for p in (20.0, 110.0, 200.0, 290.0)])
+    sets = {}
+    for name, lobe in (("matte", None), ("glossy", independent.GGXLobe(alpha=0.15, weight=1.0, f0=0.04))):
+        d = tmp_path_factory.mktemp("ind") / name
+        write_sample_set(d, [independent.render(h, a, s, lobe=lobe) for s in S], S, rectified=True, material=name)
+        sets[name] = load_sample_set(d)
+    return sets, independent.normals(h)
+
+
+def test_auto_gloss_keeps_the_lobe_only_where_held_out_images_want_it(independent_sets):
+    from mitsuba_btf.recovery.pipeline import keeps_lobe
+    sets, nt = independent_sets
+    inner = np.s_[4:-4, 4:-4]
+
+    def err(r):
+        return angular_error_deg(r.normals[inner], nt[inner])
+
+    matte = recover(sets["matte"], method="hfs")  # gloss="auto" by default
+    g = matte.info["gloss"]
+    assert g["mode"] == "auto" and not g["used"] and len(g["heldout_images"]) == 8
+    assert not keeps_lobe(g["heldout_mse"]["lambert"], g["heldout_mse"]["gloss"])
+    assert np.array_equal(matte.normals, recover(sets["matte"], method="hfs", gloss=False).normals)
+    lam = recover(sets["glossy"], method="hfs", gloss=False)
+    glo = recover(sets["glossy"], method="hfs")
+    g = glo.info["gloss"]
+    assert g["used"] and g["heldout_mse"]["gloss"] < 0.5 * g["heldout_mse"]["lambert"]
+    assert g["alpha"] == pytest.approx(0.15, rel=0.3)
+    assert err(glo) < 0.4 * err(lam) and err(lam) > 2.0  # the Lambertian fit tilts toward the highlights
+    assert recover(sets["glossy"], method="ps").info["gloss"] is None  # hfs only
+    with pytest.raises(InputError, match="^gloss: must be"):
+        recover(sets["glossy"], method="hfs", gloss="yes")
+
+
+def test_recover_cli_gloss_flag(independent_sets, tmp_path):
+    sets, _ = independent_sets
+    for flag, mode in (("on", "on"), ("off", None), ("auto", "auto")):
+        r = run_cli("recover", sets["glossy"].root, tmp_path / flag, "--gloss", flag)
+        assert r.returncode == 0, r.stderr
+        g = json.loads((tmp_path / flag / "recover.json").read_text())["gloss"]
+        assert (g or {}).get("mode") == mode and (g is None or g["used"])
+
+
+def test_the_lobe_must_lower_the_held_out_error_by_a_margin():
+    """Measured held-out errors (tuning materials): rough plastic's lobe is kept, the spurious
+    lobes of plaster and pebbles (a 0.4-1.5 % lower error) are not."""
+    from mitsuba_btf.recovery.pipeline import keeps_lobe
+    assert keeps_lobe(0.008103, 0.006922)  # rough plastic, the demo's chain
+    for lam, glo in ((0.00595, 0.00586), (0.00682, 0.00676), (0.0014402, 0.0014191)):  # plaster, pebbles
+        assert not keeps_lobe(lam, glo)
+    assert not keeps_lobe(0.001, 0.001) and keeps_lobe(0.001, 0.0009)

@@ -30,6 +30,16 @@ point samples, as the paper does.
 With one constant ``ρ``, ``α ≡ 1`` and a constant ``λ`` (``constant_albedo``)
 this is the original Leclerc–Bobick energy extended to several images.
 
+Gloss (an extension; ``halves`` given): a glossy surface adds a highlight
+where the normal meets image ``k``'s half vector ``h_k``, and a Lambertian
+fit explains it away by tilting the normals toward the light (steeper
+slopes).  The prediction then gets one global lobe of GGX's shape::
+
+    ρ_ij R_k + s · u(c),   u(c) = (m² / (c² (m² − 1) + 1))²,   c = n · h_k
+
+(peak ``s`` at ``n = h_k``, width ``m``, GGX's α), whose ``log s`` and
+``log m`` are two more unknowns of the same solve.
+
 Differences follow :func:`numpy.gradient` (central inside, one-sided at the
 border) so that :func:`mitsuba_btf.surface.normals_from_height` with
 ``periodic=False`` gives exactly the normals the energy sees.  ``y`` runs
@@ -43,6 +53,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .cg import minimize_pcg
+
+#: Range of the glossy lobe's width ``m`` (GGX α), and its start ``(s, m)``: a dormant lobe grows
+#: only where the data ask for it.
+GLOSS_WIDTH_RANGE = (0.02, 1.0)
+GLOSS_START = (0.02, 0.2)
 
 __all__ = ["HFSProblem", "energy_and_gradient", "energy_terms", "preconditioner", "solve", "ContinuationSchedule",
            "SolveLog", "slopes", "reflectance", "footprint_filter"]
@@ -148,6 +163,11 @@ class HFSProblem:
         One albedo for the whole patch (the original Leclerc–Bobick energy).
     footprint : float
         Side weight ``a`` of the pixel-footprint kernel (module doc); 0: point samples.
+    halves : ndarray, shape ``(K, 3)``, optional
+        Unit half vectors of the images: the prediction gets the glossy lobe (module doc).
+    gloss : ndarray ``(2,)``, optional
+        ``(log s, log m)`` of the lobe (default :data:`GLOSS_START`); the solve's last value
+        is left here (:meth:`unpack` writes it).
     """
 
     images: np.ndarray
@@ -157,6 +177,8 @@ class HFSProblem:
     mu: float | np.ndarray = 0.0
     constant_albedo: bool = False
     footprint: float = 0.0
+    halves: np.ndarray | None = None
+    gloss: np.ndarray | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -168,13 +190,45 @@ class HFSProblem:
 
     def pack(self, z: np.ndarray, rho) -> np.ndarray:
         r = np.atleast_1d(np.mean(rho)) if self.constant_albedo else np.ravel(rho)
-        return np.concatenate([np.ravel(z), r]).astype(np.float64)
+        parts = [np.ravel(z), r]
+        if self.halves is not None:
+            if self.gloss is None:
+                self.gloss = np.log(np.asarray(GLOSS_START, dtype=np.float64))
+            parts.append(np.asarray(self.gloss, dtype=np.float64))
+        return np.concatenate(parts).astype(np.float64)
 
     def unpack(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         H, W = self.shape
         z = x[:H * W].reshape(H, W)
-        rho = np.full((H, W), x[H * W]) if self.constant_albedo else x[H * W:].reshape(H, W)
+        end = len(x)
+        if self.halves is not None:
+            end -= 2
+            self.gloss = np.array(x[end:], dtype=np.float64)
+        rho = np.full((H, W), x[H * W]) if self.constant_albedo else x[H * W:end].reshape(H, W)
         return z, rho
+
+    def lobe(self) -> tuple[float, float] | None:
+        """The glossy lobe's ``(s, m)`` (images' scale, GGX α), or None without one."""
+        if self.halves is None:
+            return None
+        g = self.gloss if self.gloss is not None else np.log(GLOSS_START)
+        return float(np.exp(min(g[0], 5.0))), float(np.exp(np.clip(g[1], *np.log(GLOSS_WIDTH_RANGE))))
+
+    def gloss_terms(self, p: np.ndarray, q: np.ndarray):
+        """The lobe at slopes ``p, q``: ``(s u, s du/dc, s du/dlog m, c)``, each ``(K, H, W)``; None without one."""
+        if self.halves is None:
+            return None
+        s, m = self.lobe()
+        inside = float(GLOSS_WIDTH_RANGE[0] < m < GLOSS_WIDTH_RANGE[1])  # clamped: no gradient
+        c = np.clip(reflectance(p, q, self.halves), 0.0, 1.0)
+        m2 = m * m
+        c2 = c * c
+        t = m2 / (c2 * (m2 - 1.0) + 1.0)  # u = t², dT/dc = 2c (m² − 1), dT/dlog m = 2 m² c²
+        su = s * t * t
+        k = su * t / m2  # s m⁴ / T³
+        du_dc = (-4.0 * (m2 - 1.0)) * k * c
+        du_dlogm = (inside * 4.0) * k * (1.0 - c2)
+        return su, du_dc, du_dlogm, c
 
 
 def energy_terms(problem: HFSProblem, z: np.ndarray, rho: np.ndarray) -> dict:
@@ -182,7 +236,11 @@ def energy_terms(problem: HFSProblem, z: np.ndarray, rho: np.ndarray) -> dict:
     n = z.size
     p, q = slopes(z)
     R = reflectance(p, q, problem.lights)
-    r = footprint_filter(rho[None] * R, problem.footprint) - problem.images
+    pred = rho[None] * R
+    gl = problem.gloss_terms(p, q)
+    if gl is not None:
+        pred = pred + gl[0]
+    r = footprint_filter(pred, problem.footprint) - problem.images
     ez = _curvature_energy(z, problem.lam)[0]
     er = 0.0 if problem.constant_albedo else _curvature_energy(rho, problem.mu_map)[0]
     return {"data": float(np.sum(problem.alpha * r * r)) / n, "smooth": float(ez) / n, "albedo": float(er) / n}
@@ -215,6 +273,9 @@ def energy_and_gradient(x: np.ndarray, problem: HFSProblem) -> tuple[float, np.n
         R[k] -= L[k, 1] * qw
         R[k] += L[k, 2] * inv_w
         np.multiply(R[k], rho, out=ar[k])
+    gl = problem.gloss_terms(p, q)
+    if gl is not None:
+        ar += gl[0]
     ar = footprint_filter(ar, problem.footprint)
     ar -= problem.images  # the residual r
     e_data = np.einsum("khw,khw,khw->", problem.alpha, ar, ar)
@@ -228,6 +289,15 @@ def energy_and_gradient(x: np.ndarray, problem: HFSProblem) -> tuple[float, np.n
     f = 2.0 * rho * inv_w
     gp = f * (-sx - arR * pw)
     gq = f * (sy + arR * qw)  # the sign of q = −∂z/∂row folded in
+    g_gloss = []
+    if gl is not None:
+        # The lobe depends on the slopes through c = n · h_k just as R_k does through n · L_k.
+        hv = problem.halves
+        bs = ar * gl[1]
+        bsc = np.einsum("khw,khw->hw", bs, gl[3])
+        gp += 2.0 * inv_w * (-np.einsum("k,khw->hw", hv[:, 0], bs) - bsc * pw)
+        gq += 2.0 * inv_w * (np.einsum("k,khw->hw", hv[:, 1], bs) + bsc * qw)
+        g_gloss = [np.array([2.0 * np.einsum("khw,khw->", ar, gl[0]), 2.0 * np.einsum("khw,khw->", ar, gl[2])])]
     gz = _d1_t(gp, 1, np.zeros_like(z))
     _d1_t(gq, 0, gz)
     e_smooth, g_smooth = _curvature_energy(z, problem.lam)
@@ -240,7 +310,7 @@ def energy_and_gradient(x: np.ndarray, problem: HFSProblem) -> tuple[float, np.n
         e_alb, g_alb = _curvature_energy(rho, problem.mu_map)
         grho = (grho + g_alb).ravel()
     e = (e_data + e_smooth + e_alb) / n
-    return float(e), np.concatenate([gz.ravel(), grho]) / n
+    return float(e), np.concatenate([gz.ravel(), grho] + g_gloss) / n
 
 
 @dataclass
@@ -297,7 +367,15 @@ def preconditioner(problem: HFSProblem, x: np.ndarray) -> np.ndarray:
         drho = np.atleast_1d(drho.sum())
     else:
         drho = (drho + 24.0 * problem.mu_map).ravel()
-    d = np.concatenate([dz.ravel(), drho]) / z.size
+    parts = [dz.ravel(), drho]
+    gl = problem.gloss_terms(p, q)
+    if gl is not None:
+        # Both curvatures vanish with the lobe's height: floor it, so that a dormant lobe takes small steps.
+        s = problem.lobe()[0]
+        f2 = (max(s, 0.05) / s) ** 2
+        parts.append(2.0 * gain * f2 * np.array([np.einsum("khw,khw,khw->", problem.alpha, gl[0], gl[0]),
+                                                 np.einsum("khw,khw,khw->", problem.alpha, gl[2], gl[2])]))
+    d = np.concatenate(parts) / z.size
     return 1.0 / np.maximum(d, 1e-12 * max(float(d.max()), 1e-300))
 
 

@@ -21,6 +21,10 @@
     between texel centres, which fine relief such as terrycloth's loops
     needs).  Defaults were tuned on seed-0 and seed-3 captures of the four
     built-in materials (see ``scripts/bench_recover.py``).
+    With ``gloss`` (needs the views) the prediction also carries one global
+    glossy lobe around each image's half vector, fitted with the heights
+    (:mod:`.hfs` module doc), and the classification compares the images
+    with the lobe taken off.
 
 ``hfs-basic`` (the original Leclerc–Bobick energy, the paper's Fig. 3b)
     Eq. 3 summed over the same images: one constant albedo, every pixel
@@ -41,14 +45,16 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.ndimage import zoom
 
+from ..directions import angles_to_vector
 from ..surface import normals_from_height
 from . import weights as W
-from .hfs import ContinuationSchedule, HFSProblem, SolveLog, energy_terms, solve
+from .hfs import (ContinuationSchedule, HFSProblem, SolveLog, energy_terms, footprint_filter, reflectance, slopes,
+                  solve)
 from .integrate import integrate_normals, remove_plane
 from .photometric_stereo import woodham
 from .registration import parallax_offsets, undo_parallax
 
-__all__ = ["HFSParams", "Fit", "fit", "METHODS"]
+__all__ = ["HFSParams", "Fit", "fit", "METHODS", "prediction_error"]
 
 METHODS = ("hfs", "hfs-basic", "ps")
 
@@ -99,6 +105,10 @@ class HFSParams:
         (:mod:`hfs` module doc): 1/8 for box pixels over a surface
         interpolated between texel centres, 0 for point samples (the
         paper); ``hfs`` only, on the finest level.
+    gloss : bool
+        Fit a global glossy lobe with the heights (:mod:`.hfs` module doc);
+        ``hfs`` only, needs the views.  :func:`mitsuba_btf.recovery.recover`
+        decides it per sample set (``gloss="auto"``).
     """
 
     lam: float = 0.001
@@ -118,6 +128,7 @@ class HFSParams:
     init: str = "flat"
     levels: int = 2
     footprint: float = 0.125
+    gloss: bool = False
 
     def __post_init__(self):
         if not 0.0 <= self.footprint < 1.0 / 3.0:
@@ -146,7 +157,8 @@ class Fit:
     weights : ndarray ``(K, H, W)``
         The final α_k(i, j).
     log : dict
-        ``{"energies": [...per continuation step / round...], "rounds": [...]}``.
+        ``{"energies": [...per continuation step / round...], "rounds": [...]}``, and
+        with ``gloss`` ``"gloss": {"height": s, "alpha": m}`` (images' scale, GGX α).
     """
 
     height: np.ndarray
@@ -188,7 +200,7 @@ def _solve_pyramid(problem: HFSProblem, mask: np.ndarray, levels: int, schedule:
         p = probs[-1]
         mu = p.mu if np.ndim(p.mu) == 0 else _down2(p.mu_map)
         probs.append(HFSProblem(_down2(p.images), p.lights, _down2(p.alpha), 0.25 * _down2(p.lam),
-                                mu, p.constant_albedo))
+                                mu, p.constant_albedo, halves=p.halves, gloss=p.gloss))
         masks.append(_down2(masks[-1]))
     z = rho = None
     for lev in range(len(probs) - 1, -1, -1):
@@ -204,6 +216,7 @@ def _solve_pyramid(problem: HFSProblem, mask: np.ndarray, levels: int, schedule:
             z = 2.0 * _up_to(z, p.shape)
             rho = _up_to(rho, p.shape)
             sched = ContinuationSchedule((1.0,), schedule.maxiter * 2 ** lev, schedule.ftol)
+            p.gloss = probs[lev + 1].gloss  # the coarser level's lobe starts this one
         z, rho = solve(p, z, rho, sched, log)
     return z, rho
 
@@ -273,8 +286,23 @@ def fit(images: np.ndarray, lights: np.ndarray, mask: np.ndarray | None = None, 
     alpha = W.pixel_weights(labels, mask, params.outlier_weight)
     slog = SolveLog()
 
+    halves = None
+    if robust and params.gloss:
+        if views is None:
+            raise ValueError("gloss needs the views of the images")
+        halves = _half_vectors(L, views)
+    lobe = {"gloss": None}  # carried from solve to solve
+
     def make_problem(I, alpha):
-        return HFSProblem(I, L, alpha, lam, mu, constant_albedo=not robust, footprint=footprint)
+        return HFSProblem(I, L, alpha, lam, mu, constant_albedo=not robust, footprint=footprint,
+                          halves=halves, gloss=lobe["gloss"])
+
+    def gloss_image(problem, z):
+        # What the lobe adds to each image at heights z (0 without one), as the energy sees it.
+        if halves is None:
+            return 0.0
+        lobe["gloss"] = problem.gloss
+        return footprint_filter(problem.gloss_terms(*slopes(z))[0], footprint)
 
     if params.init == "ps":
         n, rho = woodham(I, L, alpha if robust else None)
@@ -299,15 +327,73 @@ def fit(images: np.ndarray, lights: np.ndarray, mask: np.ndarray | None = None, 
     kappas = np.geomspace(params.kappa_start, params.kappa, params.rounds) if params.rounds > 1 else [params.kappa]
     for r, kappa in enumerate(kappas if robust else []):
         I = register(z)
-        labels, alpha = classify(I, normals_from_height(z, periodic=False), rho, kappa)
+        g = gloss_image(problem, z)
+        labels, alpha = classify(I - g, normals_from_height(z, periodic=False), rho, kappa)
         problem = make_problem(I, alpha)
         log["rounds"].append({"kappa": float(kappa),
                               "shadow_fraction": float(np.mean(labels[:, mask] == W.SHADOW)),
                               "highlight_fraction": float(np.mean(labels[:, mask] == W.HIGHLIGHT))})
         if r < params.rounds - 1:
             z, rho = solve(problem, z, rho, refine, slog)
+    if halves is not None:
+        s_, m_ = problem.lobe()
+        log["gloss"] = {"height": s_, "alpha": m_}
     log["steps"] = slog.steps
     log["final_terms"] = energy_terms(problem, z, np.broadcast_to(rho, (H, Wd)))
     n = normals_from_height(z, periodic=False)
     rho = np.broadcast_to(rho, (H, Wd)).copy()
     return Fit(z, rho, n, labels, alpha, log)
+
+
+def _half_vectors(lights: np.ndarray, views: np.ndarray) -> np.ndarray:
+    v = np.asarray(views, dtype=np.float64)
+    h = angles_to_vector(v[:, 0], v[:, 1]) + np.asarray(lights, dtype=np.float64)
+    return h / np.linalg.norm(h, axis=1, keepdims=True)
+
+
+def prediction_error(f: Fit, images: np.ndarray, lights: np.ndarray, views: np.ndarray,
+                     mask: np.ndarray | None = None, params: HFSParams | None = None) -> float:
+    """Mean squared error with which a fit predicts *other* images of the same surface.
+
+    The prediction is the fit's model (Lambertian, plus its glossy lobe when
+    it has one) seen through the pixel footprint, on the images re-registered
+    with the fit's heights (``params.parallax``); shadowed pixels (the fit
+    predicts ``n · L ≤ 0``, or :func:`weights.dark_pixels`) are left out.
+    Held-out images judge whether the lobe describes the surface or only
+    absorbs the fitted images' misfit.
+
+    Parameters
+    ----------
+    f : Fit
+    images : ndarray ``(J, H, W)``
+        In the scale of the images ``f`` was fitted to.
+    lights : ndarray ``(J, 3)``
+    views : ndarray ``(J, 2)``
+        Degrees.
+    mask : ndarray of bool ``(H, W)``, optional
+    params : HFSParams, optional
+        Those of the fit.
+    """
+    params = params or HFSParams()
+    I = np.asarray(images, dtype=np.float64)
+    L = np.asarray(lights, dtype=np.float64)
+    mask = np.ones(I.shape[1:], bool) if mask is None else np.asarray(mask, bool)
+    z = np.asarray(f.height, dtype=np.float64)
+    if params.parallax:
+        off = parallax_offsets(views)
+        if np.any(off):
+            I = undo_parallax(I, remove_plane(z, mask), off)
+    p, q = slopes(z)
+    R = reflectance(p, q, L)
+    pred = np.asarray(f.albedo, dtype=np.float64)[None] * R
+    lobe = f.log.get("gloss")
+    if lobe:
+        prob = HFSProblem(I, L, np.ones_like(I), np.zeros(I.shape[1:]), halves=_half_vectors(L, views),
+                          gloss=np.log([lobe["height"], lobe["alpha"]]))
+        pred = pred + prob.gloss_terms(p, q)[0]
+    pred = footprint_filter(pred, params.footprint)
+    ok = (R > 0) & ~W.dark_pixels(I, L, mask) & mask[None]
+    if not ok.any():
+        return float("inf")
+    r = (I - pred)[ok]
+    return float(np.mean(r * r))

@@ -17,6 +17,16 @@ images under a unit-irradiance light (the convention of
 and ``albedo.exr`` is the reflectance ρ.  For photographs of unknown light
 power it is ρ up to one global factor.  Colour albedo: the gray fit's ρ times
 each channel's ratio to gray, averaged over the normal pixels of the images.
+
+Gloss (``gloss="auto"``, ``hfs`` only): a Lambertian fit of a glossy
+material explains its highlights by tilting the normals toward the light
+(rough plastic: slopes ~25 % too steep).  Recovery therefore fits twice,
+Lambertian and with one global glossy lobe (:mod:`.hfs`), and keeps the
+model that better predicts *held-out* images of the set: the next
+:data:`HELDOUT` lowest-cost candidates of the automatic choice, which
+neither fit saw.  The lobe is kept only where it lowers their error by
+:data:`GLOSS_MIN_GAIN` (:func:`keeps_lobe`): one that only absorbs the
+fitted images' misfit (matte materials) does not.
 """
 
 from __future__ import annotations
@@ -27,7 +37,7 @@ import os
 import shutil
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -35,12 +45,27 @@ import numpy as np
 from ..errors import InputError
 from ..io.images import to_gray, write_image, write_png
 from ..io.samples import SAMPLES_JSON, SampleSet, load_sample_set
-from .methods import METHODS, HFSParams, fit
+from .methods import METHODS, HFSParams, fit, prediction_error
 from .registration import rectify_and_register
-from .select import check_images, image_stats, lights_of, pick_images
+from .select import check_images, image_stats, lights_of, pick_images, rank_images
 from .weights import NORMAL
 
-__all__ = ["RecoveryResult", "recover", "recover_to_folder", "choose_images"]
+__all__ = ["RecoveryResult", "recover", "recover_to_folder", "choose_images", "HELDOUT", "GLOSS_MIN_GAIN",
+           "keeps_lobe"]
+
+#: Held-out images that decide ``gloss="auto"`` (the automatic choice's other candidates).
+HELDOUT = 16
+
+#: The share by which the glossy lobe must lower the held-out prediction error to be kept.  A lobe
+#: that describes the material lowers it by much more (rough plastic: 15 %); the lobes a matte
+#: surface's misfit grows lower it by noise-level amounts (pebbles, plaster: 0.4-1.5 %, and narrow
+#: lobes at the width's lower bound), and they flatten the relief.  Chosen on the tuning materials.
+GLOSS_MIN_GAIN = 0.05
+
+
+def keeps_lobe(heldout_mse_lambert: float, heldout_mse_gloss: float) -> bool:
+    """Whether ``gloss="auto"`` keeps the glossy fit: its held-out error is :data:`GLOSS_MIN_GAIN` lower."""
+    return bool(heldout_mse_gloss < (1.0 - GLOSS_MIN_GAIN) * heldout_mse_lambert)
 
 
 @dataclass
@@ -95,15 +120,7 @@ def choose_images(sample_set: SampleSet, images="auto", n: int = 4) -> list[int]
             return list(range(N))
         if images != "auto":
             raise InputError(None, f"images must be 'auto', 'all' or a list of indices, got {images!r}")
-        L = lights_of(sample_set.settings)
-        m = sample_set.mask() if sample_set.rectified else None
-        grays = [to_gray(sample_set.image(i)) for i in range(N)]
-        for i, g in enumerate(grays):
-            if g.shape != grays[0].shape:
-                raise InputError(sample_set.files[i], f"size {g.shape[1]}x{g.shape[0]} differs from "
-                                 f"{grays[0].shape[1]}x{grays[0].shape[0]} of {sample_set.files[0].name}")
-        stats = image_stats(grays, L, m)
-        return pick_images(sample_set.settings, stats, n=n, where=where)
+        return pick_images(sample_set.settings, _set_stats(sample_set), n=n, where=where)
     idx = [int(i) for i in images]
     bad = [i for i in idx if not 0 <= i < N]
     if bad:
@@ -113,6 +130,18 @@ def choose_images(sample_set: SampleSet, images="auto", n: int = 4) -> list[int]
     if len(idx) < 3:
         raise InputError(where, f"recovery needs at least 3 images, got {len(idx)} ({idx})")
     return idx
+
+
+def _set_stats(sample_set: SampleSet):
+    """:func:`image_stats` of every image of a set (all must have one size)."""
+    L = lights_of(sample_set.settings)
+    m = sample_set.mask() if sample_set.rectified else None
+    grays = [to_gray(sample_set.image(i)) for i in range(len(sample_set))]
+    for i, g in enumerate(grays):
+        if g.shape != grays[0].shape:
+            raise InputError(sample_set.files[i], f"size {g.shape[1]}x{g.shape[0]} differs from "
+                             f"{grays[0].shape[1]}x{grays[0].shape[0]} of {sample_set.files[0].name}")
+    return image_stats(grays, L, m)
 
 
 def _crop_and_resize(stack: list, valid: np.ndarray, crop, size):
@@ -138,7 +167,7 @@ def _crop_and_resize(stack: list, valid: np.ndarray, crop, size):
 
 
 def recover(samples, images="auto", method: str = "hfs", size: int | None = None, crop=None,
-            params: HFSParams | None = None) -> RecoveryResult:
+            params: HFSParams | None = None, gloss="auto") -> RecoveryResult:
     """Recover a height field, albedo and normals from a sample set.
 
     Parameters
@@ -156,6 +185,10 @@ def recover(samples, images="auto", method: str = "hfs", size: int | None = None
     crop : sequence of 4 int, optional
         ``x, y, w, h`` of the rectified images, pixels (before ``size``).
     params : HFSParams, optional
+    gloss : ``"auto"`` | bool
+        ``hfs`` only: fit a glossy lobe with the heights (True), not (False),
+        or keep whichever model predicts the held-out images better (module doc).
+        Overrides ``params.gloss``.
 
     Returns
     -------
@@ -184,7 +217,19 @@ def recover(samples, images="auto", method: str = "hfs", size: int | None = None
     if not scale > 0:
         raise InputError(where, f"images {idx} are black inside the mask")
     params = params or HFSParams()
-    f = fit(I / scale, L, valid, method, params, views=s.settings[idx, :2])
+    if gloss not in ("auto", True, False):
+        raise InputError(None, f"must be 'auto', True or False, got {gloss!r}", param="gloss")
+    views = s.settings[idx, :2]
+    gloss_info = None
+    if method != "hfs" or gloss is False:
+        f = fit(I / scale, L, valid, method, replace(params, gloss=False), views=views)
+    elif gloss is True:
+        f = fit(I / scale, L, valid, method, replace(params, gloss=True), views=views)
+        gloss_info = {"mode": "on", "used": True}
+    else:
+        f, gloss_info = _fit_choosing_gloss(s, idx, I / scale, L, valid, views, params, scale, crop, size)
+    if gloss_info is not None and gloss_info["used"]:
+        gloss_info.update(peak_radiance=f.log["gloss"]["height"] * scale, alpha=f.log["gloss"]["alpha"])
 
     h = f.height - float(f.height[valid].mean())
     rho = math.pi * scale * f.albedo
@@ -210,11 +255,37 @@ def recover(samples, images="auto", method: str = "hfs", size: int | None = None
         "energies": f.log.get("steps", []),
         "final_energy_terms": f.log.get("final_terms"),
         "classification": f.log.get("rounds", []),
+        "gloss": gloss_info,
         "time_s": time.perf_counter() - t0,
     }
     return RecoveryResult(height=h.astype(np.float32), albedo=np.asarray(albedo, dtype=np.float32),
                           normals=np.asarray(f.normals, dtype=np.float32),
                           weights=f.weights.astype(np.float32), labels=f.labels, mask=valid, info=info)
+
+
+def _fit_choosing_gloss(s: SampleSet, idx, I, L, valid, views, params: HFSParams, scale, crop, size):
+    """Fit without and with the glossy lobe; keep the one that predicts held-out images better."""
+    ho = [int(i) for i in rank_images(s.settings, _set_stats(s)) if int(i) not in idx][:HELDOUT]
+    info = {"mode": "auto", "heldout_images": ho}
+    if not ho:
+        info.update(used=False, why="no held-out image")
+        return fit(I, L, valid, "hfs", replace(params, gloss=False), views=views), info
+    # The two fits are independent and their array work releases the GIL: on two threads the
+    # choice costs about the glossy fit alone.  Each fit is deterministic, so the result does not
+    # depend on the threads.
+    from concurrent.futures import ThreadPoolExecutor
+    with ThreadPoolExecutor(2) as pool:
+        fits = [pool.submit(fit, I, L, valid, "hfs", replace(params, gloss=g), views=views) for g in (False, True)]
+        lam, glo = (f.result() for f in fits)
+    ref = int(np.argmin(s.settings[idx, 0]))
+    reg = rectify_and_register(s, [idx[ref]] + ho, reference=0)
+    imgs, v = _crop_and_resize(reg.images[1:], reg.valid, crop, size)
+    J = _gray_stack(imgs) / scale
+    Lh, Vh = lights_of(s.settings[ho]), s.settings[ho, :2]
+    e_lam = prediction_error(lam, J, Lh, Vh, valid & v, params)
+    e_glo = prediction_error(glo, J, Lh, Vh, valid & v, params)
+    info.update(heldout_mse={"lambert": e_lam, "gloss": e_glo}, used=keeps_lobe(e_lam, e_glo))
+    return (glo if info["used"] else lam), info
 
 
 def _previous_weight_maps(out: Path) -> set:
@@ -260,10 +331,10 @@ def write_result(result: RecoveryResult, out) -> Path:
 
 
 def recover_to_folder(samples, out, images="auto", method: str = "hfs", size: int | None = None, crop=None,
-                      params: HFSParams | None = None) -> RecoveryResult:
+                      params: HFSParams | None = None, gloss="auto") -> RecoveryResult:
     """:func:`recover`, then write the result into ``out`` (nothing is written if recovery fails)."""
     from ..io.atomic import check_output
     check_output(out, overwrite=True, folder=True, inputs=(samples.root if isinstance(samples, SampleSet) else samples,))
-    res = recover(samples, images=images, method=method, size=size, crop=crop, params=params)
+    res = recover(samples, images=images, method=method, size=size, crop=crop, params=params, gloss=gloss)
     write_result(res, out)
     return res

@@ -34,7 +34,7 @@ from ..directions import angles_to_vector
 from ..errors import InputError
 from .weights import dark_pixels
 
-__all__ = ["ImageStats", "image_stats", "light_conditioning", "pick_images", "check_images",
+__all__ = ["ImageStats", "image_stats", "light_conditioning", "pick_images", "rank_images", "image_cost", "check_images",
            "lights_of", "MAX_SHADOW_FRACTION", "MIN_CONDITIONING"]
 
 #: Images with more shadowed pixels than this are unusable.
@@ -92,6 +92,18 @@ def lights_of(settings: np.ndarray) -> np.ndarray:
     return angles_to_vector(s[:, 2], s[:, 3])
 
 
+def image_cost(settings: np.ndarray, stats: ImageStats, w_view: float = 1.0) -> np.ndarray:
+    """The cost ``c_k`` of every image (module doc): shadowed and specular fractions plus the view's obliqueness."""
+    settings = np.asarray(settings, dtype=np.float64)
+    return stats.shadow + stats.highlight + w_view * np.tan(np.radians(settings[:, 0]))
+
+
+def rank_images(settings: np.ndarray, stats: ImageStats, w_view: float = 1.0) -> np.ndarray:
+    """The usable images (not almost entirely in shadow), lowest cost ``c_k`` first (module doc)."""
+    usable = np.nonzero(stats.shadow <= MAX_SHADOW_FRACTION)[0]
+    return usable[np.argsort(image_cost(settings, stats, w_view)[usable], kind="stable")]
+
+
 def pick_images(settings: np.ndarray, stats: ImageStats, n: int = 4, candidates: int = 20,
                 w_view: float = 1.0, w_outlier: float = 4.0, where=None) -> list[int]:
     """Choose ``n`` images: distinct, well-spread lights, few shadowed or specular pixels, near-frontal views.
@@ -126,8 +138,8 @@ def pick_images(settings: np.ndarray, stats: ImageStats, n: int = 4, candidates:
     if len(usable) < 3:
         raise InputError(where, f"only {len(usable)} of {len(settings)} images are not almost entirely in "
                                f"shadow; recovery needs at least 3")
-    cost = stats.shadow + stats.highlight + w_view * np.tan(np.radians(settings[:, 0]))
-    order = usable[np.argsort(cost[usable], kind="stable")][:max(candidates, n)]
+    cost = image_cost(settings, stats, w_view)
+    order = rank_images(settings, stats, w_view)[:max(candidates, n)]
     n = min(n, len(order))
     L = lights_of(settings)
     combos = np.array(list(itertools.combinations(order, n)))
