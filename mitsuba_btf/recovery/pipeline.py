@@ -57,9 +57,10 @@ __all__ = ["RecoveryResult", "recover", "recover_to_folder", "choose_images", "H
 HELDOUT = 16
 
 #: The share by which the glossy lobe must lower the held-out prediction error to be kept.  A lobe
-#: that describes the material lowers it by much more (rough plastic: 15 %); the lobes a matte
-#: surface's misfit grows lower it by noise-level amounts (pebbles, plaster: 0.4-1.5 %, and narrow
-#: lobes at the width's lower bound), and they flatten the relief.  Chosen on the tuning materials.
+#: that describes the material lowers it by much more (rough plastic: 15-20 %); the lobes a matte
+#: surface's misfit grows lower it by small amounts or raise it (plaster at most 1.5 %, often with
+#: narrow lobes at the width's lower bound; pebbles -3 to +8 %), and they flatten the relief.
+#: Chosen on the tuning materials.
 GLOSS_MIN_GAIN = 0.05
 
 
