@@ -16,7 +16,7 @@ Modules, one concern each:
   through the geometry-synthesis coordinate map, relit by template ratios
   (a low-rank, compressible BTF);
 - :mod:`.options` — :class:`SynthesisOptions`, the validated options of a
-  synthesis, each with its default (no Mitsuba import);
+  synthesis, each with its default, checked by parameter name;
 - :mod:`.driver` — :func:`synthesize_btf`, the driver over a list of settings
   writing a resumable BTF file;
 - :mod:`.baselines` — what the paper compares against (Fig. 4: independent

@@ -66,7 +66,6 @@ __all__ = ["SynthesisConfig", "Synthesizer", "synthesize_btf", "REGISTERED_SPATI
 REGISTERED_SPATIAL_WEIGHT = 0.03
 
 
-
 @dataclass
 class SynthesisConfig:
     """:class:`.options.SynthesisOptions` resolved against the inputs: what one synthesis process needs.

@@ -16,8 +16,9 @@ Usage::
     synthesize_btf("samples", "height.exr", "out.btf", albedo="albedo.exr", options=opts)
     synthesize_btf("samples", "height.exr", "out.btf", refs=2)   # the same options as keywords
 
-This module imports neither Mitsuba nor the synthesis stages: options can be
-built and checked before anything heavy loads.
+The module itself uses no renderer: checking options runs no synthesis code
+(it only reads the fields of :class:`.blockcopy.BlockCopyParams` and the type
+:class:`.gloss.GlossLobe`).
 """
 
 from __future__ import annotations
@@ -192,8 +193,8 @@ class SynthesisOptions:
             unknown = sorted(set(self.block) - {f.name for f in fields(BlockCopyParams)})
             if unknown:
                 raise InputError(None, "unknown block-copy parameter(s) " + ", ".join(unknown), param="block")
-        if not (self.template_gloss in ("auto", True, False, None) or isinstance(self.template_gloss, dict)
-                or type(self.template_gloss).__name__ == "GlossLobe"):
+        from .gloss import GlossLobe  # numpy only, as blockcopy
+        if not (self.template_gloss in ("auto", True, False, None) or isinstance(self.template_gloss, (dict, GlossLobe))):
             raise InputError(None, f"must be 'auto', a bool or a lobe, got {self.template_gloss!r}",
                              param="template_gloss")
         if not isinstance(self.settings, (str, os.PathLike)):
