@@ -99,6 +99,49 @@ def test_energy_gradient_matches_finite_differences(constant_albedo, footprint, 
     np.testing.assert_allclose(g, num, rtol=1e-5, atol=1e-8 * np.abs(num).max())
 
 
+@pytest.mark.parametrize("constant_albedo,footprint,gloss", [(False, 0.0, False), (True, 0.125, False),
+                                                            (False, 0.125, True)])
+def test_energy_terms_follow_the_module_formula(constant_albedo, footprint, gloss):
+    # Eq. 5 written out here from the hfs module doc in plain numpy (np.gradient slopes, an explicit
+    # 3 x 3 footprint kernel with replicated edges, the GGX-shaped lobe), independent of the
+    # compiled kernel, on a non-square grid with textured data.
+    from mitsuba_btf.recovery.hfs import energy_terms
+    rng = np.random.default_rng(4)
+    K, H, Wd = 4, 11, 16
+    L = rng.normal(size=(K, 3))
+    L[:, 2] = np.abs(L[:, 2]) + 1.0
+    L /= np.linalg.norm(L, axis=1, keepdims=True)
+    hv = L + [0.0, 0.0, 1.0]
+    hv /= np.linalg.norm(hv, axis=1, keepdims=True)
+    I, alpha, lam, mu = rng.random((K, H, Wd)), rng.random((K, H, Wd)), rng.random((H, Wd)), rng.random((H, Wd))
+    z = 2.0 * rng.normal(size=(H, Wd))
+    rho = np.full((H, Wd), 0.7) if constant_albedo else 0.5 + rng.random((H, Wd))
+    s, m = 0.4, 0.3
+    prob = HFSProblem(I, L, alpha, lam, mu=mu, constant_albedo=constant_albedo, footprint=footprint,
+                      halves=hv if gloss else None, gloss=np.log([s, m]) if gloss else None)
+    got = energy_terms(prob, z, rho)
+
+    gy, gx = np.gradient(z)
+    n = np.stack([-gx, gy, np.ones_like(z)], -1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    pred = rho[None] * np.einsum("hwc,kc->khw", n, L)
+    if gloss:
+        c = np.clip(np.einsum("hwc,kc->khw", n, hv), 0.0, 1.0)
+        pred += s * (m * m / (c * c * (m * m - 1.0) + 1.0)) ** 2
+    a = footprint
+    pad = np.pad(pred, ((0, 0), (1, 1), (1, 1)), mode="edge")
+    k1 = np.array([a, 1.0 - 2.0 * a, a])
+    filt = sum(k1[di] * k1[dj] * pad[:, di:di + H, dj:dj + Wd] for di in range(3) for dj in range(3))
+
+    def curv(f, w):
+        return np.sum(w[:, 1:-1] * np.diff(f, 2, axis=1) ** 2) + np.sum(w[1:-1] * np.diff(f, 2, axis=0) ** 2)
+
+    N = H * Wd
+    assert got["data"] == pytest.approx(np.sum(alpha * (filt - I) ** 2) / N, rel=1e-12)
+    assert got["smooth"] == pytest.approx(curv(z, lam) / N, rel=1e-12)
+    assert got["albedo"] == pytest.approx(0.0 if constant_albedo else curv(rho, mu) / N, rel=1e-12, abs=1e-300)
+
+
 def test_energy_is_zero_at_the_truth_of_a_noise_free_scene():
     h, rho = bumps(24)
     I = render(h, rho, LIGHTS4)

@@ -53,6 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .cg import minimize_pcg
+from .energy import _footprint, _slopes, energy_and_gradient_arrays, lobe_map
 
 #: Range of the glossy lobe's width ``m`` (GGX α), and its start ``(s, m)``: a dormant lobe grows
 #: only where the data ask for it.
@@ -63,43 +64,6 @@ __all__ = ["HFSProblem", "energy_and_gradient", "energy_terms", "preconditioner"
            "SolveLog", "slopes", "reflectance", "footprint_filter"]
 
 
-# -- finite differences (numpy.gradient convention) and their adjoints --
-
-def _d1(z: np.ndarray, axis: int) -> np.ndarray:
-    g = np.empty_like(z)
-    zm = np.moveaxis(z, axis, 0)
-    gm = np.moveaxis(g, axis, 0)
-    gm[1:-1] = 0.5 * (zm[2:] - zm[:-2])
-    gm[0] = zm[1] - zm[0]
-    gm[-1] = zm[-1] - zm[-2]
-    return g
-
-
-def _d1_t(g: np.ndarray, axis: int, out: np.ndarray) -> np.ndarray:
-    """Add the adjoint of :func:`_d1` applied to ``g`` into ``out``."""
-    gm = np.moveaxis(g, axis, 0)
-    om = np.moveaxis(out, axis, 0)
-    om[2:] += 0.5 * gm[1:-1]
-    om[:-2] -= 0.5 * gm[1:-1]
-    om[1] += gm[0]
-    om[0] -= gm[0]
-    om[-1] += gm[-1]
-    om[-2] -= gm[-1]
-    return out
-
-
-def _filter_axis(a: np.ndarray, side: float, axis: int) -> np.ndarray:
-    """``[side, 1 − 2 side, side]`` along ``axis``, edges replicated (a symmetric matrix)."""
-    out = (1.0 - 2.0 * side) * a
-    am = np.moveaxis(a, axis, 0)
-    om = np.moveaxis(out, axis, 0)
-    om[1:] += side * am[:-1]
-    om[:-1] += side * am[1:]
-    om[0] += side * am[0]
-    om[-1] += side * am[-1]
-    return out
-
-
 def footprint_filter(a: np.ndarray, side: float) -> np.ndarray:
     """The pixel-footprint kernel ``[side, 1 − 2 side, side]²`` on the last two axes (module doc).
 
@@ -107,33 +71,14 @@ def footprint_filter(a: np.ndarray, side: float) -> np.ndarray:
     """
     if side == 0.0:
         return a
-    return _filter_axis(_filter_axis(a, side, -1), side, -2)
-
-
-def _curvature_energy(f: np.ndarray, weight: np.ndarray) -> tuple[float, np.ndarray]:
-    """``Σ weight (f_xx² + f_yy²)`` (weights at the centre pixel) and its gradient."""
-    g = np.zeros_like(f)
-    e = 0.0
-    fx = f[:, 2:] - 2.0 * f[:, 1:-1] + f[:, :-2]
-    wx = weight[:, 1:-1] * fx
-    e += np.einsum("ij,ij->", wx, fx)
-    wx *= 2.0
-    g[:, 2:] += wx
-    g[:, :-2] += wx
-    g[:, 1:-1] -= 2.0 * wx
-    fy = f[2:] - 2.0 * f[1:-1] + f[:-2]
-    wy = weight[1:-1] * fy
-    e += np.einsum("ij,ij->", wy, fy)
-    wy *= 2.0
-    g[2:] += wy
-    g[:-2] += wy
-    g[1:-1] -= 2.0 * wy
-    return float(e), g
+    a = np.asarray(a, dtype=np.float64)
+    flat = np.ascontiguousarray(a.reshape((-1,) + a.shape[-2:]))
+    return _footprint(flat, float(side)).reshape(a.shape)
 
 
 def slopes(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(p, q) = (∂z/∂x, ∂z/∂y)`` of heights ``(H, W)`` in the material frame (dimensionless)."""
-    return _d1(z, 1), -_d1(z, 0)
+    return _slopes(np.ascontiguousarray(z, dtype=np.float64))
 
 
 def reflectance(p: np.ndarray, q: np.ndarray, lights: np.ndarray) -> np.ndarray:
@@ -179,6 +124,7 @@ class HFSProblem:
     footprint: float = 0.0
     halves: np.ndarray | None = None
     gloss: np.ndarray | None = None
+    _work: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -207,6 +153,13 @@ class HFSProblem:
         rho = np.full((H, W), x[H * W]) if self.constant_albedo else x[H * W:end].reshape(H, W)
         return z, rho
 
+    def workspace(self) -> tuple[np.ndarray, np.ndarray]:
+        """Scratch arrays of :func:`.energy.energy_and_gradient_arrays`, kept from call to call."""
+        K, H, W = self.images.shape
+        if self._work is None or self._work[0].shape[1:] != (K, H, W):
+            self._work = (np.zeros((8, K, H, W)), np.zeros((11, H, W)))
+        return self._work
+
     def lobe(self) -> tuple[float, float] | None:
         """The glossy lobe's ``(s, m)`` (images' scale, GGX α), or None without one."""
         if self.halves is None:
@@ -221,29 +174,30 @@ class HFSProblem:
         s, m = self.lobe()
         inside = float(GLOSS_WIDTH_RANGE[0] < m < GLOSS_WIDTH_RANGE[1])  # clamped: no gradient
         c = np.clip(reflectance(p, q, self.halves), 0.0, 1.0)
-        m2 = m * m
-        c2 = c * c
-        t = m2 / (c2 * (m2 - 1.0) + 1.0)  # u = t², dT/dc = 2c (m² − 1), dT/dlog m = 2 m² c²
-        su = s * t * t
-        k = su * t / m2  # s m⁴ / T³
-        du_dc = (-4.0 * (m2 - 1.0)) * k * c
-        du_dlogm = (inside * 4.0) * k * (1.0 - c2)
+        su, du_dc, du_dlogm = lobe_map(np.ascontiguousarray(c), s, m * m, inside)
         return su, du_dc, du_dlogm, c
+
+
+def _evaluate(problem: HFSProblem, z: np.ndarray, rho: np.ndarray):
+    """The compiled Eq. 5 (:func:`.energy.energy_and_gradient_arrays`) on the problem's data."""
+    if problem.halves is None:
+        halves, s, m2, inside = np.empty((0, 3)), 0.0, 1.0, 0.0
+    else:
+        s, m = problem.lobe()
+        halves, m2 = np.ascontiguousarray(problem.halves, dtype=np.float64), m * m
+        inside = float(GLOSS_WIDTH_RANGE[0] < m < GLOSS_WIDTH_RANGE[1])  # clamped: no gradient
+    f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+    return energy_and_gradient_arrays(
+        f64(z), f64(np.broadcast_to(rho, z.shape)), f64(problem.lights), f64(problem.images), f64(problem.alpha),
+        f64(np.broadcast_to(problem.lam, z.shape)), f64(problem.mu_map), float(problem.footprint), halves,
+        s, m2, inside, not problem.constant_albedo, *problem.workspace())
 
 
 def energy_terms(problem: HFSProblem, z: np.ndarray, rho: np.ndarray) -> dict:
     """The three terms of Eq. 5 (each divided by the pixel count) for heights and albedo ``(H, W)``."""
+    e_data, e_smooth, e_alb = _evaluate(problem, z, rho)[:3]
     n = z.size
-    p, q = slopes(z)
-    R = reflectance(p, q, problem.lights)
-    pred = rho[None] * R
-    gl = problem.gloss_terms(p, q)
-    if gl is not None:
-        pred = pred + gl[0]
-    r = footprint_filter(pred, problem.footprint) - problem.images
-    ez = _curvature_energy(z, problem.lam)[0]
-    er = 0.0 if problem.constant_albedo else _curvature_energy(rho, problem.mu_map)[0]
-    return {"data": float(np.sum(problem.alpha * r * r)) / n, "smooth": float(ez) / n, "albedo": float(er) / n}
+    return {"data": float(e_data) / n, "smooth": float(e_smooth) / n, "albedo": float(e_alb) / n}
 
 
 def energy_and_gradient(x: np.ndarray, problem: HFSProblem) -> tuple[float, np.ndarray]:
@@ -254,63 +208,13 @@ def energy_and_gradient(x: np.ndarray, problem: HFSProblem) -> tuple[float, np.n
     energy : float
     gradient : ndarray, same shape as ``x``
     """
-    # float64 throughout: a float32 variant runs ~25% faster, but the energy differences of
-    # small CG steps drown in its rounding and the solver ends in other (higher) minima.
     z, rho = problem.unpack(x)
-    H, W = z.shape
+    e_data, e_smooth, e_alb, gz, grho, g_s, g_m = _evaluate(problem, z, rho)
+    parts = [gz.ravel(), np.atleast_1d(grho.sum()) if problem.constant_albedo else grho.ravel()]
+    if problem.halves is not None:
+        parts.append(np.array([g_s, g_m]))
     n = z.size
-    L = problem.lights
-    K = len(L)
-    p, q = slopes(z)
-    inv_w = 1.0 / np.sqrt(1.0 + p * p + q * q)
-    pw, qw = p * inv_w, q * inv_w
-    # Per-image loops over (H, W) planes (in place): K is small, and BLAS threads on
-    # tiny products cost more than they save on a shared machine.
-    R = np.empty_like(problem.images)
-    ar = np.empty_like(problem.images)
-    for k in range(K):
-        np.multiply(pw, -L[k, 0], out=R[k])
-        R[k] -= L[k, 1] * qw
-        R[k] += L[k, 2] * inv_w
-        np.multiply(R[k], rho, out=ar[k])
-    gl = problem.gloss_terms(p, q)
-    if gl is not None:
-        ar += gl[0]
-    ar = footprint_filter(ar, problem.footprint)
-    ar -= problem.images  # the residual r
-    e_data = np.einsum("khw,khw,khw->", problem.alpha, ar, ar)
-    ar *= problem.alpha
-    ar = footprint_filter(ar, problem.footprint)
-    # dR_k/dp = (−x_k − R_k p / w) / w (and alike for q), so the data gradient needs only
-    # Σ_k α r x_k, Σ_k α r y_k and Σ_k α r R_k.
-    sx = np.einsum("k,khw->hw", L[:, 0], ar)
-    sy = np.einsum("k,khw->hw", L[:, 1], ar)
-    arR = np.einsum("khw,khw->hw", ar, R)
-    f = 2.0 * rho * inv_w
-    gp = f * (-sx - arR * pw)
-    gq = f * (sy + arR * qw)  # the sign of q = −∂z/∂row folded in
-    g_gloss = []
-    if gl is not None:
-        # The lobe depends on the slopes through c = n · h_k just as R_k does through n · L_k.
-        hv = problem.halves
-        bs = ar * gl[1]
-        bsc = np.einsum("khw,khw->hw", bs, gl[3])
-        gp += 2.0 * inv_w * (-np.einsum("k,khw->hw", hv[:, 0], bs) - bsc * pw)
-        gq += 2.0 * inv_w * (np.einsum("k,khw->hw", hv[:, 1], bs) + bsc * qw)
-        g_gloss = [np.array([2.0 * np.einsum("khw,khw->", ar, gl[0]), 2.0 * np.einsum("khw,khw->", ar, gl[2])])]
-    gz = _d1_t(gp, 1, np.zeros_like(z))
-    _d1_t(gq, 0, gz)
-    e_smooth, g_smooth = _curvature_energy(z, problem.lam)
-    gz += g_smooth
-    grho = 2.0 * arR
-    if problem.constant_albedo:
-        e_alb = 0.0
-        grho = np.atleast_1d(grho.sum())
-    else:
-        e_alb, g_alb = _curvature_energy(rho, problem.mu_map)
-        grho = (grho + g_alb).ravel()
-    e = (e_data + e_smooth + e_alb) / n
-    return float(e), np.concatenate([gz.ravel(), grho] + g_gloss) / n
+    return float(e_data + e_smooth + e_alb) / n, np.concatenate(parts) / n
 
 
 @dataclass
