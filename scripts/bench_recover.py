@@ -210,20 +210,36 @@ def bench_rock(out: Path) -> None:
 
 def bench_time(out: Path, seed: int, spp: int) -> None:
     print("\n== 3. Time: 200² from 4 images (this machine: 2 cores, shared), median of 3 ==")
-    s = load_sample_set(ensure_capture(out, "pebbles", seed, spp))
+    folder = ensure_capture(out, "pebbles", seed, spp)
+    s = load_sample_set(folder)
     idx = choose_images(s, "auto")
-    for m in ("hfs", "hfs-basic", "ps"):
+    recover(s, images=idx, method="hfs", gloss=True)  # loads (or compiles) the kernels: timed below
+    for m, gloss in (("hfs", "auto"), ("hfs", False), ("hfs", True), ("hfs-basic", "auto"), ("ps", "auto")):
         wall, cpu = [], []
         for _ in range(3):
             t, c = time.perf_counter(), time.process_time()
-            recover(s, images=idx, method=m)
+            recover(s, images=idx, method=m, gloss=gloss)
             wall.append(time.perf_counter() - t)
             cpu.append(time.process_time() - c)
-        print(f"   {m:10s} wall median {statistics.median(wall):5.2f} s  (runs {', '.join(f'{w:.2f}' for w in wall)}; "
-              f"cpu median {statistics.median(cpu):.2f} s)  target ≤ 5 s")
+        label = m if m != "hfs" else f"hfs gloss {'auto' if gloss == 'auto' else ('on' if gloss else 'off')}"
+        print(f"   {label:15s} wall median {statistics.median(wall):5.2f} s  (runs {', '.join(f'{w:.2f}' for w in wall)}; "
+              f"cpu median {statistics.median(cpu):.2f} s)  target ≤ 5 s{'  (the default)' if gloss == 'auto' and m == 'hfs' else ''}")
     t = time.perf_counter()
     choose_images(s, "auto")
     print(f"   (auto-pick over all 205 images, not included above: {time.perf_counter() - t:.2f} s)")
+    # The first recovery after an install compiles the energy kernels (numba); later processes load
+    # them from numba's cache.  Both measured in fresh processes, the first with an empty cache.
+    import os
+    import subprocess
+    import tempfile
+    code = ("import time, sys; t = time.perf_counter(); from mitsuba_btf.recovery import recover; "
+            f"recover({str(folder)!r}, images={list(map(int, idx))}); print(time.perf_counter() - t)")
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        first, second = (float(subprocess.run([sys.executable, "-c", code], env=env, check=True, capture_output=True,
+                                              text=True).stdout.split()[-1]) for _ in range(2))
+    print(f"   a fresh process (import + load + recover, gloss auto): empty kernel cache {first:.1f} s "
+          f"(compiles once per install), then {second:.1f} s")
 
 
 #: Lights of the held-out renders: frontal view, three rings of four (θ 30°, 45°, 60°).
