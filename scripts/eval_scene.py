@@ -89,7 +89,8 @@ from mitsuba_btf.io.samples import load_sample_set  # noqa: E402
 from mitsuba_btf.io.images import linear_to_srgb, read_image, write_image, write_png  # noqa: E402
 from mitsuba_btf.materials import MATERIALS, Material, generate  # noqa: E402
 from mitsuba_btf.pipeline import Pipeline, PipelineConfig  # noqa: E402
-from mitsuba_btf.render.capture import capture, capture_btf  # noqa: E402
+from mitsuba_btf.io.btf import BTF  # noqa: E402
+from mitsuba_btf.render.capture import capture, capture_btf, load_truth  # noqa: E402
 from mitsuba_btf.scenes import bump_height  # noqa: E402
 from mitsuba_btf.synthesis import synthesize_btf  # noqa: E402
 
@@ -100,6 +101,8 @@ SCENES = ("cylinder", "sphere", "plane")
 TILES = {"cylinder": (5, 2, 2 * np.pi * 0.8 / 5), "sphere": (6, 3, np.pi / 3), "plane": (8, 8, 0.5)}
 GT_SEEDS = (1, 2)
 GT_SPP = 16
+#: Settings at which :func:`level_check` compares brightness with the true material.
+LEVEL_SETTINGS = 24
 
 
 # ----------------------------------------------------------------------------- scenes
@@ -181,18 +184,70 @@ def true_bsdf(material: str) -> tuple[dict, str]:
     return dict(m.bsdf), m.albedo_key
 
 
+def true_albedo(work: Path, p: Pipeline) -> np.ndarray:
+    """The albedo map the simulator captured the samples with (``truth/albedo.exr`` of the capture)."""
+    for folder in (p.out / "samples", work / "capture"):
+        if (folder / "truth").is_dir():
+            return load_truth(folder)["albedo"]
+    raise RuntimeError(f"{work}: no truth/ folder beside the samples")
+
+
+def albedo_level(work: Path, p: Pipeline) -> np.ndarray:
+    """Per channel: the true albedo's mean over the carried (recovered, synthesized) albedo's mean.
+
+    The carried albedo is the recovery's *effective* Lambertian reflectance.  On a matte material
+    it is the BSDF's own parameter (ratio ≈ 1); under a coat (``roughplastic`` and the glossy
+    held-out materials) the coat's Fresnel transmission sits between the two, and a ground truth
+    rendered with the effective value as the diffuse parameter is darker than the material
+    (rough plastic: 8 % at the BTF's settings).  The ratio puts the true level back, keeping the
+    carried map's pattern; :func:`level_check` measures what is left.
+    """
+    a = read_image(p.out / "heightsynth" / "albedo.exr").reshape(-1, 3).mean(0)
+    return true_albedo(work, p).reshape(-1, 3).mean(0) / np.maximum(a, 1e-6)
+
+
 def ground_truth(work: Path, p: Pipeline, material: str, seed: int) -> Path:
     from mitsuba_btf.io.settings import resolve_settings
     out = work / f"gt_seed{seed}.btf"
     settings = resolve_settings(p.btf_arguments()["settings"])  # the BTF's own settings
     h = read_image(p.out / "heightsynth" / "height.exr")
-    a = read_image(p.out / "heightsynth" / "albedo.exr")
+    a = read_image(p.out / "heightsynth" / "albedo.exr") * albedo_level(work, p)
     bsdf, key = true_bsdf(material)
     m = Material(material, h[..., 0] if h.ndim == 3 else h, np.clip(a, 0, 1), bsdf, key)
     btf = capture_btf(m, out, settings, seed=seed, spp=GT_SPP, resume=True)
     if btf.missing():
         raise RuntimeError(f"{out}: ground truth incomplete")
     return out
+
+
+def true_material(work: Path, p: Pipeline, material: str) -> Material:
+    """The material the samples were captured from (its own height field and albedo)."""
+    if material in MATERIALS:
+        cfg = p.cfg
+        return generate(material, cfg.capture_size, cfg.seed)
+    return generate_heldout(material, 128, seed=0)
+
+
+def level_check(work: Path, p: Pipeline, material: str, gt: Path, n: int = LEVEL_SETTINGS) -> dict:
+    """Median brightness ratios, per setting, of the ground truth and of the produced BTF to the true material.
+
+    The true material (its own relief and albedo) is captured at ``n`` of the BTF's settings;
+    a ground truth of the same material on the synthesized relief must match its level (a
+    statistically equal relief has the same mean shading), and so should a faithful BTF.
+    """
+    out = work / f"true_level{n}.btf"
+    gtb = BTF.open(gt)
+    idx = np.sort(np.random.default_rng(0).choice(len(gtb.settings), min(n, len(gtb.settings)), replace=False))
+    truth = capture_btf(true_material(work, p, material), out, gtb.settings[idx], spp=GT_SPP, resume=True)
+    ours = BTF.open(p.btf_path)
+
+    def ratio(b: BTF) -> float:
+        r = [float(np.mean(b.image_at(int(i)))) / max(float(np.mean(truth.image_at(j))), 1e-9)
+             for j, i in enumerate(idx)]
+        return round(float(np.median(r)), 4)
+
+    return {"gt": ratio(gtb), "default": ratio(ours), "settings": int(len(idx)),
+            "albedo_level": [round(float(v), 4) for v in albedo_level(work, p)]}
 
 
 def fitted_principled(work: Path, p: Pipeline) -> dict:
@@ -309,7 +364,11 @@ def evaluate_material(out: Path, material: str, variants: dict, width: int, spp:
         btfs[label] = (variant_btf(work, p, label, opts), opts.get("plugin", {}))
     renders = work / "renders"
     renders.mkdir(exist_ok=True)
-    res = {"chain_s": round(t_chain, 1), "gt_s": round(t_gt, 1), "scenes": {}}
+    res = {"chain_s": round(t_chain, 1), "gt_s": round(t_gt, 1), "scenes": {},
+           "level": level_check(work, p, material, gts[0])}
+    lv = res["level"]
+    print(f"  {material}: brightness / true material's (median of {lv['settings']} settings): ground truth "
+          f"{lv['gt']:.3f}, default {lv['default']:.3f} (ground-truth albedo x {lv['albedo_level']})", flush=True)
     fig_rows = []
     for sc in SCENES:
         tu, tv, world = TILES[sc]
