@@ -72,21 +72,24 @@ def write_set(folder, imgs, lights_deg, views=None, rectified=True):
 
 # --- the energy ------------------------------------------------------------------------------
 
+def random_lights_and_halves(rng, K):
+    """K random unit lights in the upper hemisphere and the half vectors of a frontal view."""
+    L = rng.normal(size=(K, 3))
+    L[:, 2] = np.abs(L[:, 2]) + 1.0
+    L /= np.linalg.norm(L, axis=1, keepdims=True)
+    hv = L + np.array([0.0, 0.0, 1.0])
+    return L, hv / np.linalg.norm(hv, axis=1, keepdims=True)
+
+
 @pytest.mark.parametrize("constant_albedo,footprint,gloss", [(False, 0.0, False), (True, 0.0, False),
                                                             (False, 0.125, False), (False, 0.125, True)])
 def test_energy_gradient_matches_finite_differences(constant_albedo, footprint, gloss):
     rng = np.random.default_rng(1)
     K, H, Wd = 3, 7, 9
-    L = rng.normal(size=(K, 3))
-    L[:, 2] = np.abs(L[:, 2]) + 1.0
-    L /= np.linalg.norm(L, axis=1, keepdims=True)
-    halves = None
-    if gloss:  # half vectors of frontal views
-        halves = L + np.array([0.0, 0.0, 1.0])
-        halves /= np.linalg.norm(halves, axis=1, keepdims=True)
+    L, hv = random_lights_and_halves(rng, K)
     prob = HFSProblem(rng.random((K, H, Wd)), L, rng.random((K, H, Wd)), rng.random((H, Wd)),
                       mu=rng.random((H, Wd)), constant_albedo=constant_albedo, footprint=footprint,
-                      halves=halves, gloss=np.log([0.4, 0.3]) if gloss else None)
+                      halves=hv if gloss else None, gloss=np.log([0.4, 0.3]) if gloss else None)
     x = prob.pack(rng.normal(size=(H, Wd)), 0.5 + rng.random((H, Wd)))
     e, g = energy_and_gradient(x, prob)
     num = np.empty_like(x)
@@ -108,11 +111,7 @@ def test_energy_terms_follow_the_module_formula(constant_albedo, footprint, glos
     from mitsuba_btf.recovery.hfs import energy_terms
     rng = np.random.default_rng(4)
     K, H, Wd = 4, 11, 16
-    L = rng.normal(size=(K, 3))
-    L[:, 2] = np.abs(L[:, 2]) + 1.0
-    L /= np.linalg.norm(L, axis=1, keepdims=True)
-    hv = L + [0.0, 0.0, 1.0]
-    hv /= np.linalg.norm(hv, axis=1, keepdims=True)
+    L, hv = random_lights_and_halves(rng, K)
     I, alpha, lam, mu = rng.random((K, H, Wd)), rng.random((K, H, Wd)), rng.random((H, Wd)), rng.random((H, Wd))
     z = 2.0 * rng.normal(size=(H, Wd))
     rho = np.full((H, Wd), 0.7) if constant_albedo else 0.5 + rng.random((H, Wd))
