@@ -3,7 +3,7 @@
 # survivors by name.  Too slow for CI (hours for every scope on two cores): run it by hand.
 #
 # Usage: scripts/mutation.sh [SCOPE ...]
-#   SCOPE: directions | io_btf | plugin | synthesis | options | hfs   (default: all six)
+#   SCOPE: directions | io_btf | plugin | synthesis | options | hfs | energy   (default: all seven)
 #   MUTATION_TESTS: the test files to run instead of the scope's list (quoted, comma-separated, as
 #   in TESTS below), e.g. '"tests/test_btf.py", "tests/test_pack.py"' for a quick partial figure.
 #   MUTATION_DIR (default /tmp/mitsuba-btf-mutation): one scratch copy per scope, so the checkout
@@ -29,6 +29,7 @@ declare -A SOURCES=(
   [synthesis]='"mitsuba_btf/synthesis/blockcopy.py", "mitsuba_btf/synthesis/blend.py", "mitsuba_btf/synthesis/driver.py"'
   [options]='"mitsuba_btf/synthesis/options.py"'
   [hfs]='"mitsuba_btf/recovery/hfs.py"'
+  [energy]='"mitsuba_btf/recovery/energy.py"'
 )
 declare -A TESTS=(
   [directions]='"tests/test_directions.py"'
@@ -37,11 +38,12 @@ declare -A TESTS=(
   [synthesis]='"tests/test_synthesis.py"'
   [options]='"tests/test_synthesis.py", "-k", "option or defaults_from"'
   [hfs]='"tests/test_recovery.py"'
+  [energy]='"tests/test_recovery.py", "-k", "energy or footprint"'
 )
-declare -A TARGET=([directions]=90 [io_btf]=90 [plugin]=90 [synthesis]=80 [options]=90 [hfs]=80)
+declare -A TARGET=([directions]=90 [io_btf]=90 [plugin]=90 [synthesis]=80 [options]=90 [hfs]=80 [energy]=80)
 
 scopes=("$@")
-[ ${#scopes[@]} -gt 0 ] || scopes=(directions io_btf plugin synthesis options hfs)
+[ ${#scopes[@]} -gt 0 ] || scopes=(directions io_btf plugin synthesis options hfs energy)
 status=0
 for scope in "${scopes[@]}"; do
   if [ -z "${SOURCES[$scope]:-}" ]; then
@@ -55,6 +57,10 @@ for scope in "${scopes[@]}"; do
     # The whole package is copied (its data files too); only the scope's modules are mutated.
     printf '\n[tool.mutmut]\nsource_paths = ["mitsuba_btf"]\nalso_copy = ["mitsuba_btf/data", "scripts"]\nonly_mutate = [%s]\npytest_add_cli_args_test_selection = [%s]\n' \
       "${SOURCES[$scope]}" "${MUTATION_TESTS:-${TESTS[$scope]}}" >> "$work/pyproject.toml"
+    # mutmut leaves decorated functions alone, and numba would compile every mutant: the compiled
+    # kernels are mutated as the plain Python functions they are written as (the tests of the scope
+    # use small arrays, so they run uncompiled in seconds).
+    [ "$scope" != energy ] || sed -i '/^@njit(\*\*_JIT)$/d' "$work/mitsuba_btf/recovery/energy.py"
   fi
   echo "== $scope: mutating ${SOURCES[$scope]} (in $work)"
   (cd "$work" && "$mutmut" run --max-children "${MUTATION_CHILDREN:-2}" > run.log 2>&1) || true
