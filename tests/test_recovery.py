@@ -141,6 +141,30 @@ def test_energy_terms_follow_the_module_formula(constant_albedo, footprint, glos
     assert got["albedo"] == pytest.approx(0.0 if constant_albedo else curv(rho, mu) / N, rel=1e-12, abs=1e-300)
 
 
+def test_energy_lobe_terms_are_the_lobe_and_its_derivatives():
+    # gloss_terms (the numpy callers' lobe: classification, preconditioner) against the lobe's
+    # formula and central differences in c and in log m.
+    rng = np.random.default_rng(5)
+    L, hv = random_lights_and_halves(rng, 3)
+    s, m = 0.3, 0.25
+    prob = HFSProblem(np.zeros((3, 6, 7)), L, np.ones((3, 6, 7)), np.zeros((6, 7)), halves=hv, gloss=np.log([s, m]))
+    p, q = rng.normal(scale=0.4, size=(2, 6, 7))
+    su, du_dc, du_dlogm, c = prob.gloss_terms(p, q)
+
+    def u(c, m):
+        return s * (m * m / (c * c * (m * m - 1.0) + 1.0)) ** 2
+
+    n = np.stack([-p, -q, np.ones_like(p)], -1) / np.sqrt(1 + p * p + q * q)[..., None]
+    np.testing.assert_allclose(c, np.clip(np.einsum("hwc,kc->khw", n, hv), 0, 1), rtol=1e-12)
+    np.testing.assert_allclose(su, u(c, m), rtol=1e-12)
+    eps = 1e-6
+    np.testing.assert_allclose(du_dc, (u(c + eps, m) - u(c - eps, m)) / (2 * eps), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(du_dlogm, (u(c, m * np.exp(eps)) - u(c, m * np.exp(-eps))) / (2 * eps),
+                               rtol=1e-6, atol=1e-9)
+    prob.gloss = np.log([s, 2.0])  # width clamped to its range: no gradient in log m
+    assert not np.any(prob.gloss_terms(p, q)[2])
+
+
 def test_energy_is_zero_at_the_truth_of_a_noise_free_scene():
     h, rho = bumps(24)
     I = render(h, rho, LIGHTS4)
