@@ -137,8 +137,7 @@ def _curvature(f, weight, grad):
 
 
 @njit(**_JIT)
-def energy_and_gradient_arrays(z, rho, lights, images, alpha, lam, mu, side, halves, s, m2, inside, albedo_smooth,
-                               work, work2):
+def energy_and_gradient_arrays(z, rho, lights, images, alpha, lam, mu, side, halves, s, m2, inside, work, work2):
     """Eq. 5's three terms (sums, not yet divided by the pixel count) and their gradients.
 
     Parameters
@@ -155,8 +154,6 @@ def energy_and_gradient_arrays(z, rho, lights, images, alpha, lam, mu, side, hal
         Half vectors; none: no lobe.
     s, m2, inside : float
         The lobe's peak, squared width and whether its width is inside its range.
-    albedo_smooth : bool
-        Whether the albedo's curvature term is part of the energy.
     work, work2 : ndarray ``(8, K, H, W)`` and ``(11, H, W)``
         Scratch space, reused from call to call: allocating it afresh costs more than the
         arithmetic (the allocator hands megabytes back to the system between calls, and the
@@ -195,10 +192,7 @@ def energy_and_gradient_arrays(z, rho, lights, images, alpha, lam, mu, side, hal
                     a, b, d = lobe(c, s, m2, inside)
                     su[k, i, j], dc[k, i, j], dm[k, i, j], cc[k, i, j] = a, b, d, c
                     pred[k, i, j] += a
-    if side == 0.0:
-        fp[:] = pred
-    else:
-        _footprint_into(pred, side, ar, fp)
+    _footprint_into(pred, side, ar, fp)
     e_data = 0.0
     for k in range(K):
         for i in range(H):
@@ -206,10 +200,7 @@ def energy_and_gradient_arrays(z, rho, lights, images, alpha, lam, mu, side, hal
                 r = fp[k, i, j] - images[k, i, j]
                 e_data += alpha[k, i, j] * r * r
                 fp[k, i, j] = alpha[k, i, j] * r
-    if side == 0.0:  # the footprint is symmetric: its own adjoint
-        ar[:] = fp
-    else:
-        _footprint_into(fp, side, pred, ar)
+    _footprint_into(fp, side, pred, ar)  # the footprint is symmetric: its own adjoint
     # dR_k/dp = (−x_k − R_k p / w) / w (and alike for q): the data gradient needs only
     # Σ_k α r x_k, Σ_k α r y_k and Σ_k α r R_k; the lobe enters through c = n · h_k alike.
     g_s = 0.0
@@ -248,5 +239,5 @@ def energy_and_gradient_arrays(z, rho, lights, images, alpha, lam, mu, side, hal
     _add_d1_adjoint(gp, g_z, 1)
     _add_d1_adjoint(gq, g_z, 0)
     e_smooth = _curvature(z, lam, g_z)
-    e_alb = _curvature(rho, mu, g_rho) if albedo_smooth else 0.0
+    e_alb = _curvature(rho, mu, g_rho)  # 0 for one constant albedo
     return e_data, e_smooth, e_alb, g_z, g_rho, 2.0 * g_s, 2.0 * g_m

@@ -190,7 +190,7 @@ def _evaluate(problem: HFSProblem, z: np.ndarray, rho: np.ndarray):
     return energy_and_gradient_arrays(
         f64(z), f64(np.broadcast_to(rho, z.shape)), f64(problem.lights), f64(problem.images), f64(problem.alpha),
         f64(np.broadcast_to(problem.lam, z.shape)), f64(problem.mu_map), float(problem.footprint), halves,
-        s, m2, inside, not problem.constant_albedo, *problem.workspace())
+        s, m2, inside, *problem.workspace())
 
 
 def energy_terms(problem: HFSProblem, z: np.ndarray, rho: np.ndarray) -> dict:
