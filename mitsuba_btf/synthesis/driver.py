@@ -61,6 +61,9 @@ from .template import TemplateRenderer, template_seed
 __all__ = ["SynthesisConfig", "Synthesizer", "synthesize_btf", "REGISTERED_SPATIAL_WEIGHT", "DEFAULT_COLOUR_WEIGHT",
            "DEFAULT_CALIBRATION", "DEFAULT_REFS", "calibrated_gain", "relight_gain", "load_height"]
 
+#: Samples whose ``T_s / I_s`` give the templates' level for ``calibration_level="median"``.
+LEVEL_SAMPLES = 24
+
 #: λ of the spatial term used with ``registered=True`` (see :class:`BlockCopyParams`):
 #: a 3-pixel displacement costs about as much as a typical good match (normalized SSD ~0.01).
 REGISTERED_SPATIAL_WEIGHT = 0.03
@@ -100,6 +103,8 @@ class SynthesisConfig:
         none); None = Lambertian templates (the paper's).
     calibration : float
         0 unless ``method="blockcopy"`` and ``relight``.
+    calibration_level : str
+        ``"absolute"`` where ``calibration`` is 0.
     cache_size : int
         Warped references kept (with their search trees) per process.
     """
@@ -128,6 +133,7 @@ class SynthesisConfig:
     coherence: float = SynthesisOptions.coherence
     template_lobe: dict | None = None
     calibration: float = SynthesisOptions.calibration
+    calibration_level: str = SynthesisOptions.calibration_level
 
     def __post_init__(self):
         if self.template_albedo is None:
@@ -174,7 +180,9 @@ class SynthesisConfig:
                    block=_block_params(o, a, samples), registered=bool(o.registered), periodic=periodic,
                    seed=int(o.seed), resample=o.resample, irradiance=bool(o.irradiance), method=o.method,
                    coords=src_map, relight=bool(o.relight), coherence=float(o.coherence), template_lobe=lobe,
-                   calibration=float(o.calibration) if o.method == "blockcopy" and o.relight else 0.0)
+                   calibration=float(o.calibration) if o.method == "blockcopy" and o.relight else 0.0,
+                   calibration_level=o.calibration_level if o.method == "blockcopy" and o.relight and o.calibration
+                   else "absolute")
 
     @classmethod
     def from_description(cls, params: dict, samples: str, height: np.ndarray, albedo, settings,
@@ -196,7 +204,8 @@ class SynthesisConfig:
                   periodic=bool(p["periodic_samples"]), seed=int(p["seed"]), resample=p["resample"],
                   irradiance=bool(p["irradiance"]), method=p["method"], relight=bool(p["relight"]),
                   coherence=float(p.get("coherence", 0.0)), coords=coords,
-                  template_lobe=p.get("template_lobe"), calibration=float(p.get("calibration", 0.0)))
+                  template_lobe=p.get("template_lobe"), calibration=float(p.get("calibration", 0.0)),
+                  calibration_level=p.get("calibration_level", "absolute"))
         got = cfg.describe()
         for k in ("height_sha1", "albedo_sha1", "coords_sha1"):
             if k in p and got[k] != p[k]:
@@ -219,7 +228,8 @@ class SynthesisConfig:
                 # Only present with a lobe: the parameters of a BTF with Lambertian templates compare
                 # equal to those of a header written without the field (resume).
                 **({} if self.template_lobe is None else {"template_lobe": dict(self.template_lobe)}),
-                **({} if self.calibration == 0 else {"calibration": float(self.calibration)})}
+                **({} if self.calibration == 0 else {"calibration": float(self.calibration)}),
+                **({} if self.calibration_level == "absolute" else {"calibration_level": self.calibration_level})}
 
 
 def relight_gain(target_template, sample_template) -> float:
@@ -302,6 +312,7 @@ class Synthesizer:
             self.target_chroma = chromaticity(a)
         self._tpl_cache: dict = {}
         self._brightness: dict = {}
+        self._level: float | None = None
 
     def choices(self, i: int) -> list[ReferenceChoice]:
         """References of target ``i`` with their weights."""
@@ -393,6 +404,23 @@ class Synthesizer:
             self._sample_means[index] = float(np.mean(g if self.mask is None else g[self.mask]))
         return self._sample_means[index]
 
+    def template_level(self) -> float:
+        """What :func:`calibrated_gain` compares ``T_s / I_s`` with (``calibration_level``; cached).
+
+        ``"median"``: the median of ``T_s / I_s`` over :data:`LEVEL_SAMPLES` samples spread
+        evenly through the sample list (every worker picks the same ones and renders them with
+        the same seeds, so all agree).  ``"absolute"``: 1.
+        """
+        if self._level is None:
+            self._level = 1.0
+            if self.cfg.calibration_level == "median":
+                n = len(self.samples.settings)
+                idx = np.unique(np.rint(np.linspace(0, n - 1, min(n, LEVEL_SAMPLES))).astype(int))
+                r = [self.sample_brightness(int(i)) / self.sample_mean(int(i)) for i in idx
+                     if self.sample_mean(int(i)) > 1e-12]
+                self._level = float(np.median(r)) if r else 1.0
+        return self._level
+
     def template(self, i: int) -> np.ndarray:
         """Gray template of target ``i``."""
         return self.templates.render(self.cfg.settings[i], seed=template_seed(self.cfg.seed, i))
@@ -419,8 +447,10 @@ class Synthesizer:
         refs = [self.reference(c, t) for c in ch]
         gains = None
         if self.cfg.relight:
-            gains = [calibrated_gain(relight_gain(tpl, self.sample_brightness(c.index)), self.sample_brightness(c.index),
-                                     self.sample_mean(c.index), self.cfg.calibration) for c in ch]
+            level = self.template_level()
+            gains = [calibrated_gain(relight_gain(tpl, self.sample_brightness(c.index)),
+                                     self.sample_brightness(c.index) / level, self.sample_mean(c.index),
+                                     self.cfg.calibration) for c in ch]
             if self.cfg.irradiance:  # warp_reference already scaled by cos θ_lT / cos θ_lS
                 gains = [g * np.cos(np.radians(self.samples.settings[c.index, 2])) / np.cos(np.radians(t[2]))
                          for g, c in zip(gains, ch)]

@@ -52,6 +52,7 @@ DEFAULT_COLOUR_WEIGHT = 1.0
 #: Accepted values of the options that name a mode.
 METHODS = ("blockcopy", "coherent")
 INTERPOLATIONS = ("eq8", "quadrilinear")
+CALIBRATION_LEVELS = ("absolute", "median")
 RESAMPLINGS = ("nearest", "bilinear")
 PIXEL_TYPES = ("half", "float")
 
@@ -121,6 +122,15 @@ class SynthesisOptions:
         alone.  Where the sample's brightness comes from relief the
         synthesized height field does not have (a highlight off facets it
         lacks), the copy follows the rendering of the relief it is for.
+    calibration_level : ``"absolute"`` or ``"median"``, default ``"absolute"``
+        What :func:`.driver.calibrated_gain` compares ``T_s / I_s`` with.
+        ``"absolute"``: 1, so the copies also take on any overall level
+        difference between the templates and the samples (an albedo that the
+        recovery read too bright or too dark).  ``"median"``: the ratio's median
+        over 24 of the samples spread through their list
+        (:meth:`.driver.Synthesizer.template_level`), so only a sample's own
+        deviation from the templates moves its copies and the BTF keeps the
+        samples' level.
     template_albedo : bool or None, default None
         Templates rendered with the albedo (luminance) instead of a constant.
         None: on whenever an albedo is given (off, scenes turn gray:
@@ -169,6 +179,7 @@ class SynthesisOptions:
     coherence: float = 0.0
     relight: bool = True
     calibration: float = DEFAULT_CALIBRATION
+    calibration_level: str = "absolute"
     template_albedo: bool | None = None
     template_gloss: object = "auto"
     template_spp: int = 8
@@ -239,6 +250,7 @@ CHECKS = {
     "coherence": _number(0.0),
     "calibration": _number(0.0, 1.0),
     "interpolation": _one_of(INTERPOLATIONS),
+    "calibration_level": _one_of(CALIBRATION_LEVELS),
     "method": _one_of(METHODS),
     "resample": _one_of(RESAMPLINGS),
     "pixel_type": _one_of(PIXEL_TYPES),
