@@ -605,6 +605,21 @@ def test_calibration_moves_each_copy_to_the_template_brightness(capture_set, tmp
         got = to_gray(cal.image_at(i).astype(np.float32)).mean() / to_gray(plain.image_at(i).astype(np.float32)).mean()
         assert 0.45 < expect < 0.8
         assert got == pytest.approx(expect, rel=0.03)
+    # calibration_level="median": the templates' overall level (here 0.5 against 0.82) is not copied;
+    # each copy moves by its sample's T_s / I_s over the median of that ratio on 24 spread samples.
+    med = synthesize_btf(s, h, tmp_path / "km.btf", settings=tset, calibration=1.0, calibration_level="median", **kw)
+    assert med.meta["params"]["calibration_level"] == "median" and "calibration_level" not in cal.meta["params"]
+    ref = Synthesizer(_cfg_of(s, h, tset, cal), s)
+    spread = np.unique(np.rint(np.linspace(0, len(s.settings) - 1, 24)).astype(int))
+    level = np.median([ref.sample_brightness(int(j)) / ref.sample_mean(int(j)) for j in spread])
+    assert 0.45 < level < 0.8
+    for i in range(len(tset)):
+        c = choose_references(tset[i], s.settings, 1, 1.0, 8.0, True)[0]
+        expect = ref.sample_brightness(c.index) / ref.sample_mean(c.index) / level
+        got = to_gray(med.image_at(i).astype(np.float32)).mean() / to_gray(plain.image_at(i).astype(np.float32)).mean()
+        assert got == pytest.approx(expect, rel=0.03) and 0.7 < got < 1.4
+    with pytest.raises(InputError, match="calibration_level"):
+        synthesize_btf(s, h, tmp_path / "bad.btf", settings=tset, calibration_level="mean", **kw)
     with pytest.raises(InputError, match="calibration"):
         synthesize_btf(s, h, tmp_path / "bad.btf", settings=tset, calibration=1.5, **kw)
     # The formula: kappa 0 keeps the ratio; kappa 1 gives T_t / I_s (gain = T_t / T_s); clipped.
