@@ -239,7 +239,8 @@ def _cmd_synthesize(args) -> int:
                          recovered=args.recovered, relight=not args.no_relight,
                          template_gloss=None if args.no_template_gloss else "auto",
                          **({} if args.coherence is None else {"coherence": args.coherence}),
-                         **({} if args.calibration is None else {"calibration": args.calibration}))
+                         **({} if args.calibration is None else {"calibration": args.calibration}),
+                         **({} if args.calibration_level is None else {"calibration_level": args.calibration_level}))
     print(f"wrote {args.out}: {len(btf)} settings, {btf.shape[1]}x{btf.shape[0]}")
     return 0
 
@@ -489,6 +490,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="0..1: how far each copied reference's brightness moves from its sample's own toward "
                         "the template's (default: mitsuba_btf.synthesis.DEFAULT_CALIBRATION; 0: the samples' own "
                         "levels, relit by the templates' brightness ratio)")
+    s.add_argument("--calibration-level", default=None, metavar="absolute|median",
+                   help="what the calibration compares each sample's template/sample brightness ratio with: "
+                        "'absolute' (1: the copies take on the templates' overall level) or 'median' (its median "
+                        "over the samples: the BTF keeps the samples' level); default: SynthesisOptions'")
     s.add_argument("--coherence", type=_number(float, 0.0, 1e6), default=None, metavar="W",
                    help="blockcopy with --coords: weight of the pull of each block toward the sample point the "
                         "coordinate map gives it, so all settings copy the same points (0 = off)")

@@ -90,6 +90,8 @@ CASES = [
      "--calibration"),
     ("synthesize-calibration-above-1", "synthesize {d}/samples --height {d}/h.exr {d}/o.btf --calibration 2",
      "--calibration"),
+    ("synthesize-calibration-level-unknown",
+     "synthesize {d}/samples --height {d}/h.exr {d}/o.btf --calibration-level mean", "--calibration-level"),
     ("synthesize-coherence-negative", "synthesize {d}/samples --height {d}/h.exr {d}/o.btf --coherence -1",
      "--coherence"),
     ("synthesize-size-text", "synthesize {d}/samples --height {d}/h.exr {d}/o.btf --size big", "--size"),
