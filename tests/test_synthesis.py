@@ -596,7 +596,7 @@ def test_calibration_moves_each_copy_to_the_template_brightness(capture_set, tmp
     kw = dict(refs=1, template_albedo=False, progress=False, block=SMALL.as_dict(), periodic=True, template_gloss=None)
     tset = s.settings[[2, 9, 17]] + np.array([4.0, 10.0, -3.0, 25.0])
     plain = synthesize_btf(s, h, tmp_path / "k0.btf", settings=tset, calibration=0.0, **kw)
-    cal = synthesize_btf(s, h, tmp_path / "k1.btf", settings=tset, calibration=1.0, **kw)
+    cal = synthesize_btf(s, h, tmp_path / "k1.btf", settings=tset, calibration=1.0, calibration_level="absolute", **kw)
     assert cal.meta["params"]["calibration"] == 1.0 and "calibration" not in plain.meta["params"]
     for i in range(len(tset)):
         c = choose_references(tset[i], s.settings, 1, 1.0, 8.0, True)[0]
@@ -607,7 +607,7 @@ def test_calibration_moves_each_copy_to_the_template_brightness(capture_set, tmp
         assert got == pytest.approx(expect, rel=0.03)
     # calibration_level="median": the templates' overall level (here 0.5 against 0.82) is not copied;
     # each copy moves by its sample's T_s / I_s over the median of that ratio on 24 spread samples.
-    med = synthesize_btf(s, h, tmp_path / "km.btf", settings=tset, calibration=1.0, calibration_level="median", **kw)
+    med = synthesize_btf(s, h, tmp_path / "km.btf", settings=tset, calibration=1.0, **kw)  # the default
     assert med.meta["params"]["calibration_level"] == "median" and "calibration_level" not in cal.meta["params"]
     ref = Synthesizer(_cfg_of(s, h, tset, cal), s)
     spread = np.unique(np.rint(np.linspace(0, len(s.settings) - 1, 24)).astype(int))

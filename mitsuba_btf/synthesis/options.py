@@ -41,8 +41,18 @@ DEFAULT_REFS = 3
 #: toward the template's.  Chosen on the tuning materials (``scripts/eval_scene.py``, PSNR dB,
 #: cylinder / sphere / plane): κ 0 → 1 → 0.75 gives pebbles 33.9/36.2/37.7 → 35.6/37.9/38.7 →
 #: 35.5/37.8/38.8, plaster 30.3/32.1/35.9 → 35.7/37.8/36.5 → 35.3/38.4/37.8, rough plastic (glossy
-#: templates) 29.3/32.4/22.2 → 28.1/33.2/26.3 → 28.7/33.8/27.5.
+#: templates) 29.3/32.4/22.2 → 28.1/33.2/26.3 → 28.7/33.8/27.5; measured against a ground truth rendered
+#: with the carried albedo as it is, before its level was corrected (:data:`DEFAULT_CALIBRATION_LEVEL`).
 DEFAULT_CALIBRATION = 0.75
+
+#: What the calibration compares a sample's ``T_s / I_s`` with (:attr:`SynthesisOptions.calibration_level`).
+#: Chosen on the tuning materials against a ground truth at the true material's albedo level
+#: (``scripts/eval_scene.py``, PSNR dB, cylinder / sphere / plane, "absolute" → "median"): plaster,
+#: whose recovered albedo is 9 % too bright (interreflection read as albedo), 31.2/31.0/31.9 →
+#: 37.4/38.6/38.1 (its BTF 7.6 % too bright → 0.1 %); rough plastic 34.4/34.6/30.4 → 36.4/37.5/31.5;
+#: pebbles 37.4/37.7/38.5 → 35.9/35.9/36.8 (whose ground truth, on the smoother synthesized
+#: relief, is itself 1.5 % brighter than the material).  Targets met on 8 of the 9 scenes, against 5.
+DEFAULT_CALIBRATION_LEVEL = "median"
 
 #: λ_c of the colour term when an RGB albedo is given and ``block`` does not set it: the copies
 #: of a texel then come from sample points of its colour at every setting, so scenes that blend
@@ -122,15 +132,14 @@ class SynthesisOptions:
         alone.  Where the sample's brightness comes from relief the
         synthesized height field does not have (a highlight off facets it
         lacks), the copy follows the rendering of the relief it is for.
-    calibration_level : ``"absolute"`` or ``"median"``, default ``"absolute"``
+    calibration_level : ``"absolute"`` or ``"median"``, default :data:`DEFAULT_CALIBRATION_LEVEL`
         What :func:`.driver.calibrated_gain` compares ``T_s / I_s`` with.
-        ``"absolute"``: 1, so the copies also take on any overall level
-        difference between the templates and the samples (an albedo that the
-        recovery read too bright or too dark).  ``"median"``: the ratio's median
-        over 24 of the samples spread through their list
-        (:meth:`.driver.Synthesizer.template_level`), so only a sample's own
-        deviation from the templates moves its copies and the BTF keeps the
-        samples' level.
+        ``"median"``: the ratio's median over 24 of the samples spread through
+        their list (:meth:`.driver.Synthesizer.template_level`), so only a
+        sample's own deviation from the templates moves its copies and the BTF
+        keeps the samples' level.  ``"absolute"``: 1, so the copies also take on
+        any overall level difference between the templates and the samples
+        (an albedo that the recovery read too bright or too dark).
     template_albedo : bool or None, default None
         Templates rendered with the albedo (luminance) instead of a constant.
         None: on whenever an albedo is given (off, scenes turn gray:
@@ -179,7 +188,7 @@ class SynthesisOptions:
     coherence: float = 0.0
     relight: bool = True
     calibration: float = DEFAULT_CALIBRATION
-    calibration_level: str = "absolute"
+    calibration_level: str = DEFAULT_CALIBRATION_LEVEL
     template_albedo: bool | None = None
     template_gloss: object = "auto"
     template_spp: int = 8
