@@ -10,9 +10,12 @@ Protocol, per material
    ``mitsuba-btf run`` with its defaults.  Stages: samples → recovery →
    height synthesis → BTF (``material.btf`` on the default 3 × 8 grid).
 2. **Ground truth.**  The capture simulator renders the *synthesized* height
-   field with the albedo carried along with it and the material's true BSDF
+   field with the albedo carried along with it (scaled per channel to the
+   true albedo's mean: :func:`albedo_level`) and the material's true BSDF
    at the BTF's own settings (:func:`mitsuba_btf.render.capture.capture_btf`),
    twice, with two seeds: the second one's score is the noise floor.
+   :func:`level_check` compares the ground truth's and the default BTF's
+   brightness with the true material's at 24 of the settings.
 3. **Scenes** (object only, so every object pixel is scored):
    ``cylinder``, a cylinder under a point light; ``sphere``, a sphere under
    an area light and a sky; ``plane``, a tiled plane seen at a grazing angle
@@ -37,8 +40,8 @@ Tuning and report data
 ----------------------
 The package's defaults (Eq. 7 references, templates with the albedo,
 colour-aware matching, a specular lobe in the templates where the samples
-show gloss, brightness calibration κ = 0.75, no texel rotation in the
-plugin) were chosen on ``pebbles``, ``plaster`` and ``roughplastic`` (the
+show gloss, brightness calibration κ = 0.75 against the templates' median
+level, no texel rotation in the plugin) were chosen on ``pebbles``, ``plaster`` and ``roughplastic`` (the
 *tuning* materials).  ``terrycloth`` and the held-out ``glazed_tiles``,
 ``woven_ribbon`` and ``lacquered_cobbles`` are *report* materials: no default
 was tuned on them.  The held-out ones were written for this evaluation.
