@@ -167,6 +167,15 @@ def object_mask(name: str, width: int) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- chain
+#: Side of the held-out materials' captures (pixels).
+HELDOUT_SIZE = 128
+
+
+def heldout_material(material: str) -> Material:
+    """The held-out material the evaluation captures (and checks the ground truth's level against)."""
+    return generate_heldout(material, HELDOUT_SIZE, seed=0)
+
+
 def run_chain(work: Path, material: str, workers: int, until: str = "btf") -> Pipeline:
     """The chain as demo (built-in materials) or run (held-out ones) does it, up to the BTF."""
     if material in MATERIALS:
@@ -175,7 +184,7 @@ def run_chain(work: Path, material: str, workers: int, until: str = "btf") -> Pi
     else:
         src = work / "capture"
         if not (src / "samples.json").is_file():
-            capture(generate_heldout(material, 128, seed=0), src, curet_conditions(), size=128, seed=0, spp=16,
+            capture(heldout_material(material), src, curet_conditions(), size=HELDOUT_SIZE, seed=0, spp=16,
                     progress=False)
         p = Pipeline(work / "run", PipelineConfig(workers=workers), source=src, progress=False)
     p.run(until=until)
@@ -228,7 +237,7 @@ def true_material(work: Path, p: Pipeline, material: str) -> Material:
     if material in MATERIALS:
         cfg = p.cfg
         return generate(material, cfg.capture_size, cfg.seed)
-    return generate_heldout(material, 128, seed=0)
+    return heldout_material(material)
 
 
 def level_check(work: Path, p: Pipeline, material: str, gt: Path, n: int = LEVEL_SETTINGS) -> dict:

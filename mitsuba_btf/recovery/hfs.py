@@ -171,11 +171,14 @@ class HFSProblem:
         """The lobe at slopes ``p, q``: ``(s u, s du/dc, s du/dlog m, c)``, each ``(K, H, W)``; None without one."""
         if self.halves is None:
             return None
-        s, m = self.lobe()
-        inside = float(GLOSS_WIDTH_RANGE[0] < m < GLOSS_WIDTH_RANGE[1])  # clamped: no gradient
         c = np.clip(reflectance(p, q, self.halves), 0.0, 1.0)
-        su, du_dc, du_dlogm = lobe_map(np.ascontiguousarray(c), s, m * m, inside)
+        su, du_dc, du_dlogm = lobe_map(np.ascontiguousarray(c), *self.lobe_arguments())
         return su, du_dc, du_dlogm, c
+
+    def lobe_arguments(self) -> tuple[float, float, float]:
+        """``(s, m², inside)`` of :func:`.energy.lobe`: ``inside`` is 0 where ``m`` is clamped (no gradient)."""
+        s, m = self.lobe()
+        return s, m * m, float(GLOSS_WIDTH_RANGE[0] < m < GLOSS_WIDTH_RANGE[1])
 
 
 def _evaluate(problem: HFSProblem, z: np.ndarray, rho: np.ndarray):
@@ -183,9 +186,8 @@ def _evaluate(problem: HFSProblem, z: np.ndarray, rho: np.ndarray):
     if problem.halves is None:
         halves, s, m2, inside = np.empty((0, 3)), 0.0, 1.0, 0.0
     else:
-        s, m = problem.lobe()
-        halves, m2 = np.ascontiguousarray(problem.halves, dtype=np.float64), m * m
-        inside = float(GLOSS_WIDTH_RANGE[0] < m < GLOSS_WIDTH_RANGE[1])  # clamped: no gradient
+        halves = np.ascontiguousarray(problem.halves, dtype=np.float64)
+        s, m2, inside = problem.lobe_arguments()
     f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
     return energy_and_gradient_arrays(
         f64(z), f64(np.broadcast_to(rho, z.shape)), f64(problem.lights), f64(problem.images), f64(problem.alpha),

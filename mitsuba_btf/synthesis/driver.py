@@ -173,6 +173,7 @@ class SynthesisConfig:
             src_map = _source_map(o.coords, o.recovered, samples, h.shape)
         lobe = _template_lobe(o.template_gloss, samples, o.recovered, template_albedo, o.method, o.relight)
         periodic = bool(samples.rectified and "capture" in samples.meta) if o.periodic is None else bool(o.periodic)
+        calibration = float(o.calibration) if o.method == "blockcopy" and o.relight else 0.0
         return cls(samples=str(samples.root), height=h, albedo=a, settings=settings,
                    refs=int(o.refs), beta=float(o.beta), gamma=float(o.gamma),
                    isotropic=bool(o.isotropic) and o.method != "coherent", interpolation=o.interpolation,
@@ -180,9 +181,7 @@ class SynthesisConfig:
                    block=_block_params(o, a, samples), registered=bool(o.registered), periodic=periodic,
                    seed=int(o.seed), resample=o.resample, irradiance=bool(o.irradiance), method=o.method,
                    coords=src_map, relight=bool(o.relight), coherence=float(o.coherence), template_lobe=lobe,
-                   calibration=float(o.calibration) if o.method == "blockcopy" and o.relight else 0.0,
-                   calibration_level=o.calibration_level if o.method == "blockcopy" and o.relight and o.calibration
-                   else "absolute")
+                   calibration=calibration, calibration_level=o.calibration_level if calibration else "absolute")
 
     @classmethod
     def from_description(cls, params: dict, samples: str, height: np.ndarray, albedo, settings,
