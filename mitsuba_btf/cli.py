@@ -240,7 +240,9 @@ def _cmd_synthesize(args) -> int:
                          template_gloss=None if args.no_template_gloss else "auto",
                          **({} if args.coherence is None else {"coherence": args.coherence}),
                          **({} if args.calibration is None else {"calibration": args.calibration}),
-                         **({} if args.calibration_level is None else {"calibration_level": args.calibration_level}))
+                         **({} if args.calibration_level is None else {"calibration_level": args.calibration_level}),
+                         **({} if args.gain_max is None else {"gain_max": args.gain_max}),
+                         **({} if args.part_level is None else {"part_level": args.part_level}))
     print(f"wrote {args.out}: {len(btf)} settings, {btf.shape[1]}x{btf.shape[0]}")
     return 0
 
@@ -494,6 +496,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="what the calibration compares each sample's template/sample brightness ratio with: "
                         "'absolute' (1: the copies take on the templates' overall level) or 'median' (its median "
                         "over the samples: the BTF keeps the samples' level); default: SynthesisOptions'")
+    s.add_argument("--gain-max", type=_number(float, 1.0, 1e6), default=None, metavar="G",
+                   help="bound of each copied reference's brightness gain, within [1/G, G] (default: "
+                        "SynthesisOptions')")
+    s.add_argument("--part-level", default=None, metavar="copied|sample",
+                   help="'copied': each reference's copy times its gain; 'sample': each copy scaled to its "
+                        "sample's mean times the gain (default: SynthesisOptions')")
     s.add_argument("--coherence", type=_number(float, 0.0, 1e6), default=None, metavar="W",
                    help="blockcopy with --coords: weight of the pull of each block toward the sample point the "
                         "coordinate map gives it, so all settings copy the same points (0 = off)")

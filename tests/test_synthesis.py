@@ -629,13 +629,62 @@ def test_calibration_moves_each_copy_to_the_template_brightness(capture_set, tmp
     assert calibrated_gain(1.0, 1.0, 100.0, 1.0) == pytest.approx(0.25)
 
 
+def test_part_level_sample_gives_each_copy_its_sample_level_and_gain_max_bounds_it(capture_set, tmp_path):
+    from mitsuba_btf.io.images import read_image
+    from mitsuba_btf.synthesis.driver import Synthesizer, calibrated_gain, relight_gain
+    s = load_sample_set(capture_set)
+    h = read_image(capture_set / "truth" / "height.exr")
+    h = h[..., 0] if h.ndim == 3 else h
+    kw = dict(refs=1, template_albedo=False, progress=False, block=SMALL.as_dict(), periodic=True, template_gloss=None,
+              calibration=0.0)
+    tset = s.settings[[2, 9, 17, 22]] + np.array([4.0, 10.0, -3.0, 25.0])
+    copied = synthesize_btf(s, h, tmp_path / "c.btf", settings=tset, **kw)
+    smp = synthesize_btf(s, h, tmp_path / "s.btf", settings=tset, part_level="sample", **kw)
+    assert smp.meta["params"]["part_level"] == "sample" and "part_level" not in copied.meta["params"]
+    ref = Synthesizer(_cfg_of(s, h, tset, copied), s)
+    off = []
+    for i in range(len(tset)):
+        c = choose_references(tset[i], s.settings, 1, 1.0, 8.0, True)[0]
+        expect = ref.sample_mean(c.index) * relight_gain(ref.template(i), ref.sample_brightness(c.index))
+        assert to_gray(smp.image_at(i).astype(np.float32)).mean() == pytest.approx(expect, rel=0.01)
+        off.append(abs(to_gray(copied.image_at(i).astype(np.float32)).mean() / expect - 1))
+    assert max(off) > 0.02  # the copies' own means differ, so the check above sees the levels applied
+    with pytest.raises(InputError, match="part_level"):
+        synthesize_btf(s, h, tmp_path / "bad.btf", settings=tset, part_level="mean", **kw)
+    with pytest.raises(InputError, match="gain_max"):
+        synthesize_btf(s, h, tmp_path / "bad.btf", settings=tset, gain_max=0.5, **kw)
+    # gain_max bounds both factors; the default bound is 4; stored only when it is not.
+    assert relight_gain(np.full(4, 9.0), 0.1, 16.0) == pytest.approx(16.0)
+    assert relight_gain(np.full(4, 0.5), 0.1, 16.0) == pytest.approx(5.0)
+    assert calibrated_gain(1.0, 1.0, 100.0, 1.0, 16.0) == pytest.approx(1 / 16)
+    assert calibrated_gain(1.0, 1.0, 10.0, 1.0, 16.0) == pytest.approx(0.1)
+    wide = synthesize_btf(s, h, tmp_path / "g.btf", settings=tset[:1], gain_max=16.0, **kw)
+    assert wide.meta["params"]["gain_max"] == 16.0 and "gain_max" not in copied.meta["params"]
+    # Through the synthesizer: the darkest sample as the only reference of a target lit from above
+    # needs a gain above 4; gain_max 16 lets the copy reach it, the default stops it at 4.
+    from dataclasses import replace
+    from mitsuba_btf.synthesis.reference import ReferenceChoice
+    base = replace(_cfg_of(s, h, tset, copied), settings=np.array([[10.0, 0.0, 0.0, 0.0]]), part_level="sample")
+    dark = int(np.argmin([ref.sample_brightness(j) for j in range(len(s.settings))]))
+
+    class Pinned(Synthesizer):
+        def choices(self, i):
+            return [ReferenceChoice(index=dark, weight=1.0, distance=0.0)]
+    for lim in (4.0, 16.0):
+        syn = Pinned(replace(base, gain_max=lim), s)
+        ratio = syn.template(0).mean() / syn.sample_brightness(dark)
+        assert ratio > 4.5
+        got = to_gray(syn.image(0)[0].image).mean() / syn.sample_mean(dark)
+        assert got == pytest.approx(min(ratio, lim), rel=0.01)
+
+
 def _cfg_of(s, h, tset, btf):
     """The synthesis configuration a BTF of these arguments was made with (its stored parameters)."""
     from mitsuba_btf.synthesis.driver import SynthesisConfig
     p = btf.meta["params"]
     return SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=tset, refs=p["refs"],
                            template_albedo=p["template_albedo"], block=BlockCopyParams(**p["block"]),
-                           periodic=p["periodic_samples"], calibration=p["calibration"])
+                           periodic=p["periodic_samples"], calibration=p.get("calibration", 0.0))
 
 
 def test_coherent_coordinate_frames_and_bad_maps(capture_set, tmp_path):

@@ -19,7 +19,7 @@ from ..directions import quadrilinear_weights, regular_grid_order, setting_dista
 from .blockcopy import BlockCopyParams, ReferenceIndex, block_copy
 from .reference import ReferenceChoice, WarpedReference
 
-__all__ = ["detect_regular_grid", "quadrilinear_choices", "blend", "synthesize_image", "ImageResult"]
+__all__ = ["detect_regular_grid", "quadrilinear_choices", "blend", "synthesize_image", "level_factor", "ImageResult"]
 
 
 def detect_regular_grid(settings) -> tuple[int, int] | None:
@@ -102,9 +102,16 @@ def _as_index(ref, params: BlockCopyParams, periodic: bool) -> ReferenceIndex:
     return ReferenceIndex(np.asarray(ref, dtype=np.float32), None, params, periodic=periodic)
 
 
+def level_factor(image: np.ndarray, level: float) -> float:
+    """The factor that gives ``image`` the mean gray value ``level`` (1 for a black image)."""
+    from ..io.images import to_gray
+    m = float(np.mean(to_gray(np.asarray(image, np.float32))))
+    return level / m if m > 1e-12 else 1.0
+
+
 def synthesize_image(template: np.ndarray, references, weights=None, params: BlockCopyParams | None = None,
                      seed=0, periodic: bool = False, trace: bool = False, gains=None,
-                     anchors=None, chroma=None) -> ImageResult:
+                     anchors=None, chroma=None, levels=None) -> ImageResult:
     """One BTF image from its template and its (warped) references (Sec. 6.1 + 6.3).
 
     Parameters
@@ -133,6 +140,9 @@ def synthesize_image(template: np.ndarray, references, weights=None, params: Blo
     chroma : ndarray ``(H, W, 2)``, optional
         The target's chromaticity, for references that match colour
         (``colour_weight > 0``; :func:`.blockcopy.block_copy`).
+    levels : array_like ``(M,)``, optional
+        Mean gray value each reference's copy is scaled to, instead of
+        ``gains`` (a black copy stays black).
 
     Returns
     -------
@@ -156,5 +166,10 @@ def synthesize_image(template: np.ndarray, references, weights=None, params: Blo
         if g.shape != (len(parts),):
             raise ValueError(f"need one gain per reference ({len(parts)}), got shape {g.shape}")
         imgs = [im * gk for im, gk in zip(imgs, g)]
+    if levels is not None:
+        lv = np.asarray(levels, dtype=np.float64)
+        if lv.shape != (len(parts),):
+            raise ValueError(f"need one level per reference ({len(parts)}), got shape {lv.shape}")
+        imgs = [p.image * np.float32(level_factor(p.image, v)) for p, v in zip(parts, lv)]
     img = imgs[0] if len(imgs) == 1 else blend(imgs, w)
     return ImageResult(image=img, parts=parts, weights=w / w.sum())

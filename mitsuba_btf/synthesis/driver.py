@@ -105,6 +105,8 @@ class SynthesisConfig:
         0 unless ``method="blockcopy"`` and ``relight``.
     calibration_level : str
         ``"absolute"`` where ``calibration`` is 0.
+    gain_max, part_level
+        As the options; inert where ``calibration`` is 0 and ``relight`` off.
     cache_size : int
         Warped references kept (with their search trees) per process.
     """
@@ -134,6 +136,8 @@ class SynthesisConfig:
     template_lobe: dict | None = None
     calibration: float = SynthesisOptions.calibration
     calibration_level: str = SynthesisOptions.calibration_level
+    gain_max: float = SynthesisOptions.gain_max
+    part_level: str = SynthesisOptions.part_level
 
     def __post_init__(self):
         if self.template_albedo is None:
@@ -181,7 +185,8 @@ class SynthesisConfig:
                    block=_block_params(o, a, samples), registered=bool(o.registered), periodic=periodic,
                    seed=int(o.seed), resample=o.resample, irradiance=bool(o.irradiance), method=o.method,
                    coords=src_map, relight=bool(o.relight), coherence=float(o.coherence), template_lobe=lobe,
-                   calibration=calibration, calibration_level=o.calibration_level if calibration else "absolute")
+                   calibration=calibration, calibration_level=o.calibration_level if calibration else "absolute",
+                   gain_max=float(o.gain_max), part_level=o.part_level)
 
     @classmethod
     def from_description(cls, params: dict, samples: str, height: np.ndarray, albedo, settings,
@@ -204,7 +209,8 @@ class SynthesisConfig:
                   irradiance=bool(p["irradiance"]), method=p["method"], relight=bool(p["relight"]),
                   coherence=float(p.get("coherence", 0.0)), coords=coords,
                   template_lobe=p.get("template_lobe"), calibration=float(p.get("calibration", 0.0)),
-                  calibration_level=p.get("calibration_level", "absolute"))
+                  calibration_level=p.get("calibration_level", "absolute"),
+                  gain_max=float(p.get("gain_max", RATIO_MAX)), part_level=p.get("part_level", "copied"))
         got = cfg.describe()
         for k in ("height_sha1", "albedo_sha1", "coords_sha1"):
             if k in p and got[k] != p[k]:
@@ -228,10 +234,13 @@ class SynthesisConfig:
                 # equal to those of a header written without the field (resume).
                 **({} if self.template_lobe is None else {"template_lobe": dict(self.template_lobe)}),
                 **({} if self.calibration == 0 else {"calibration": float(self.calibration)}),
-                **({} if self.calibration_level == "absolute" else {"calibration_level": self.calibration_level})}
+                **({} if self.calibration_level == "absolute" else {"calibration_level": self.calibration_level}),
+                # Present only where they differ from what BTFs made before them used.
+                **({} if self.gain_max == RATIO_MAX else {"gain_max": float(self.gain_max)}),
+                **({} if self.part_level == "copied" else {"part_level": self.part_level})}
 
 
-def relight_gain(target_template, sample_template) -> float:
+def relight_gain(target_template, sample_template, limit: float = RATIO_MAX) -> float:
     """Brightness ratio of the target setting to a sample's: ``mean(T_target) / mean(T_sample)``.
 
     Either argument may be a template image or its mean already taken.
@@ -239,16 +248,17 @@ def relight_gain(target_template, sample_template) -> float:
     Both templates are renders of the same height field (and albedo) at the
     two settings, so the ratio carries the change of foreshortening and
     cast shadow between them, which the nearest sample's pixels do not.  It
-    is clipped to ``[1 / RATIO_MAX, RATIO_MAX]`` (and 1 for a black sample
-    template), as the coherent method's per-pixel ratios are.
+    is clipped to ``[1 / limit, limit]`` (and 1 for a black sample
+    template); the default bound is the coherent method's per-pixel ratios'.
     """
     den = float(np.mean(sample_template))
     if not den > 1e-12:
         return 1.0
-    return float(np.clip(float(np.mean(target_template)) / den, 1.0 / RATIO_MAX, RATIO_MAX))
+    return float(np.clip(float(np.mean(target_template)) / den, 1.0 / limit, limit))
 
 
-def calibrated_gain(gain: float, sample_template_mean: float, sample_mean: float, kappa: float) -> float:
+def calibrated_gain(gain: float, sample_template_mean: float, sample_mean: float, kappa: float,
+                    limit: float = RATIO_MAX) -> float:
     """A relighting gain moved toward the template's absolute brightness: ``gain · (T_s / I_s)^κ``.
 
     ``gain`` (:func:`relight_gain`) carries the template's change of
@@ -259,11 +269,11 @@ def calibrated_gain(gain: float, sample_template_mean: float, sample_mean: float
     another relief: a highlight flashing off facets the synthesized height
     field does not have.  With ``κ = 1`` the copy takes the template's
     brightness at the target, ``T_t / I_s``; with ``κ = 0`` the ratio alone.
-    The factor is clipped to ``[1 / RATIO_MAX, RATIO_MAX]``.
+    The factor is clipped to ``[1 / limit, limit]``.
     """
     if kappa == 0 or not (sample_template_mean > 1e-12 and sample_mean > 1e-12):
         return float(gain)
-    f = float(np.clip((sample_template_mean / sample_mean) ** float(kappa), 1.0 / RATIO_MAX, RATIO_MAX))
+    f = float(np.clip((sample_template_mean / sample_mean) ** float(kappa), 1.0 / limit, limit))
     return float(gain) * f
 
 
@@ -444,18 +454,20 @@ class Synthesizer:
             return ImageResult(image=img, weights=w), tpl, ch
         tpl = self.template(i)
         refs = [self.reference(c, t) for c in ch]
-        gains = None
+        gains = levels = None
         if self.cfg.relight:
-            level = self.template_level()
-            gains = [calibrated_gain(relight_gain(tpl, self.sample_brightness(c.index)),
+            level, lim = self.template_level(), self.cfg.gain_max
+            gains = [calibrated_gain(relight_gain(tpl, self.sample_brightness(c.index), lim),
                                      self.sample_brightness(c.index) / level, self.sample_mean(c.index),
-                                     self.cfg.calibration) for c in ch]
+                                     self.cfg.calibration, lim) for c in ch]
+            if self.cfg.part_level == "sample":
+                levels = [self.sample_mean(c.index) * g for c, g in zip(ch, gains)]
             if self.cfg.irradiance:  # warp_reference already scaled by cos θ_lT / cos θ_lS
                 gains = [g * np.cos(np.radians(self.samples.settings[c.index, 2])) / np.cos(np.radians(t[2]))
                          for g, c in zip(gains, ch)]
         anchors = [self.cfg.coords if self.anchored(c) else None for c in ch]
         res = synthesize_image(tpl, refs, [c.weight for c in ch], seed=[self.cfg.seed, i], trace=trace, gains=gains,
-                               anchors=anchors, chroma=self.target_chroma)
+                               anchors=anchors, chroma=self.target_chroma, levels=levels)
         return res, tpl, ch
 
 

@@ -59,10 +59,17 @@ DEFAULT_CALIBRATION_LEVEL = "median"
 #: settings keep the colours (``scripts/eval_scene.py``: pebbles +1.6 to +3.2 dB over gray matching).
 DEFAULT_COLOUR_WEIGHT = 1.0
 
+#: Bound of a block copy's per-reference brightness gain (:attr:`SynthesisOptions.gain_max`).
+DEFAULT_GAIN_MAX = 4.0
+
+#: How each reference's copy gets its brightness (:attr:`SynthesisOptions.part_level`).
+DEFAULT_PART_LEVEL = "copied"
+
 #: Accepted values of the options that name a mode.
 METHODS = ("blockcopy", "coherent")
 INTERPOLATIONS = ("eq8", "quadrilinear")
 CALIBRATION_LEVELS = ("absolute", "median")
+PART_LEVELS = ("copied", "sample")
 RESAMPLINGS = ("nearest", "bilinear")
 PIXEL_TYPES = ("half", "float")
 
@@ -140,6 +147,18 @@ class SynthesisOptions:
         keeps the samples' level.  ``"absolute"``: 1, so the copies also take on
         any overall level difference between the templates and the samples
         (an albedo that the recovery read too bright or too dark).
+    gain_max : float, default :data:`DEFAULT_GAIN_MAX`
+        ``blockcopy`` with ``relight``: the bound of each reference's
+        brightness gain and of its calibration factor (each within
+        ``[1 / gain_max, gain_max]``; >= 1).  A reference a few degrees off
+        a grazing mirror setting can be 15 times darker than the target,
+        as its templates say; a smaller bound leaves that copy too dark.
+    part_level : ``"copied"`` | ``"sample"``, default :data:`DEFAULT_PART_LEVEL`
+        ``blockcopy`` with ``relight``: ``"copied"`` multiplies each
+        reference's copy by its gain, so the copy keeps the mean of the
+        blocks its matching chose; ``"sample"`` scales each copy so that its
+        mean is its sample's mean times the gain (the matching places the
+        pixels, the templates set the level).
     template_albedo : bool or None, default None
         Templates rendered with the albedo (luminance) instead of a constant.
         None: on whenever an albedo is given (off, scenes turn gray:
@@ -189,6 +208,8 @@ class SynthesisOptions:
     relight: bool = True
     calibration: float = DEFAULT_CALIBRATION
     calibration_level: str = DEFAULT_CALIBRATION_LEVEL
+    gain_max: float = DEFAULT_GAIN_MAX
+    part_level: str = DEFAULT_PART_LEVEL
     template_albedo: bool | None = None
     template_gloss: object = "auto"
     template_spp: int = 8
@@ -258,8 +279,10 @@ CHECKS = {
     "gamma": _number(0.0),
     "coherence": _number(0.0),
     "calibration": _number(0.0, 1.0),
+    "gain_max": _number(1.0),
     "interpolation": _one_of(INTERPOLATIONS),
     "calibration_level": _one_of(CALIBRATION_LEVELS),
+    "part_level": _one_of(PART_LEVELS),
     "method": _one_of(METHODS),
     "resample": _one_of(RESAMPLINGS),
     "pixel_type": _one_of(PIXEL_TYPES),
