@@ -71,6 +71,7 @@ holds ``btf`` plugin properties instead).  Everything is cached under
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import shutil
 import sys
@@ -154,6 +155,30 @@ def bump_bsdf(height_exr: Path, albedo_exr: Path, scene: str) -> dict:
                      "reflectance": {"type": "bitmap", "filename": str(albedo_exr), "raw": True, "to_uv": uv}}}
 
 
+def render_key(bsdf: dict, scene: str, width: int, spp: int, seed: int) -> str:
+    """Checksum of what one render shows: the scene, the BSDF and the contents of the files it reads.
+
+    A render is reused only while this is unchanged, so a ground truth, BTF or map made again is
+    never scored through an older picture of it.
+    """
+    h = hashlib.sha1(json.dumps([scene, width, spp, seed], sort_keys=True).encode())
+
+    def walk(v):
+        if isinstance(v, dict):
+            for k in sorted(v):
+                h.update(k.encode())
+                walk(v[k])
+        elif isinstance(v, str) and Path(v).is_dir():  # a BTF folder: its header and image log
+            for name in ("btf.json", "index.jsonl"):
+                h.update((Path(v) / name).read_bytes())
+        elif isinstance(v, str) and Path(v).is_file():
+            h.update(Path(v).read_bytes())
+        else:
+            h.update(str(v).encode())
+    walk(bsdf)
+    return h.hexdigest()
+
+
 def render(d: dict, seed: int = 0) -> np.ndarray:
     scene = mi.load_dict(d)
     return np.array(mi.render(scene, seed=seed), dtype=np.float32)[..., :3]
@@ -218,6 +243,18 @@ def albedo_level(work: Path, p: Pipeline) -> np.ndarray:
     return true_albedo(work, p).reshape(-1, 3).mean(0) / np.maximum(a, 1e-6)
 
 
+def capture_again(m: Material, out: Path, settings, **kw) -> BTF:
+    """``capture_btf`` resumed, or made again where ``out`` holds a capture of other inputs."""
+    try:
+        return capture_btf(m, out, settings, resume=True, **kw)
+    except InputError as e:
+        if "cannot resume" not in str(e):
+            raise
+        print(f"  {out.name}: captured from other inputs, redone ({e})")
+        shutil.rmtree(out)
+        return capture_btf(m, out, settings, **kw)
+
+
 def ground_truth(work: Path, p: Pipeline, material: str, seed: int) -> Path:
     from mitsuba_btf.io.settings import resolve_settings
     out = work / f"gt_seed{seed}.btf"
@@ -226,7 +263,7 @@ def ground_truth(work: Path, p: Pipeline, material: str, seed: int) -> Path:
     a = read_image(p.out / "heightsynth" / "albedo.exr") * albedo_level(work, p)
     bsdf, key = true_bsdf(material)
     m = Material(material, h[..., 0] if h.ndim == 3 else h, np.clip(a, 0, 1), bsdf, key)
-    btf = capture_btf(m, out, settings, seed=seed, spp=GT_SPP, resume=True)
+    btf = capture_again(m, out, settings, seed=seed, spp=GT_SPP)
     if btf.missing():
         raise RuntimeError(f"{out}: ground truth incomplete")
     return out
@@ -250,7 +287,7 @@ def level_check(work: Path, p: Pipeline, material: str, gt: Path, n: int = LEVEL
     out = work / f"true_level{n}.btf"
     gtb = BTF.open(gt)
     idx = np.sort(np.random.default_rng(0).choice(len(gtb.settings), min(n, len(gtb.settings)), replace=False))
-    truth = capture_btf(true_material(work, p, material), out, gtb.settings[idx], spp=GT_SPP, resume=True)
+    truth = capture_again(true_material(work, p, material), out, gtb.settings[idx], spp=GT_SPP)
     ours = BTF.open(p.btf_path)
 
     def ratio(b: BTF) -> float:
@@ -392,8 +429,12 @@ def evaluate_material(out: Path, material: str, variants: dict, width: int, spp:
         imgs = {}
         for k, b in bs.items():
             f = renders / f"{sc}_{k}.exr"
-            if not f.is_file():
-                write_image(f, render(scene_dict(sc, b, width, spp), seed={"floor": 7}.get(k, 0)))
+            seed = {"floor": 7}.get(k, 0)
+            key = render_key(b, sc, width, spp, seed)
+            stamp = f.with_suffix(".key")
+            if not (f.is_file() and stamp.is_file() and stamp.read_text() == key):
+                write_image(f, render(scene_dict(sc, b, width, spp), seed=seed))
+                stamp.write_text(key)
             imgs[k] = read_image(f)
         mask = masks[sc]
         exposure = 0.8 / max(float(np.percentile(imgs["gt"][mask].mean(-1), 99)), 1e-6)

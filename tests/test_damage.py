@@ -92,3 +92,19 @@ def test_resume_redoes_a_damaged_image_only(btf):
     b = BTF.open(btf)
     assert b.check(verify=True)["damaged"] == {} and np.array_equal(b.image_at(9), good)
     assert all(b.image_path(i).stat().st_mtime_ns == t for i, t in before.items() if i != 9)
+
+
+def test_a_capture_of_other_inputs_is_not_resumed(tmp_path):
+    from mitsuba_btf.errors import InputError
+    from mitsuba_btf.materials import generate
+    from mitsuba_btf.render.capture import capture_btf
+    m = generate("pebbles", 8, 0)
+    p = tmp_path / "gt.btf"
+    capture_btf(m, p, regular_grid(1, 2), spp=1)
+    before = BTF.open(p).image_at(0).copy()
+    capture_btf(m, p, regular_grid(1, 2), spp=1, resume=True)  # the same inputs: resumed (nothing to do)
+    brighter = type(m)(m.name, m.height, m.albedo * 1.1, m.bsdf, m.albedo_key)
+    for other, kw in ((brighter, {}), (m, {"seed": 3}), (m, {"spp": 2})):
+        with pytest.raises(InputError, match="cannot resume: capture_sha1 differs"):
+            capture_btf(other, p, regular_grid(1, 2), spp=kw.pop("spp", 1), resume=True, **kw)
+    assert np.array_equal(BTF.open(p).image_at(0), before)

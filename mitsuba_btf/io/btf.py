@@ -112,7 +112,7 @@ class BTF:
     # -- creation --------------------------------------------------------------
     @classmethod
     def create(cls, path, settings, shape, meta: dict | None = None, pixel_type: str = "half",
-               resume: bool = False) -> "BTF":
+               resume: bool = False, must_match: tuple = ()) -> "BTF":
         """Create a new BTF folder, or reopen an unfinished one with ``resume=True``.
 
         Parameters
@@ -125,6 +125,10 @@ class BTF:
         resume : bool
             Reopen an existing BTF with the same settings and shape instead of
             refusing; its finished images are kept.
+        must_match : tuple of str
+            Keys of ``meta`` that identify what the images are of (a checksum
+            of the inputs): resuming a BTF whose values differ, or that lacks
+            them, is refused, so that no image of other inputs is kept.
         """
         path = Path(path)
         settings = np.asarray(settings, dtype=np.float64).reshape(-1, 4)
@@ -146,6 +150,10 @@ class BTF:
                 raise InputError(path / HEADER, f"cannot resume: settings differ ({len(old.settings)} there, "
                                                 f"{len(settings)} now" + _first_differing(old.settings, settings)
                                  + ")")
+            for k in must_match:
+                if old.meta.get(k) != (meta or {}).get(k):
+                    raise InputError(path / HEADER, f"cannot resume: {k} differs ({old.meta.get(k)!r} there, "
+                                                    f"{(meta or {}).get(k)!r} now): made from other inputs")
             old.remove_temporaries()
             return old
         with atomic_folder(path) as tmp:

@@ -15,6 +15,7 @@ the ground truth the images came from::
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -207,6 +208,16 @@ def load_truth(folder) -> dict:
     return {k: read_image(t / f"{k}.exr") for k in ("height", "albedo", "normals")}
 
 
+def _capture_sha1(mat: Material, seed: int, spp: int, max_depth: int, channels: str) -> str:
+    """Checksum of everything a captured BTF's images depend on besides their settings."""
+    h = hashlib.sha1()
+    for a in (mat.height, mat.albedo):
+        h.update(np.ascontiguousarray(a, dtype=np.float32).tobytes())
+    h.update(json.dumps([mat.bsdf, mat.albedo_key, int(seed), int(spp), int(max_depth), channels],
+                        sort_keys=True, default=str).encode())
+    return h.hexdigest()
+
+
 def capture_btf(material, out, settings, size: int = 64, seed: int = 0, spp: int = 16,
                 height: np.ndarray | None = None, albedo: np.ndarray | None = None, channels: str = "rgb",
                 pixel_type: str = "half", progress: bool = False, resume: bool = False, max_depth: int = 3,
@@ -232,9 +243,11 @@ def capture_btf(material, out, settings, size: int = 64, seed: int = 0, spp: int
     H, W = mat.height.shape
     shape = (H, W, 3 if channels == "rgb" else 1)
     meta = {"material": mat.name, "source": "capture simulator (ground truth)", "seed": int(seed),
-            "spp": int(spp), "isotropic": False}
+            "spp": int(spp), "isotropic": False,
+            "capture_sha1": _capture_sha1(mat, seed, spp, max_depth, channels)}
     with Executor(workers, scheduler) as ex:
-        btf = BTF.create(out, settings, shape, meta, pixel_type=pixel_type, resume=resume)
+        btf = BTF.create(out, settings, shape, meta, pixel_type=pixel_type, resume=resume,
+                         must_match=("capture_sha1",))
         todo = btf.missing()
         job = RenderJob(mat, settings, int(spp), int(max_depth), int(seed), channels=channels)
         with progress_bar(progress, len(settings), f"btf {mat.name}", len(settings) - len(todo)) as advance:
