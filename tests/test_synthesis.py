@@ -638,8 +638,8 @@ def test_part_level_sample_gives_each_copy_its_sample_level_and_gain_max_bounds_
     kw = dict(refs=1, template_albedo=False, progress=False, block=SMALL.as_dict(), periodic=True, template_gloss=None,
               calibration=0.0)
     tset = s.settings[[2, 9, 17, 22]] + np.array([4.0, 10.0, -3.0, 25.0])
-    copied = synthesize_btf(s, h, tmp_path / "c.btf", settings=tset, **kw)
-    smp = synthesize_btf(s, h, tmp_path / "s.btf", settings=tset, part_level="sample", **kw)
+    copied = synthesize_btf(s, h, tmp_path / "c.btf", settings=tset, part_level="copied", gain_max=4.0, **kw)
+    smp = synthesize_btf(s, h, tmp_path / "s.btf", settings=tset, **kw)  # the default
     assert smp.meta["params"]["part_level"] == "sample" and "part_level" not in copied.meta["params"]
     ref = Synthesizer(_cfg_of(s, h, tset, copied), s)
     off = []
@@ -653,15 +653,15 @@ def test_part_level_sample_gives_each_copy_its_sample_level_and_gain_max_bounds_
         synthesize_btf(s, h, tmp_path / "bad.btf", settings=tset, part_level="mean", **kw)
     with pytest.raises(InputError, match="gain_max"):
         synthesize_btf(s, h, tmp_path / "bad.btf", settings=tset, gain_max=0.5, **kw)
-    # gain_max bounds both factors; the default bound is 4; stored only when it is not.
+    # gain_max bounds both factors; the functions' default bound is 4, the options' 16; stored
+    # only where it is not 4 (what BTFs made before the option used).
     assert relight_gain(np.full(4, 9.0), 0.1, 16.0) == pytest.approx(16.0)
     assert relight_gain(np.full(4, 0.5), 0.1, 16.0) == pytest.approx(5.0)
     assert calibrated_gain(1.0, 1.0, 100.0, 1.0, 16.0) == pytest.approx(1 / 16)
     assert calibrated_gain(1.0, 1.0, 10.0, 1.0, 16.0) == pytest.approx(0.1)
-    wide = synthesize_btf(s, h, tmp_path / "g.btf", settings=tset[:1], gain_max=16.0, **kw)
-    assert wide.meta["params"]["gain_max"] == 16.0 and "gain_max" not in copied.meta["params"]
+    assert smp.meta["params"]["gain_max"] == 16.0 and "gain_max" not in copied.meta["params"]
     # Through the synthesizer: the darkest sample as the only reference of a target lit from above
-    # needs a gain above 4; gain_max 16 lets the copy reach it, the default stops it at 4.
+    # needs a gain above 4; gain_max 16 lets the copy reach it, 4 stops it there.
     from dataclasses import replace
     from mitsuba_btf.synthesis.reference import ReferenceChoice
     base = replace(_cfg_of(s, h, tset, copied), settings=np.array([[10.0, 0.0, 0.0, 0.0]]), part_level="sample")

@@ -60,10 +60,26 @@ DEFAULT_CALIBRATION_LEVEL = "median"
 DEFAULT_COLOUR_WEIGHT = 1.0
 
 #: Bound of a block copy's per-reference brightness gain (:attr:`SynthesisOptions.gain_max`).
-DEFAULT_GAIN_MAX = 4.0
+#: 4 (the coherent method's bound on per-pixel ratios, which guards against dividing by a black
+#: template pixel) clipped the gains of means, which have no such risk: on the glazed tiles a
+#: reference 5° off the grazing mirror setting is 17 times darker than the target, and its clipped
+#: copy left the mirror settings' images at 0.62 of the ground truth's brightness.  At 16 the
+#: three tuning materials' BTFs are unchanged image for image (no gain of theirs reaches 4), and with
+#: :data:`DEFAULT_PART_LEVEL` the tiles' plane gains 2.3 dB over the bound of 4
+#: (``scripts/eval_scene.py``; a report material: the bound was chosen by the argument above and
+#: checked to leave the tuning rows unchanged, not tuned on it).
+DEFAULT_GAIN_MAX = 16.0
 
-#: How each reference's copy gets its brightness (:attr:`SynthesisOptions.part_level`).
-DEFAULT_PART_LEVEL = "copied"
+#: How each reference's copy gets its brightness (:attr:`SynthesisOptions.part_level`).  The
+#: matching chooses blocks to fit the template's pattern, and the mean of what it chose is not its
+#: sample's: over the glazed tiles' 576 images the copies' means missed their samples' means times
+#: the gains by 10 % RMS, and multiplying such a copy by a gain that already carries the template's
+#: change of brightness counts that change twice.  ``"sample"`` sets each copy's mean to its sample's mean
+#: times the gain.  Chosen on the tuning materials (``scripts/eval_scene.py``, PSNR dB, cylinder /
+#: sphere / plane, ``"copied"`` → ``"sample"``, same chains): rough plastic 36.39 / 37.49 / 31.52 →
+#: 36.51 / 38.41 / 33.73, plaster 37.36 / 38.60 / 38.14 → 37.44 / 39.21 / 42.85, pebbles 35.94 / 35.90 /
+#: 36.84 → 35.97 / 36.32 / 37.56; FLIP lower on all nine.
+DEFAULT_PART_LEVEL = "sample"
 
 #: Accepted values of the options that name a mode.
 METHODS = ("blockcopy", "coherent")
