@@ -3,7 +3,7 @@
 # survivors by name.  Too slow for CI (hours for every scope on two cores): run it by hand.
 #
 # Usage: scripts/mutation.sh [SCOPE ...]
-#   SCOPE: directions | io_btf | plugin | synthesis | options | hfs | energy   (default: all seven)
+#   SCOPE: directions | io_btf | plugin | synthesis | blend | options | hfs | energy   (default: all eight)
 #   MUTATION_TESTS: the test files to run instead of the scope's list (quoted, comma-separated, as
 #   in TESTS below), e.g. '"tests/test_btf.py", "tests/test_pack.py"' for a quick partial figure.
 #   MUTATION_DIR (default /tmp/mitsuba-btf-mutation): one scratch copy per scope, so the checkout
@@ -28,6 +28,7 @@ declare -A SOURCES=(
   [plugin]='"mitsuba_btf/plugin/*"'
   [synthesis]='"mitsuba_btf/synthesis/blockcopy.py", "mitsuba_btf/synthesis/blend.py", "mitsuba_btf/synthesis/driver.py"'
   [options]='"mitsuba_btf/synthesis/options.py"'
+  [blend]='"mitsuba_btf/synthesis/blend.py"'
   [hfs]='"mitsuba_btf/recovery/hfs.py"'
   [energy]='"mitsuba_btf/recovery/energy.py"'
 )
@@ -37,13 +38,14 @@ declare -A TESTS=(
   [plugin]='"tests/test_plugin.py"'
   [synthesis]='"tests/test_synthesis.py"'
   [options]='"tests/test_synthesis.py", "-k", "option or defaults_from"'
+  [blend]='"tests/test_synthesis.py", "-k", "part_level or blend or synthesize_image or quadrilinear or grid"'
   [hfs]='"tests/test_recovery.py"'
   [energy]='"tests/test_recovery.py", "-k", "energy or footprint"'
 )
-declare -A TARGET=([directions]=90 [io_btf]=90 [plugin]=90 [synthesis]=80 [options]=90 [hfs]=80 [energy]=80)
+declare -A TARGET=([directions]=90 [io_btf]=90 [plugin]=90 [synthesis]=80 [options]=90 [blend]=80 [hfs]=80 [energy]=80)
 
 scopes=("$@")
-[ ${#scopes[@]} -gt 0 ] || scopes=(directions io_btf plugin synthesis options hfs energy)
+[ ${#scopes[@]} -gt 0 ] || scopes=(directions io_btf plugin synthesis blend options hfs energy)
 status=0
 for scope in "${scopes[@]}"; do
   if [ -z "${SOURCES[$scope]:-}" ]; then
