@@ -141,8 +141,8 @@ def synthesize_image(template: np.ndarray, references, weights=None, params: Blo
         The target's chromaticity, for references that match colour
         (``colour_weight > 0``; :func:`.blockcopy.block_copy`).
     levels : array_like ``(M,)``, optional
-        Mean gray value each reference's copy is scaled to, instead of
-        ``gains`` (a black copy stays black).
+        Mean gray value each reference's copy is scaled to; given, it
+        replaces ``gains`` (a black copy stays black).
 
     Returns
     -------
@@ -161,7 +161,7 @@ def synthesize_image(template: np.ndarray, references, weights=None, params: Blo
                         chroma=chroma if r.chroma else None)
              for k, (r, a) in enumerate(zip(refs, anchors))]
     imgs = [p.image for p in parts]
-    if gains is not None:
+    if gains is not None and levels is None:
         g = np.asarray(gains, dtype=np.float32)
         if g.shape != (len(parts),):
             raise ValueError(f"need one gain per reference ({len(parts)}), got shape {g.shape}")

@@ -109,7 +109,7 @@ class SynthesisConfig:
     calibration_level : str
         ``"absolute"`` where ``calibration`` is 0.
     gain_max, part_level
-        As the options; inert where ``calibration`` is 0 and ``relight`` off.
+        As the options; inert without ``relight`` (they shape the relighting gains).
     cache_size : int
         Warped references kept (with their search trees) per process.
     """
