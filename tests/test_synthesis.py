@@ -293,6 +293,59 @@ def test_synthesize_image_blends_parts_with_weights():
     assert np.allclose(res.image, 0.75 * res.parts[0].image + 0.25 * res.parts[1].image, atol=1e-6)
 
 
+def test_synthesize_image_contract_gains_levels_weights_and_inputs():
+    from mitsuba_btf.synthesis.blend import blend, level_factor
+    from mitsuba_btf.synthesis.reference import WarpedReference
+    ref1, ref2 = _texture(32, 1), _texture(32, 2)
+    tpl = to_gray(_texture(32, 3))
+    kw = dict(params=SMALL, seed=5, periodic=True)
+    plain = synthesize_image(tpl, [ref1, ref2], [1.0, 3.0], **kw)
+    assert np.allclose(plain.weights, [0.25, 0.75])  # normalized
+    # Gains multiply each copy before the blend; levels set each copy's mean instead.
+    g = synthesize_image(tpl, [ref1, ref2], [1.0, 3.0], gains=[2.0, 0.5], **kw)
+    expect = 0.25 * 2.0 * plain.parts[0].image + 0.75 * 0.5 * plain.parts[1].image
+    assert np.allclose(g.image, expect, atol=1e-5)
+    lv = synthesize_image(tpl, [ref1, ref2], [1.0, 3.0], gains=[2.0, 0.5], levels=[0.2, 0.4], **kw)
+    parts = [p.image / to_gray(p.image).mean() * v for p, v in zip(plain.parts, (0.2, 0.4))]
+    assert np.allclose(lv.image, 0.25 * parts[0] + 0.75 * parts[1], atol=1e-5)
+    assert to_gray(lv.image).mean() == pytest.approx(0.25 * 0.2 + 0.75 * 0.4, rel=1e-4)
+    # No weights: equal ones.
+    eq = synthesize_image(tpl, [ref1, ref2], **kw)
+    assert np.allclose(eq.weights, [0.5, 0.5]) and np.allclose(eq.image, 0.5 * (eq.parts[0].image + eq.parts[1].image))
+    # Inputs: an image, a WarpedReference (its valid mask kept) and a ReferenceIndex agree when they
+    # say the same; the given params and periodicity are used.
+    valid = np.ones(ref1.shape[:2], bool)
+    valid[:, 16:] = False
+    marked = ref1.copy()
+    marked[:, 16:] = 5.0  # pixels the mask excludes
+    idx = ReferenceIndex(marked, valid, SMALL, periodic=True)
+    a = synthesize_image(tpl, [idx], seed=5)
+    w = synthesize_image(tpl, [WarpedReference(marked, valid, None, None)], **kw)
+    assert np.array_equal(a.image, w.image)
+    assert not np.array_equal(a.image, synthesize_image(tpl, [marked], **kw).image)  # the mask is used
+    i1 = synthesize_image(tpl, [ReferenceIndex(ref1, None, SMALL, periodic=True)], seed=5)
+    assert np.array_equal(i1.image, synthesize_image(tpl, [ref1], **kw).image)
+    i0 = synthesize_image(tpl, [ReferenceIndex(ref1, None, SMALL, periodic=False)], seed=5)
+    assert np.array_equal(i0.image, synthesize_image(tpl, [ref1], params=SMALL, seed=5).image)
+    assert not np.array_equal(i0.image, i1.image)  # periodicity matters here, so it is passed on
+    for bad, match in (({"gains": [1.0]}, "one gain per reference"), ({"levels": [1.0, 2.0, 3.0]}, "one level per")):
+        with pytest.raises(ValueError, match=match):
+            synthesize_image(tpl, [ref1, ref2], **kw, **bad)
+    with pytest.raises(ValueError, match="at least one reference"):
+        synthesize_image(tpl, [], **kw)
+    # blend and level_factor themselves.
+    x, y = _texture(8, 1), _texture(8, 2)
+    out = blend([x, y], [0.25, 0.75])
+    assert out.dtype == np.float32 and np.allclose(out, 0.25 * x + 0.75 * y, atol=1e-6)
+    assert np.allclose(blend([x], [1.0]), x)
+    for imgs, ws in (([x, y], [1.0]), ([], [])):
+        with pytest.raises(ValueError, match="one weight per image"):
+            blend(imgs, ws)
+    xp = np.abs(x) + 0.1
+    assert to_gray(xp * level_factor(xp, 0.3)).mean() == pytest.approx(0.3, rel=1e-5)
+    assert level_factor(np.zeros((4, 4, 3)), 0.3) == 1.0
+
+
 def test_quilt_uses_reference_pixels_only():
     ref = _texture(40, 3)
     q = quilt(ref, (50, 44), block=16, overlap=4, rng=np.random.default_rng(0))

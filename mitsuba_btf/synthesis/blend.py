@@ -122,7 +122,7 @@ def synthesize_image(template: np.ndarray, references, weights=None, params: Blo
         Each a :class:`ReferenceIndex`, a :class:`WarpedReference` or an image
         ``(Hr, Wr[, C])`` already warped to the target setting.
     weights : array_like ``(M,)``, optional
-        Eq. 8 weights (default: equal).
+        Eq. 8 weights, read as proportions (default: equal).
     params : BlockCopyParams, optional
         Used for references given as images; a ReferenceIndex keeps its own.
     seed : int or sequence of int
@@ -171,5 +171,6 @@ def synthesize_image(template: np.ndarray, references, weights=None, params: Blo
         if lv.shape != (len(parts),):
             raise ValueError(f"need one level per reference ({len(parts)}), got shape {lv.shape}")
         imgs = [p.image * np.float32(level_factor(p.image, v)) for p, v in zip(parts, lv)]
+    w = w / w.sum()  # the Eq. 8 weights of a target sum to 1; given ones are read as proportions
     img = imgs[0] if len(imgs) == 1 else blend(imgs, w)
-    return ImageResult(image=img, parts=parts, weights=w / w.sum())
+    return ImageResult(image=img, parts=parts, weights=w)
