@@ -243,16 +243,23 @@ def albedo_level(work: Path, p: Pipeline) -> np.ndarray:
     return true_albedo(work, p).reshape(-1, 3).mean(0) / np.maximum(a, 1e-6)
 
 
-def capture_again(m: Material, out: Path, settings, **kw) -> BTF:
-    """``capture_btf`` resumed, or made again where ``out`` holds a capture of other inputs."""
+def made_again(out: Path, make, why: str):
+    """``make()``, which resumes ``out``; where ``out`` was begun from other inputs or options
+    (the writer refuses to resume it), ``out`` is removed and made again, so that every figure
+    shows what today's code gives (renders of it are redone through their :func:`render_key`)."""
     try:
-        return capture_btf(m, out, settings, resume=True, **kw)
+        return make()
     except InputError as e:
         if "cannot resume" not in str(e):
             raise
-        print(f"  {out.name}: captured from other inputs, redone ({e})")
+        print(f"  {out.name}: {why}, redone ({e})")
         shutil.rmtree(out)
-        return capture_btf(m, out, settings, **kw)
+        return make()
+
+
+def capture_again(m: Material, out: Path, settings, **kw) -> BTF:
+    """``capture_btf`` resumed, or made again where ``out`` holds a capture of other inputs."""
+    return made_again(out, lambda: capture_btf(m, out, settings, resume=True, **kw), "captured from other inputs")
 
 
 def ground_truth(work: Path, p: Pipeline, material: str, seed: int) -> Path:
@@ -330,18 +337,7 @@ def variant_btf(work: Path, p: Pipeline, label: str, options: dict) -> Path:
         args["recovered"] = p.out / "recovered"
     args["progress"] = False
     out.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        synthesize_btf(out=out, **args)
-    except InputError as e:
-        # A BTF made by an earlier version of the defaults (or other options): made again, so that
-        # every label always shows what today's code gives.
-        if "cannot resume" not in str(e):
-            raise
-        print(f"  {out.name}: made with other options, redone ({e})")
-        shutil.rmtree(out)
-        for f in (work / "renders").glob(f"*_{label}.*"):
-            f.unlink()
-        synthesize_btf(out=out, **args)
+    made_again(out, lambda: synthesize_btf(out=out, **args), "made with other options")
     return out
 
 
@@ -394,14 +390,7 @@ def evaluate_material(out: Path, material: str, variants: dict, width: int, spp:
     if prepare:
         return {"chain_s": round(t_chain, 1), "gt_s": round(t_gt, 1), "scenes": {}}
     t0 = time.perf_counter()
-    try:
-        p.run(until="btf")
-    except InputError as e:  # an unfinished BTF begun by older defaults: begun again with today's
-        if "cannot resume" not in str(e):
-            raise
-        print(f"  {p.btf_path}: begun with other options, redone ({e})")
-        shutil.rmtree(p.btf_path)
-        p.run(until="btf")
+    made_again(p.btf_path, lambda: p.run(until="btf"), "begun with other options")
     t_chain += time.perf_counter() - t0
     hs = p.out / "heightsynth"
     bump_h = work / "bump_height.exr"

@@ -61,8 +61,10 @@ from .template import TemplateRenderer, template_seed
 __all__ = ["SynthesisConfig", "Synthesizer", "synthesize_btf", "REGISTERED_SPATIAL_WEIGHT", "DEFAULT_COLOUR_WEIGHT",
            "DEFAULT_CALIBRATION", "DEFAULT_REFS", "calibrated_gain", "relight_gain", "load_height"]
 
-#: The gain bound of BTFs whose header has no ``gain_max`` (made before the option existed).
+#: The gain bound and copy level of BTFs whose header has no ``gain_max`` / ``part_level`` (made
+#: before the options existed).
 LEGACY_GAIN_MAX = RATIO_MAX
+LEGACY_PART_LEVEL = "copied"
 
 #: Samples whose ``T_s / I_s`` give the templates' level for ``calibration_level="median"``.
 LEVEL_SAMPLES = 24
@@ -213,7 +215,7 @@ class SynthesisConfig:
                   coherence=float(p.get("coherence", 0.0)), coords=coords,
                   template_lobe=p.get("template_lobe"), calibration=float(p.get("calibration", 0.0)),
                   calibration_level=p.get("calibration_level", "absolute"),
-                  gain_max=float(p.get("gain_max", LEGACY_GAIN_MAX)), part_level=p.get("part_level", "copied"))
+                  gain_max=float(p.get("gain_max", LEGACY_GAIN_MAX)), part_level=p.get("part_level", LEGACY_PART_LEVEL))
         got = cfg.describe()
         for k in ("height_sha1", "albedo_sha1", "coords_sha1"):
             if k in p and got[k] != p[k]:
@@ -240,7 +242,7 @@ class SynthesisConfig:
                 **({} if self.calibration_level == "absolute" else {"calibration_level": self.calibration_level}),
                 # Present only where they differ from what BTFs made before them used.
                 **({} if self.gain_max == LEGACY_GAIN_MAX else {"gain_max": float(self.gain_max)}),
-                **({} if self.part_level == "copied" else {"part_level": self.part_level})}
+                **({} if self.part_level == LEGACY_PART_LEVEL else {"part_level": self.part_level})}
 
 
 def relight_gain(target_template, sample_template, limit: float = RATIO_MAX) -> float:
