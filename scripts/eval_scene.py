@@ -284,26 +284,53 @@ def true_material(work: Path, p: Pipeline, material: str) -> Material:
     return heldout_material(material)
 
 
+def grazing_mirror_settings(settings: np.ndarray, n: int = LEVEL_SETTINGS) -> np.ndarray:
+    """Indices of up to ``n`` settings seen at view θ ≥ 60° with the light within 20° of the view's mirror.
+
+    These settings make the grazing plane's lit wedge and the sphere's rim: on a glossy material
+    their brightness is the relief's flat facets reflecting the light, which a recovered or
+    synthesized relief need not have as often as the material's own relief.
+    """
+    from mitsuba_btf.directions import angles_to_vector
+    S = np.asarray(settings, np.float64)
+    v = angles_to_vector(S[:, 0], S[:, 1])
+    lt = angles_to_vector(S[:, 2], S[:, 3])
+    mirror = v * np.array([-1.0, -1.0, 1.0])
+    off = np.degrees(np.arccos(np.clip(np.sum(mirror * lt, axis=-1), -1.0, 1.0)))
+    idx = np.flatnonzero((S[:, 0] >= 60.0) & (off < 20.0))
+    if len(idx) > n:
+        idx = np.sort(np.random.default_rng(0).choice(idx, n, replace=False))
+    return idx
+
+
 def level_check(work: Path, p: Pipeline, material: str, gt: Path, n: int = LEVEL_SETTINGS) -> dict:
     """Median brightness ratios, per setting, of the ground truth and of the produced BTF to the true material.
 
-    The true material (its own relief and albedo) is captured at ``n`` of the BTF's settings;
+    The true material (its own relief and albedo) is captured at ``n`` of the BTF's settings
+    drawn at random, and at up to ``n`` grazing near-mirror ones (:func:`grazing_mirror_settings`);
     a ground truth of the same material on the synthesized relief must match its level (a
     statistically equal relief has the same mean shading), and so should a faithful BTF.
     """
-    out = work / f"true_level{n}.btf"
     gtb = BTF.open(gt)
-    idx = np.sort(np.random.default_rng(0).choice(len(gtb.settings), min(n, len(gtb.settings)), replace=False))
-    truth = capture_again(true_material(work, p, material), out, gtb.settings[idx], spp=GT_SPP)
     ours = BTF.open(p.btf_path)
+    material_ = true_material(work, p, material)
+    draws = {"": np.sort(np.random.default_rng(0).choice(len(gtb.settings), min(n, len(gtb.settings)), replace=False)),
+             "_grazing_mirror": grazing_mirror_settings(gtb.settings, n)}
+    res = {"settings": int(len(draws[""])), "albedo_level": [round(float(v), 4) for v in albedo_level(work, p)]}
+    for suffix, idx in draws.items():
+        if not len(idx):
+            res.update({f"gt{suffix}": None, f"default{suffix}": None})
+            continue
+        name = f"true_level{n}.btf" if not suffix else f"true{suffix}{n}.btf"
+        truth = capture_again(material_, work / name, gtb.settings[idx], spp=GT_SPP)
 
-    def ratio(b: BTF) -> float:
-        r = [float(np.mean(b.image_at(int(i)))) / max(float(np.mean(truth.image_at(j))), 1e-9)
-             for j, i in enumerate(idx)]
-        return round(float(np.median(r)), 4)
-
-    return {"gt": ratio(gtb), "default": ratio(ours), "settings": int(len(idx)),
-            "albedo_level": [round(float(v), 4) for v in albedo_level(work, p)]}
+        def ratio(b: BTF) -> float:
+            r = [float(np.mean(b.image_at(int(i)))) / max(float(np.mean(truth.image_at(j))), 1e-9)
+                 for j, i in enumerate(idx)]
+            return round(float(np.median(r)), 4)
+        res.update({f"gt{suffix}": ratio(gtb), f"default{suffix}": ratio(ours)})
+    res["settings_grazing_mirror"] = int(len(draws["_grazing_mirror"]))
+    return res
 
 
 def fitted_principled(work: Path, p: Pipeline) -> dict:
@@ -407,6 +434,9 @@ def evaluate_material(out: Path, material: str, variants: dict, width: int, spp:
     lv = res["level"]
     print(f"  {material}: brightness / true material's (median of {lv['settings']} settings): ground truth "
           f"{lv['gt']:.3f}, default {lv['default']:.3f} (ground-truth albedo x {lv['albedo_level']})", flush=True)
+    if lv["gt_grazing_mirror"] is not None:
+        print(f"  {material}: the same at {lv['settings_grazing_mirror']} grazing near-mirror settings: ground truth "
+              f"{lv['gt_grazing_mirror']:.3f}, default {lv['default_grazing_mirror']:.3f}", flush=True)
     fig_rows = []
     for sc in SCENES:
         tu, tv, world = TILES[sc]
