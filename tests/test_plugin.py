@@ -548,3 +548,143 @@ def test_eval_honours_its_lane_mask(textured_btf, props):
     assert np.mean(full[keep].max(1) > 0) > 0.75  # lit texels (some are in cast shadow): the comparison is not of zeros
     assert np.array_equal(part[keep], full[keep])
     assert np.all(part[~keep] == 0)
+
+
+def _eq7_texel(r, c, n, pv_q, pl_q, pl_j, refl_j):
+    """Texel of a stored image that Eq. 7 reads for query texel (r, c), written from the definition.
+
+    An isotropic material seen with its light at azimuth φl is the canonical (light at 0)
+    material rotated by φl about the normal, and mirrored where the view lies at a negative
+    azimuth from the light: image(p) = canon(M R(-φl) p).  So the query's texel p is read from
+    canon at M_q R(-φl_q) p, and canon at p_c from stored image j at R(φl_j) M_j p_c.
+    Square ``n`` × ``n`` images, texel centres, azimuths in multiples of 90°: exact texels.
+    """
+    def rot(x, y, deg):
+        a = np.radians(deg)
+        return np.cos(a) * x - np.sin(a) * y, np.sin(a) * x + np.cos(a) * y
+    x, y = c + 0.5 - n / 2, n / 2 - (r + 0.5)  # centred, x right, y up
+    x, y = rot(x, y, -pl_q)
+    rel = (pv_q - pl_q + 180.0) % 360.0 - 180.0
+    y = np.where(rel < 0, -y, y)
+    y = np.where(refl_j, -y, y)
+    x, y = rot(x, y, pl_j)
+    col = np.rint(x + n / 2 - 0.5).astype(int) % n
+    row = np.rint(n / 2 - 0.5 - y).astype(int) % n
+    return row, col
+
+
+@pytest.mark.parametrize("props", [{}, {"stochastic": True}], ids=["eq8", "stochastic"])
+def test_rotate_texels_reads_where_eq7_puts_the_query(tmp_path, props):
+    """``rotate_texels`` on a reduced, isotropic BTF: every query's texel comes from the stored
+    images at the place Eq. 7's rotation and reflection put it (an independent reference, on
+    stored images that are themselves rotated and reflected: light azimuth 90°, views at
+    negative azimuths from it)."""
+    rng = np.random.default_rng(8)
+    n = 16
+    tex = rng.uniform(0.2, 1.0, (n, n, 3)).astype(np.float32)
+    st = np.array([[tv, 90.0 - d, tl, 90.0] for tv in (10, 30, 50, 70) for d in (30, 60, 90, 120, 150)
+                   for tl in (10, 30, 50, 70)], float)
+    textured = _product_btf(tmp_path / "tex.btf", st, tex)
+    flat = _product_btf(tmp_path / "flat.btf", st, np.ones_like(tex))
+    k = 600
+    r, c = rng.integers(0, n, k), rng.integers(0, n, k)
+    pl_q = rng.choice([0.0, 90.0, 180.0, 270.0], k)
+    pv_q = pl_q + rng.choice([-1, 1], k) * rng.uniform(20, 160, k)
+    wi = angles_to_vector(rng.uniform(5, 75, k), pv_q)
+    wo = angles_to_vector(rng.uniform(5, 75, k), pl_q)
+    # Whole-tile offsets: the texture repeats, so they change no texel (and exercise the wrapping).
+    uv = np.stack([(c + 0.5) / n, (r + 0.5) / n], 1) + rng.integers(-3, 4, (k, 2))
+    opts = {"filter": "nearest", "rotate_texels": True, **props}
+    a = _eval(mi.load_dict({"type": "btf", "filename": str(textured), **opts}), uv, wi, wo)
+    b = _eval(mi.load_dict({"type": "btf", "filename": str(flat), **opts}), uv, wi, wo)
+    row, col = _eq7_texel(r, c, n, pv_q, pl_q, 90.0, True)
+    assert np.all(b[:, 0] > 1e-4)
+    np.testing.assert_allclose(a / b, tex[row, col], rtol=2e-3, atol=2e-4)
+
+
+def test_stochastic_rotate_texels_converges_to_deterministic(tmp_path):
+    """With stored images of different rotations and reflections, the stochastic pick carries the
+    picked image's own transform: its mean over queries a hash apart is the Eq. 8 blend."""
+    rng = np.random.default_rng(9)
+    n = 16
+    tex = rng.uniform(0.2, 1.0, (n, n, 3)).astype(np.float32)
+    st = np.array([[tv, pl + sgn * d, tl, pl] for tv in (20, 50) for d in (40, 90, 140) for tl in (20, 50)
+                   for pl, sgn in ((0.0, 1), (90.0, -1), (200.0, 1))], float)
+    p = _product_btf(tmp_path / "tex.btf", st, tex)
+    opts = {"filter": "nearest", "rotate_texels": True}
+    det = mi.load_dict({"type": "btf", "filename": str(p), **opts})
+    sto = mi.load_dict({"type": "btf", "filename": str(p), "stochastic": True, **opts})
+    q, k = 10, 3000
+    uv = (rng.integers(0, n, (q, 2)) + 0.5) / n
+    wi, wo = _random_dirs(rng, q, 60), _random_dirs(rng, q, 60)
+    ref = _eval(det, uv, wi, wo)
+    uvs = np.repeat(uv, k, 0) + rng.uniform(-1e-4, 1e-4, (q * k, 2))  # the same texel, another hash
+    v = _eval(sto, uvs, np.repeat(wi, k, 0), np.repeat(wo, k, 0)).reshape(q, k, 3)
+    mean, sem = v.mean(1), v.std(1) / np.sqrt(k)
+    assert (v.std(1) > 0).any()  # the picks differ: images of different transforms are blended
+    assert np.all(np.abs(mean - ref) <= 4 * sem + 1e-3 * ref + 1e-6), np.abs(mean - ref).max()
+
+
+def test_sample_fields_and_the_lanes_it_must_not_sample(textured_btf):
+    """``sample()``: a diffuse reflection of component 0 with η = 1; below the horizon, at a grazing
+    view (cos = 0) and on inactive lanes its weight and pdf are 0."""
+    b = mi.load_dict({"type": "btf", "filename": str(textured_btf)})
+    rng = np.random.default_rng(12)
+    n = 400
+    wi = _random_dirs(rng, n, 80)
+    wi[:100, 2] *= -1                                              # below the surface
+    wi[100:150] = np.column_stack([np.cos(np.linspace(0, 6, 50)), np.sin(np.linspace(0, 6, 50)), np.zeros(50)])
+    active = np.ones(n, bool)
+    active[150:200] = False
+    uv = rng.uniform(0, 1, (n, 2))
+    bs, weight = b.sample(mi.BSDFContext(), _si(n, uv, wi), mi.Float(rng.uniform(0, 1, n)),
+                          mi.Point2f(*rng.uniform(0.05, 0.95, (2, n))), mi.Bool(active))
+    w = np.stack([weight.x.numpy(), weight.y.numpy(), weight.z.numpy()], -1)
+    pdf = bs.pdf.numpy()
+    off = np.arange(n) < 200
+    assert np.all(w[off] == 0) and np.all(pdf[off] == 0)
+    assert np.all(pdf[~off] > 0) and np.all(w[~off] > 0)
+    assert np.all(bs.eta.numpy() == 1.0) and np.all(bs.sampled_component.numpy() == 0)  # (may be one scalar)
+    assert np.all(bs.sampled_type.numpy() == int(mi.BSDFFlags.DiffuseReflection))
+
+
+def test_pdf_and_eval_pdf_zero_where_the_view_grazes_and_on_inactive_lanes(textured_btf):
+    b = mi.load_dict({"type": "btf", "filename": str(textured_btf)})
+    rng = np.random.default_rng(13)
+    n = 300
+    uv, wi, wo = rng.uniform(0, 1, (n, 2)), _random_dirs(rng, n, 80), _random_dirs(rng, n, 80)
+    wi[:50, 2] = 0.0
+    wi[:50, :2] /= np.linalg.norm(wi[:50, :2], axis=1, keepdims=True)
+    active = rng.random(n) < 0.7
+    ctx = mi.BSDFContext()
+    wo_ = mi.Vector3f(wo[:, 0], wo[:, 1], wo[:, 2])
+    pdf = b.pdf(ctx, _si(n, uv, wi), wo_).numpy()
+    assert np.all(pdf[:50] == 0) and np.all(pdf[50:] > 0)
+    val, pdf2 = b.eval_pdf(ctx, _si(n, uv, wi), wo_, mi.Bool(active))
+    val = np.stack([val.x.numpy(), val.y.numpy(), val.z.numpy()], -1)
+    pdf2 = pdf2.numpy()
+    assert np.all(val[~active] == 0) and np.all(pdf2[~active] == 0)
+    np.testing.assert_allclose(val[active], _eval(b, uv, wi, wo)[active], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(pdf2[active], pdf[active], rtol=1e-6)
+
+
+def test_gamma_is_traversed_and_drives_the_eq8_weights(textured_btf):
+    """``mi.traverse`` exposes Eq. 8's γ with the plugin's value; raising it through the parameters
+    (no reload) turns the blend into the nearest stored image's."""
+    b = mi.load_dict({"type": "btf", "filename": str(textured_btf), "gamma": 5.0})
+    params = mi.traverse(b)
+    assert "gamma" in params and float(np.ravel(params["gamma"])[0]) == pytest.approx(5.0)
+    rng = np.random.default_rng(14)
+    n = 300
+    uv, wi, wo = rng.uniform(0, 1, (n, 2)), _random_dirs(rng, n, 70), _random_dirs(rng, n, 70)
+    blend = _eval(b, uv, wi, wo)
+    near = _eval(mi.load_dict({"type": "btf", "filename": str(textured_btf), "interpolation": "nearest"}),
+                 uv, wi, wo)
+    params["gamma"] = 1e4
+    params.update()
+    sharp = _eval(b, uv, wi, wo)
+    assert np.abs(blend - near).max() > 1e-3  # γ = 5 blends
+    # Queries equally far from two stored settings blend them at any γ (nearest keeps one): a few.
+    same = np.isclose(sharp, near, rtol=1e-4, atol=1e-7).all(1)
+    assert same.mean() >= 0.98, same.mean()
+    assert np.abs(sharp - near).mean() < 0.05 * np.abs(blend - near).mean()
