@@ -688,3 +688,23 @@ def test_gamma_is_traversed_and_drives_the_eq8_weights(textured_btf):
     same = np.isclose(sharp, near, rtol=1e-4, atol=1e-7).all(1)
     assert same.mean() >= 0.98, same.mean()
     assert np.abs(sharp - near).mean() < 0.05 * np.abs(blend - near).mean()
+
+
+def test_lookup_describes_its_table_and_quadrilinear_needs_a_grid(tmp_path):
+    """What ``to_string`` and the benchmarks print names the table each kind of set gets, and
+    quadrilinear interpolation refuses a set that is not a full regular grid, saying so."""
+    from mitsuba_btf.directions import curet_conditions
+    rng = np.random.default_rng(15)
+    grid, curet, reduced = tmp_path / "grid.btf", tmp_path / "curet.btf", tmp_path / "reduced.btf"
+    _const_btf(grid, regular_grid(2, 4), rng)
+    _const_btf(curet, curet_conditions(), rng)
+    _const_btf(reduced, _reduced_settings(), rng)
+
+    def describe(p, **props):
+        return mi.load_dict({"type": "btf", "filename": str(p), **props}).lookup.describe()
+    assert "table=product" in describe(grid)
+    assert "table=exact 4-D" in describe(curet)
+    assert "table=approximate 4-D" in describe(curet, exact=False)
+    assert "3-D" in describe(reduced, isotropic=True) and "isotropic=True" in describe(reduced, isotropic=True)
+    with pytest.raises(Exception, match="quadrilinear interpolation needs a BTF on a full regular grid"):
+        mi.load_dict({"type": "btf", "filename": str(curet), "interpolation": "quadrilinear"})
