@@ -11,11 +11,11 @@ peak RSS of the loading process against the texel bytes, and their ratio (issue 
 ``--render`` then renders a sphere under a point light (256², 16 spp, llvm, interleaved, median
 of ``--repeats``) with the packed BTF (deterministic ``eq8`` + bilinear, and ``stochastic``)
 against ``diffuse`` with a bitmap of the same texel size (issue 20's targets: ≤ 1.3× and ≤ 1.1×).
-``--floor`` adds, in the same interleaved run, what bounds any Python BSDF reading these texels
-from below: the same ``diffuse`` + bitmap written as a Python BSDF (the cost of the Python
-plugin interface itself), then the BTF's texels read with the setting chosen by arithmetic on
-the directions, no lookup at all: one texel of one setting (what ``stochastic`` must read) and
-four settings × bilinear, 16 texels (what deterministic ``eq8`` + bilinear with M = 4 must read).
+``--floor`` adds, in the same interleaved run, the plugin itself with its lookup replaced by
+arithmetic on the directions (no search at all): ``stochastic`` on one setting (its hash and
+one texel) and the deterministic path on four settings × bilinear (the 16 texels of ``eq8``
+with M = 4): what the texel reads cost before any lookup.  And the plugin with ``diffuse`` +
+bitmap in place of its BTF (the cost of the Python plugin interface itself).
 
     .venv/bin/python scripts/bench_load.py [--out /tmp/bench_load] [--size 64] [--repeats 3] [--render [--floor]]
 """
@@ -108,75 +108,40 @@ def _sphere(bsdf: dict) -> dict:
             "sphere": {"type": "sphere", "bsdf": bsdf}}
 
 
-def _floor_bsdf(btf_path: Path):
-    """Register ``bench_floor``: a Python BSDF that reads ``btf_path``'s texels without any lookup.
+def _floor_bsdf(btf_path: Path) -> None:
+    """Register ``bench_floor``: the ``btf`` plugin itself with its lookup replaced by arithmetic.
 
-    ``mode``: ``"texture"`` (its ``reflectance`` texture as ``diffuse`` does), ``"one"`` (one
-    texel of one setting) or ``"sixteen"`` (four settings, bilinear).  The settings are chosen by
-    quantizing the light's and view's x components into UBO's 81 × 81 index range, so that,
-    as with a real lookup, neighbouring shading points read the same few images.  Sampling is
-    the btf plugin's (cosine hemisphere).
+    ``mode``: ``"one"`` (the stochastic path on one setting: its hash and one texel),
+    ``"sixteen"`` (the deterministic path on four settings with weight 1/4, bilinear) or
+    ``"texture"`` (its ``reflectance`` texture as ``diffuse`` does, in place of the whole BTF
+    lookup).  The settings are chosen by quantizing the light's and view's x components into
+    UBO's 81 × 81 index range, so that, as with the real lookup, neighbouring shading points read
+    the same few images.  Radiometry and sampling are the plugin's own.
     """
     import drjit as dr
     import mitsuba as mi
     from mitsuba_btf.io.btf import BTF
-    from mitsuba_btf.plugin.backend import Backend
-    from mitsuba_btf.plugin.texels import ImageTexels
-    btf = BTF.open(btf_path)
-    tex = ImageTexels(btf, "bilinear", Backend(mi.variant()))
-    n = len(btf)
+    from mitsuba_btf.plugin import btf_class
+    n = len(BTF.open(btf_path))
 
-    class BenchFloor(mi.BSDF):
+    class BenchFloor(btf_class()):
         def __init__(self, props):
-            super().__init__(props)
             self.mode = props["mode"]
             self.refl = props["reflectance"] if self.mode == "texture" else None
-            self.m_components = [mi.BSDFFlags.DiffuseReflection | mi.BSDFFlags.FrontSide]
-            self.m_flags = self.m_components[0]
+            super().__init__(props)
 
-        def _value(self, si, wv, wl):
-            cos_l = dr.maximum(wl.z, 0.0)
-            if self.mode == "texture":
-                return self.refl.eval(si) * dr.inv_pi * cos_l
+        def _neighbours(self, wv, wl, active):
             qa = mi.UInt32(dr.clip((wl.x + 1.0) * 40.0, 0.0, 79.0))
             qb = mi.UInt32(dr.clip((wv.x + 1.0) * 40.0, 0.0, 79.0))
             j = (qa * 81 + qb) % n
             if self.mode == "one":
-                vals = tex.fetch(j, tex.stochastic_tap(si.uv.x, si.uv.y, 0.5, 0.5))
-            else:
-                taps = tex.taps(si.uv.x, si.uv.y)
-                vals = [0.0] * 3
-                for dj in (0, 1, 81, 82):
-                    vals = [a + 0.25 * b for a, b in zip(vals, tex.fetch((j + dj) % n, taps))]
-            return mi.Color3f(*vals) * cos_l
+                return [(j, 1.0, None)]
+            return [((j + dj) % n, 0.25, None) for dj in (0, 1, 81, 82)]
 
-        def eval(self, ctx, si, wo, active=True):
-            ok = active & (si.wi.z > 0) & (wo.z > 0)
-            return dr.select(ok, self._value(si, si.wi, wo), 0.0)
-
-        def pdf(self, ctx, si, wo, active=True):
-            ok = active & (si.wi.z > 0) & (wo.z > 0)
-            return dr.select(ok, mi.warp.square_to_cosine_hemisphere_pdf(wo), 0.0)
-
-        def eval_pdf(self, ctx, si, wo, active=True):
-            return self.eval(ctx, si, wo, active), self.pdf(ctx, si, wo, active)
-
-        def sample(self, ctx, si, sample1, sample2, active=True):
-            bs = mi.BSDFSample3f()
-            bs.wo = mi.warp.square_to_cosine_hemisphere(sample2)
-            bs.pdf = mi.warp.square_to_cosine_hemisphere_pdf(bs.wo)
-            bs.eta = 1.0
-            bs.sampled_type = mi.UInt32(+mi.BSDFFlags.DiffuseReflection)
-            bs.sampled_component = mi.UInt32(0)
-            ok = active & (si.wi.z > 0) & (bs.pdf > 0)
-            value = self.eval(ctx, si, bs.wo, ok)
-            return bs, dr.select(ok, value / dr.maximum(bs.pdf, 1e-12), 0.0)
-
-        def traverse(self, callback):
-            pass
-
-        def to_string(self):
-            return f"BenchFloor[{self.mode}]"
+        def _lookup(self, si, wv, wl, active=True):
+            if self.mode == "texture":
+                return self.refl.eval(si) * dr.inv_pi * dr.maximum(wl.z, 0.0)
+            return super()._lookup(si, wv, wl, active)
 
     mi.register_bsdf("bench_floor", lambda props: BenchFloor(props))
 
@@ -195,9 +160,10 @@ def render_ratios(btf_path: Path, size: int, repeats: int, floor: bool = False) 
              "btf stochastic": {"type": "btf", "filename": str(btf_path), "stochastic": True}}
     if floor:
         _floor_bsdf(btf_path)
-        bsdfs.update({"floor: Python diffuse + bitmap": {"type": "bench_floor", "mode": "texture", "reflectance": bitmap()},
-                      "floor: 1 texel, no lookup": {"type": "bench_floor", "mode": "one"},
-                      "floor: 4 settings x bilinear, no lookup": {"type": "bench_floor", "mode": "sixteen"}})
+        f = {"type": "bench_floor", "filename": str(btf_path)}
+        bsdfs.update({"floor: Python diffuse + bitmap": {**f, "mode": "texture", "reflectance": bitmap()},
+                      "floor: stochastic, 1 setting, no lookup": {**f, "mode": "one", "stochastic": True},
+                      "floor: 4 settings x bilinear, no lookup": {**f, "mode": "sixteen"}})
     scenes = {k: mi.load_dict(_sphere(b)) for k, b in bsdfs.items()}
     times = {k: [] for k in scenes}
     for k, s in scenes.items():
