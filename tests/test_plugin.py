@@ -708,3 +708,26 @@ def test_lookup_describes_its_table_and_quadrilinear_needs_a_grid(tmp_path):
     assert "3-D" in describe(reduced, isotropic=True) and "isotropic=True" in describe(reduced, isotropic=True)
     with pytest.raises(Exception, match="quadrilinear interpolation needs a BTF on a full regular grid"):
         mi.load_dict({"type": "btf", "filename": str(curet), "interpolation": "quadrilinear"})
+
+
+def test_tables_and_brute_force_agree_in_order_with_ties_to_the_lower_index():
+    """Not just the M nearest as sets: in order, nearest first, and a tie (here every setting
+    stored twice) to the lower index, on a 4-D table, a 3-D (Eq. 7) table with β ≠ 1 and a
+    product table."""
+    from mitsuba_btf.directions import curet_conditions
+    from mitsuba_btf.plugin.lookup import brute_force_neighbours, build_neighbour_table, table_neighbours
+    rng = np.random.default_rng(16)
+    Q = _queries(rng, 400)
+    # exact=True: the doubled set is past the size where an exact table is the default.
+    for S, kw in ((curet_conditions(), {"exact": True}), (_reduced_settings(), {"isotropic": True, "beta": 2.0}),
+                  (regular_grid(2, 4), {})):
+        n = len(S)
+        S2 = np.concatenate([S, S])
+        bf = brute_force_neighbours(S2, Q, 4, **{k: v for k, v in kw.items() if k != "exact"})
+        assert np.all(bf[:, 0] < n) and np.all(bf[:, 1] == bf[:, 0] + n), kw   # the tie's lower index first
+        assert np.all(bf[:, 2] < n) and np.all(bf[:, 3] == bf[:, 2] + n), kw
+        got = table_neighbours(build_neighbour_table(S2, m=4, **kw), Q)
+        assert np.array_equal(got, bf), (kw, np.mean(np.all(got == bf, axis=1)))
+    # β reaches the Eq. 7 search: with β = 2 some queries get other neighbours than with β = 1.
+    S = _reduced_settings()
+    assert not np.array_equal(brute_force_neighbours(S, Q, 4, 2.0, True), brute_force_neighbours(S, Q, 4, 1.0, True))
