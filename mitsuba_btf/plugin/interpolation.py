@@ -44,7 +44,9 @@ class Lookup:
     settings : ndarray ``(N, 4)``
         The BTF's settings, degrees.
     options : dict
-        The plugin's properties this mode reads (``m``, ``beta``, ``gamma``, ...).
+        Every property the plugin parses (``m``, ``beta``, ``gamma``, ``isotropic``,
+        ``rotate_texels``, ``table_theta``, ``table_phi``, ``exact``), all present: their
+        defaults are the plugin's (:class:`mitsuba_btf.plugin.btf_bsdf.BTFBSDF`), in one place.
     backend : Backend
     """
 
@@ -163,16 +165,16 @@ class Eq8Lookup(Lookup):
 
     def __init__(self, settings, options, backend):
         super().__init__(settings, options, backend)
-        self.beta = float(options.get("beta", 1.0))
-        gamma = float(options.get("gamma", 8.0))
+        # Every option is given: the plugin's properties hold the defaults, in one place.
+        self.beta = float(options["beta"])
         # Opaque: a traversed parameter, so a change does not recompile the kernels.
-        self.gamma = backend.opaque(gamma)
-        self.isotropic = bool(options.get("isotropic", False))
-        self.rotate_texels = bool(options.get("rotate_texels", False)) and self.isotropic
+        self.gamma = backend.opaque(float(options["gamma"]))
+        self.isotropic = bool(options["isotropic"])
+        self.rotate_texels = bool(options["rotate_texels"]) and self.isotropic
         s = np.asarray(settings, np.float64)
-        self.table = build_neighbour_table(s, int(options.get("m", 4)), self.beta, self.isotropic,
-                                           int(options.get("table_theta", 12)), int(options.get("table_phi", 24)),
-                                           exact=options.get("exact"))
+        self.table = build_neighbour_table(s, int(options["m"]), self.beta, self.isotropic,
+                                           int(options["table_theta"]), int(options["table_phi"]),
+                                           exact=options["exact"])
         self.m = self.table.m
         b = backend
         if isinstance(self.table, ProductTable):
