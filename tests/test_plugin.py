@@ -731,3 +731,26 @@ def test_tables_and_brute_force_agree_in_order_with_ties_to_the_lower_index():
     # β reaches the Eq. 7 search: with β = 2 some queries get other neighbours than with β = 1.
     S = _reduced_settings()
     assert not np.array_equal(brute_force_neighbours(S, Q, 4, 2.0, True), brute_force_neighbours(S, Q, 4, 1.0, True))
+
+
+def test_reduced_isotropic_btf_blends_its_eq7_nearest(tmp_path):
+    """A reduced, isotropic BTF (one light azimuth) is looked up by Eq. 7: at random queries its
+    value is the brute-force Eq. 8 blend over Eq. 7's M nearest (``eq8_weights(isotropic=True)``),
+    with β and γ as given; the Eq. 6 blend of the same images is far from it."""
+    rng = np.random.default_rng(17)
+    S = _reduced_settings()
+    c = rng.uniform(0.2, 1.0, len(S))
+    btf = BTF.create(tmp_path / "iso.btf", S, (2, 2, 1), {"isotropic": True}, pixel_type="float")
+    for i, s in enumerate(S):
+        btf.write(i, np.full((2, 2, 1), c[i] * np.cos(np.radians(s[2])), np.float32))
+    n = 400
+    Q = _queries(rng, n)
+    uv, wi, wo = rng.uniform(0, 1, (n, 2)), angles_to_vector(Q[:, 0], Q[:, 1]), angles_to_vector(Q[:, 2], Q[:, 3])
+    b = mi.load_dict({"type": "btf", "filename": str(tmp_path / "iso.btf"), "beta": 2.0, "gamma": 5.0})
+    assert "isotropic=True" in b.to_string()
+    v = _eval(b, uv, wi, wo)[:, 0] / np.cos(np.radians(Q[:, 2]))
+    idx, w, _ = eq8_weights(Q, S, m=4, beta=2.0, gamma=5.0, isotropic=True)
+    ok = np.isclose(v, (w * c[idx]).sum(1), rtol=2e-3)
+    assert ok.mean() >= 0.99, ok.mean()  # (Eq. 7 ties of rotated copies may go either way in float32)
+    idx6, w6, _ = eq8_weights(Q, S, m=4, beta=2.0, gamma=5.0)
+    assert np.mean(np.isclose(v, (w6 * c[idx6]).sum(1), rtol=2e-3)) < 0.5
