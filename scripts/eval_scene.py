@@ -15,7 +15,8 @@ Protocol, per material
    at the BTF's own settings (:func:`mitsuba_btf.render.capture.capture_btf`),
    twice, with two seeds: the second one's score is the noise floor.
    :func:`level_check` compares the ground truth's and the default BTF's
-   brightness with the true material's at 24 of the settings.
+   brightness with the true material's at 24 of the settings drawn at random
+   and at up to 24 grazing near-mirror ones (:func:`grazing_mirror_settings`).
 3. **Scenes** (object only, so every object pixel is scored):
    ``cylinder``, a cylinder under a point light; ``sphere``, a sphere under
    an area light and a sky; ``plane``, a tiled plane seen at a grazing angle
