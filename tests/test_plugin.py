@@ -754,3 +754,35 @@ def test_reduced_isotropic_btf_blends_its_eq7_nearest(tmp_path):
     assert ok.mean() >= 0.99, ok.mean()  # (Eq. 7 ties of rotated copies may go either way in float32)
     idx6, w6, _ = eq8_weights(Q, S, m=4, beta=2.0, gamma=5.0)
     assert np.mean(np.isclose(v, (w6 * c[idx6]).sum(1), rtol=2e-3)) < 0.5
+
+
+def test_rotate_texels_reads_each_nearest_image_in_its_own_frame(tmp_path):
+    """As above, with stored images of four rotations (light azimuths 0, 90, 180, 270°), reflected
+    or not, looked up one at a time (``nearest``): each query's texel comes from its Eq. 7 nearest
+    image (brute force) at the place that image's own rotation and reflection put it."""
+    rng = np.random.default_rng(18)
+    n = 16
+    tex = rng.uniform(0.2, 1.0, (n, n, 3)).astype(np.float32)
+    # Each rotation gets its own relative view azimuths, so that no two images tie under Eq. 7.
+    st = np.array([[tv, pl + sgn * (d + 12 * g), tl, pl] for tv in (15, 45, 70) for d in (30, 90, 150)
+                   for tl in (20, 50) for g, (pl, sgn) in enumerate(((0.0, 1), (90.0, -1), (180.0, 1), (270.0, -1)))],
+                  float)
+    textured = _product_btf(tmp_path / "tex.btf", st, tex)
+    flat = _product_btf(tmp_path / "flat.btf", st, np.ones_like(tex))
+    k = 600
+    r, c = rng.integers(0, n, k), rng.integers(0, n, k)
+    pl_q = rng.choice([0.0, 90.0, 180.0, 270.0], k)
+    pv_q = pl_q + rng.choice([-1, 1], k) * rng.uniform(20, 160, k)
+    tv_q, tl_q = rng.uniform(5, 75, k), rng.uniform(5, 75, k)
+    wi, wo = angles_to_vector(tv_q, pv_q), angles_to_vector(tl_q, pl_q)
+    uv = np.stack([(c + 0.5) / n, (r + 0.5) / n], 1)
+    # isotropic=true: these settings cover the azimuths, so Eq. 7 is not the default for them.
+    opts = {"filter": "nearest", "interpolation": "nearest", "rotate_texels": True, "isotropic": True}
+    a = _eval(mi.load_dict({"type": "btf", "filename": str(textured), **opts}), uv, wi, wo)
+    b = _eval(mi.load_dict({"type": "btf", "filename": str(flat), **opts}), uv, wi, wo)
+    from mitsuba_btf.plugin.lookup import brute_force_neighbours
+    j = brute_force_neighbours(st, np.column_stack([tv_q, pv_q, tl_q, pl_q]), 1, isotropic=True)[:, 0]
+    refl_j = ((st[j, 1] - st[j, 3] + 180.0) % 360.0 - 180.0) < 0
+    row, col = _eq7_texel(r, c, n, pv_q, pl_q, st[j, 3], refl_j)
+    ok = np.isclose(a / b, tex[row, col], rtol=2e-3, atol=2e-4).all(1)
+    assert ok.mean() >= 0.98, ok.mean()  # (a query equally near two images may read the other one)
