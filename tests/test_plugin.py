@@ -573,6 +573,24 @@ def _eq7_texel(r, c, n, pv_q, pl_q, pl_j, refl_j):
     return row, col
 
 
+def _eq7_queries(rng, n, k):
+    """``k`` queries at texel centres of an ``n`` × ``n`` image, light azimuths in multiples of 90°,
+    the view on either side of the light: ``(r, c, pl, pv, wi, wo)``."""
+    r, c = rng.integers(0, n, k), rng.integers(0, n, k)
+    pl = rng.choice([0.0, 90.0, 180.0, 270.0], k)
+    pv = pl + rng.choice([-1, 1], k) * rng.uniform(20, 160, k)
+    tv, tl = rng.uniform(5, 75, k), rng.uniform(5, 75, k)
+    return r, c, pl, pv, angles_to_vector(tv, pv), angles_to_vector(tl, pl)
+
+
+def _texture_ratio(textured, flat, opts, uv, wi, wo):
+    """The textured BTF's values over the flat one's (same settings and lookup): the texel read."""
+    a = _eval(mi.load_dict({"type": "btf", "filename": str(textured), **opts}), uv, wi, wo)
+    b = _eval(mi.load_dict({"type": "btf", "filename": str(flat), **opts}), uv, wi, wo)
+    assert np.all(b[:, 0] > 1e-4)
+    return a / b
+
+
 @pytest.mark.parametrize("props", [{}, {"stochastic": True}], ids=["eq8", "stochastic"])
 def test_rotate_texels_reads_where_eq7_puts_the_query(tmp_path, props):
     """``rotate_texels`` on a reduced, isotropic BTF: every query's texel comes from the stored
@@ -587,19 +605,12 @@ def test_rotate_texels_reads_where_eq7_puts_the_query(tmp_path, props):
     textured = _product_btf(tmp_path / "tex.btf", st, tex)
     flat = _product_btf(tmp_path / "flat.btf", st, np.ones_like(tex))
     k = 600
-    r, c = rng.integers(0, n, k), rng.integers(0, n, k)
-    pl_q = rng.choice([0.0, 90.0, 180.0, 270.0], k)
-    pv_q = pl_q + rng.choice([-1, 1], k) * rng.uniform(20, 160, k)
-    wi = angles_to_vector(rng.uniform(5, 75, k), pv_q)
-    wo = angles_to_vector(rng.uniform(5, 75, k), pl_q)
+    r, c, pl_q, pv_q, wi, wo = _eq7_queries(rng, n, k)
     # Whole-tile offsets: the texture repeats, so they change no texel (and exercise the wrapping).
     uv = np.stack([(c + 0.5) / n, (r + 0.5) / n], 1) + rng.integers(-3, 4, (k, 2))
-    opts = {"filter": "nearest", "rotate_texels": True, **props}
-    a = _eval(mi.load_dict({"type": "btf", "filename": str(textured), **opts}), uv, wi, wo)
-    b = _eval(mi.load_dict({"type": "btf", "filename": str(flat), **opts}), uv, wi, wo)
+    got = _texture_ratio(textured, flat, {"filter": "nearest", "rotate_texels": True, **props}, uv, wi, wo)
     row, col = _eq7_texel(r, c, n, pv_q, pl_q, 90.0, True)
-    assert np.all(b[:, 0] > 1e-4)
-    np.testing.assert_allclose(a / b, tex[row, col], rtol=2e-3, atol=2e-4)
+    np.testing.assert_allclose(got, tex[row, col], rtol=2e-3, atol=2e-4)
 
 
 def test_stochastic_rotate_texels_converges_to_deterministic(tmp_path):
@@ -770,19 +781,15 @@ def test_rotate_texels_reads_each_nearest_image_in_its_own_frame(tmp_path):
     textured = _product_btf(tmp_path / "tex.btf", st, tex)
     flat = _product_btf(tmp_path / "flat.btf", st, np.ones_like(tex))
     k = 600
-    r, c = rng.integers(0, n, k), rng.integers(0, n, k)
-    pl_q = rng.choice([0.0, 90.0, 180.0, 270.0], k)
-    pv_q = pl_q + rng.choice([-1, 1], k) * rng.uniform(20, 160, k)
-    tv_q, tl_q = rng.uniform(5, 75, k), rng.uniform(5, 75, k)
-    wi, wo = angles_to_vector(tv_q, pv_q), angles_to_vector(tl_q, pl_q)
+    r, c, pl_q, pv_q, wi, wo = _eq7_queries(rng, n, k)
     uv = np.stack([(c + 0.5) / n, (r + 0.5) / n], 1)
     # isotropic=true: these settings cover the azimuths, so Eq. 7 is not the default for them.
     opts = {"filter": "nearest", "interpolation": "nearest", "rotate_texels": True, "isotropic": True}
-    a = _eval(mi.load_dict({"type": "btf", "filename": str(textured), **opts}), uv, wi, wo)
-    b = _eval(mi.load_dict({"type": "btf", "filename": str(flat), **opts}), uv, wi, wo)
+    got = _texture_ratio(textured, flat, opts, uv, wi, wo)
     from mitsuba_btf.plugin.lookup import brute_force_neighbours
-    j = brute_force_neighbours(st, np.column_stack([tv_q, pv_q, tl_q, pl_q]), 1, isotropic=True)[:, 0]
+    q = np.column_stack([np.degrees(np.arccos(wi[:, 2])), pv_q, np.degrees(np.arccos(wo[:, 2])), pl_q])
+    j = brute_force_neighbours(st, q, 1, isotropic=True)[:, 0]
     refl_j = ((st[j, 1] - st[j, 3] + 180.0) % 360.0 - 180.0) < 0
     row, col = _eq7_texel(r, c, n, pv_q, pl_q, st[j, 3], refl_j)
-    ok = np.isclose(a / b, tex[row, col], rtol=2e-3, atol=2e-4).all(1)
+    ok = np.isclose(got, tex[row, col], rtol=2e-3, atol=2e-4).all(1)
     assert ok.mean() >= 0.98, ok.mean()  # (a query equally near two images may read the other one)
