@@ -28,8 +28,12 @@ Protocol, per material
    BTF: ``bumpmap`` around a ``principled`` BSDF whose base-colour and
    roughness maps and specular value are fitted to the same samples by
    Mitsuba's differentiable evaluation (``scripts/fit_svbrdf.py``), carried
-   onto the synthesized height field by its coordinate map.  Optional variants (``--variant``)
-   are BTFs synthesized from the same run with some options changed.
+   onto the synthesized height field by its coordinate map.  A diagnostic row, ``material``
+   (:func:`material_copy`): the true material captured at every setting of the BTF and placed
+   through the same coordinate map, the best a copy of real pixels can do; its distance to the
+   ground truth is what the recovered and synthesized relief changes, not the BTF synthesis.
+   Optional variants (``--variant``) are BTFs synthesized from the same run with some options
+   changed.
 5. **Scores**, over the object's pixels, on what a user sees: the renders
    are exposed so the reference's 99th percentile is 0.8, encoded to sRGB
    and clipped to [0, 1].  PSNR (peak 1) and mean FLIP (``flip-evaluator``,
@@ -334,6 +338,45 @@ def level_check(work: Path, p: Pipeline, material: str, gt: Path, n: int = LEVEL
     return res
 
 
+def material_copy(work: Path, p: Pipeline, material: str, gt: Path) -> Path:
+    """The true material's own images at the BTF's settings, placed through the height synthesis' map.
+
+    The capture simulator renders the material the samples were captured from (its own relief and
+    albedo) at every setting of the BTF, as the samples were rendered; each synthesized texel then
+    copies the pixel its coordinate map points at (:func:`mitsuba_btf.synthesis.coherent.gather`).
+    This is what a copy of real pixels gives at best, with a sample at every setting and every
+    block placed where the height synthesis put it.  Its distance to the ground truth (the true
+    BSDF on the *synthesized* relief) is the part of a BTF's error that lies between the material's
+    relief and the recovered and synthesized one, which no synthesis from the samples removes.
+    """
+    from mitsuba_btf.synthesis.coherent import gather
+    from mitsuba_btf.synthesis.driver import _source_map
+    gtb = BTF.open(gt)
+    full = capture_again(true_material(work, p, material), work / "true_all.btf", gtb.settings, spp=GT_SPP)
+    samples = load_sample_set(p.out / "samples")
+    box = p.state["stages"]["samples"].get("crop")  # x, y, w, h of the captured images, pixels
+    hs = p.out / "heightsynth"
+    h = read_image(hs / "height.exr")
+    src = _source_map(hs / "coords.exr", p.out / "recovered", samples, h.shape[:2])
+    out = work / "material_copy.btf"
+    meta = {"material": material, "source": "the true material's capture, placed by the coordinate map",
+            "capture_sha1": full.header["meta"]["capture_sha1"], "isotropic": False,
+            "coords_sha1": hashlib.sha1((hs / "coords.exr").read_bytes()).hexdigest()}
+
+    def make() -> BTF:
+        b = BTF.create(out, gtb.settings, src.shape[:2] + (3,), meta, resume=True,
+                       must_match=("capture_sha1", "coords_sha1"))
+        for i in b.missing():
+            img = full.image_at(i)
+            if box is not None:
+                x, y, w, hh = (int(v) for v in box)
+                img = img[y:y + hh, x:x + w]
+            b.write(i, gather(img, src))
+        return b
+    made_again(out, make, "placed from another capture")
+    return out
+
+
 def fitted_principled(work: Path, p: Pipeline) -> dict:
     """The fitted ``principled`` baseline's maps, carried onto the synthesized height field (cached EXRs)."""
     out = work / "principled"
@@ -425,6 +468,7 @@ def evaluate_material(out: Path, material: str, variants: dict, width: int, spp:
     if not bump_h.is_file():
         write_image(bump_h, bump_height(read_image(hs / "height.exr")))
     fit = fitted_principled(work, p)
+    copy = material_copy(work, p, material, gts[0])
     btfs = {"default": (variant_btf(work, p, "default", {}), {})}
     for label, opts in variants.items():
         btfs[label] = (variant_btf(work, p, label, opts), opts.get("plugin", {}))
@@ -445,6 +489,7 @@ def evaluate_material(out: Path, material: str, variants: dict, width: int, spp:
               "bump": bump_bsdf(bump_h, hs / "albedo.exr", sc),
               "principled": principled_bsdf(fit["base_color"], fit["roughness"], fit["specular"], bump_h,
                                             tu, tv, world)}
+        bs["material"] = btf_bsdf(copy, sc)
         bs.update({k: btf_bsdf(path, sc, plug) for k, (path, plug) in btfs.items()})
         imgs = {}
         for k, b in bs.items():
@@ -467,6 +512,7 @@ def evaluate_material(out: Path, material: str, variants: dict, width: int, spp:
         fig_rows.append([(disp["gt"], f"{material} {sc}: ground truth"),
                          (disp["bump"], f"bump {scores['bump']['psnr']:.1f} dB"),
                          (disp["principled"], f"principled {scores['principled']['psnr']:.1f} dB"),
+                         (disp["material"], f"material copy {scores['material']['psnr']:.1f} dB"),
                          *[(disp[k], f"{k} {scores[k]['psnr']:.1f} dB") for k in btfs]])
     figure(fig_rows, out / f"figure_{material}.png")
     return res
@@ -478,7 +524,7 @@ def targets_met(s: dict, label: str = "default") -> bool:
 
 
 def print_table(results: dict, labels: list[str]) -> None:
-    cols = ["floor", "bump", "principled"] + labels
+    cols = ["floor", "bump", "principled", "material"] + labels
     print("\n| material | set | scene | " + " | ".join(f"{c} PSNR / FLIP" for c in cols) + " | targets (default) |")
     print("|" + " --- |" * (len(cols) + 4))
     for mat, r in results.items():
@@ -516,7 +562,7 @@ def main(argv=None) -> int:
         except ValueError as e:
             print(f"eval_scene: --variant {v!r}: not LABEL=JSON ({e})", file=sys.stderr)
             return 2
-        if not label or label in ("default", "gt", "floor", "bump") or not isinstance(variants[label], dict):
+        if not label or label in ("default", "gt", "floor", "bump", "principled", "material") or not isinstance(variants[label], dict):
             print(f"eval_scene: --variant {v!r}: needs a new label and a JSON object", file=sys.stderr)
             return 2
     out = Path(a.out)

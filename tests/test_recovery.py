@@ -13,7 +13,7 @@ from mitsuba_btf.io.images import read_image
 from mitsuba_btf.io.samples import load_sample_set, write_sample_set
 from mitsuba_btf.recovery import HFSParams, fit, recover, rectify_and_register
 from mitsuba_btf.recovery import weights as W
-from mitsuba_btf.recovery.hfs import HFSProblem, energy_and_gradient, footprint_filter
+from mitsuba_btf.recovery.hfs import HFSProblem, energy_and_gradient, energy_terms, footprint_filter
 from mitsuba_btf.recovery.integrate import integrate_slopes, remove_plane
 from mitsuba_btf.recovery.registration import parallax_offsets, undo_parallax
 from mitsuba_btf.recovery.select import image_stats, pick_images
@@ -163,6 +163,61 @@ def test_energy_lobe_terms_are_the_lobe_and_its_derivatives():
                                rtol=1e-6, atol=1e-9)
     prob.gloss = np.log([s, 2.0])  # width clamped to its range: no gradient in log m
     assert not np.any(prob.gloss_terms(p, q)[2])
+
+
+def _hessian_diagonal(prob, x, idx, eps=1e-5):
+    """Central differences of the analytic gradient: ∂²E/∂x_i² at the packed indices ``idx``."""
+    out = []
+    for i in idx:
+        d = np.zeros_like(x)
+        d[i] = eps
+        out.append((energy_and_gradient(x + d, prob)[1][i] - energy_and_gradient(x - d, prob)[1][i]) / (2 * eps))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("footprint,gloss,constant_albedo", [(0.0, False, False), (0.0, True, False),
+                                                             (0.125, False, False), (0.0, False, True)])
+def test_preconditioner_is_the_gauss_newton_diagonal(footprint, gloss, constant_albedo):
+    # At a point where every residual vanishes (images made from the model at that point), the
+    # Hessian of Eq. 5 is the Gauss–Newton one, so its diagonal, taken by differences of the
+    # gradient, is what the preconditioner inverts: exactly for the albedo, the lobe and the heights
+    # (but for the terms the preconditioner leaves out: the footprint's cross terms, within 30 %,
+    # and the lobe's share of the heights' curvature).
+    from mitsuba_btf.recovery.hfs import preconditioner, reflectance, slopes
+    rng = np.random.default_rng(11)
+    H = Wd = 12
+    L, hv = random_lights_and_halves(rng, 4)
+    y, x = np.mgrid[0:H, 0:Wd]
+    z = 0.8 * np.sin(x / 2.3) * np.cos(y / 3.1) + 0.05 * rng.normal(size=(H, Wd))
+    rho = np.full((H, Wd), 0.6) if constant_albedo else rng.uniform(0.4, 0.8, (H, Wd))
+    alpha = np.ones((4, H, Wd)) if footprint else rng.uniform(0.3, 1.0, (4, H, Wd))
+    lam, mu = np.full((H, Wd), 0.01), 0.02
+    prob = HFSProblem(np.zeros((4, H, Wd)), L, alpha, lam, mu=mu, constant_albedo=constant_albedo,
+                      footprint=footprint, halves=hv if gloss else None,
+                      gloss=np.log([0.3, 0.3]) if gloss else None)
+    p, q = slopes(z)
+    R = reflectance(p, q, L)
+    assert R.min() > 0.05  # no clamp is active
+    pred = rho * R + (prob.gloss_terms(p, q)[0] if gloss else 0.0)
+    prob.images = footprint_filter(pred, footprint)
+    xv = prob.pack(z, rho)
+    assert energy_terms(prob, z, rho)["data"] < 1e-24
+    P = preconditioner(prob, xv)
+    assert P.shape == xv.shape and np.all(P > 0)
+    inner = ((y >= 3) & (y < H - 3) & (x >= 3) & (x < Wd - 3)).ravel()
+    iz = np.flatnonzero(inner)[::3]
+    exact_z = _hessian_diagonal(prob, xv, iz)
+    if footprint:
+        np.testing.assert_allclose(1.0 / P[iz], exact_z, rtol=0.3)
+    elif gloss:  # the lobe's share of the heights' curvature is left out: the Lambertian share only
+        assert np.all(1.0 / P[iz] < exact_z) and np.all(1.0 / P[iz] > 0.2 * exact_z)
+    else:
+        np.testing.assert_allclose(1.0 / P[iz], exact_z, rtol=1e-4)
+    ir = [H * Wd] if constant_albedo else H * Wd + iz
+    np.testing.assert_allclose(1.0 / P[ir], _hessian_diagonal(prob, xv, ir), rtol=1e-4)
+    if gloss:
+        ig = [len(xv) - 2, len(xv) - 1]
+        np.testing.assert_allclose(1.0 / P[ig], _hessian_diagonal(prob, xv, ig), rtol=1e-4)
 
 
 def test_energy_is_zero_at_the_truth_of_a_noise_free_scene():
