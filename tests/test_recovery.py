@@ -220,6 +220,36 @@ def test_preconditioner_is_the_gauss_newton_diagonal(footprint, gloss, constant_
         np.testing.assert_allclose(1.0 / P[ig], _hessian_diagonal(prob, xv, ig), rtol=1e-4)
 
 
+def test_lobe_starts_dormant_and_keeps_its_bounds():
+    # The lobe's (s, m) read from its log parameters: the start without them, the cap on s and
+    # the clamp of m to its range (where the solve gets no gradient in log m, at either end).
+    from mitsuba_btf.recovery.hfs import GLOSS_START, GLOSS_WIDTH_RANGE
+    rng = np.random.default_rng(2)
+    L, hv = random_lights_and_halves(rng, 3)
+    prob = HFSProblem(np.zeros((3, 4, 4)), L, np.ones((3, 4, 4)), np.zeros((4, 4)), halves=hv)
+    assert prob.lobe() == pytest.approx(GLOSS_START, rel=1e-12)
+    assert HFSProblem(prob.images, L, prob.alpha, prob.lam).lobe() is None
+    prob.gloss = np.log([0.3, 0.25])
+    assert prob.lobe() == pytest.approx((0.3, 0.25), rel=1e-12)
+    assert prob.lobe_arguments() == pytest.approx((0.3, 0.0625, 1.0), rel=1e-12)
+    prob.gloss = np.array([7.0, np.log(5.0)])
+    assert prob.lobe() == pytest.approx((np.exp(5.0), GLOSS_WIDTH_RANGE[1]), rel=1e-12)
+    assert prob.lobe_arguments()[2] == 0.0
+    prob.gloss = np.log([0.3, 1e-3])
+    assert prob.lobe()[1] == pytest.approx(GLOSS_WIDTH_RANGE[0], rel=1e-12)
+    assert prob.lobe_arguments()[2] == 0.0
+
+
+def test_slopes_are_float64_central_differences():
+    from mitsuba_btf.recovery.hfs import slopes
+    z = np.random.default_rng(0).normal(size=(6, 7)).astype(np.float32)
+    p, q = slopes(z)
+    assert p.dtype == np.float64 and q.dtype == np.float64
+    gy, gx = np.gradient(z.astype(np.float64))
+    np.testing.assert_allclose(p, gx, rtol=1e-12)
+    np.testing.assert_allclose(q, -gy, rtol=1e-12)
+
+
 def test_energy_is_zero_at_the_truth_of_a_noise_free_scene():
     h, rho = bumps(24)
     I = render(h, rho, LIGHTS4)
