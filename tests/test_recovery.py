@@ -250,6 +250,33 @@ def test_slopes_are_float64_central_differences():
     np.testing.assert_allclose(q, -gy, rtol=1e-12)
 
 
+def test_solve_follows_the_schedule_and_restores_lambda():
+    # The continuation runs the given steps (λ multiplied by each factor, at most maxiter iterations
+    # each), logs them, lowers the energy, and leaves the problem's λ as it found it.
+    from mitsuba_btf.recovery.hfs import ContinuationSchedule, SolveLog, solve
+    h, rho = bumps(16)
+    I = render(h, rho, LIGHTS4)
+    lam = np.full(h.shape, 1e-3)
+    prob = HFSProblem(I, LIGHTS4, np.ones_like(I), lam, mu=0.01)
+    z0, rho0 = np.zeros(h.shape), np.full(h.shape, 0.2)
+    log = SolveLog()
+    z, r = solve(prob, z0, rho0, ContinuationSchedule(factors=(8.0, 1.0), maxiter=3, ftol=0.0), log)
+    assert [st["lambda_factor"] for st in log.steps] == [8.0, 1.0]
+    assert all(1 <= st["iterations"] <= 3 for st in log.steps)
+    assert prob.lam is lam
+    e0 = energy_and_gradient(prob.pack(z0, rho0), prob)[0]
+    assert energy_and_gradient(prob.pack(z, r), prob)[0] < e0
+    one = SolveLog()
+    z, r = solve(prob, z0, rho0, ContinuationSchedule(factors=(8.0,), maxiter=3, ftol=0.0), one)
+    prob.lam = 8.0 * lam  # the step's energies are Eq. 5 at λ·8
+    assert one.steps[0]["energies"][-1] == pytest.approx(energy_and_gradient(prob.pack(z, r), prob)[0], rel=1e-12)
+    prob.lam = lam
+    assert energy_terms(prob, z, r)["smooth"] > 1e-3 * one.steps[0]["energies"][-1]
+    default = SolveLog()
+    solve(prob, z0, rho0, log=default)
+    assert [st["lambda_factor"] for st in default.steps] == list(ContinuationSchedule().factors)
+
+
 def test_energy_is_zero_at_the_truth_of_a_noise_free_scene():
     h, rho = bumps(24)
     I = render(h, rho, LIGHTS4)
