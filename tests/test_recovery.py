@@ -263,6 +263,10 @@ def test_solve_follows_the_schedule_and_restores_lambda():
     z, r = solve(prob, z0, rho0, ContinuationSchedule(factors=(8.0, 1.0), maxiter=3, ftol=0.0), log)
     assert [st["lambda_factor"] for st in log.steps] == [8.0, 1.0]
     assert all(1 <= st["iterations"] <= 3 for st in log.steps)
+    assert all(len(st["energies"]) == st["iterations"] and st["evaluations"] > st["iterations"] for st in log.steps)
+    loose = SolveLog()  # ftol reaches the solver: a step ends after three "slow" iterations
+    solve(prob, z0, rho0, ContinuationSchedule(factors=(1.0,), maxiter=50, ftol=1e6), loose)
+    assert loose.steps[0]["iterations"] == 3
     assert prob.lam is lam
     e0 = energy_and_gradient(prob.pack(z0, rho0), prob)[0]
     assert energy_and_gradient(prob.pack(z, r), prob)[0] < e0
@@ -324,6 +328,50 @@ def test_footprint_filter_is_a_symmetric_mean_preserving_blur():
     assert np.allclose(footprint_filter(np.ones((5, 5)), 0.125), 1.0)
     assert footprint_filter(a, 0.0) is a
     assert fa.std() < a.std()
+
+
+def test_footprint_filter_acts_per_image_of_a_stack_in_float64():
+    rng = np.random.default_rng(6)
+    a = rng.random((2, 3, 6, 7)).astype(np.float32)
+    fa = footprint_filter(a, 0.125)
+    assert fa.shape == a.shape and fa.dtype == np.float64
+    for i in range(2):
+        for k in range(3):
+            np.testing.assert_allclose(fa[i, k], footprint_filter(a[i, k].astype(np.float64), 0.125), rtol=1e-12)
+
+
+def test_energy_workspace_follows_the_images_shape():
+    # A problem whose images change shape (a finer level) gets new scratch arrays, not the old ones.
+    rng = np.random.default_rng(7)
+    L, _ = random_lights_and_halves(rng, 3)
+    small = HFSProblem(rng.random((3, 5, 6)), L, np.ones((3, 5, 6)), np.full((5, 6), 1e-3), mu=0.01)
+    z, rho = rng.normal(size=(5, 6)), rng.uniform(0.3, 0.8, (5, 6))
+    energy_and_gradient(small.pack(z, rho), small)
+    I, alpha = rng.random((3, 9, 8)), np.ones((3, 9, 8))
+    small.images, small.alpha, small.lam = I, alpha, np.full((9, 8), 1e-3)
+    z, rho = rng.normal(size=(9, 8)), rng.uniform(0.3, 0.8, (9, 8))
+    fresh = HFSProblem(I, L, alpha, np.full((9, 8), 1e-3), mu=0.01)
+    e1, g1 = energy_and_gradient(small.pack(z, rho), small)
+    e2, g2 = energy_and_gradient(fresh.pack(z, rho), fresh)
+    assert e1 == pytest.approx(e2, rel=1e-12)
+    np.testing.assert_allclose(g1, g2, rtol=1e-12, atol=1e-15)
+
+
+def test_lobe_is_dormant_where_the_normal_turns_from_the_half_vector():
+    # c = n · h is clipped at 0: a normal facing away from h gets the lobe's floor u(0) = s m⁴,
+    # not the peak that GGX's even formula would give at c = −1.
+    L = np.array([[0.0, 0.0, 1.0]])
+    hv = np.array([[0.0, 0.0, 1.0]])
+    s, m = 0.3, 0.25
+    prob = HFSProblem(np.zeros((1, 2, 2)), L, np.ones((1, 2, 2)), np.zeros((2, 2)), halves=hv, gloss=np.log([s, m]))
+    p = np.array([[0.0, 1e3], [0.5, 1e3]])  # nearly vertical facets: c ≈ 0⁺
+    su, _, _, c = prob.gloss_terms(p, np.zeros((2, 2)))
+    assert c.min() >= 0.0 and su[0, 0, 0] == pytest.approx(s, rel=1e-12)
+    hv_down = np.array([[0.0, 0.0, -1.0]])  # every normal faces away: c < 0 before the clip
+    prob.halves = hv_down
+    su, _, _, c = prob.gloss_terms(p, np.zeros((2, 2)))
+    assert np.all(c == 0.0)
+    np.testing.assert_allclose(su, s * m ** 4, rtol=1e-12)
 
 
 def test_footprint_model_recovers_fine_relief_seen_through_pixels():
