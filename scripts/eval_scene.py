@@ -413,6 +413,11 @@ def variant_btf(work: Path, p: Pipeline, label: str, options: dict) -> Path:
 
 
 # ----------------------------------------------------------------------------- scores
+def reference_exposure(ref: np.ndarray, mask: np.ndarray) -> float:
+    """The exposure that puts the reference render's 99th percentile over the object at 0.8."""
+    return 0.8 / max(float(np.percentile(ref[mask].mean(-1), 99)), 1e-6)
+
+
 def display(img: np.ndarray, exposure: float) -> np.ndarray:
     return np.clip(linear_to_srgb(np.clip(img * exposure, 0, 1)), 0, 1).astype(np.float32)
 
@@ -428,6 +433,17 @@ def flip_masked(ref: np.ndarray, img: np.ndarray, mask: np.ndarray) -> float:
     err = np.asarray(err)
     err = err[..., 0] if err.ndim == 3 else err
     return float(err[mask].mean())
+
+
+def scores_against(imgs: dict, ref: str, mask: np.ndarray) -> dict:
+    """PSNR and FLIP of every render but ``ref`` against ``imgs[ref]``, on what a user sees.
+
+    The renders are exposed by :func:`reference_exposure` of the reference.
+    """
+    exposure = reference_exposure(imgs[ref], mask)
+    disp = {k: display(v, exposure) for k, v in imgs.items()}
+    return {k: {"psnr": round(psnr_masked(disp[ref], v, mask), 2), "flip": round(flip_masked(disp[ref], v, mask), 4)}
+            for k, v in disp.items() if k != ref}
 
 
 # ----------------------------------------------------------------------------- figure
@@ -502,13 +518,13 @@ def evaluate_material(out: Path, material: str, variants: dict, width: int, spp:
                 stamp.write_text(key)
             imgs[k] = read_image(f)
         mask = masks[sc]
-        exposure = 0.8 / max(float(np.percentile(imgs["gt"][mask].mean(-1), 99)), 1e-6)
+        exposure = reference_exposure(imgs["gt"], mask)
         disp = {k: display(v, exposure) for k, v in imgs.items()}
         for k, v in disp.items():
             write_png(renders / f"{sc}_{k}.png", v, linear=False)
-        scores = {k: {"psnr": round(psnr_masked(disp["gt"], v, mask), 2),
-                      "flip": round(flip_masked(disp["gt"], v, mask), 4)} for k, v in disp.items() if k != "gt"}
+        scores = scores_against(imgs, "gt", mask)
         res["scenes"][sc] = scores
+        res.setdefault("scenes_vs_material", {})[sc] = scores_against(imgs, "material", mask)
         fig_rows.append([(disp["gt"], f"{material} {sc}: ground truth"),
                          (disp["bump"], f"bump {scores['bump']['psnr']:.1f} dB"),
                          (disp["principled"], f"principled {scores['principled']['psnr']:.1f} dB"),
@@ -532,6 +548,18 @@ def print_table(results: dict, labels: list[str]) -> None:
             cells = " | ".join(f"{s[c]['psnr']:.2f} / {s[c]['flip']:.3f}" for c in cols)
             print(f"| {mat} | {'tune' if mat in TUNE else 'report'} | {sc} | {cells} | "
                   f"{'met' if targets_met(s) else 'MISSED'} |")
+
+
+def print_material_table(results: dict, labels: list[str]) -> None:
+    """The same renders scored against the material copy (:func:`material_copy`) instead of the ground truth."""
+    cols = ["gt", "floor", "bump", "principled"] + labels
+    print("\nAgainst the material copy (the true material's own images placed by the coordinate map):")
+    print("| material | set | scene | " + " | ".join(f"{c} PSNR / FLIP" for c in cols) + " |")
+    print("|" + " --- |" * (len(cols) + 3))
+    for mat, r in results.items():
+        for sc, s in r.get("scenes_vs_material", {}).items():
+            cells = " | ".join(f"{s[c]['psnr']:.2f} / {s[c]['flip']:.3f}" for c in cols)
+            print(f"| {mat} | {'tune' if mat in TUNE else 'report'} | {sc} | {cells} |")
 
 
 def main(argv=None) -> int:
@@ -582,6 +610,7 @@ def main(argv=None) -> int:
     merged.update(results)
     rj.write_text(json.dumps(merged, indent=1))
     print_table(results, ["default"] + list(variants))
+    print_material_table(results, ["default"] + list(variants))
     met = sum(targets_met(s) for r in results.values() for s in r["scenes"].values())
     total = sum(len(r["scenes"]) for r in results.values())
     print(f"\ntargets met by the defaults: {met} of {total} (material, scene) pairs; figures: {out}/figure_*.png")

@@ -4,6 +4,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 
@@ -21,3 +22,20 @@ def test_grazing_mirror_settings_are_grazing_views_with_the_light_near_their_mir
     many = np.tile(S[:1], (30, 1))
     picked = eval_scene.grazing_mirror_settings(many, n=7)
     assert len(picked) == 7 and len(set(picked.tolist())) == 7 and np.all(np.diff(picked) > 0)
+
+
+def test_scores_are_taken_on_the_display_exposed_to_the_reference():
+    # The reference's 99th percentile over the object is shown at 0.8 (linear, then sRGB): a render
+    # twice as bright clips at 1 there, one equal to the reference scores infinitely well, and the
+    # reference itself is not scored.
+    mask = np.zeros((8, 8), bool)
+    mask[2:6, 2:6] = True
+    ref = np.full((8, 8, 3), 0.25, np.float32)
+    ref[~mask] = 9.0  # outside the object: ignored by the exposure and the scores
+    imgs = {"ref": ref, "same": ref.copy(), "bright": 2 * ref}
+    s = eval_scene.scores_against(imgs, "ref", mask)
+    assert set(s) == {"same", "bright"}
+    assert s["same"]["psnr"] == float("inf") and s["same"]["flip"] == 0.0
+    srgb = eval_scene.linear_to_srgb(np.array([0.8, 1.0]))
+    assert s["bright"]["psnr"] == pytest.approx(-10 * np.log10((srgb[1] - srgb[0]) ** 2), abs=0.006)
+    assert s["bright"]["flip"] > 0
