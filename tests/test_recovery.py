@@ -220,6 +220,27 @@ def test_preconditioner_is_the_gauss_newton_diagonal(footprint, gloss, constant_
         np.testing.assert_allclose(1.0 / P[ig], _hessian_diagonal(prob, xv, ig), rtol=1e-4)
 
 
+def test_preconditioner_floors_a_dormant_lobe_and_empty_rows():
+    # A lobe lower than s = 0.05 gets the curvature it would have at 0.05 (the factor (0.05 / s)²),
+    # so it takes small steps; an unknown with no data and no regulariser gets a finite, tiny step.
+    from mitsuba_btf.recovery.hfs import preconditioner
+    rng = np.random.default_rng(12)
+    L, hv = random_lights_and_halves(rng, 3)
+    alpha = np.ones((3, 6, 6))
+    alpha[:, 0, 0] = 0.0
+    prob = HFSProblem(rng.random((3, 6, 6)), L, alpha, np.full((6, 6), 1e-3), mu=0.0, halves=hv,
+                      gloss=np.log([0.3, 0.3]))
+    z, rho = 0.1 * rng.normal(size=(6, 6)), rng.uniform(0.4, 0.8, (6, 6))
+    P = preconditioner(prob, prob.pack(z, rho))
+    d = 1.0 / P
+    assert d[36] == pytest.approx(1e-12 * d.max(), rel=1e-9, abs=0.0)  # ρ of the pixel without data
+    awake = d[-2:]
+    prob.gloss = np.log([0.01, 0.3])
+    P2 = preconditioner(prob, prob.pack(z, rho))
+    su_ratio = (0.01 / 0.3) ** 2  # both lobe derivatives scale with s, their squares with s²
+    np.testing.assert_allclose(1.0 / P2[-2:], awake * su_ratio * (0.05 / 0.01) ** 2, rtol=1e-9)
+
+
 def test_lobe_starts_dormant_and_keeps_its_bounds():
     # The lobe's (s, m) read from its log parameters: the start without them, the cap on s and
     # the clamp of m to its range (where the solve gets no gradient in log m, at either end).
