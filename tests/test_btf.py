@@ -138,3 +138,93 @@ def test_median_neighbour_distance_is_the_nearest_other_setting(tmp_path):
     with pytest.raises(InputError, match=r"first at row 2: \[0.0, 0.0, 40.0, 30.123\] there, "
                                          r"\[0.0, 0.0, 40.0, 30.457\] now"):
         BTF.create(tmp_path / "r.btf", other, (2, 2, 1), resume=True)
+
+
+def _header(tmp_path, **change):
+    """A valid header written to a fresh BTF folder, with ``change`` applied (None removes a key)."""
+    b = _partial(tmp_path / "h.btf", [])
+    h = dict(b.header)
+    for k, v in change.items():
+        if v is None:
+            h.pop(k)
+        else:
+            h[k] = v
+    import json
+    (tmp_path / "h.btf" / "btf.json").write_text(json.dumps(h))
+    return tmp_path / "h.btf"
+
+
+@pytest.mark.parametrize("change,message", [
+    ({"format": "other"}, "not a version-1 mitsuba-btf header"),
+    ({"version": 99}, "not a version-1 mitsuba-btf header"),
+    ({"format": None}, "not a version-1 mitsuba-btf header"),
+    ({"settings": None}, "header lacks 'settings'"),
+    ({"shape": None}, "header lacks 'shape'"),
+    ({"settings": [[1, 2, "x", 4]]}, "settings must be rows of 4 numbers and shape a list of integers"),
+    ({"shape": [3, "two", 1]}, "settings must be rows of 4 numbers and shape a list of integers"),
+    ({"settings": [[1, 2, 3]]}, r"settings must be a non-empty list of \[θv, φv, θl, φl\] rows of finite degrees"),
+    ({"settings": [1, 2, 3, 4]}, "settings must be a non-empty list"),
+    ({"settings": []}, "settings must be a non-empty list"),
+    ({"settings": [[1, 2, 3, float("nan")]]}, "settings must be a non-empty list"),
+    ({"shape": [3, 2]}, r"shape must be \[H, W, C\] of positive integers, got \[3, 2\]"),
+    ({"shape": [3, 0, 1]}, r"shape must be \[H, W, C\] of positive integers, got \[3, 0, 1\]"),
+    ({"layout": "tiles"}, "unknown layout 'tiles' \\(expected 'images' or 'pca'\\)"),
+])
+def test_open_refuses_a_malformed_header_naming_it(tmp_path, change, message):
+    from mitsuba_btf.io.btf import BTF_VERSION
+    assert BTF_VERSION == 1
+    path = _header(tmp_path, **change)
+    with pytest.raises(InputError, match=message) as e:
+        BTF.open(path)
+    assert e.value.path == str(path / "btf.json")
+
+
+def test_open_refuses_missing_folder_header_and_bad_json(tmp_path):
+    with pytest.raises(InputError, match="BTF not found \\(expected a folder with btf.json\\)") as e:
+        BTF.open(tmp_path / "none.btf")
+    assert e.value.path == str(tmp_path / "none.btf")
+    (tmp_path / "empty.btf").mkdir()
+    with pytest.raises(InputError, match="missing BTF header") as e:
+        BTF.open(tmp_path / "empty.btf")
+    assert e.value.path == str(tmp_path / "empty.btf" / "btf.json")
+    path = _header(tmp_path)
+    (path / "btf.json").write_text("{oops")
+    with pytest.raises(InputError, match="not valid JSON"):
+        BTF.open(path)
+    (path / "btf.json").write_bytes(b"\xff\xfe{")
+    with pytest.raises(InputError, match="not valid JSON"):
+        BTF.open(path)
+
+
+def test_open_reads_what_create_wrote(tmp_path):
+    S = np.array([[10.1234567, 20.0, 30.0, -40.0], [0.0, 0.0, 45.0, 90.0]])
+    b = BTF.create(tmp_path / "c.btf", S, (4, 5), {"material": "m"}, pixel_type="float")
+    o = BTF.open(tmp_path / "c.btf")
+    assert o.shape == (4, 5, 1) and b.shape == (4, 5, 1)  # a 2-D shape gets one channel
+    assert o.pixel_type == "float" and o.layout == "images" and o.meta == {"material": "m"}
+    np.testing.assert_array_equal(o.settings, np.round(S, 6))
+    h = o.header
+    assert h["format"] == "mitsuba-btf" and h["version"] == 1 and h["angles"] == "degrees"
+    assert h["plane"] == "surface" and "radiance" in h["radiometry"]
+    assert sorted(p.name for p in (tmp_path / "c.btf").iterdir()) == ["btf.json", "images", "index.jsonl"]
+    assert (tmp_path / "c.btf" / "index.jsonl").read_text() == ""
+    assert BTF.create(tmp_path / "d.btf", S, (4, 5, 3)).meta == {} and BTF.open(tmp_path / "d.btf").pixel_type == "half"
+
+
+def test_create_refuses_an_existing_folder_a_pixel_type_and_other_inputs(tmp_path):
+    S = regular_grid(1, 4)
+    with pytest.raises(ValueError, match="pixel_type must be 'half' or 'float'"):
+        BTF.create(tmp_path / "p.btf", S, (3, 2, 1), pixel_type="int")
+    assert not (tmp_path / "p.btf").exists()
+    b = BTF.create(tmp_path / "x.btf", S, (3, 2, 1), {"sha": "a"})
+    b.write(2, np.full((3, 2, 1), 0.5, np.float32))
+    with pytest.raises(InputError, match=r"already exists \(pass resume=True to continue it, or remove it\)") as e:
+        BTF.create(tmp_path / "x.btf", S, (3, 2, 1))
+    assert e.value.path == str(tmp_path / "x.btf")
+    with pytest.raises(InputError, match=r"cannot resume: sha differs \('a' there, 'b' now\): made from other inputs"):
+        BTF.create(tmp_path / "x.btf", S, (3, 2, 1), {"sha": "b"}, resume=True, must_match=("sha",))
+    with pytest.raises(InputError, match=r"cannot resume: sha differs \('a' there, None now\)"):
+        BTF.create(tmp_path / "x.btf", S, (3, 2, 1), None, resume=True, must_match=("sha",))
+    # Settings within 1e-5° of the stored ones, and meta keys outside must_match, resume.
+    r = BTF.create(tmp_path / "x.btf", S + 5e-6, (3, 2), {"sha": "a", "note": "new"}, resume=True, must_match=("sha",))
+    assert r.done() == {2} and r.meta == {"sha": "a"}

@@ -185,7 +185,8 @@ class BTF:
             shape = tuple(int(x) for x in header["shape"])
         except (TypeError, ValueError):
             raise InputError(hp, "settings must be rows of 4 numbers and shape a list of integers") from None
-        if st.ndim != 2 or st.shape[1] != 4 or len(st) == 0 or not np.all(np.isfinite(st)):
+        # JSON cannot hold a 0 × 4 array: an empty list is 1-D, so the shape test also refuses it.
+        if st.ndim != 2 or st.shape[1] != 4 or not np.all(np.isfinite(st)):
             raise InputError(hp, "settings must be a non-empty list of [θv, φv, θl, φl] rows of finite degrees")
         if len(shape) != 3 or min(shape) < 1:
             raise InputError(hp, f"shape must be [H, W, C] of positive integers, got {header['shape']!r}")
