@@ -228,3 +228,51 @@ def test_create_refuses_an_existing_folder_a_pixel_type_and_other_inputs(tmp_pat
     # Settings within 1e-5° of the stored ones, and meta keys outside must_match, resume.
     r = BTF.create(tmp_path / "x.btf", S + 5e-6, (3, 2), {"sha": "a", "note": "new"}, resume=True, must_match=("sha",))
     assert r.done() == {2} and r.meta == {"sha": "a"}
+
+
+def test_image_at_reads_one_logged_image_or_says_why_not(tmp_path):
+    b = _partial(tmp_path / "i.btf", [0, 1, 4])
+    np.testing.assert_array_equal(b.image_at(1), np.full((3, 2, 1), np.float16(0.2), np.float32))
+    assert b.image_at(4).dtype == np.float32 and b.image_at(4).shape == (3, 2, 1)
+    for i in (-1, 16):
+        with pytest.raises(IndexError, match=rf"setting index {i} outside 0\.\.15"):
+            b.image_at(i)
+    with pytest.raises(InputError, match="image of setting 2 not written yet") as e:
+        b.image_at(2)
+    assert e.value.path == str(b.image_path(2))
+    b.image_path(0).write_bytes(b.image_path(0).read_bytes() + b"x")
+    with pytest.raises(InputError, match=r"image of setting 0 is damaged: .*bytes.*\(a resumed synthesis redoes it\)"):
+        BTF.open(b.path).image_at(0)
+    # An image of another shape than the header's (written behind the BTF's back, then logged).
+    from mitsuba_btf.io.images import write_image
+    c = BTF.create(tmp_path / "s.btf", regular_grid(1, 4), (3, 2, 1))
+    c.write(0, np.zeros((3, 2, 1), np.float32))
+    write_image(c.image_path(0), np.zeros((2, 3), np.float32))
+    c.path.joinpath("index.jsonl").write_text("")  # no logged size: the shape check speaks
+    with pytest.raises(InputError, match=r"image is 3x2x1, the BTF's header says 2x3x1"):
+        BTF.open(c.path).image_at(0)
+
+
+def test_a_header_without_optional_fields_reads_with_their_defaults(tmp_path):
+    path = _header(tmp_path, meta=None, layout=None, pixel_type=None)
+    b = BTF.open(path)
+    assert b.meta == {} and b.layout == "images" and b.pixel_type == "half" and len(b) == 16
+    assert b.shape == (3, 2, 1) and b.settings.shape == (16, 4)
+
+
+def test_pack_refuses_a_compressed_btf_and_holds_the_images_as_half_floats(tmp_path):
+    import json
+    b = _partial(tmp_path / "k.btf", range(16))
+    path = b.pack()
+    assert path == b.path / "texels.npy"
+    a = np.load(path)
+    assert a.dtype == np.float16 and a.shape == (16, 3, 2, 1)
+    for i in (0, 7, 15):
+        np.testing.assert_array_equal(a[i], b.image_at(i).astype(np.float16))
+    info = json.loads((b.path / "texels.json").read_text())
+    assert set(info) == {"index_sha1", "bytes", "sha1"} and info["bytes"] == path.stat().st_size
+    assert not list(b.path.glob(".*tmp"))
+    pca = _header(tmp_path / "pca", layout="pca")
+    with pytest.raises(InputError, match="a 'pca' BTF has no images to pack") as e:
+        BTF.open(pca).pack()
+    assert e.value.path == str(pca / "btf.json")
