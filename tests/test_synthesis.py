@@ -775,18 +775,33 @@ def test_a_stored_configuration_is_read_back_exactly_and_checked_against_its_inp
     a = rng.random((16, 16, 3)).astype(np.float32)
     c = rng.random((16, 16, 2)).astype(np.float32) * 10
     cfg = SynthesisConfig(samples="x", height=h, albedo=a, settings=regular_grid(1, 4), refs=3, beta=0.5, gamma=6.0,
-                          isotropic=False, template_albedo=True, template_spp=5,
+                          isotropic=True, template_albedo=True, template_spp=5,
                           block=BlockCopyParams(sizes=(7, 3), hole_size=3, colour_weight=0.5), registered=True,
-                          periodic=True, seed=4, resample="bilinear", irradiance=True, coords=c, relight=False,
-                          coherence=0.1, calibration=0.6,
+                          periodic=True, seed=4, resample="bilinear", irradiance=True, coords=c, relight=True,
+                          coherence=0.1, calibration=0.6, calibration_level="median", gain_max=9.0, part_level="sample",
                           template_lobe={"alpha": 0.2, "specular": 1.5, "diffuse_scale": 0.9, "gain": 0.5})
     d = cfg.describe()
-    back = SynthesisConfig.from_description(d, "x", h, a, cfg.settings, c)
+    back = SynthesisConfig.from_description(d, "x", h.astype(np.float64), a.astype(np.float64),
+                                            cfg.settings.astype(np.float32), c)
     assert back.describe() == d
-    with pytest.raises(ValueError, match="height"):
+    assert back.samples == "x" and back.height.dtype == np.float32 and back.albedo.dtype == np.float32
+    assert back.settings.dtype == np.float64 and np.array_equal(back.settings, cfg.settings.astype(np.float32))
+    assert np.array_equal(back.height, h) and np.array_equal(back.albedo, a)
+    assert (back.isotropic, back.relight, back.irradiance) == (True, True, True)
+    assert (back.calibration_level, back.gain_max, back.part_level) == ("median", 9.0, "sample")
+    with pytest.raises(ValueError, match="^height differs from the one the BTF was made with$"):
         SynthesisConfig.from_description(d, "x", h + 1, a, cfg.settings, c)
-    with pytest.raises(ValueError, match="coords"):
+    with pytest.raises(ValueError, match="^albedo differs"):
+        SynthesisConfig.from_description(d, "x", h, a * 0.5, cfg.settings, c)
+    with pytest.raises(ValueError, match="^coords differs"):
         SynthesisConfig.from_description(d, "x", h, a, cfg.settings, None)
+    # A header written before the later options existed reads with the values its images were made with.
+    from mitsuba_btf.synthesis.driver import LEGACY_GAIN_MAX, LEGACY_PART_LEVEL
+    old = {k: v for k, v in d.items()
+           if k not in ("coherence", "calibration", "calibration_level", "gain_max", "part_level", "template_lobe")}
+    legacy = SynthesisConfig.from_description(old, "x", h, a, cfg.settings, c)
+    assert (legacy.coherence, legacy.calibration, legacy.calibration_level) == (0.0, 0.0, "absolute")
+    assert (legacy.gain_max, legacy.part_level, legacy.template_lobe) == (LEGACY_GAIN_MAX, LEGACY_PART_LEVEL, None)
 
 
 def test_synthesis_config_takes_its_defaults_from_the_options():
