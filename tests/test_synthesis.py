@@ -897,3 +897,52 @@ def test_synthesis_options_accept_every_documented_form_and_name_what_they_refus
         SynthesisOptions(settings=[["a", "b", "c", "d"]])
     with pytest.raises(InputError, match=r"^settings: .*got shape \(0, 4\)"):
         SynthesisOptions(settings=np.zeros((0, 4)))
+
+
+def test_chromaticity_block_means_and_box_counts_against_their_definitions():
+    from mitsuba_btf.synthesis.blockcopy import _box_counts, block_means, chromaticity
+    px = np.array([[[1.0, 0.0, 0.0], [0.2, 0.2, 0.2], [0.0, 0.0, 0.0], [3.0, 6.0, 1.0]]])
+    c = chromaticity(px)
+    assert c.dtype == np.float32 and c.shape == (1, 4, 2)
+    np.testing.assert_allclose(c[0], [[2 / 3, -1 / 3], [0, 0], [0, 0], [0.3 - 1 / 3, 0.6 - 1 / 3]], atol=1e-6)
+    np.testing.assert_allclose(chromaticity(7.0 * px), c, atol=1e-6)  # independent of brightness
+    rng = np.random.default_rng(3)
+    img = rng.random((7, 6, 2))
+    for periodic in (True, False):
+        got = block_means(img, 3, periodic)
+        want = np.zeros_like(img)
+        for r in range(7):
+            for q in range(6):
+                for dr in (-1, 0, 1):
+                    for dq in (-1, 0, 1):
+                        rr, qq = (r + dr) % 7, (q + dq) % 6
+                        if not periodic:
+                            rr, qq = min(max(r + dr, 0), 6), min(max(q + dq, 0), 5)
+                        want[r, q] += img[rr, qq] / 9
+        np.testing.assert_allclose(got, want, rtol=1e-12)
+    mask = rng.random((6, 7)) > 0.5
+    for n in (3, 5):
+        h = n // 2
+        want = np.array([[mask[max(r - h, 0):r + h + 1, max(q - h, 0):q + h + 1].sum() for q in range(7)]
+                         for r in range(6)])
+        np.testing.assert_array_equal(_box_counts(mask, n), want)
+
+
+def test_position_features_measure_distance_and_wrap_on_periodic_references():
+    # λ·position for a non-periodic reference; on a periodic one λ·(L/2π)(cos, sin) of each axis'
+    # phase, so that a feature distance is λ times the chord: (L/π) sin(π Δ / L) per axis, 0 for Δ = L.
+    ref = np.random.default_rng(4).random((24, 32, 3)).astype(np.float32)
+    params = BlockCopyParams(sizes=(5,), hole_size=3, spatial_weight=0.7)
+    flat = ReferenceIndex(ref, params=params, periodic=False)
+    pts = np.array([[3.0, 5.0], [10.0, 1.0]])
+    np.testing.assert_allclose(flat.position_features(pts), 0.7 * pts, rtol=1e-12)
+    wrap = ReferenceIndex(ref, params=params, periodic=True)
+    f = wrap.position_features(np.array([[0.0, 0.0], [6.0, 0.0], [0.0, 8.0], [24.0, 32.0], [5.0, 29.0]]))
+    assert f.shape == (5, 4)
+
+    def chord(d, L):
+        return L / np.pi * np.sin(np.pi * d / L)
+    np.testing.assert_allclose(np.linalg.norm(f[1] - f[0]), 0.7 * chord(6, 24), rtol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(f[2] - f[0]), 0.7 * chord(8, 32), rtol=1e-12)
+    np.testing.assert_allclose(f[3], f[0], atol=1e-12)  # a whole period away: the same place
+    np.testing.assert_allclose(np.linalg.norm(f[4] - f[0]), 0.7 * np.hypot(chord(5, 24), chord(3, 32)), rtol=1e-12)
