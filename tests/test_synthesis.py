@@ -285,6 +285,27 @@ def test_quadrilinear_weights_interpolate_linearly_on_the_grid():
     assert np.isclose(phv, 45.0)
 
 
+def test_quadrilinear_choices_merge_clamped_nodes_sort_and_refuse_other_grids():
+    g = regular_grid(3, 4)
+    s = g[np.random.default_rng(1).permutation(len(g))]
+    # θ beyond the last node on both axes: the clamped corners name the same samples, whose
+    # weights add up; the choices come heaviest first, with their Eq. 6 distances.
+    t = [[89.0, 30.0, 89.0, 200.0]]  # a (1, 4) target reads as its one row
+    ch = quadrilinear_choices(t, s, (3, 4))
+    assert len(ch) == 4 and len({c.index for c in ch}) == 4
+    assert np.isclose(sum(c.weight for c in ch), 1.0) and all(c.weight > 0 for c in ch)
+    assert [c.weight for c in ch] == sorted((c.weight for c in ch), reverse=True)
+    w = {tuple(s[c.index]): c.weight for c in ch}
+    assert w[(75.0, 0.0, 75.0, 180.0)] == pytest.approx((1 - 30 / 90) * (1 - 20 / 90))
+    for c in ch:
+        assert c.distance == pytest.approx(setting_distance(np.array(t[0]), s[c.index]))
+        assert c.rotation_deg == 0.0 and not c.reflected
+    with pytest.raises(ValueError, match=r"^settings are not a full 3x4 regular grid$"):
+        quadrilinear_choices(t, s[1:], (3, 4))
+    with pytest.raises(ValueError, match=r"^settings are not a full 2x4 regular grid$"):
+        quadrilinear_choices(t, s, (2, 4))
+
+
 # ----------------------------------------------------------------------------- images, baselines, figures
 def test_synthesize_image_blends_parts_with_weights():
     ref1, ref2 = _texture(32, 1), _texture(32, 2)
