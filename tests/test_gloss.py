@@ -161,11 +161,11 @@ def test_fit_on_a_recovery_folder_sees_the_gloss_of_a_glossy_capture_only(tmp_pa
         h = read_image(cap / "truth" / "height.exr")
         h = h[..., 0] if h.ndim == 3 else h
         a = read_image(cap / "truth" / "albedo.exr")
-        crop = (4, 2, 32, 32)  # x, y, w, h of the sample images, resized to 24²
+        crop = (4, 2, 32, 24)  # x, y, w, h of the sample images, resized to 24 x 18 (not square)
         x0, y0, w, hh = crop
-        write_image(rec / "height.exr", resize(h[y0:y0 + hh, x0:x0 + w], (24, 24), order=1) * 24 / 32)
-        write_image(rec / "albedo.exr", resize(a[y0:y0 + hh, x0:x0 + w], (24, 24, 3), order=1))
-        (rec / "recover.json").write_text(json.dumps({"size": [24, 24], "crop": list(crop)}))
+        write_image(rec / "height.exr", resize(h[y0:y0 + hh, x0:x0 + w], (18, 24), order=1) * 24 / 32)
+        write_image(rec / "albedo.exr", resize(a[y0:y0 + hh, x0:x0 + w], (18, 24, 3), order=1))
+        (rec / "recover.json").write_text(json.dumps({"size": [24, 18], "crop": list(crop)}))  # width, height
         found[material] = fit_gloss_to_recovery(load_sample_set(cap), rec, alphas=ALPHAS, count=30, spp=4)
     assert found["plaster"] is None
     lobe = found["roughplastic"]

@@ -967,3 +967,48 @@ def test_position_features_measure_distance_and_wrap_on_periodic_references():
     np.testing.assert_allclose(np.linalg.norm(f[2] - f[0]), 0.7 * chord(8, 32), rtol=1e-12)
     np.testing.assert_allclose(f[3], f[0], atol=1e-12)  # a whole period away: the same place
     np.testing.assert_allclose(np.linalg.norm(f[4] - f[0]), 0.7 * np.hypot(chord(5, 24), chord(3, 32)), rtol=1e-12)
+
+
+def test_relight_and_calibrated_gains_at_their_bounds():
+    from mitsuba_btf.synthesis.driver import calibrated_gain, relight_gain
+    assert relight_gain(0.01, 1.0) == pytest.approx(0.25)  # clipped below at 1 / limit
+    assert relight_gain(0.01, 1.0, limit=16.0) == pytest.approx(1 / 16)
+    assert relight_gain(0.3, 1.0, limit=16.0) == pytest.approx(0.3)
+    assert relight_gain(5.0, 1e-12) == 1.0 and relight_gain(5.0, 2e-12) == pytest.approx(4.0)
+    # No calibration without κ or without both means; the factor (T_s / I_s)^κ is clipped both ways.
+    assert calibrated_gain(2.0, 0.0, 0.4, 1.0) == 2.0 and calibrated_gain(2.0, 0.1, 0.0, 1.0) == 2.0
+    assert calibrated_gain(2.0, 1e-12, 0.4, 1.0) == 2.0 and calibrated_gain(2.0, 0.1, 1e-12, 1.0) == 2.0
+    assert calibrated_gain(2.0, 100.0, 1.0, 1.0) == pytest.approx(8.0)  # factor 100 clipped at 4
+    assert calibrated_gain(2.0, 100.0, 1.0, 1.0, limit=16.0) == pytest.approx(32.0)
+    assert calibrated_gain(2.0, 1.0, 100.0, 1.0, limit=16.0) == pytest.approx(2.0 / 16)
+
+
+def test_source_map_refusals_name_the_map_and_read_the_recovery_crop(tmp_path):
+    import json
+    from mitsuba_btf.synthesis.driver import _source_map
+    from mitsuba_btf.io.images import write_image
+
+    class Samples:  # what _source_map reads of a sample set: the images' shape
+        def image(self, i):
+            return np.zeros((20, 24, 3), np.float32)
+    with pytest.raises(InputError, match=r"^method=coherent needs coords=MAP: the height synthesis' coordinate map$"):
+        _source_map(None, None, Samples(), (8, 8))
+    write_image(tmp_path / "flat.exr", np.zeros((8, 8), np.float32))
+    with pytest.raises(InputError, match=r"flat\.exr: coordinate map must have \(row, col\) channels, got shape \(8, 8"):
+        _source_map(tmp_path / "flat.exr", None, Samples(), (8, 8))
+    c = np.zeros((8, 10, 3), np.float32)
+    c[..., 0], c[..., 1], c[..., 2] = 3.0, 4.0, 99.0
+    with pytest.raises(InputError, match=r"^coordinate map 10x8 differs from the height field 12x9$"):
+        _source_map(c, None, Samples(), (9, 12))
+    got = _source_map(c, None, Samples(), (8, 10))
+    assert got.shape == (8, 10, 2) and np.all(got[..., 0] == 3.0) and np.all(got[..., 1] == 4.0)
+    # Through a recovery of a 10 x 8 region at (x 2, y 1), resized to 5 x 4: exemplar pixel (r, c)
+    # is sample pixel (1 + (r + 0.5) * 2 - 0.5, 2 + (c + 0.5) * 2 - 0.5).
+    rec = tmp_path / "recovered"
+    rec.mkdir()
+    (rec / "recover.json").write_text(json.dumps({"size": [5, 4], "crop": [2, 1, 10, 8]}))
+    got = _source_map(c, rec, Samples(), (8, 10))
+    np.testing.assert_allclose(got[0, 0], [1 + 3.5 * 2 - 0.5, 2 + 4.5 * 2 - 0.5])
+    (rec / "recover.json").write_text("{}")
+    with pytest.raises(InputError, match=r"recover\.json: cannot read the recovery's size and crop"):
+        _source_map(c, rec, Samples(), (8, 10))

@@ -89,7 +89,8 @@ class RecoveryResult:
         Pixels with data.
     info : dict
         ``images`` (indices), ``files``, ``settings``, ``method``, ``time_s``,
-        ``energies``, ``params``, ``shifts``, ``size``, ``crop``, ``scale``.
+        ``energies``, ``params``, ``shifts``, ``size`` (``[width, height]`` of the working grid,
+        pixels), ``crop`` (``[x, y, w, h]`` of the rectified images), ``scale``.
     """
 
     height: np.ndarray

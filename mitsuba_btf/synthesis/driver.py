@@ -699,7 +699,8 @@ def _source_map(coords, recovered, samples: SampleSet, height_shape) -> np.ndarr
         rj = rj / "recover.json" if rj.is_dir() else rj
         try:
             info = json.loads(rj.read_text())
-            ex_shape = tuple(int(v) for v in info["size"])
+            w_e, h_e = (int(v) for v in info["size"])  # recover.json's size is [width, height]
+            ex_shape = (h_e, w_e)
             crop = info.get("crop") or (0, 0, ref.shape[1], ref.shape[0])
         except (OSError, ValueError, KeyError, TypeError) as e:
             raise InputError(rj, f"cannot read the recovery's size and crop ({e})") from None

@@ -356,7 +356,7 @@ def fit_gloss_to_recovery(samples, recovered, **kw) -> GlossLobe | None:
     root = Path(recovered)
     try:
         info = json.loads((root / "recover.json").read_text())
-        size = tuple(int(v) for v in info["size"])
+        size = tuple(int(v) for v in info["size"])[::-1]  # recover.json's size is [width, height]
         h = read_image(root / "height.exr")
         a = read_image(root / "albedo.exr")
     except (OSError, ValueError, KeyError, TypeError) as e:
