@@ -1012,3 +1012,36 @@ def test_source_map_refusals_name_the_map_and_read_the_recovery_crop(tmp_path):
     (rec / "recover.json").write_text("{}")
     with pytest.raises(InputError, match=r"recover\.json: cannot read the recovery's size and crop"):
         _source_map(c, rec, Samples(), (8, 10))
+
+
+def test_synthesizer_sample_statistics_and_surface_images(capture_set):
+    """The synthesizer's per-sample figures, each against its definition."""
+    from dataclasses import replace
+    from mitsuba_btf.io.images import read_image
+    from mitsuba_btf.synthesis.driver import LEVEL_SAMPLES, Synthesizer, SynthesisConfig
+    s = load_sample_set(capture_set)
+    h = read_image(capture_set / "truth" / "height.exr")
+    h = h[..., 0] if h.ndim == 3 else h
+    cfg = SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=s.settings[:2], refs=1,
+                          template_albedo=False, block=SMALL, periodic=True, calibration=1.0,
+                          calibration_level="absolute", cache_size=2)
+    syn = Synthesizer(cfg, s)
+    assert syn.template_level() == 1.0
+    # The surface-plane image of a rectified sample is the sample itself; the cache keeps cache_size.
+    for i in (5, 6, 7):
+        np.testing.assert_array_equal(syn.surface_image(i), s.image(i))
+    assert len(syn._cache) == 2
+    # Means: the sample's gray mean (over the mask where there is one) and the template's mean.
+    assert syn.sample_mean(3) == pytest.approx(float(to_gray(s.image(3)).mean()), rel=1e-6)
+    masked = Synthesizer(cfg, s)
+    masked.mask = np.zeros(s.image(3).shape[:2], bool)
+    masked.mask[2:9, 4:12] = True
+    assert masked.sample_mean(3) == pytest.approx(float(to_gray(s.image(3))[masked.mask].mean()), rel=1e-6)
+    assert syn.sample_brightness(4) == pytest.approx(float(np.mean(syn.sample_template(4))), rel=1e-12)
+    # The median level: T_s / I_s over LEVEL_SAMPLES samples spread evenly through the list, ends included.
+    med = Synthesizer(replace(cfg, calibration_level="median"), s)
+    n = len(s.settings)
+    spread = [round(k * (n - 1) / (LEVEL_SAMPLES - 1)) for k in range(LEVEL_SAMPLES)]
+    assert spread[0] == 0 and spread[-1] == n - 1
+    want = np.median([med.sample_brightness(j) / med.sample_mean(j) for j in spread])
+    assert med.template_level() == pytest.approx(want, rel=1e-12)
