@@ -1045,3 +1045,24 @@ def test_synthesizer_sample_statistics_and_surface_images(capture_set):
     assert spread[0] == 0 and spread[-1] == n - 1
     want = np.median([med.sample_brightness(j) / med.sample_mean(j) for j in spread])
     assert med.template_level() == pytest.approx(want, rel=1e-12)
+
+
+def test_only_unrotated_surface_references_of_a_coherent_block_copy_are_anchored(capture_set):
+    from dataclasses import replace
+    from mitsuba_btf.io.images import read_image
+    from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
+    from mitsuba_btf.synthesis.reference import ReferenceChoice
+    s = load_sample_set(capture_set)
+    h = read_image(capture_set / "truth" / "height.exr")
+    h = h[..., 0] if h.ndim == 3 else h
+    coords = np.zeros(h.shape + (2,), np.float32)
+    cfg = SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=s.settings[:1], refs=1,
+                          template_albedo=False, block=SMALL, periodic=True, coords=coords, coherence=0.2)
+    plain, turned = ReferenceChoice(0, 1.0, 0.0), ReferenceChoice(0, 1.0, 0.0, 30.0)
+    assert plain.identity and not turned.identity
+    assert Synthesizer(cfg, s).anchored(plain) and not Synthesizer(cfg, s).anchored(turned)
+    for other in (replace(cfg, coherence=0.0), replace(cfg, coords=None),
+                  replace(cfg, method="coherent", isotropic=False)):
+        assert not Synthesizer(other, s).anchored(plain)
+    s.rectified = False
+    assert not Synthesizer(cfg, s).anchored(plain)
