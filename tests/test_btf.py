@@ -276,3 +276,67 @@ def test_pack_refuses_a_compressed_btf_and_holds_the_images_as_half_floats(tmp_p
     with pytest.raises(InputError, match="a 'pca' BTF has no images to pack") as e:
         BTF.open(pca).pack()
     assert e.value.path == str(pca / "btf.json")
+
+
+def test_write_takes_2d_images_and_refuses_other_shapes(tmp_path):
+    b = BTF.create(tmp_path / "w.btf", regular_grid(1, 4), (3, 2, 1))
+    b.write(1, np.full((3, 2), 0.25, np.float32))  # a gray image without its channel axis
+    np.testing.assert_array_equal(BTF.open(b.path).image_at(1), np.full((3, 2, 1), 0.25, np.float32))
+    with pytest.raises(ValueError, match=r"^image 3: shape \(2, 2, 1\) differs from the BTF's \(3, 2, 1\)$"):
+        b.write(3, np.zeros((2, 2, 1)))
+
+
+def test_missing_checks_checksums_by_default(tmp_path):
+    b = _partial(tmp_path / "m.btf", [0, 1, 2])
+    p1, p2 = b.image_path(1), b.image_path(2)
+    p1.write_bytes(p2.read_bytes())  # same size as logged, other content
+    assert b.missing() == [1] + list(range(3, 16)) and b.missing(verify=True) == b.missing()
+    assert b.missing(verify=False) == list(range(3, 16))
+
+
+def test_image_defaults_are_the_plugins_eq8_blend(tmp_path):
+    from mitsuba_btf.directions import eq8_weights
+    b = _partial(tmp_path / "e.btf", range(16))
+    view, light = [40.0, 20.0], [50.0, 130.0]
+    idx, w, _ = eq8_weights(view + light, b.settings, 4, 1.0, 8.0)
+    want = sum(wk * b.image_at(int(i)) for i, wk in zip(idx[0], w[0]))
+    np.testing.assert_allclose(b.image(view, light), want, rtol=1e-6)
+    assert not np.allclose(b.image(view, light, m=2), want, rtol=1e-3)
+
+
+def test_refusals_name_their_file_and_pack_shows_its_progress(tmp_path):
+    b = _partial(tmp_path / "r.btf", range(16))
+    hp = str(b.path / "btf.json")
+    for kw in ({"settings": b.settings[:15], "shape": (3, 2, 1)}, {"settings": b.settings, "shape": (3, 2, 3)}):
+        with pytest.raises(InputError, match="cannot resume") as e:
+            BTF.create(b.path, kw["settings"], kw["shape"], resume=True)
+        assert e.value.path == hp
+    with pytest.raises(InputError, match="cannot resume: sha differs") as e:
+        BTF.create(b.path, b.settings, (3, 2, 1), {"sha": "x"}, resume=True, must_match=("sha",))
+    assert e.value.path == hp
+    from conftest import run_cli
+    r = run_cli("pack", b.path)  # the command shows the pack's progress bar
+    assert r.returncode == 0 and "pack" in r.stderr and "16/16" in r.stderr, r.stderr
+    # Missing alone, or damaged alone, is enough to refuse a pack, which names the BTF's folder.
+    for case in ("missing", "damaged"):
+        u = _partial(tmp_path / f"{case}.btf", range(16) if case == "damaged" else range(15))
+        if case == "damaged":
+            u.image_path(4).write_bytes(b"cut")
+        with pytest.raises(InputError, match=r"^.*: cannot pack: 1 of 16 images missing or damaged") as e:
+            u.pack()
+        assert e.value.path == str(u.path)
+    # A pack whose size is not the recorded one says both sizes.
+    import json
+    info = json.loads((b.path / "texels.json").read_text())
+    (b.path / "texels.json").write_text(json.dumps({**info, "bytes": info["bytes"] + 1}))
+    with pytest.warns(UserWarning, match=rf"texels\.npy is {info['bytes']} bytes, texels\.json recorded {info['bytes'] + 1}"):
+        assert BTF.open(b.path).packed() is None
+    c = _partial(tmp_path / "two.btf", [])
+    c2 = BTF.create(tmp_path / "pair.btf", c.settings[:2], (3, 2, 1))
+    assert c2.info()["median_neighbour_distance_deg"] == pytest.approx(90.0)  # two settings have neighbours
+    # Image shape mismatch names the image file.
+    from mitsuba_btf.io.images import write_image
+    write_image(c2.image_path(0), np.zeros((2, 3), np.float32))
+    with pytest.raises(InputError, match="the BTF's header says") as e:
+        c2.image_at(0)
+    assert e.value.path == str(c2.image_path(0))

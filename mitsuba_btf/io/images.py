@@ -58,6 +58,9 @@ def _sink():
         except OSError:
             libc = None
         _SINK.update(pid=os.getpid(), file=tempfile.TemporaryFile(), libc=libc)
+        # Kept open for the process's life (one per process), and closed at its exit.
+        import atexit
+        atexit.register(_SINK["file"].close)
     f = _SINK["file"]
     f.seek(0)
     f.truncate()
