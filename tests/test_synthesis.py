@@ -1066,3 +1066,39 @@ def test_only_unrotated_surface_references_of_a_coherent_block_copy_are_anchored
         assert not Synthesizer(other, s).anchored(plain)
     s.rectified = False
     assert not Synthesizer(cfg, s).anchored(plain)
+
+
+def test_synthesizer_reference_is_the_warped_sample_with_its_own_params_and_cache(capture_set):
+    from dataclasses import replace
+    from mitsuba_btf.io.images import read_image
+    from mitsuba_btf.synthesis.driver import REGISTERED_SPATIAL_WEIGHT, Synthesizer, SynthesisConfig
+    from mitsuba_btf.synthesis.reference import ReferenceChoice
+    s = load_sample_set(capture_set)
+    h = read_image(capture_set / "truth" / "height.exr")
+    h = h[..., 0] if h.ndim == 3 else h
+    cfg = SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=s.settings[:1], refs=1,
+                          template_albedo=False, block=SMALL, periodic=True, registered=True, cache_size=2)
+    syn = Synthesizer(cfg, s)
+    t = s.settings[3] + np.array([0.0, 10.0, 0.0, 30.0])
+    turned = ReferenceChoice(5, 1.0, 0.1, 40.0, True)
+    ri = syn.reference(turned, t)
+    w = warp_reference(s.image(5), s.settings[5], t, turned, rectified=s.rectified, periodic=True,
+                       valid=syn.mask if s.rectified else None, resample=cfg.resample, irradiance=False)
+    want = w.image if w.image.ndim == 3 else w.image[..., None]
+    np.testing.assert_array_equal(ri.colour, want)
+    assert ri.periodic is bool(s.rectified) and ri.params.spatial_weight == 0.0  # rotated: no registration
+    assert ri.params.sizes == SMALL.sizes
+    ident = syn.reference(ReferenceChoice(5, 1.0, 0.0), t)
+    assert s.image(5).shape[:2] == h.shape
+    assert ident.params.spatial_weight == REGISTERED_SPATIAL_WEIGHT  # unwarped, on the height field's grid
+    # Cached by what the warp depends on: the same choice and target give the same index; a reflected
+    # choice's axis follows the target's light azimuth; at most cache_size are kept.
+    assert syn.reference(turned, t) is ri
+    t2 = t + np.array([0.0, 0.0, 0.0, 15.0])
+    assert syn.reference(ReferenceChoice(5, 1.0, 0.0), t2) is ident  # unreflected: the azimuth does not matter
+    assert syn.reference(turned, t2) is not ri
+    assert len(syn._cache) == 2
+    assert Synthesizer(replace(cfg, periodic=False), s).reference(turned, t).periodic is False
+    irr = Synthesizer(replace(cfg, irradiance=True), s)
+    a = irr.reference(turned, t)
+    assert irr.reference(turned, t + np.array([0.0, 0.0, 5.0, 0.0])) is not a  # the light's θ scales it
