@@ -363,15 +363,13 @@ def material_copy(work: Path, p: Pipeline, material: str, gt: Path) -> Path:
             "capture_sha1": full.header["meta"]["capture_sha1"], "isotropic": False,
             "coords_sha1": hashlib.sha1((hs / "coords.exr").read_bytes()).hexdigest()}
 
+    x, y, w, hh = (int(v) for v in box) if box is not None else (0, 0, *full.shape[1::-1])
+
     def make() -> BTF:
         b = BTF.create(out, gtb.settings, src.shape[:2] + (3,), meta, resume=True,
                        must_match=("capture_sha1", "coords_sha1"))
         for i in b.missing():
-            img = full.image_at(i)
-            if box is not None:
-                x, y, w, hh = (int(v) for v in box)
-                img = img[y:y + hh, x:x + w]
-            b.write(i, gather(img, src))
+            b.write(i, gather(full.image_at(i)[y:y + hh, x:x + w], src))
         return b
     made_again(out, make, "placed from another capture")
     return out

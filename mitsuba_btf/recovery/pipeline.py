@@ -50,8 +50,8 @@ from .registration import rectify_and_register
 from .select import check_images, image_stats, lights_of, pick_images, rank_images
 from .weights import NORMAL
 
-__all__ = ["RecoveryResult", "recover", "recover_to_folder", "choose_images", "HELDOUT", "GLOSS_MIN_GAIN",
-           "keeps_lobe"]
+__all__ = ["RecoveryResult", "recover", "recover_to_folder", "choose_images", "working_shape", "HELDOUT",
+           "GLOSS_MIN_GAIN", "keeps_lobe"]
 
 #: Held-out images that decide ``gloss="auto"`` (the automatic choice's other candidates).
 HELDOUT = 16
@@ -288,6 +288,13 @@ def _fit_choosing_gloss(s: SampleSet, idx, I, L, valid, views, params: HFSParams
     e_glo = prediction_error(glo, J, Lh, Vh, valid & v, params)
     info.update(heldout_mse={"lambert": e_lam, "gloss": e_glo}, used=keeps_lobe(e_lam, e_glo))
     return (glo if info["used"] else lam), info
+
+
+def working_shape(info: dict) -> tuple[int, int]:
+    """``(H, W)`` of a recovery's working grid from its ``recover.json`` (which stores ``size`` as
+    ``[width, height]``, like the crop's ``[x, y, w, h]``)."""
+    w, h = (int(v) for v in info["size"])
+    return h, w
 
 
 def _previous_weight_maps(out: Path) -> set:

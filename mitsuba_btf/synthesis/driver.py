@@ -682,6 +682,8 @@ def _existing_file(path) -> str | None:
 def _source_map(coords, recovered, samples: SampleSet, height_shape) -> np.ndarray:
     """The coherent method's map onto the sample images, validated (float32 ``(h, w, 2)``)."""
     import json
+
+    from ..recovery.pipeline import working_shape
     where = coords if isinstance(coords, (str, os.PathLike)) else None
     if coords is None:
         raise InputError(None, "{method} needs {coords}: the height synthesis' coordinate map",
@@ -699,8 +701,7 @@ def _source_map(coords, recovered, samples: SampleSet, height_shape) -> np.ndarr
         rj = rj / "recover.json" if rj.is_dir() else rj
         try:
             info = json.loads(rj.read_text())
-            w_e, h_e = (int(v) for v in info["size"])  # recover.json's size is [width, height]
-            ex_shape = (h_e, w_e)
+            ex_shape = working_shape(info)
             crop = info.get("crop") or (0, 0, ref.shape[1], ref.shape[0])
         except (OSError, ValueError, KeyError, TypeError) as e:
             raise InputError(rj, f"cannot read the recovery's size and crop ({e})") from None

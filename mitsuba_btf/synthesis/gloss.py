@@ -351,12 +351,13 @@ def fit_gloss_to_recovery(samples, recovered, **kw) -> GlossLobe | None:
 
     from ..errors import InputError
     from ..io.images import read_image
+    from ..recovery.pipeline import working_shape
     if not samples.rectified:
         return None
     root = Path(recovered)
     try:
         info = json.loads((root / "recover.json").read_text())
-        size = tuple(int(v) for v in info["size"])[::-1]  # recover.json's size is [width, height]
+        size = working_shape(info)
         h = read_image(root / "height.exr")
         a = read_image(root / "albedo.exr")
     except (OSError, ValueError, KeyError, TypeError) as e:
