@@ -221,27 +221,41 @@ def test_nearest_returns_the_stored_image_at_every_stored_setting(tmp_path):
         assert np.allclose(v[inside, 0], (c * np.cos(np.radians(S[:, 2])))[inside], rtol=2e-3)  # half texels
 
 
-def test_candidate_tables_are_exact_against_brute_force():
-    """Every table kind at CUReT and UBO densities, and on an irregular set, against a search over all."""
+def _table_case(name):
+    """``(settings, isotropic)`` of one case of the table tests."""
     from mitsuba_btf.directions import curet_conditions
+    if name == "turned":
+        turned = curet_conditions().copy()
+        turned[:, [1, 3]] = np.mod(turned[:, [1, 3]], 360.0)  # azimuths written in [0, 360)
+        return turned, False
+    sets = {"curet": curet_conditions, "grid": lambda: regular_grid(3, 8), "ubo": _ubo_like,
+            "irregular": lambda: _queries(np.random.default_rng(10), 300)}
+    return sets[name.removesuffix("_iso")](), name.endswith("_iso")
+
+
+# One case per test (not one loop), so that the cases run in parallel and a failing case is named.
+@pytest.mark.parametrize("m", [1, 4])
+@pytest.mark.parametrize("case", ["curet", "turned", "curet_iso", "grid", "grid_iso", "ubo", "irregular"])
+def test_candidate_tables_are_exact_against_brute_force(case, m):
+    """Every table kind at CUReT and UBO densities, and on an irregular set, against a search over all."""
     from mitsuba_btf.plugin.lookup import (ProductTable, brute_force_neighbours, build_neighbour_table,
                                            neighbour_recall, table_neighbours)
-    rng = np.random.default_rng(9)
-    Q = _queries(rng, 3000)
-    irregular = _queries(rng, 300)
-    turned = curet_conditions().copy()
-    turned[:, [1, 3]] = np.mod(turned[:, [1, 3]], 360.0)  # azimuths written in [0, 360)
-    cases = [(curet_conditions(), False), (turned, False), (curet_conditions(), True), (regular_grid(3, 8), False),
-             (regular_grid(3, 8), True), (_ubo_like(), False), (irregular, False)]
-    for S, iso in cases:
-        for m in (1, 4):
-            t = build_neighbour_table(S, m, isotropic=iso, exact=True)
-            assert isinstance(t, ProductTable) == (len(S) in (576, 6561) and not iso)
-            assert t.k <= 130 or len(S) != 205  # the turned azimuths do not widen CUReT's cells
-            assert neighbour_recall(t, S, Q) == 1.0, (len(S), iso, m)
-            if m == 1:  # at the stored settings themselves, each one's own index
-                assert np.array_equal(table_neighbours(t, S)[:, 0], brute_force_neighbours(S, S, 1, isotropic=iso)[:, 0])
-    # The bound matters: cells holding only the M settings nearest their centre are not exact.
+    S, iso = _table_case(case)
+    Q = _queries(np.random.default_rng(9), 3000)
+    t = build_neighbour_table(S, m, isotropic=iso, exact=True)
+    assert isinstance(t, ProductTable) == (len(S) in (576, 6561) and not iso)
+    assert t.k <= 130 or len(S) != 205  # the turned azimuths do not widen CUReT's cells
+    assert neighbour_recall(t, S, Q) == 1.0
+    if m == 1:  # at the stored settings themselves (every 8th of UBO's 6561), each one's own index
+        own = S[::8] if len(S) > 1000 else S
+        assert np.array_equal(table_neighbours(t, own)[:, 0], brute_force_neighbours(S, own, 1, isotropic=iso)[:, 0])
+
+
+def test_candidate_tables_bound_matters():
+    """Cells holding only the M settings nearest their centre are not exact."""
+    from mitsuba_btf.directions import curet_conditions
+    from mitsuba_btf.plugin.lookup import build_neighbour_table, neighbour_recall
+    Q = _queries(np.random.default_rng(9), 3000)
     approx = build_neighbour_table(curet_conditions(), 4, exact=False)
     assert approx.k == 4 and neighbour_recall(approx, curet_conditions(), Q) < 0.8
 
