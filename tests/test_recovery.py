@@ -737,6 +737,52 @@ def test_auto_gloss_keeps_the_lobe_only_where_held_out_images_want_it(independen
         recover(sets["glossy"], method="hfs", gloss="yes")
 
 
+@pytest.mark.parametrize("errors, kept, weight", [
+    ((1.0, 0.8, 0.5), True, 0.5),     # the mild weights' glossy fit predicts clearly better: the candidate
+    ((1.0, 0.5, 0.48), True, 0.02),   # only 4 % better (GLOSS_MIN_GAIN 5 %): the set's own outlier weight
+    ((1.0, 0.5, 0.8), True, 0.02),
+    ((1.0, 0.96, 0.8), True, 0.5),    # the usual fit alone would not keep the lobe, the mild one does
+    ((1.0, 0.99, 0.97), False, None),  # neither glossy fit gains GLOSS_MIN_GAIN: the Lambertian fit
+])
+def test_auto_gloss_fits_the_lobe_at_two_outlier_weights(independent_sets, monkeypatch, errors, kept, weight):
+    """``gloss="auto"`` fits the Lambertian model and the glossy one at the set's outlier weight and at
+    MILD_OUTLIER_WEIGHT; the mild fit is the glossy candidate where it predicts the held-out images
+    GLOSS_MIN_GAIN better, and the candidate is kept where it gains that much on the Lambertian fit.
+    Each fit is told apart here by a factor on its albedo."""
+    import dataclasses
+
+    import mitsuba_btf.recovery.pipeline as P
+    sets, _ = independent_sets
+    base = fit(np.full((4, 40, 40), 0.5), np.array([[0.3, 0, 0.95], [0, 0.3, 0.95], [-0.3, 0, 0.95], [0, -0.3, 0.95]]),
+               params=HFSParams(gloss=True), views=np.zeros((4, 2)))
+    keys = [(False, 0.02), (True, 0.02), (True, P.MILD_OUTLIER_WEIGHT)]
+    made, mse = [], {}
+
+    def fake_fit(I, L, valid, method, params, views=None):
+        key = (params.gloss, params.outlier_weight)
+        made.append(key)
+        k = keys.index(key) if key in keys else 0  # the last part's Lambertian fit at the mild weight
+        f = dataclasses.replace(base, albedo=np.full(I.shape[1:], 1.0 + k))
+        mse[id(f)] = errors[k]
+        return f
+
+    monkeypatch.setattr(P, "fit", fake_fit)
+    monkeypatch.setattr(P, "prediction_error", lambda f, *a: mse[id(f)])
+    r = recover(sets["matte"], method="hfs")
+    g = r.info["gloss"]
+    assert sorted(made) == sorted(keys)
+    assert g["used"] == kept and g.get("outlier_weight") == weight
+    assert g["gloss_fits"] == {"0.02": errors[1], f"{P.MILD_OUTLIER_WEIGHT:g}": errors[2]}
+    assert g["heldout_mse"] == {"lambert": errors[0], "gloss": errors[keys.index((True, weight or 0.02))]}
+    chosen = keys.index((True, weight)) if kept else 0
+    ratio = r.albedo / recover(sets["matte"], method="hfs", gloss=False).albedo  # the fake Lambertian fit
+    assert np.allclose(ratio, 1.0 + chosen)
+    # A set whose own outlier weight is the mild one fits the glossy model once.
+    made.clear()
+    recover(sets["matte"], method="hfs", params=HFSParams(outlier_weight=P.MILD_OUTLIER_WEIGHT))
+    assert sorted(made) == [(False, P.MILD_OUTLIER_WEIGHT), (True, P.MILD_OUTLIER_WEIGHT)]
+
+
 def test_recover_cli_gloss_flag(independent_sets, tmp_path):
     sets, _ = independent_sets
     for flag, mode in (("on", "on"), ("off", None), ("auto", "auto")):

@@ -26,7 +26,11 @@ model that better predicts *held-out* images of the set: the next
 :data:`HELDOUT` lowest-cost candidates of the automatic choice, which
 neither fit saw.  The lobe is kept only where it lowers their error by
 :data:`GLOSS_MIN_GAIN` (:func:`keeps_lobe`): one that only absorbs the
-fitted images' misfit (matte materials) does not.
+fitted images' misfit (matte materials) does not.  The glossy model is fitted
+twice, with the set's outlier weight and with :data:`MILD_OUTLIER_WEIGHT`, and
+the second replaces the first where it predicts the held-out images clearly
+better (the same margin): a lobe that starts wrong can make the robust
+weights discard the very pixels that would correct it.
 """
 
 from __future__ import annotations
@@ -51,10 +55,17 @@ from .select import check_images, image_stats, lights_of, pick_images, rank_imag
 from .weights import NORMAL
 
 __all__ = ["RecoveryResult", "recover", "recover_to_folder", "choose_images", "working_shape", "HELDOUT",
-           "GLOSS_MIN_GAIN", "keeps_lobe"]
+           "GLOSS_MIN_GAIN", "MILD_OUTLIER_WEIGHT", "keeps_lobe"]
 
 #: Held-out images that decide ``gloss="auto"`` (the automatic choice's other candidates).
 HELDOUT = 16
+
+#: Outlier weight α of the second glossy fit of ``gloss="auto"``.  A lobe that starts wrong can make
+#: the robust weights (α = 0.02 by default) discard the pixels that would correct it, and the fit
+#: locks in: on stepped terraces half the pixels became outliers and the lobe came out 30 times too
+#: high.  With α = 0.5 those pixels still pull; the held-out images choose between the two fits
+#: (:func:`keeps_lobe`'s margin).
+MILD_OUTLIER_WEIGHT = 0.5
 
 #: The share by which the glossy lobe must lower the held-out prediction error to be kept.  A lobe
 #: that describes the material lowers it by much more (rough plastic: 15-20 %); the lobes a matte
@@ -65,7 +76,11 @@ GLOSS_MIN_GAIN = 0.05
 
 
 def keeps_lobe(heldout_mse_lambert: float, heldout_mse_gloss: float) -> bool:
-    """Whether ``gloss="auto"`` keeps the glossy fit: its held-out error is :data:`GLOSS_MIN_GAIN` lower."""
+    """Whether ``gloss="auto"`` keeps the glossy fit: its held-out error is :data:`GLOSS_MIN_GAIN` lower.
+
+    The same margin decides between the two glossy fits (:data:`MILD_OUTLIER_WEIGHT`): the mild
+    weights' fit replaces the usual one only where its held-out error is that much lower.
+    """
     return bool(heldout_mse_gloss < (1.0 - GLOSS_MIN_GAIN) * heldout_mse_lambert)
 
 
@@ -266,28 +281,38 @@ def recover(samples, images="auto", method: str = "hfs", size: int | None = None
 
 
 def _fit_choosing_gloss(s: SampleSet, idx, I, L, valid, views, params: HFSParams, scale, crop, size):
-    """Fit without and with the glossy lobe; keep the one that predicts held-out images better."""
+    """Fit without and with the glossy lobe; keep the one that predicts held-out images better.
+
+    The glossy model is fitted with the set's outlier weight and, unless it is the same, with
+    :data:`MILD_OUTLIER_WEIGHT`; the second is the glossy candidate only where it predicts the
+    held-out images clearly better (:func:`keeps_lobe`'s margin), so that noise-level differences
+    do not flip the choice.
+    """
     ho = [int(i) for i in rank_images(s.settings, _set_stats(s)) if int(i) not in idx][:HELDOUT]
     info = {"mode": "auto", "heldout_images": ho}
     if not ho:
         info.update(used=False, why="no held-out image")
         return fit(I, L, valid, "hfs", replace(params, gloss=False), views=views), info
-    # The two fits are independent and their array work releases the GIL: on two threads the
-    # choice costs about the glossy fit alone.  Each fit is deterministic, so the result does not
-    # depend on the threads.
+    weights = list(dict.fromkeys((float(params.outlier_weight), MILD_OUTLIER_WEIGHT)))
+    candidates = [replace(params, gloss=False)] + [replace(params, gloss=True, outlier_weight=w) for w in weights]
+    # The fits are independent and their array work releases the GIL: on threads the choice costs
+    # about the slowest fit.  Each fit is deterministic, so the result does not depend on the threads.
     from concurrent.futures import ThreadPoolExecutor
-    with ThreadPoolExecutor(2) as pool:
-        fits = [pool.submit(fit, I, L, valid, "hfs", replace(params, gloss=g), views=views) for g in (False, True)]
-        lam, glo = (f.result() for f in fits)
+    with ThreadPoolExecutor(len(candidates)) as pool:
+        fits = [f.result() for f in [pool.submit(fit, I, L, valid, "hfs", p, views=views) for p in candidates]]
     ref = int(np.argmin(s.settings[idx, 0]))
     reg = rectify_and_register(s, [idx[ref]] + ho, reference=0)
     imgs, v = _crop_and_resize(reg.images[1:], reg.valid, crop, size)
     J = _gray_stack(imgs) / scale
     Lh, Vh = lights_of(s.settings[ho]), s.settings[ho, :2]
-    e_lam = prediction_error(lam, J, Lh, Vh, valid & v, params)
-    e_glo = prediction_error(glo, J, Lh, Vh, valid & v, params)
-    info.update(heldout_mse={"lambert": e_lam, "gloss": e_glo}, used=keeps_lobe(e_lam, e_glo))
-    return (glo if info["used"] else lam), info
+    errors = [prediction_error(f, J, Lh, Vh, valid & v, params) for f in fits]
+    best = 2 if len(fits) == 3 and keeps_lobe(errors[1], errors[2]) else 1
+    info.update(heldout_mse={"lambert": errors[0], "gloss": errors[best]},
+                gloss_fits={f"{w:g}": e for w, e in zip(weights, errors[1:])},
+                used=keeps_lobe(errors[0], errors[best]))
+    if info["used"]:
+        info["outlier_weight"] = weights[best - 1]
+    return (fits[best] if info["used"] else fits[0]), info
 
 
 def working_shape(info: dict) -> tuple[int, int]:
