@@ -21,7 +21,9 @@ Prints every figure it measures:
    woven fabric, brushed metal, stepped relief; albedo variation and gloss) rendered by the
    independent numpy renderer (:mod:`mitsuba_btf.render.independent`, not Mitsuba, not
    ``materials``), 12 lights, frontal view; seed 0 of each family is for tuning, seeds 1 and 2
-   are the report.  Normal errors against the renderer's own surface normals.
+   are the report.  Normal errors against the renderer's own surface normals; per set, hfs's error
+   by pixel class (shadow, highlight, crease, flat), its slope RMS and lobe against the truth, and
+   an error map ``OUT/heldout/error_FAMILY_sSEED.png`` (error | classes).
 
 Usage::
 
@@ -264,13 +266,61 @@ def heldout_set(out: Path, family: str, seed: int, size: int) -> tuple[Path, np.
     return folder, independent.normals(h)
 
 
+#: Pixel classes of the error breakdown, and their colours in the class maps.
+PIXEL_CLASSES = {"shadow": (0.2, 0.3, 0.9), "highlight": (1.0, 0.85, 0.1), "crease": (0.9, 0.2, 0.2), "flat": (0.6, 0.6, 0.6)}
+
+
+def pixel_classes(labels: np.ndarray, height: np.ndarray) -> dict:
+    """Each pixel's class, ``{name: (H, W) bool}``: shadow or highlight outlier in any recovery image
+    (``recover``'s labels; shadow wins), else crease (the 15 % largest |Laplacian of Gaussian| of the
+    true height, σ 1 px), else flat."""
+    from scipy.ndimage import gaussian_laplace
+    shadow = (labels == 1).any(0)
+    high = (labels == 2).any(0) & ~shadow
+    curv = np.abs(gaussian_laplace(np.asarray(height, np.float64), 1.0, mode="wrap"))
+    crease = (curv > np.percentile(curv, 85)) & ~shadow & ~high
+    return {"shadow": shadow, "highlight": high, "crease": crease, "flat": ~(shadow | high | crease)}
+
+
+def class_errors(err: np.ndarray, classes: dict, inner) -> str:
+    """``"shadow 3.1° (5 %)  …"``: the mean error and the share of each class inside ``inner``."""
+    parts = []
+    for name, m in classes.items():
+        m = m[inner]
+        if m.any():
+            parts.append(f"{name} {err[inner][m].mean():5.2f}° ({100 * m.mean():2.0f} %)")
+    return "  ".join(parts)
+
+
+def write_error_map(path: Path, err: np.ndarray, classes: dict, max_deg: float = 20.0) -> None:
+    """PNG: the angular error (black 0°, white ``max_deg``) | the pixel classes (colours above)."""
+    e = np.repeat(np.clip(err / max_deg, 0, 1)[..., None], 3, -1)
+    c = np.zeros(err.shape + (3,))
+    for name, m in classes.items():
+        c[m] = PIXEL_CLASSES[name]
+    write_png(path, np.concatenate([e, np.ones((err.shape[0], 2, 3)), c], axis=1), linear=False)
+
+
+def slope_rms(normals: np.ndarray, inner) -> float:
+    """RMS of the surface slope ``|(n_x, n_y)| / n_z`` inside ``inner``."""
+    n = np.asarray(normals, np.float64)[inner]
+    return float(np.sqrt(np.mean((n[..., 0] ** 2 + n[..., 1] ** 2) / np.maximum(n[..., 2], 1e-6) ** 2)))
+
+
+def heldout_lobe(family: str, size: int, seed: int) -> dict:
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from heldout_surfaces import surface
+    return surface(family, size, seed)[2]
+
+
 def bench_heldout(out: Path, size: int) -> dict:
     print(f"\n== 4. Held-out surface families ({size}², numpy renderer: Lambert + GGX, cast shadows, no "
           "interreflection; frontal view, 12 lights at θ 30/45/60°), 4 auto-picked images ==")
     sys.path.insert(0, str(ROOT / "scripts"))
-    from heldout_surfaces import FAMILIES, REPORT_SEEDS, TUNING_SEEDS
+    from heldout_surfaces import FAMILIES, REPORT_SEEDS, TUNING_SEEDS, surface
     print(f"   tuning seeds {list(TUNING_SEEDS)} (printed, not summarized), report seeds {list(REPORT_SEEDS)}; "
-          "no recovery parameter was tuned on these families")
+          "the mild outlier weight of the second glossy fit was designed on the tuning seeds (stepped "
+          "terraces); nothing else was tuned on these families")
     inner = np.s_[BORDER:-BORDER, BORDER:-BORDER]
     rows = {}
     for seed in list(TUNING_SEEDS) + list(REPORT_SEEDS):
@@ -288,6 +338,14 @@ def bench_heldout(out: Path, size: int) -> dict:
             print(f"   seed {seed} ({tag:6s}) {fam:9s} ps {res['ps']:6.2f}°  hfs-basic {res['hfs-basic']:6.2f}°  "
                   f"hfs {res['hfs']:6.2f}°  hfs/ps {res['hfs'] / res['ps']:.2f}  images {idx}  "
                   f"({time.perf_counter() - t:.0f} s)", flush=True)
+            # Where hfs's error lies: by pixel class, the slopes' scale, the lobe; and a map.
+            err = np.degrees(np.arccos(np.clip(np.sum(r.normals * nt, -1), -1.0, 1.0)))
+            classes = pixel_classes(r.labels, surface(fam, size, seed)[0])
+            g = r.info["gloss"] or {}
+            lobe = f"lobe α {g['alpha']:.2f} (true {heldout_lobe(fam, size, seed)['alpha']:.2f})" if g.get("used") else "no lobe"
+            print(f"{'':29s}hfs by class: {class_errors(err, classes, inner)};  slope RMS {slope_rms(r.normals, inner):.2f} "
+                  f"(true {slope_rms(nt, inner):.2f}); {lobe}", flush=True)
+            write_error_map(out / "heldout" / f"error_{fam}_s{seed}.png", err, classes)
     print("   -- report seeds: mean normal error (°); targets hfs ≤ 0.70 × ps and hfs ≤ hfs-basic --")
     for fam in FAMILIES:
         ks = [(sd, fam) for sd in REPORT_SEEDS]
