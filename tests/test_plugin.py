@@ -251,6 +251,27 @@ def test_candidate_tables_are_exact_against_brute_force(case, m):
         assert np.array_equal(table_neighbours(t, own)[:, 0], brute_force_neighbours(S, own, 1, isotropic=iso)[:, 0])
 
 
+def test_default_table_is_exact_up_to_the_build_limit_and_the_candidate_bound(monkeypatch):
+    """``exact=None`` builds the exact table where cells x settings <= EXACT_BUILD_LIMIT and it has
+    at most EXACT_MAX_K candidates per cell, else the approximate one (both bounds inclusive)."""
+    from mitsuba_btf.directions import curet_conditions
+    from mitsuba_btf.plugin import lookup
+    S = curet_conditions()
+    cost = 12 * 24 * 12 * 24 * len(S)  # the default 4-D grid's cells x CUReT's settings
+    k = lookup.build_neighbour_table(S, 4, exact=True).k
+
+    def default_is_exact(limit, max_k):
+        monkeypatch.setattr(lookup, "EXACT_BUILD_LIMIT", limit)
+        monkeypatch.setattr(lookup, "EXACT_MAX_K", max_k)
+        t = lookup.build_neighbour_table(S, 4).table
+        assert t.exact == (t.k == k) and (t.exact or t.k == 4)
+        return t.exact
+
+    assert default_is_exact(cost, k)
+    assert not default_is_exact(cost - 1, k)
+    assert not default_is_exact(cost, k - 1)
+
+
 def test_candidate_tables_bound_matters():
     """Cells holding only the M settings nearest their centre are not exact."""
     from mitsuba_btf.directions import curet_conditions
