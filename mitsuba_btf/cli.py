@@ -435,7 +435,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("samples")
     s.add_argument("out")
     s.add_argument("--images", default="auto", help="auto | all | i,j,k,l (indices into samples.json)")
-    s.add_argument("--method", default="hfs", choices=["hfs", "hfs-basic", "ps"])
+    s.add_argument("--method", default="hfs", choices=["hfs", "hfs-basic", "ps", "ps-robust"])
     s.add_argument("--size", type=SIDE, help="work at this size (square, pixels)")
     s.add_argument("--crop", help="x,y,w,h crop of the (rectified) images, pixels")
     s.add_argument("--footprint", type=_number(float, 0.0, 0.5),

@@ -110,7 +110,8 @@ def bench_captures(out: Path, seeds, tune_seeds, spp: int) -> dict:
             ht = read_image(folder / "truth" / "height.exr")
             idx = choose_images(s, "auto")
             res = {}
-            for name, meth, params in (("ps", "ps", None), ("hfs-basic", "hfs-basic", None), ("hfs", "hfs", None),
+            for name, meth, params in (("ps", "ps", None), ("ps-robust", "ps-robust", None),
+                                       ("hfs-basic", "hfs-basic", None), ("hfs", "hfs", None),
                                        ("hfs-noplx", "hfs", HFSParams(parallax=False))):
                 r = recover(s, images=idx, method=meth, params=params)
                 res[name] = (angular_error_deg(r.normals[inner], nt[inner]), height_rmse(ht[inner], r.height[inner]))
@@ -134,7 +135,8 @@ def bench_captures(out: Path, seeds, tune_seeds, spp: int) -> dict:
         mean = {n: np.mean([rows[k][n][0] for k in ks]) for n in rows[ks[0]]}
         rms = {n: np.mean([rows[k][n][1] for k in ks]) for n in rows[ks[0]]}
         worst = max(rows[k]["hfs"][0] / rows[k]["ps"][0] for k in ks)
-        print(f"   {m:12s} ps {mean['ps']:5.2f}  hfs-basic {mean['hfs-basic']:5.2f}  hfs {mean['hfs']:5.2f}  "
+        print(f"   {m:12s} ps {mean['ps']:5.2f}  ps-robust {mean['ps-robust']:5.2f}  hfs-basic {mean['hfs-basic']:5.2f}  "
+              f"hfs {mean['hfs']:5.2f}  "
               f"(ratio mean {mean['hfs'] / mean['ps']:.2f}, worst seed {worst:.2f}; target ≤ 0.70)   "
               f"height RMSE ps {rms['ps']:.3f} hfs-basic {rms['hfs-basic']:.3f} hfs {rms['hfs']:.3f}")
     return rows
@@ -164,7 +166,7 @@ def bench_sphere(out: Path) -> None:
         nt = np.dstack([X, Y, np.sqrt(np.clip(1 - X ** 2 - Y ** 2, 0, 1))])
         idx = choose_images(s, "auto")
         print(f"   encoding {enc}: circle centre ({cx:.1f}, {cy:.1f}) radius {r:.1f} px; images {idx}")
-        for m in ("ps", "hfs-basic", "hfs"):
+        for m in ("ps", "ps-robust", "hfs-basic", "hfs"):
             res = recover(s, images=idx, method=m, crop=(x0, y0, w, w))
             inside = res.mask & (X ** 2 + Y ** 2 < 1)
             core = inside & (X ** 2 + Y ** 2 < 0.9 ** 2)
@@ -331,12 +333,13 @@ def bench_heldout(out: Path, size: int) -> dict:
             s = load_sample_set(folder)
             idx = choose_images(s, "auto")
             res = {}
-            for m in ("ps", "hfs-basic", "hfs"):
+            for m in ("ps", "ps-robust", "hfs-basic", "hfs"):
                 r = recover(s, images=idx, method=m)
                 res[m] = angular_error_deg(r.normals[inner], nt[inner])
             rows[(seed, fam)] = res
-            print(f"   seed {seed} ({tag:6s}) {fam:9s} ps {res['ps']:6.2f}°  hfs-basic {res['hfs-basic']:6.2f}°  "
-                  f"hfs {res['hfs']:6.2f}°  hfs/ps {res['hfs'] / res['ps']:.2f}  images {idx}  "
+            print(f"   seed {seed} ({tag:6s}) {fam:9s} ps {res['ps']:6.2f}°  ps-robust {res['ps-robust']:6.2f}°  "
+                  f"hfs-basic {res['hfs-basic']:6.2f}°  hfs {res['hfs']:6.2f}°  hfs/ps {res['hfs'] / res['ps']:.2f}  "
+                  f"hfs/ps-robust {res['hfs'] / res['ps-robust']:.2f}  images {idx}  "
                   f"({time.perf_counter() - t:.0f} s)", flush=True)
             # Where hfs's error lies: by pixel class, the slopes' scale, the lobe; and a map.
             err = np.degrees(np.arccos(np.clip(np.sum(r.normals * nt, -1), -1.0, 1.0)))
@@ -346,13 +349,15 @@ def bench_heldout(out: Path, size: int) -> dict:
             print(f"{'':29s}hfs by class: {class_errors(err, classes, inner)};  slope RMS {slope_rms(r.normals, inner):.2f} "
                   f"(true {slope_rms(nt, inner):.2f}); {lobe}", flush=True)
             write_error_map(out / "heldout" / f"error_{fam}_s{seed}.png", err, classes)
-    print("   -- report seeds: mean normal error (°); targets hfs ≤ 0.70 × ps and hfs ≤ hfs-basic --")
+    print("   -- report seeds: mean normal error (°); targets hfs ≤ 0.70 × ps and hfs ≤ hfs-basic "
+          "(ps-robust, per-pixel outlier rejection, the second baseline) --")
     for fam in FAMILIES:
         ks = [(sd, fam) for sd in REPORT_SEEDS]
-        mean = {m: float(np.mean([rows[k][m] for k in ks])) for m in ("ps", "hfs-basic", "hfs")}
+        mean = {m: float(np.mean([rows[k][m] for k in ks])) for m in ("ps", "ps-robust", "hfs-basic", "hfs")}
         ok = mean["hfs"] <= 0.7 * mean["ps"] and mean["hfs"] <= mean["hfs-basic"]
-        print(f"   {fam:9s} ps {mean['ps']:6.2f}  hfs-basic {mean['hfs-basic']:6.2f}  hfs {mean['hfs']:6.2f}  "
-              f"hfs/ps {mean['hfs'] / mean['ps']:.2f}  {'met' if ok else 'MISSED'}")
+        print(f"   {fam:9s} ps {mean['ps']:6.2f}  ps-robust {mean['ps-robust']:6.2f}  hfs-basic {mean['hfs-basic']:6.2f}  "
+              f"hfs {mean['hfs']:6.2f}  hfs/ps {mean['hfs'] / mean['ps']:.2f}  hfs/ps-robust "
+              f"{mean['hfs'] / mean['ps-robust']:.2f}  {'met' if ok else 'MISSED'}")
     return rows
 
 

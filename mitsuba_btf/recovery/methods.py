@@ -1,4 +1,4 @@
-"""The three recovery methods on registered image arrays: ``hfs``, ``hfs-basic`` and ``ps``.
+"""The recovery methods on registered image arrays: ``hfs``, ``hfs-basic``, ``ps`` and ``ps-robust``.
 
 ``hfs`` (the paper's modified height from shading, Eq. 5)
     1. First shadow guess from the images alone (:func:`weights.dark_pixels`).
@@ -36,6 +36,10 @@
     Woodham least-squares photometric stereo (all pixels weighted 1), then
     DCT-Poisson integration of the normals.  The reported normals are the
     photometric-stereo normals themselves, not those of the integrated heights.
+
+``ps-robust`` (second baseline)
+    The same with per-pixel outlier rejection: each pixel fitted again
+    without a shadowed or highlighted image (:func:`.photometric_stereo.woodham_robust`).
 """
 
 from __future__ import annotations
@@ -51,12 +55,12 @@ from . import weights as W
 from .hfs import (ContinuationSchedule, HFSProblem, SolveLog, energy_terms, footprint_filter, reflectance, slopes,
                   solve)
 from .integrate import integrate_normals, remove_plane
-from .photometric_stereo import woodham
+from .photometric_stereo import woodham, woodham_robust
 from .registration import parallax_offsets, undo_parallax
 
 __all__ = ["HFSParams", "Fit", "fit", "METHODS", "prediction_error"]
 
-METHODS = ("hfs", "hfs-basic", "ps")
+METHODS = ("hfs", "hfs-basic", "ps", "ps-robust")
 
 
 @dataclass
@@ -252,8 +256,8 @@ def fit(images: np.ndarray, lights: np.ndarray, mask: np.ndarray | None = None, 
     log = {"method": method, "rounds": []}
     all_normal = np.full((K, H, Wd), W.NORMAL, dtype=np.uint8)
 
-    if method == "ps":
-        n, rho = woodham(I, L)
+    if method in ("ps", "ps-robust"):
+        n, rho = woodham(I, L) if method == "ps" else woodham_robust(I, L)
         z = integrate_normals(n, mask)
         return Fit(z, rho, n.astype(np.float32), all_normal, W.pixel_weights(all_normal, mask), log)
 

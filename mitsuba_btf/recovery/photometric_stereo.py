@@ -3,14 +3,18 @@
 Per pixel, the scaled normal ``g = ρ n`` minimises ``Σ_k w_k (L_k · g − I_k)²``
 over the images ``k``: with ``w ≡ 1`` this is Woodham (1980); with the
 outlier weights of :mod:`mitsuba_btf.recovery.weights` it is the robust
-variant used to start the height-from-shading solver.
+variant used to start the height-from-shading solver.  :func:`woodham_robust` is
+per-pixel outlier rejection: each pixel is fitted again without its darkest
+image where that is a cast shadow, or else its brightest where that is a
+highlight (after the four-light rule of Coleman & Jain 1982) — the second
+baseline of ``recover`` (``method="ps-robust"``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["woodham"]
+__all__ = ["woodham", "woodham_robust"]
 
 
 def woodham(images: np.ndarray, lights: np.ndarray, weights: np.ndarray | None = None,
@@ -61,3 +65,54 @@ def woodham(images: np.ndarray, lights: np.ndarray, weights: np.ndarray | None =
             s = np.sqrt(1.0 - min_nz ** 2) / np.maximum(t, 1e-12)
             n = np.where(low[..., None], np.stack([n[..., 0] * s, n[..., 1] * s, np.full_like(nz, min_nz)], -1), n)
     return n, rho
+
+
+def woodham_robust(images: np.ndarray, lights: np.ndarray, min_nz: float = 0.05,
+                   shadow_ratio: float = 0.5, highlight_ratio: float = 1.25,
+                   floor: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`woodham` with per-pixel outlier rejection: at most one image per pixel left out.
+
+    For every image ``k``, the least-squares fit of the other ``K - 1`` predicts it (``p_k``) and
+    ``q_k = I_k / p_k`` says how far it departs.  Per pixel, the darkest image is a cast shadow if
+    its ``q_k`` is below ``shadow_ratio``; failing that, the brightest is a highlight if its ``q_k``
+    is above ``highlight_ratio``.  That image gets weight 0 and the pixel is fitted again from the
+    others; a pixel with neither keeps all its images.  Shadows are found reliably (a cast shadow
+    is near black).  Highlights are not always: with four lights in a ring (the automatic choice's
+    usual pick) one outlier is ambiguous — a highlight in one image fits exactly as well as shadows
+    in the two images beside it, and the residuals of the fit of all four are equal — so a pixel
+    whose darkest image falls below ``shadow_ratio`` of its prediction is read as shadowed.
+    Needs ``K >= 4`` (with three images nothing can be left out: plain Woodham).
+
+    Parameters
+    ----------
+    images, lights, min_nz
+        As :func:`woodham`.
+    shadow_ratio, highlight_ratio : float
+        Thresholds on ``q_k`` (as :func:`mitsuba_btf.recovery.weights.classify_pixels`'s).
+    floor : float
+        Predictions are floored at this (the images' scale), so that ``q_k`` stays finite.
+
+    Returns
+    -------
+    normals, albedo
+        As :func:`woodham`.
+    """
+    I = np.asarray(images, dtype=np.float64)
+    L = np.asarray(lights, dtype=np.float64)
+    K = len(I)
+    if K < 4:
+        return woodham(I, L, min_nz=min_nz)
+    Iv = I.reshape(K, -1)
+    q = np.empty_like(Iv)
+    for k in range(K):
+        others = np.arange(K) != k
+        q[k] = Iv[k] / np.maximum(L[k] @ (np.linalg.pinv(L[others]) @ Iv[others]), floor)
+    dark, bright = np.argmin(Iv, axis=0), np.argmax(Iv, axis=0)
+    cols = np.arange(Iv.shape[1])
+    shadow = q[dark, cols] < shadow_ratio
+    high = q[bright, cols] > highlight_ratio
+    pick = np.where(shadow, dark, bright)
+    reject = shadow | high
+    weights = np.ones_like(Iv)
+    weights[pick[reject], cols[reject]] = 0.0
+    return woodham(I, L, weights.reshape(I.shape), min_nz=min_nz)

@@ -195,7 +195,8 @@ def recover(samples, images="auto", method: str = "hfs", size: int | None = None
         Which images: the paper's automatic choice of 4, all, or indices.
     method : str
         ``"hfs"`` (paper), ``"hfs-basic"`` (original Leclerc–Bobick) or
-        ``"ps"`` (Woodham + integration); see :mod:`mitsuba_btf.recovery.methods`.
+        ``"ps"`` (Woodham + integration) or ``"ps-robust"`` (the same, a shadowed or
+        highlighted image left out per pixel); see :mod:`mitsuba_btf.recovery.methods`.
     size : int, optional
         Resample the working region so that its longer side has this many
         pixels (heights are then in units of the new pixel spacing).
@@ -267,8 +268,8 @@ def recover(samples, images="auto", method: str = "hfs", size: int | None = None
         "crop": None if crop is None else [int(v) for v in crop],
         "scale": scale,
         "albedo_units": "reflectance (pi x fitted intensity scale)",
-        "init": params.init if method != "ps" else None,
-        "params": params.as_dict() if method != "ps" else None,
+        "init": params.init if not method.startswith("ps") else None,
+        "params": params.as_dict() if not method.startswith("ps") else None,
         "energies": f.log.get("steps", []),
         "final_energy_terms": f.log.get("final_terms"),
         "classification": f.log.get("rounds", []),
