@@ -802,42 +802,47 @@ def test_the_lobe_must_lower_the_held_out_error_by_a_margin():
     assert not keeps_lobe(0.001, 0.001) and keeps_lobe(0.001, 0.0009)
 
 
+def _lambert_field(rng, tilt, lights, shape=(12, 12)):
+    n = rng.normal(size=shape + (3,)) * [tilt, tilt, 0.0] + [0.0, 0.0, 1.0]
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    rho = rng.uniform(0.3, 0.9, shape)
+    return n, rho, rho[None] * np.einsum("hwc,kc->khw", n, lights)
+
+
 def test_robust_photometric_stereo_leaves_out_a_shadowed_or_highlighted_image():
-    """``ps-robust``: one image per pixel in cast shadow (which image varies by pixel) is left out
-    exactly, on a ring of four lights and on an irregular one, where plain Woodham is off; a
-    highlight is left out where no image is dark; a pixel without outliers keeps all four; with
-    three images it is Woodham."""
+    """``ps-robust``: where a fifth of the pixels have one image in cast shadow (which image varies
+    by pixel; 0.5 % noise on all), on a ring of four lights and on an irregular one, exactly those
+    images are left out, and the normals come out where plain Woodham's are off; likewise a
+    highlight in the brightest image of gently tilted pixels; noise alone (5 %) leaves nothing
+    out; with three images it is Woodham."""
     from mitsuba_btf.recovery.photometric_stereo import woodham, woodham_robust
     rng = np.random.default_rng(21)
-    H, Wd = 12, 12
-    n = rng.normal(size=(H, Wd, 3)) * [0.25, 0.25, 0.0] + [0.0, 0.0, 1.0]
-    n /= np.linalg.norm(n, axis=-1, keepdims=True)
-    rho = rng.uniform(0.3, 0.9, (H, Wd))
+
+    def with_outliers(I, bad, value, noise=0.005):
+        hit = np.zeros(I.shape, bool)
+        np.put_along_axis(hit, bad[None], True, axis=0)
+        hit &= (rng.random(I.shape[1:]) < 0.2)[None]
+        J = I * (1.0 + noise * rng.standard_normal(I.shape))
+        return np.where(hit, value(J), J), hit
+
     for az in ((10.0, 100.0, 190.0, 280.0), (10.0, 80.0, 200.0, 300.0)):
         L = angles_to_vector(np.array([40.0, 40.0, 40.0, 50.0]), np.array(az))
-        I = rho[None] * np.einsum("hwc,kc->khw", n, L)
+        n, rho, I = _lambert_field(rng, 0.25, L)
         assert np.all(I > 0.02)
-        hit = np.zeros(I.shape, bool)
-        np.put_along_axis(hit, rng.integers(0, 4, (H, Wd))[None], True, axis=0)
-        nr, rr = woodham_robust(np.where(hit, 0.02 * I, I), L)
-        np.testing.assert_allclose(nr, n, atol=1e-4)  # woodham's ridge (1e-6 of the trace) on the 3 left
-        np.testing.assert_allclose(rr, rho, rtol=1e-4)
-        assert angular_error_deg(woodham(np.where(hit, 0.02 * I, I), L)[0], n) > 5.0
-        # 1 % noise and no outlier: nothing is left out (leaving an image out would move the fit
-        # by about the noise, 1e-3, not woodham's ridge, 1e-6).
-        noisy = I * (1.0 + 0.01 * rng.standard_normal(I.shape))
-        np.testing.assert_allclose(woodham_robust(noisy, L)[0], woodham(noisy, L)[0], atol=2e-5)
-    # A highlight: the brightest image, left out unless the pixel's darkest one reads as a shadow.
+        J, hit = with_outliers(I, rng.integers(0, 4, I.shape[1:]), lambda I: 0.02 * I)
+        got = woodham_robust(J, L)
+        want = woodham(J, L, (~hit).astype(float))  # the shadowed images left out, and only they
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+        out = hit.any(0)
+        assert angular_error_deg(got[0][out], n[out]) < 1.0 < 5.0 < angular_error_deg(woodham(J, L)[0][out], n[out])
+        noisy = I * (1.0 + 0.05 * rng.standard_normal(I.shape))
+        np.testing.assert_array_equal(woodham_robust(noisy, L)[0], woodham(noisy, L, np.ones_like(noisy))[0])
     L = angles_to_vector(np.full(4, 40.0), np.array([10.0, 100.0, 190.0, 280.0]))
-    nn = np.array([0.15, 0.1, 1.0]) / np.linalg.norm([0.15, 0.1, 1.0])
-    I = 0.7 * (L @ nn)
-    J = I.copy()
-    J[np.argmax(I)] += 0.3
-    got = woodham_robust(J[:, None, None], L)[0][0, 0]
-    np.testing.assert_allclose(got, nn, atol=1e-5)
-    assert angular_error_deg(woodham(J[:, None, None], L)[0][0, 0], nn) > 3.0
-    J3 = np.where(hit[:3], 0.0, rho[None] * np.einsum("hwc,kc->khw", n, L[:3]))
-    np.testing.assert_array_equal(woodham_robust(J3, L[:3])[0], woodham(J3, L[:3])[0])
+    n, rho, I = _lambert_field(rng, 0.1, L)
+    J, hit = with_outliers(I, np.argmax(I, axis=0), lambda I: I + 0.3)
+    np.testing.assert_array_equal(woodham_robust(J, L)[0], woodham(J, L, (~hit).astype(float))[0])
+    np.testing.assert_array_equal(woodham_robust(J[:3], L[:3])[0], woodham(J[:3], L[:3])[0])
 
 
 def test_recover_offers_the_robust_photometric_stereo(independent_sets):

@@ -68,12 +68,14 @@ def woodham(images: np.ndarray, lights: np.ndarray, weights: np.ndarray | None =
 
 
 def woodham_robust(images: np.ndarray, lights: np.ndarray, min_nz: float = 0.05,
-                   shadow_ratio: float = 0.5, highlight_ratio: float = 1.25,
+                   shadow_ratio: float = 0.5, highlight_ratio: float = 1.25, kappa: float = 5.0,
                    floor: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
     """:func:`woodham` with per-pixel outlier rejection: at most one image per pixel left out.
 
-    For every image ``k``, the least-squares fit of the other ``K - 1`` predicts it (``p_k``) and
-    ``q_k = I_k / p_k`` says how far it departs.  Per pixel, the darkest image is a cast shadow if
+    A pixel is a candidate where the least-squares fit of all its ``K`` images leaves a residual
+    (norm over the images) above ``kappa`` times the set's median one.  For every image ``k``, the
+    fit of the other ``K - 1`` predicts it (``p_k``) and ``q_k = I_k / p_k`` says how far it
+    departs.  Per candidate pixel, the darkest image is a cast shadow if
     its ``q_k`` is below ``shadow_ratio``; failing that, the brightest is a highlight if its ``q_k``
     is above ``highlight_ratio``.  That image gets weight 0 and the pixel is fitted again from the
     others; a pixel with neither keeps all its images.  Shadows are found reliably (a cast shadow
@@ -89,6 +91,8 @@ def woodham_robust(images: np.ndarray, lights: np.ndarray, min_nz: float = 0.05,
         As :func:`woodham`.
     shadow_ratio, highlight_ratio : float
         Thresholds on ``q_k`` (as :func:`mitsuba_btf.recovery.weights.classify_pixels`'s).
+    kappa : float
+        Candidate pixels' residual, in medians of the set's.
     floor : float
         Predictions are floored at this (the images' scale), so that ``q_k`` stays finite.
 
@@ -107,10 +111,14 @@ def woodham_robust(images: np.ndarray, lights: np.ndarray, min_nz: float = 0.05,
     for k in range(K):
         others = np.arange(K) != k
         q[k] = Iv[k] / np.maximum(L[k] @ (np.linalg.pinv(L[others]) @ Iv[others]), floor)
+    # Only pixels the fit of all K images misses by far more than is usual for the set are
+    # candidates: noise and model error alone must not cost a pixel one of its few images.
+    residual = np.linalg.norm(Iv - L @ (np.linalg.pinv(L) @ Iv), axis=0)
+    suspect = residual > kappa * np.median(residual)
     dark, bright = np.argmin(Iv, axis=0), np.argmax(Iv, axis=0)
     cols = np.arange(Iv.shape[1])
-    shadow = q[dark, cols] < shadow_ratio
-    high = q[bright, cols] > highlight_ratio
+    shadow = suspect & (q[dark, cols] < shadow_ratio)
+    high = suspect & (q[bright, cols] > highlight_ratio)
     pick = np.where(shadow, dark, bright)
     reject = shadow | high
     weights = np.ones_like(Iv)
