@@ -400,6 +400,32 @@ def test_sample_weight_is_value_over_pdf_on_textured_data(textured_btf):
     assert np.std(w[ok, 0] / np.maximum(wo[ok, 2], 1e-3)) > 0.01  # texture and shading, not a constant weight
 
 
+@pytest.mark.parametrize("props", [{}, {"interpolation": "nearest"}, {"interpolation": "quadrilinear"},
+                                   {"isotropic": True, "rotate_texels": True}, {"filter": "nearest"}])
+def test_scalar_variant_in_process_agrees_with_the_vectorized_one(textured_btf, props):
+    """The scalar kernels (the backend's scalar branches, every lookup) give the vectorized values
+    at random queries.  In process, unlike the scene test below, so that coverage and mutation
+    tools see the scalar code run."""
+    first = mi.variant()
+    rng = np.random.default_rng(4)
+    n = 6
+    uv, wi, wo = rng.uniform(-1, 2, (n, 2)), _random_dirs(rng, n, 75), _random_dirs(rng, n, 75)
+    want = _eval(mi.load_dict({"type": "btf", "filename": str(textured_btf), **props}), uv, wi, wo)
+    try:
+        mb.set_variant("scalar_rgb")
+        b = mi.load_dict({"type": "btf", "filename": str(textured_btf), **props})
+        for i in range(n):
+            si = dr.zeros(mi.SurfaceInteraction3f)
+            si.uv = mi.Point2f(*uv[i])
+            si.wi = mi.Vector3f(*wi[i])
+            si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+            got = np.array(b.eval(mi.BSDFContext(), si, mi.Vector3f(*wo[i]))).ravel()[:3]
+            np.testing.assert_allclose(got, want[i], rtol=1e-4, atol=1e-7)
+    finally:
+        mb.set_variant(first)
+    assert mi.variant() == first
+
+
 def test_scene_xml_and_variant_switch(textured_btf, tmp_path):
     code = f"""
 import mitsuba_btf, mitsuba as mi, numpy as np, drjit as dr
