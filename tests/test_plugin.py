@@ -782,6 +782,23 @@ def test_lookup_describes_its_table_and_quadrilinear_needs_a_grid(tmp_path):
         mi.load_dict({"type": "btf", "filename": str(curet), "interpolation": "quadrilinear"})
 
 
+def test_table_resolution_options_reach_the_tables(tmp_path):
+    """``table_theta`` / ``table_phi`` set the cells: a product set's two tables at four times
+    them, a 4-D table at them (and ``exact`` is passed on)."""
+    from mitsuba_btf.directions import curet_conditions
+    rng = np.random.default_rng(17)
+    grid, curet = tmp_path / "grid.btf", tmp_path / "curet.btf"
+    _const_btf(grid, regular_grid(2, 4), rng)
+    _const_btf(curet, curet_conditions(), rng)
+
+    def lookup(p, **props):
+        return mi.load_dict({"type": "btf", "filename": str(p), **props}).lookup
+    t = lookup(grid, table_theta=3, table_phi=5).table
+    assert tuple(t.views.n) == (12, 20) and tuple(t.lights.n) == (12, 20)
+    t = lookup(curet, table_theta=3, table_phi=5, exact=False).table.table
+    assert tuple(t.n) == (3, 5, 3, 5) and not t.exact
+
+
 def test_tables_and_brute_force_agree_in_order_with_ties_to_the_lower_index():
     """Not just the M nearest as sets: in order, nearest first, and a tie (here every setting
     stored twice) to the lower index, on a 4-D table, a 3-D (Eq. 7) table with β ≠ 1 and a
