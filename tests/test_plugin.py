@@ -426,6 +426,47 @@ def test_scalar_variant_in_process_agrees_with_the_vectorized_one(textured_btf, 
     assert mi.variant() == first
 
 
+def test_to_uv_applies_its_full_2d_affine_part(textured_btf):
+    """``to_uv`` with rotation, anisotropic scale and translation: the lookup at uv is the
+    untransformed lookup at (M uv + t), every coefficient of the 2-D part used."""
+    T = mi.ScalarTransform4f().translate([0.3, -0.2, 0.0]) @ mi.ScalarTransform4f().rotate([0, 0, 1], 30.0) \
+        @ mi.ScalarTransform4f().scale([2.0, 3.0, 1.0])
+    M = np.array(T.matrix, dtype=np.float64).reshape(4, 4)
+    assert abs(M[0, 1]) > 0.5 and abs(M[1, 0]) > 0.5 and M[0, 3] != 0 and M[1, 3] != 0
+    moved = mi.load_dict({"type": "btf", "filename": str(textured_btf), "to_uv": T})
+    plain = mi.load_dict({"type": "btf", "filename": str(textured_btf)})
+    rng = np.random.default_rng(18)
+    n = 300
+    uv, wi, wo = rng.uniform(0, 1, (n, 2)), _random_dirs(rng, n, 70), _random_dirs(rng, n, 70)
+    uv2 = uv @ M[:2, :2].T + M[:2, 3]
+    got, want = _eval(moved, uv, wi, wo), _eval(plain, uv2, wi, wo)
+    np.testing.assert_allclose(got, want, rtol=1e-3, atol=1e-6)
+    assert np.abs(_eval(plain, uv, wi, wo) - want).max() > 10 * np.abs(got - want).max()
+
+
+def test_lookup_mirrors_y_where_the_shading_frame_t_follows_dp_dv(textured_btf):
+    """Where Mitsuba's shading ``t`` points along +dp/dv (the BTF's y runs toward -v), the
+    lookup mirrors both directions' y: the value is the unmirrored lookup of (x, -y, z).  A cosine
+    rounded past 1 is clipped, not a NaN."""
+    b = mi.load_dict({"type": "btf", "filename": str(textured_btf)})
+    rng = np.random.default_rng(19)
+    n = 200
+    uv, wi, wo = rng.uniform(0, 1, (n, 2)), _random_dirs(rng, n, 70), _random_dirs(rng, n, 70)
+
+    def value(wi, wo, along):
+        si = _si(n, uv, wi)
+        t = si.sh_frame.t
+        si.dp_dv = mi.Vector3f(t.x * along, t.y * along, t.z * along)  # unit: dot(t, dp_dv) = ±1
+        v = b.eval(mi.BSDFContext(), si, mi.Vector3f(wo[:, 0], wo[:, 1], wo[:, 2]))
+        return np.stack([v.x.numpy(), v.y.numpy(), v.z.numpy()], -1)
+    mirror = np.array([1.0, -1.0, 1.0])
+    flipped = value(wi, wo, 1.0)
+    np.testing.assert_allclose(flipped, value(wi * mirror, wo * mirror, -1.0), rtol=1e-5, atol=1e-8)
+    assert np.abs(flipped - value(wi, wo, -1.0)).max() > 1e-3  # the mirror changes the value
+    up = np.tile([[0.0, 0.0, 1.0 + 1e-6]], (n, 1))
+    assert np.all(np.isfinite(value(up, up, -1.0)))
+
+
 def test_scene_xml_and_variant_switch(textured_btf, tmp_path):
     code = f"""
 import mitsuba_btf, mitsuba as mi, numpy as np, drjit as dr
