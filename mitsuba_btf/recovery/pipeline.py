@@ -296,8 +296,9 @@ def _fit_choosing_gloss(s: SampleSet, idx, I, L, valid, views, params: HFSParams
         return fit(I, L, valid, "hfs", replace(params, gloss=False), views=views), info
     weights = list(dict.fromkeys((float(params.outlier_weight), MILD_OUTLIER_WEIGHT)))
     candidates = [replace(params, gloss=False)] + [replace(params, gloss=True, outlier_weight=w) for w in weights]
-    # The fits are independent and their array work releases the GIL: on threads the choice costs
-    # about the slowest fit.  Each fit is deterministic, so the result does not depend on the threads.
+    # The fits are independent and their array work releases the GIL: on threads (with a core per
+    # fit) the choice costs about the slowest fit.  Each fit is deterministic, so the result does
+    # not depend on the threads.
     from concurrent.futures import ThreadPoolExecutor
     with ThreadPoolExecutor(len(candidates)) as pool:
         fits = [f.result() for f in [pool.submit(fit, I, L, valid, "hfs", p, views=views) for p in candidates]]
