@@ -542,22 +542,25 @@ def test_stochastic_filtering_converges_to_deterministic(textured_btf):
 
 
 def test_mono_variant(textured_btf):
+    """A mono variant returns the luminance (Rec. 709 weights) of the rgb value of the same query;
+    in process, so that coverage and mutation tools see the mono code run."""
     if "llvm_ad_mono" not in mi.variants():
         pytest.skip("llvm_ad_mono is not built in this Mitsuba")
-    code = f"""
-import mitsuba_btf, mitsuba as mi, numpy as np, drjit as dr
-mitsuba_btf.set_variant('llvm_ad_mono')
-b = mi.load_dict({{'type': 'btf', 'filename': '{textured_btf}'}})
-si = dr.zeros(mi.SurfaceInteraction3f, 2)
-si.uv = mi.Point2f([0.2, 0.7], [0.4, 0.9]); si.wi = mi.Vector3f(0, 0, 1); si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
-v = np.array(b.eval(mi.BSDFContext(), si, mi.Vector3f(0.3, 0.2, 0.933)))
-assert v.size == 2 and np.all(np.isfinite(v)) and np.all(v > 0), v
-mitsuba_btf.set_variant('{mi.variant()}')
-b = mi.load_dict({{'type': 'btf', 'filename': '{textured_btf}'}})
-print('ok')
-"""
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0 and "ok" in r.stdout, r.stderr[-2000:]
+    first = mi.variant()
+    rng = np.random.default_rng(20)
+    n = 50
+    uv, wi, wo = rng.uniform(0, 1, (n, 2)), _random_dirs(rng, n, 75), _random_dirs(rng, n, 75)
+    rgb = _eval(mi.load_dict({"type": "btf", "filename": str(textured_btf)}), uv, wi, wo)
+    try:
+        mb.set_variant("llvm_ad_mono")
+        b = mi.load_dict({"type": "btf", "filename": str(textured_btf)})
+        v = b.eval(mi.BSDFContext(), _si(n, uv, wi), mi.Vector3f(wo[:, 0], wo[:, 1], wo[:, 2]))
+        mono = np.array(v).ravel()
+    finally:
+        mb.set_variant(first)
+    assert mi.variant() == first
+    np.testing.assert_allclose(mono, rgb @ [0.212671, 0.715160, 0.072169], rtol=1e-4, atol=1e-7)
+    assert np.std(rgb[:, 0] - rgb[:, 1]) > 1e-3  # the channels differ: the weights matter
 
 
 # -- no swirl: the texture stays where the uv puts it -------------------------------------------
