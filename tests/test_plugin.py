@@ -843,6 +843,32 @@ def test_table_resolution_options_reach_the_tables(tmp_path):
     assert tuple(t.n) == (3, 5, 3, 5) and not t.exact
 
 
+def test_plugin_refusals_sizes_and_defaults(tmp_path):
+    """The plugin's refusals name the parameter; its sizes are the BTF's; a BTF whose header does
+    not say ``isotropic`` is not treated as one; a view or light exactly at the horizon gives 0."""
+    rng = np.random.default_rng(22)
+    S = _reduced_settings()
+    path = tmp_path / "plain.btf"
+    btf = BTF.create(path, S, (3, 5, 3), {}, pixel_type="float")  # no "isotropic" in the header
+    for i in range(len(S)):
+        btf.write(i, rng.uniform(0.2, 1.0, (3, 5, 3)).astype(np.float32))
+    with pytest.raises(Exception, match="btf: the 'filename' parameter is required"):
+        mi.load_dict({"type": "btf"})
+    with pytest.raises(Exception, match=r"btf: interpolation must be eq8, nearest, quadrilinear, got 'cubic'"):
+        mi.load_dict({"type": "btf", "filename": str(path), "interpolation": "cubic"})
+    with pytest.raises(Exception, match=r"btf: filter must be bilinear or nearest, got 'box'"):
+        mi.load_dict({"type": "btf", "filename": str(path), "filter": "box"})
+    b = mi.load_dict({"type": "btf", "filename": str(path)})
+    assert (b.N, b.Ht, b.Wt, b.C) == (len(S), 3, 5, 3)
+    assert b.texel_bytes == len(S) * 3 * 5 * 3 * 2  # half floats
+    assert b.lookup.N == len(S) and "isotropic=False" in b.lookup.describe()
+    flat = np.array([[1.0, 0.0, 0.0]])
+    up = np.array([[0.0, 0.0, 1.0]])
+    for wi, wo in ((flat, up), (up, flat)):
+        assert np.all(_eval(b, np.array([[0.5, 0.5]]), wi, wo) == 0.0)
+    assert np.all(_eval(b, np.array([[0.5, 0.5]]), up, up) > 0.0)
+
+
 def test_tables_and_brute_force_agree_in_order_with_ties_to_the_lower_index():
     """Not just the M nearest as sets: in order, nearest first, and a tie (here every setting
     stored twice) to the lower index, on a 4-D table, a 3-D (Eq. 7) table with β ≠ 1 and a
