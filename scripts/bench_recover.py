@@ -309,12 +309,6 @@ def slope_rms(normals: np.ndarray, inner) -> float:
     return float(np.sqrt(np.mean((n[..., 0] ** 2 + n[..., 1] ** 2) / np.maximum(n[..., 2], 1e-6) ** 2)))
 
 
-def heldout_lobe(family: str, size: int, seed: int) -> dict:
-    sys.path.insert(0, str(ROOT / "scripts"))
-    from heldout_surfaces import surface
-    return surface(family, size, seed)[2]
-
-
 def bench_heldout(out: Path, size: int) -> dict:
     print(f"\n== 4. Held-out surface families ({size}², numpy renderer: Lambert + GGX, cast shadows, no "
           "interreflection; frontal view, 12 lights at θ 30/45/60°), 4 auto-picked images ==")
@@ -343,9 +337,10 @@ def bench_heldout(out: Path, size: int) -> dict:
                   f"({time.perf_counter() - t:.0f} s)", flush=True)
             # Where hfs's error lies: by pixel class, the slopes' scale, the lobe; and a map.
             err = np.degrees(np.arccos(np.clip(np.sum(r.normals * nt, -1), -1.0, 1.0)))
-            classes = pixel_classes(r.labels, surface(fam, size, seed)[0])
+            h_true, _, lobe_true = surface(fam, size, seed)
+            classes = pixel_classes(r.labels, h_true)
             g = r.info["gloss"] or {}
-            lobe = f"lobe α {g['alpha']:.2f} (true {heldout_lobe(fam, size, seed)['alpha']:.2f})" if g.get("used") else "no lobe"
+            lobe = f"lobe α {g['alpha']:.2f} (true {lobe_true['alpha']:.2f})" if g.get("used") else "no lobe"
             print(f"{'':29s}hfs by class: {class_errors(err, classes, inner)};  slope RMS {slope_rms(r.normals, inner):.2f} "
                   f"(true {slope_rms(nt, inner):.2f}); {lobe}", flush=True)
             write_error_map(out / "heldout" / f"error_{fam}_s{seed}.png", err, classes)
