@@ -737,17 +737,21 @@ def test_auto_gloss_keeps_the_lobe_only_where_held_out_images_want_it(independen
         recover(sets["glossy"], method="hfs", gloss="yes")
 
 
-@pytest.mark.parametrize("errors, kept, weight", [
-    ((1.0, 0.8, 0.5), True, 0.5),     # the mild weights' glossy fit predicts clearly better: the candidate
-    ((1.0, 0.5, 0.48), True, 0.02),   # only 4 % better (GLOSS_MIN_GAIN 5 %): the set's own outlier weight
-    ((1.0, 0.5, 0.8), True, 0.02),
-    ((1.0, 0.96, 0.8), True, 0.5),    # the usual fit alone would not keep the lobe, the mild one does
-    ((1.0, 0.99, 0.97), False, None),  # neither glossy fit gains GLOSS_MIN_GAIN: the Lambertian fit
+@pytest.mark.parametrize("errors, mild, kept, weight", [
+    ((1.0, 2.0, 0.5), True, True, 0.5),      # locked in (2× Lambert's): the mild fit predicts clearly better
+    ((1.0, 2.0, 1.95), True, False, None),   # locked in, the mild fit only 2.5 % better: neither kept
+    ((1.0, 2.0, 0.97), True, False, None),   # the mild fit is the candidate but gains 3 % on Lambert's
+    ((1.0, 1.6, 0.9), True, True, 0.5),      # just over LOCKED_IN_RATIO (1.5)
+    ((1.0, 1.5, 0.5), False, False, None),   # at the ratio: not locked in, no mild fit
+    ((1.0, 0.5, 0.1), False, True, 0.02),    # the usual fit keeps the lobe; no mild fit
+    ((1.0, 0.99, 0.1), False, False, None),  # the usual fit gains 1 % (GLOSS_MIN_GAIN 5 %): Lambertian
 ])
-def test_auto_gloss_fits_the_lobe_at_two_outlier_weights(independent_sets, monkeypatch, errors, kept, weight):
-    """``gloss="auto"`` fits the Lambertian model and the glossy one at the set's outlier weight and at
-    MILD_OUTLIER_WEIGHT; the mild fit is the glossy candidate where it predicts the held-out images
-    GLOSS_MIN_GAIN better, and the candidate is kept where it gains that much on the Lambertian fit.
+def test_auto_gloss_refits_the_lobe_at_the_mild_weight_where_it_locked_in(independent_sets, monkeypatch, errors,
+                                                                        mild, kept, weight):
+    """``gloss="auto"`` fits the Lambertian model and the glossy one at the set's outlier weight; only where
+    the glossy fit has locked in (held-out error over LOCKED_IN_RATIO × the Lambertian one) is the lobe fitted
+    again at MILD_OUTLIER_WEIGHT, and that fit is the glossy candidate where it predicts the held-out images
+    GLOSS_MIN_GAIN better; the candidate is kept where it gains that much on the Lambertian fit.
     Each fit is told apart here by a factor on its albedo."""
     import dataclasses
 
@@ -770,14 +774,16 @@ def test_auto_gloss_fits_the_lobe_at_two_outlier_weights(independent_sets, monke
     monkeypatch.setattr(P, "prediction_error", lambda f, *a: mse[id(f)])
     r = recover(sets["matte"], method="hfs")
     g = r.info["gloss"]
-    assert sorted(made) == sorted(keys)
+    assert sorted(made) == sorted(keys if mild else keys[:2])
     assert g["used"] == kept and g.get("outlier_weight") == weight
-    assert g["gloss_fits"] == {"0.02": errors[1], f"{P.MILD_OUTLIER_WEIGHT:g}": errors[2]}
-    assert g["heldout_mse"] == {"lambert": errors[0], "gloss": errors[keys.index((True, weight or 0.02))]}
+    fits = {"0.02": errors[1], f"{P.MILD_OUTLIER_WEIGHT:g}": errors[2]} if mild else {"0.02": errors[1]}
+    assert g["gloss_fits"] == fits
+    candidate = 2 if mild and errors[2] < 0.95 * errors[1] else 1  # GLOSS_MIN_GAIN 5 %, written out
+    assert g["heldout_mse"] == {"lambert": errors[0], "gloss": errors[candidate]}
     chosen = keys.index((True, weight)) if kept else 0
     ratio = r.albedo / recover(sets["matte"], method="hfs", gloss=False).albedo  # the fake Lambertian fit
     assert np.allclose(ratio, 1.0 + chosen)
-    # A set whose own outlier weight is the mild one fits the glossy model once.
+    # A set whose own outlier weight is the mild one fits the glossy model once, locked in or not.
     made.clear()
     recover(sets["matte"], method="hfs", params=HFSParams(outlier_weight=P.MILD_OUTLIER_WEIGHT))
     assert sorted(made) == [(False, P.MILD_OUTLIER_WEIGHT), (True, P.MILD_OUTLIER_WEIGHT)]

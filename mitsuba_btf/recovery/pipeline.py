@@ -26,9 +26,10 @@ model that better predicts *held-out* images of the set: the next
 :data:`HELDOUT` lowest-cost candidates of the automatic choice, which
 neither fit saw.  The lobe is kept only where it lowers their error by
 :data:`GLOSS_MIN_GAIN` (:func:`keeps_lobe`): one that only absorbs the
-fitted images' misfit (matte materials) does not.  The glossy model is fitted
-twice, with the set's outlier weight and with :data:`MILD_OUTLIER_WEIGHT`, and
-the second replaces the first where it predicts the held-out images clearly
+fitted images' misfit (matte materials) does not.  Where the glossy fit
+has locked in (:func:`locked_in`: its held-out error a multiple of the
+Lambertian one's), the lobe is fitted again with :data:`MILD_OUTLIER_WEIGHT`,
+and that fit replaces the first where it predicts the held-out images clearly
 better (the same margin): a lobe that starts wrong can make the robust
 weights discard the very pixels that would correct it.
 """
@@ -55,7 +56,7 @@ from .select import check_images, image_stats, lights_of, pick_images, rank_imag
 from .weights import NORMAL
 
 __all__ = ["RecoveryResult", "recover", "recover_to_folder", "choose_images", "working_shape", "HELDOUT",
-           "GLOSS_MIN_GAIN", "MILD_OUTLIER_WEIGHT", "keeps_lobe"]
+           "GLOSS_MIN_GAIN", "MILD_OUTLIER_WEIGHT", "LOCKED_IN_RATIO", "keeps_lobe", "locked_in"]
 
 #: Held-out images that decide ``gloss="auto"`` (the automatic choice's other candidates).
 HELDOUT = 16
@@ -73,6 +74,21 @@ MILD_OUTLIER_WEIGHT = 0.5
 #: narrow lobes at the width's lower bound; pebbles -3 to +8 %), and they flatten the relief.
 #: Chosen on the tuning materials.
 GLOSS_MIN_GAIN = 0.05
+
+#: How many times the Lambertian fit's held-out error the usual glossy fit's must be for it to count
+#: as locked in (:func:`locked_in`), and the mild-weight fit to be tried.  On the tuning sets the two
+#: that locked in predicted the held-out images 450× (stepped terraces) and 2.2× (woven fabric) worse
+#: than the Lambertian fit; every other one at most 1.13× worse.  The third fit costs a second fit's
+#: time, so it is not run where it cannot help.
+LOCKED_IN_RATIO = 1.5
+
+
+def locked_in(heldout_mse_lambert: float, heldout_mse_gloss: float) -> bool:
+    """Whether the usual glossy fit has locked in: its held-out error :data:`LOCKED_IN_RATIO` × Lambert's.
+
+    Only then does ``gloss="auto"`` fit the lobe again at :data:`MILD_OUTLIER_WEIGHT`.
+    """
+    return bool(heldout_mse_gloss > LOCKED_IN_RATIO * heldout_mse_lambert)
 
 
 def keeps_lobe(heldout_mse_lambert: float, heldout_mse_gloss: float) -> bool:
@@ -284,20 +300,20 @@ def recover(samples, images="auto", method: str = "hfs", size: int | None = None
 def _fit_choosing_gloss(s: SampleSet, idx, I, L, valid, views, params: HFSParams, scale, crop, size):
     """Fit without and with the glossy lobe; keep the one that predicts held-out images better.
 
-    The glossy model is fitted with the set's outlier weight and, unless it is the same, with
-    :data:`MILD_OUTLIER_WEIGHT`; the second is the glossy candidate only where it predicts the
-    held-out images clearly better (:func:`keeps_lobe`'s margin), so that noise-level differences
-    do not flip the choice.
+    The glossy model is fitted with the set's outlier weight and, where that fit has locked in
+    (:func:`locked_in`) and the weight differs, again with :data:`MILD_OUTLIER_WEIGHT`; the second
+    is the glossy candidate only where it predicts the held-out images clearly better
+    (:func:`keeps_lobe`'s margin), so that noise-level differences do not flip the choice.
     """
     ho = [int(i) for i in rank_images(s.settings, _set_stats(s)) if int(i) not in idx][:HELDOUT]
     info = {"mode": "auto", "heldout_images": ho}
     if not ho:
         info.update(used=False, why="no held-out image")
         return fit(I, L, valid, "hfs", replace(params, gloss=False), views=views), info
-    weights = list(dict.fromkeys((float(params.outlier_weight), MILD_OUTLIER_WEIGHT)))
-    candidates = [replace(params, gloss=False)] + [replace(params, gloss=True, outlier_weight=w) for w in weights]
+    usual = float(params.outlier_weight)
+    candidates = [replace(params, gloss=False), replace(params, gloss=True)]
     # The fits are independent and their array work releases the GIL: on threads (with a core per
-    # fit) the choice costs about the slowest fit.  Each fit is deterministic, so the result does
+    # fit) the choice costs about the slower fit.  Each fit is deterministic, so the result does
     # not depend on the threads.
     from concurrent.futures import ThreadPoolExecutor
     with ThreadPoolExecutor(len(candidates)) as pool:
@@ -308,6 +324,12 @@ def _fit_choosing_gloss(s: SampleSet, idx, I, L, valid, views, params: HFSParams
     J = _gray_stack(imgs) / scale
     Lh, Vh = lights_of(s.settings[ho]), s.settings[ho, :2]
     errors = [prediction_error(f, J, Lh, Vh, valid & v, params) for f in fits]
+    weights = [usual]
+    if locked_in(errors[0], errors[1]) and usual != MILD_OUTLIER_WEIGHT:
+        mild = fit(I, L, valid, "hfs", replace(params, gloss=True, outlier_weight=MILD_OUTLIER_WEIGHT), views=views)
+        fits.append(mild)
+        errors.append(prediction_error(mild, J, Lh, Vh, valid & v, params))
+        weights.append(MILD_OUTLIER_WEIGHT)
     best = 2 if len(fits) == 3 and keeps_lobe(errors[1], errors[2]) else 1
     info.update(heldout_mse={"lambert": errors[0], "gloss": errors[best]},
                 gloss_fits={f"{w:g}": e for w, e in zip(weights, errors[1:])},
