@@ -315,8 +315,9 @@ def bench_heldout(out: Path, size: int) -> dict:
     sys.path.insert(0, str(ROOT / "scripts"))
     from heldout_surfaces import FAMILIES, REPORT_SEEDS, TUNING_SEEDS, surface
     print(f"   tuning seeds {list(TUNING_SEEDS)} (printed, not summarized), report seeds {list(REPORT_SEEDS)}; "
-          "the mild outlier weight of the second glossy fit was designed on the tuning seeds (stepped "
-          "terraces); nothing else was tuned on these families")
+          "the glossy refit at the mild outlier weight and the ratio at which it runs (LOCKED_IN_RATIO) "
+          "were designed on the tuning seeds (stepped terraces, woven fabric); nothing else was tuned "
+          "on these families")
     inner = np.s_[BORDER:-BORDER, BORDER:-BORDER]
     rows = {}
     for seed in list(TUNING_SEEDS) + list(REPORT_SEEDS):
