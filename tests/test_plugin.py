@@ -941,3 +941,87 @@ def test_rotate_texels_reads_each_nearest_image_in_its_own_frame(tmp_path):
     row, col = _eq7_texel(r, c, n, pv_q, pl_q, st[j, 3], refl_j)
     ok = np.isclose(got, tex[row, col], rtol=2e-3, atol=2e-4).all(1)
     assert ok.mean() >= 0.98, ok.mean()  # (a query equally near two images may read the other one)
+
+
+@pytest.mark.parametrize("variant, scalar, mono, ad", [
+    ("scalar_rgb", True, False, None), ("scalar_mono", True, True, None),
+    ("llvm_ad_rgb", False, False, "llvm"), ("llvm_ad_mono", False, True, "llvm"),
+    ("cuda_ad_rgb", False, False, "cuda"), ("cuda_ad_mono", False, True, "cuda"),
+])
+def test_backend_flags_follow_the_variant_name(variant, scalar, mono, ad):
+    """Scalar and mono come from the variant's name, the drjit backend from its prefix (no GPU needed:
+    the cuda module exists without one)."""
+    from mitsuba_btf.plugin.backend import Backend
+    b = Backend(variant)
+    assert (b.variant, b.scalar, b.mono) == (variant, scalar, mono)
+    assert b._ad is (None if ad is None else getattr(dr, ad).ad)
+
+
+def test_backend_tables_and_reads_in_both_kinds_of_variant():
+    """Tables keep their values and types (index tables unsigned, half tables half), reads return the
+    entries asked for, opaque values and loop states their values, in the active vector variant and in
+    scalar form (numpy tables, plain numbers)."""
+    from mitsuba_btf.plugin.backend import Backend
+    vec, sca = Backend(mi.variant()), Backend("scalar_rgb")
+    ints, floats = np.array([7, 3, 9, 2], np.int32), np.arange(12, dtype=np.float32) * 0.5
+    ti, tf, th = vec.array(ints, np.int32), vec.array(floats), vec.array(floats.astype(np.float16), np.float16)
+    assert isinstance(ti, mi.UInt32) and isinstance(tf, mi.Float) and isinstance(th, vec._ad.Float16)
+    assert isinstance(vec.array(ints.astype(np.uint32), np.uint32), mi.UInt32)
+    np.testing.assert_array_equal(ti.numpy(), ints)
+    np.testing.assert_array_equal(tf.numpy(), floats)
+    idx = mi.UInt32([2, 0])
+    np.testing.assert_array_equal(vec.gather_index(ti, idx).numpy(), [9, 7])
+    assert isinstance(vec.gather_index(ti, idx), mi.UInt32)
+    np.testing.assert_array_equal(vec.gather(tf, idx).numpy(), [1.0, 0.0])
+    for table in (tf, th):
+        got = vec.gather_vector(table, mi.UInt32([1, 3]), 3)
+        assert len(got) == 3 and all(isinstance(g, mi.Float) for g in got)
+        np.testing.assert_array_equal(np.stack([g.numpy() for g in got], 1), [[1.5, 2.0, 2.5], [4.5, 5.0, 5.5]])
+    (one,) = vec.gather_vector(tf, mi.UInt32([5]), 1)
+    np.testing.assert_array_equal(one.numpy(), [2.5])
+    assert isinstance(vec.index(mi.Float(3.0)), mi.UInt32) and vec.index(mi.Float(3.0)).numpy()[0] == 3
+    assert isinstance(vec.opaque(0.25), mi.Float) and vec.opaque(0.25).numpy()[0] == 0.25
+    state = vec.loop_state(mi.Float([0, 0, 0]), (2, 0.5))
+    assert isinstance(state[0], mi.UInt32) and isinstance(state[1], mi.Float)
+    np.testing.assert_array_equal(state[0].numpy(), [2, 2, 2])
+    np.testing.assert_array_equal(state[1].numpy(), [0.5, 0.5, 0.5])
+    # Scalar: numpy tables, Python numbers.
+    si, sf = sca.array(ints, np.int32), sca.array(floats)
+    assert isinstance(si, np.ndarray) and isinstance(sf, np.ndarray) and si.flags.c_contiguous
+    assert sca.gather_index(si, 2.0) == 9 and type(sca.gather_index(si, 2.0)) is int
+    assert sca.gather(sf, 3) == 1.5 and type(sca.gather(sf, 3)) is float
+    assert sca.gather_vector(sf, 1, 3) == (1.5, 2.0, 2.5)
+    assert sca.index(3.7) == 3 and type(sca.index(3.7)) is int
+    assert sca.opaque(0.25) == 0.25 and type(sca.opaque(0.25)) is float
+    assert sca.loop_state(None, (2, 0.5)) == (2, 0.5)
+
+
+def test_registration_skips_spectral_and_polarized_variants_and_loads_the_variant_class(monkeypatch, textured_btf):
+    """``btf`` is registered for RGB and mono variants only, with a factory that builds the active
+    variant's class; ``btf_class`` gives the imported module's class for the variant it was imported
+    under, one class per variant, the same one on every call."""
+    import mitsuba_btf.plugin as P
+    from mitsuba_btf.plugin import btf_bsdf
+    calls = []
+    monkeypatch.setattr(mi, "register_bsdf", lambda name, factory: calls.append((name, factory)))
+    for v in ("scalar_spectral", "llvm_ad_spectral", "scalar_rgb_polarized", "scalar_spectral_polarized"):
+        P._register(v)
+    assert calls == []
+    monkeypatch.setattr(P, "_classes", {})
+    P._register(mi.variant())
+    assert [c[0] for c in calls] == ["btf"]
+    props = mi.Properties("btf")
+    props["filename"] = str(textured_btf)
+    obj = calls[0][1](props)
+    assert type(obj) is btf_bsdf.BTFBSDF and isinstance(obj, mi.BSDF)
+    first = mi.variant()
+    assert btf_bsdf.VARIANT == first and P.btf_class() is btf_bsdf.BTFBSDF and P._classes == {first: btf_bsdf.BTFBSDF}
+    try:
+        mb.set_variant("scalar_rgb")
+        other = P.btf_class()
+        assert other is not btf_bsdf.BTFBSDF and P.btf_class() is other
+        assert other.__init__.__globals__["VARIANT"] == "scalar_rgb" and issubclass(other, mi.BSDF)
+        assert set(P._classes) == {first, "scalar_rgb"}
+    finally:
+        mb.set_variant(first)
+    assert P.btf_class() is btf_bsdf.BTFBSDF
