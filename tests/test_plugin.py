@@ -718,6 +718,62 @@ def test_rotate_texels_reads_where_eq7_puts_the_query(tmp_path, props):
     np.testing.assert_allclose(got, tex[row, col], rtol=2e-3, atol=2e-4)
 
 
+def _eq7_point(u, v, n, pv_q, pl_q, pl_j, refl_j):
+    """Continuous texel coordinates ``(row, col)`` (texel centres at integers) of a stored image that
+    Eq. 7 reads for the query at ``(u, v)``: :func:`_eq7_texel`'s definition at any point and angle."""
+    def rot(x, y, deg):
+        a = np.radians(deg)
+        return np.cos(a) * x - np.sin(a) * y, np.sin(a) * x + np.cos(a) * y
+    x, y = (u - 0.5) * n, (0.5 - v) * n  # about the image centre, x right, y up, texel units
+    x, y = rot(x, y, -pl_q)
+    rel = (pv_q - pl_q + 180.0) % 360.0 - 180.0
+    y = np.where(rel < 0, -y, y)
+    y = np.where(refl_j, -y, y)
+    x, y = rot(x, y, pl_j)
+    return n / 2 - 0.5 - y, x + n / 2 - 0.5
+
+
+def _bilinear_wrap(tex, row, col):
+    """``tex`` ``(n, n, C)`` bilinearly interpolated at continuous texel coordinates, periodic."""
+    n = tex.shape[0]
+    r0, c0 = np.floor(row).astype(int), np.floor(col).astype(int)
+    fr, fc = (row - r0)[:, None], (col - c0)[:, None]
+    t = lambda r, c: tex[r % n, c % n]  # noqa: E731
+    return ((1 - fr) * ((1 - fc) * t(r0, c0) + fc * t(r0, c0 + 1))
+            + fr * ((1 - fc) * t(r0 + 1, c0) + fc * t(r0 + 1, c0 + 1)))
+
+
+@pytest.mark.parametrize("props", [{}, {"stochastic": True}], ids=["eq8", "stochastic"])
+def test_rotate_texels_at_any_angle_between_texels(tmp_path, props):
+    """As above at any light azimuth and any uv, with the bilinear filter: the texel rotation is about
+    the image centre (a centre one tile off turns the pattern about another point), on a smooth
+    texture, against the definition and a bilinear interpolation written here."""
+    rng = np.random.default_rng(19)
+    n = 16
+    yy, xx = np.mgrid[0:n, 0:n] * (2 * np.pi / n)
+    tex = np.stack([0.6 + 0.3 * np.sin(xx) * np.cos(2 * yy), 0.6 + 0.3 * np.cos(xx + yy),
+                    0.6 + 0.2 * np.sin(2 * xx - yy)], -1).astype(np.float32)
+    st = np.array([[tv, 90.0 - d, tl, 90.0] for tv in (10, 30, 50, 70) for d in (30, 60, 90, 120, 150)
+                   for tl in (10, 30, 50, 70)], float)
+    textured = _product_btf(tmp_path / "tex.btf", st, tex)
+    flat = _product_btf(tmp_path / "flat.btf", st, np.ones_like(tex))
+    k = 500
+    pl = rng.uniform(0, 360, k)
+    pv = pl + rng.choice([-1, 1], k) * rng.uniform(20, 160, k)
+    tv, tl = rng.uniform(5, 75, k), rng.uniform(5, 75, k)
+    uv = rng.uniform(-1, 2, (k, 2))
+    got = _texture_ratio(textured, flat, {"rotate_texels": True, **props}, uv,
+                         angles_to_vector(tv, pv), angles_to_vector(tl, pl))
+    row, col = _eq7_point(uv[:, 0], uv[:, 1], n, pv, pl, 90.0, True)
+    want = _bilinear_wrap(tex.astype(np.float64), row, col)
+    if props:  # one texel of the four, picked with the bilinear weights: its own texel bounds
+        lo = np.minimum.reduce([_bilinear_wrap(tex, np.floor(row) + a, np.floor(col) + b) for a in (0, 1) for b in (0, 1)])
+        hi = np.maximum.reduce([_bilinear_wrap(tex, np.floor(row) + a, np.floor(col) + b) for a in (0, 1) for b in (0, 1)])
+        assert np.all((got >= lo - 2e-3) & (got <= hi + 2e-3))
+    else:
+        np.testing.assert_allclose(got, want, rtol=2e-3, atol=2e-4)
+
+
 def test_stochastic_rotate_texels_converges_to_deterministic(tmp_path):
     """With stored images of different rotations and reflections, the stochastic pick carries the
     picked image's own transform: its mean over queries a hash apart is the Eq. 8 blend."""
@@ -1025,3 +1081,53 @@ def test_registration_skips_spectral_and_polarized_variants_and_loads_the_varian
     finally:
         mb.set_variant(first)
     assert P.btf_class() is btf_bsdf.BTFBSDF
+
+
+def test_bsdf_flags_one_diffuse_front_side_spatially_varying_component(textured_btf):
+    """The integrators read these flags: one component, diffuse reflection, front side only, varying
+    over the surface (so that uv-dependent lookups are not cached per shape)."""
+    b = mi.load_dict({"type": "btf", "filename": str(textured_btf)})
+    F = mi.BSDFFlags
+    want = F.DiffuseReflection | F.FrontSide | F.SpatiallyVarying
+    assert b.component_count() == 1
+    assert int(b.flags(0)) == int(want) and int(b.flags()) == int(want)
+
+
+def test_canonicalize_reflects_negative_relative_azimuths_only():
+    """Eq. 7's canonical form: light azimuth 0, view at |relative azimuth|; reflected only where the
+    view lies at a negative azimuth from the light (not at 0, however small the angle on either side),
+    rotation the light azimuth removed."""
+    from mitsuba_btf.plugin.lookup import canonicalize
+    s = np.array([[30, 0.5, 40, 0], [30, -0.5, 40, 0], [30, 0, 40, 0], [30, 200, 40, 10], [60, 95, 20, 90.25]])
+    canon, rot, refl = canonicalize(s)
+    np.testing.assert_allclose(canon, [[30, 0.5, 40, 0], [30, 0.5, 40, 0], [30, 0, 40, 0], [30, 170, 40, 0],
+                                       [60, 4.75, 20, 0]])
+    np.testing.assert_allclose(rot, [0, 0, 0, 10, 90.25])
+    assert refl.tolist() == [False, True, False, True, False]
+    assert canonicalize(s[0])[0].shape == (1, 4)
+
+
+def test_beta_reaches_the_4d_search_and_tables():
+    """β weighs the light term of the 4-D distance (Eq. 6): the brute-force search and the exact
+    table agree at β = 2, and differ from β = 1."""
+    from mitsuba_btf.directions import curet_conditions
+    from mitsuba_btf.plugin.lookup import brute_force_neighbours, build_neighbour_table, table_neighbours
+    S = curet_conditions()
+    Q = _queries(np.random.default_rng(21), 500)
+    b2 = brute_force_neighbours(S, Q, 4, 2.0)
+    assert not np.array_equal(b2, brute_force_neighbours(S, Q, 4, 1.0))
+    assert np.array_equal(table_neighbours(build_neighbour_table(S, 4, beta=2.0, exact=True), Q), b2)
+
+
+def test_neighbour_recall_is_the_share_of_queries_with_all_m_right():
+    """On the approximate table: the share of queries whose M neighbours (as sets) are the true ones,
+    counted here query by query."""
+    from mitsuba_btf.directions import curet_conditions
+    from mitsuba_btf.plugin.lookup import brute_force_neighbours, build_neighbour_table, neighbour_recall, table_neighbours
+    S = curet_conditions()
+    Q = _queries(np.random.default_rng(22), 400)
+    t = build_neighbour_table(S, 4, exact=False)
+    got, true = table_neighbours(t, Q), brute_force_neighbours(S, Q, 4)
+    share = np.mean([set(g) == set(b) for g, b in zip(got.tolist(), true.tolist())])
+    assert 0.05 < share < 0.95
+    assert neighbour_recall(t, S, Q) == pytest.approx(share)
