@@ -1131,3 +1131,42 @@ def test_neighbour_recall_is_the_share_of_queries_with_all_m_right():
     share = np.mean([set(g) == set(b) for g, b in zip(got.tolist(), true.tolist())])
     assert 0.05 < share < 0.95
     assert neighbour_recall(t, S, Q) == pytest.approx(share)
+
+
+def _kernel_array_bytes(obj, seen=None) -> int:
+    """Bytes of the drjit arrays an object holds, itself and its kernel tables, counted from the arrays
+    (its traversed parameters, opaque single values, are not tables)."""
+    from mitsuba_btf.plugin.interpolation import _KernelTable
+    seen = set() if seen is None else seen
+    total = 0
+    for k, v in vars(obj).items():
+        if k in getattr(obj, "traversed", {}):
+            continue
+        if isinstance(v, (mi.Float, mi.UInt32)) and id(v) not in seen:
+            seen.add(id(v))
+            total += 4 * dr.width(v)
+        elif isinstance(v, _KernelTable):
+            total += _kernel_array_bytes(v, seen)
+    return total
+
+
+@pytest.mark.parametrize("case", ["product", "exact 4-D", "rotate_texels", "nearest", "quadrilinear"])
+def test_table_bytes_are_the_lookup_arrays(tmp_path, textured_btf, case):
+    """``table_bytes()`` (the load benchmark's figure) is what the lookup's kernel arrays hold."""
+    from mitsuba_btf.directions import curet_conditions
+    path, props = textured_btf, {}
+    if case == "exact 4-D":
+        path = _product_btf(tmp_path / "curet.btf", curet_conditions(), np.ones((2, 2, 1), np.float32), isotropic=False)
+    elif case == "rotate_texels":
+        path = _product_btf(tmp_path / "iso.btf", _reduced_settings(), np.ones((2, 2, 1), np.float32))
+        props = {"rotate_texels": True}
+    elif case in ("nearest", "quadrilinear"):
+        props = {"interpolation": case}
+    b = mi.load_dict({"type": "btf", "filename": str(path), **props})
+    want = _kernel_array_bytes(b.lookup)
+    assert want > 0 and b.table_bytes() == want
+    described = {"product": "eq8, m=4, isotropic=False, rotate_texels=False, table=product",
+                 "exact 4-D": "eq8, m=4, isotropic=False, rotate_texels=False, table=exact 4-D",
+                 "rotate_texels": "eq8, m=4, isotropic=True, rotate_texels=True, table=exact 3-D",
+                 "nearest": "nearest, isotropic=False", "quadrilinear": "quadrilinear"}[case]
+    assert f"interpolation={described}" in b.to_string()
