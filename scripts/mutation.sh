@@ -12,7 +12,9 @@
 # Each scope mutates its modules and runs only the test files that exercise them (mutmut further
 # keeps, per mutant, the tests that call the mutated function).  Targets (issue 24): >= 90 % killed
 # for directions, io_btf and plugin, >= 80 % for synthesis and hfs.  "Killed" counts mutants a test
-# failed on or that timed out; "survived" those every test passed on.
+# failed on, that timed out, or under which the test process crashed (mutmut's "segfault": an
+# out-of-range index reaching a compiled drjit kernel; the suite fails, so the mutant is detected);
+# "survived" those every test passed on.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 root=$PWD
@@ -68,9 +70,9 @@ for scope in "${scopes[@]}"; do
   (cd "$work" && "$mutmut" run --max-children "${MUTATION_CHILDREN:-2}" > run.log 2>&1) || true
   (cd "$work" && "$mutmut" results --all true > results.txt 2>&1) || true
   # Lines "    name: status"; statuses as mutmut prints them.
-  killed=$(grep -cE ': (killed|timeout)$' "$work/results.txt" || true)
+  killed=$(grep -cE ': (killed|timeout|segfault)$' "$work/results.txt" || true)
   survived=$(grep -cE ': survived$' "$work/results.txt" || true)
-  other=$(grep -cE ': (no tests|skipped|suspicious|not checked|segfault)$' "$work/results.txt" || true)
+  other=$(grep -cE ': (no tests|skipped|suspicious|not checked)$' "$work/results.txt" || true)
   total=$((killed + survived))
   if [ "$total" -eq 0 ]; then
     echo "   no mutant was tested (see $work/run.log)"
@@ -80,7 +82,7 @@ for scope in "${scopes[@]}"; do
   rate=$(( 1000 * killed / total ))
   verdict="meets"
   [ "$rate" -ge $(( 10 * TARGET[$scope] )) ] || { verdict="MISSES"; status=1; }
-  printf '   killed %d of %d (%d.%d %%), target %d %%: %s; %d not run (no covering test or skipped)\n' \
+  printf '   killed %d of %d (%d.%d %%), target %d %%: %s; %d not run (no covering test, skipped, or not reached by an interrupted run)\n' \
     "$killed" "$total" $((rate / 10)) $((rate % 10)) "${TARGET[$scope]}" "$verdict" "$other"
   grep -E ': survived$' "$work/results.txt" | sed 's/: survived$//; s/^ */   survivor: /' || true
 done
