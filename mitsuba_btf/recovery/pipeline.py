@@ -84,7 +84,7 @@ LOCKED_IN_RATIO = 1.5
 
 
 def locked_in(heldout_mse_lambert: float, heldout_mse_gloss: float) -> bool:
-    """Whether the usual glossy fit has locked in: its held-out error :data:`LOCKED_IN_RATIO` × Lambert's.
+    """Whether the usual glossy fit has locked in: its held-out error over :data:`LOCKED_IN_RATIO` × Lambert's.
 
     Only then does ``gloss="auto"`` fit the lobe again at :data:`MILD_OUTLIER_WEIGHT`.
     """
