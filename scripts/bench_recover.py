@@ -153,27 +153,68 @@ def sphere_truth(mask: np.ndarray):
     return cx, cy, r
 
 
+def sphere_set(out: Path, enc: str):
+    """The gray sphere's sample set, its crop ``(x, y, w, h)`` around the ball and the true normals and
+    radius coordinates ``X, Y`` (units of the radius) on that crop."""
+    folder = import_light_list(PSM / "gray", out=out / f"psm_gray_{enc}", encoding=enc)
+    s = load_sample_set(folder)
+    cx, cy, r = sphere_truth(s.mask())
+    x0, y0, w = int(cx - r - 10), int(cy - r - 10), int(2 * r + 20)
+    rr, cc = np.mgrid[0:w, 0:w]
+    X = (cc + x0 + 0.5 - cx) / r
+    Y = (cy - (rr + y0 + 0.5)) / r
+    nt = np.dstack([X, Y, np.sqrt(np.clip(1 - X ** 2 - Y ** 2, 0, 1))])
+    return s, (x0, y0, w, w), nt, X, Y, (cx, cy, r)
+
+
 def bench_sphere(out: Path) -> None:
     print("\n== 2a. Real photographs: matte gray sphere (psm/gray), 4 auto-picked images ==")
     for enc in ("linear", "srgb"):
-        folder = import_light_list(PSM / "gray", out=out / f"psm_gray_{enc}", encoding=enc)
-        s = load_sample_set(folder)
-        cx, cy, r = sphere_truth(s.mask())
-        x0, y0, w = int(cx - r - 10), int(cy - r - 10), int(2 * r + 20)
-        rr, cc = np.mgrid[0:w, 0:w]
-        X = (cc + x0 + 0.5 - cx) / r
-        Y = (cy - (rr + y0 + 0.5)) / r
-        nt = np.dstack([X, Y, np.sqrt(np.clip(1 - X ** 2 - Y ** 2, 0, 1))])
+        s, crop, nt, X, Y, (cx, cy, r) = sphere_set(out, enc)
         idx = choose_images(s, "auto")
         print(f"   encoding {enc}: circle centre ({cx:.1f}, {cy:.1f}) radius {r:.1f} px; images {idx}")
         for m in ("ps", "ps-robust", "hfs-basic", "hfs"):
-            res = recover(s, images=idx, method=m, crop=(x0, y0, w, w))
+            res = recover(s, images=idx, method=m, crop=crop)
             inside = res.mask & (X ** 2 + Y ** 2 < 1)
             core = inside & (X ** 2 + Y ** 2 < 0.9 ** 2)
             print(f"      {m:10s} mean angular error {angular_error_deg(res.normals, nt, inside):6.2f}°  "
                   f"(inner 90% radius {angular_error_deg(res.normals, nt, core):6.2f}°)  {res.info['time_s']:.1f} s")
     print("   (The photos fit a Lambertian sphere far better read as linear values than sRGB-decoded;\n"
           "    import_light_list's default is srgb, so the linear rows are the calibrated ones.)")
+
+
+#: hfs's extensions over hfs-basic, each switched off alone (``--sphere-ablation``): HFSParams changes.
+SPHERE_ABLATION = {
+    "robust weights off (outlier weight 1)": {"outlier_weight": 1.0},
+    "edge-adaptive λ off": {"edge_scale": 1e9},
+    "pixel footprint off": {"footprint": 0.0},
+    "parallax off": {"parallax": False},
+    "no re-classification rounds": {"rounds": 0},
+    "one pyramid level": {"levels": 1},
+}
+
+
+def bench_sphere_ablation(out: Path) -> None:
+    """Where hfs loses to hfs-basic on the gray sphere: its error by ring of the radius, with each
+    extension switched off alone (the gloss choice kept as the default's)."""
+    from dataclasses import replace
+
+    from mitsuba_btf.recovery import HFSParams
+    print("\n== 2c. The gray sphere (linear): hfs with one extension off at a time, error by ring of the radius ==")
+    s, crop, nt, X, Y, _ = sphere_set(out, "linear")
+    idx = choose_images(s, "auto")
+    R2 = X ** 2 + Y ** 2
+    rings = ((0, 0.5), (0.5, 0.8), (0.8, 0.9), (0.9, 1.0))
+    runs = [("hfs-basic", "hfs-basic", None), ("hfs (default)", "hfs", {})]
+    runs += [(name, "hfs", kw) for name, kw in SPHERE_ABLATION.items()]
+    print(f"   {'':40s} all    " + "  ".join(f"{a:.1f}-{b:.1f}" for a, b in rings))
+    for name, method, kw in runs:
+        params = None if kw is None else replace(HFSParams(), **kw)
+        res = recover(s, images=idx, method=method, crop=crop, params=params)
+        inside = res.mask & (R2 < 1)
+        ring = [angular_error_deg(res.normals, nt, inside & (R2 >= a * a) & (R2 < b * b)) for a, b in rings]
+        print(f"   {name:40s} {angular_error_deg(res.normals, nt, inside):5.2f}° " + "  ".join(f"{e:6.2f}°" for e in ring),
+              flush=True)
 
 
 def shaded_relief(h: np.ndarray) -> np.ndarray:
@@ -365,6 +406,8 @@ def main(argv=None) -> int:
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--skip", default="", help="comma list of sections to skip: captures,photos,time,heldout")
     ap.add_argument("--heldout-size", type=int, default=128, help="side of the held-out surfaces (default 128)")
+    ap.add_argument("--sphere-ablation", action="store_true",
+                    help="add section 2c: the gray sphere with each of hfs's extensions off alone (about 1 min)")
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -376,6 +419,8 @@ def main(argv=None) -> int:
         bench_captures(out, seeds, tune_seeds, a.spp)
     if "photos" not in skip:
         bench_sphere(out)
+        if a.sphere_ablation:
+            bench_sphere_ablation(out)
         bench_rock(out)
     if "time" not in skip:
         bench_time(out, seeds[0] if seeds else tune_seeds[0], a.spp)
