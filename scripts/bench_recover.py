@@ -16,6 +16,8 @@ Prints every figure it measures:
 2. Real photographs (/work/shared/data/psm): the gray sphere (true normals
    from the fitted circle of its mask) and a 200² patch of the rock, with a
    shaded relief of the recovered height and the albedo next to an input.
+   With ``--sphere-ablation`` (2c): the sphere recovered by hfs with each of its
+   extensions over hfs-basic switched off alone, its error by ring of the radius.
 3. Time: median of 3 recoveries of a 200² patch from 4 images.
 4. Held-out surface families (``scripts/heldout_surfaces.py``: creased sheets, ridged rock,
    woven fabric, brushed metal, stepped relief; albedo variation and gloss) rendered by the
@@ -28,6 +30,7 @@ Prints every figure it measures:
 Usage::
 
     .venv/bin/python scripts/bench_recover.py [OUT] [--seeds 1,2] [--tune-seeds 0,3] [--spp 16]
+        [--skip captures,photos,time,heldout] [--sphere-ablation]
 
 OUT (default /tmp/bench_recover) holds the captures (cached between runs)
 and the PNGs.
