@@ -1076,7 +1076,8 @@ def test_registration_skips_spectral_and_polarized_variants_and_loads_the_varian
         mb.set_variant("scalar_rgb")
         other = P.btf_class()
         assert other is not btf_bsdf.BTFBSDF and P.btf_class() is other
-        assert other.__init__.__globals__["VARIANT"] == "scalar_rgb" and issubclass(other, mi.BSDF)
+        # Derived from the scalar variant's BSDF, which the class of the first variant is not.
+        assert issubclass(other, mi.BSDF) and not issubclass(btf_bsdf.BTFBSDF, mi.BSDF)
         assert set(P._classes) == {first, "scalar_rgb"}
     finally:
         mb.set_variant(first)
