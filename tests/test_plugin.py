@@ -878,7 +878,7 @@ def test_lookup_describes_its_table_and_quadrilinear_needs_a_grid(tmp_path):
     assert "table=exact 4-D" in describe(curet)
     assert "table=approximate 4-D" in describe(curet, exact=False)
     assert "3-D" in describe(reduced, isotropic=True) and "isotropic=True" in describe(reduced, isotropic=True)
-    with pytest.raises(Exception, match="quadrilinear interpolation needs a BTF on a full regular grid"):
+    with pytest.raises(Exception, match=r"ValueError: btf: quadrilinear interpolation needs a BTF on a full regular grid\s*$"):
         mi.load_dict({"type": "btf", "filename": str(curet), "interpolation": "quadrilinear"})
 
 
@@ -908,11 +908,12 @@ def test_plugin_refusals_sizes_and_defaults(tmp_path):
     btf = BTF.create(path, S, (3, 5, 3), {}, pixel_type="float")  # no "isotropic" in the header
     for i in range(len(S)):
         btf.write(i, rng.uniform(0.2, 1.0, (3, 5, 3)).astype(np.float32))
-    with pytest.raises(Exception, match="btf: the 'filename' parameter is required"):
+    # The loader wraps the plugin's traceback; the error's own line ends it, word for word.
+    with pytest.raises(Exception, match=r"ValueError: btf: the 'filename' parameter is required\s*$"):
         mi.load_dict({"type": "btf"})
-    with pytest.raises(Exception, match=r"btf: interpolation must be eq8, nearest, quadrilinear, got 'cubic'"):
+    with pytest.raises(Exception, match=r"ValueError: btf: interpolation must be eq8, nearest, quadrilinear, got 'cubic'\s*$"):
         mi.load_dict({"type": "btf", "filename": str(path), "interpolation": "cubic"})
-    with pytest.raises(Exception, match=r"btf: filter must be bilinear or nearest, got 'box'"):
+    with pytest.raises(Exception, match=r"ValueError: btf: filter must be bilinear or nearest, got 'box'\s*$"):
         mi.load_dict({"type": "btf", "filename": str(path), "filter": "box"})
     b = mi.load_dict({"type": "btf", "filename": str(path)})
     assert (b.N, b.Ht, b.Wt, b.C) == (len(S), 3, 5, 3)
