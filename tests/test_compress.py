@@ -141,23 +141,44 @@ def test_outputs_are_never_overwritten_nor_half_written(small_btf, tmp_path):
         BTF.open(other).image_at(1)
 
 
-def test_compressed_plugin_scalar_and_vectorized_agree(small_btf, tmp_path):
-    import subprocess
-    import sys
-    c = compress_btf(small_btf, tmp_path / "pv.btf", components=3, per_view=True)
-    code = f"""
-import mitsuba_btf, mitsuba as mi, numpy as np, drjit as dr
-for v in ('scalar_rgb', '{mi.variant()}'):
-    mitsuba_btf.set_variant(v)
-    b = mi.load_dict({{'type': 'btf', 'filename': '{c.path}'}})
-    si = dr.zeros(mi.SurfaceInteraction3f)
-    si.uv = mi.Point2f(0.3, 0.6)
-    si.wi = mi.Vector3f(0.3, 0.1, 0.9487)
-    si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
-    print(v, np.array(b.eval(mi.BSDFContext(), si, mi.Vector3f(-0.2, 0.4, 0.894))).ravel()[:3].tolist())
-"""
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr
-    vals = [np.array(eval(l.split(" ", 1)[1])) for l in r.stdout.splitlines() if l.startswith(("scalar", "llvm", "cuda"))]
-    assert len(vals) == 2 and vals[0].max() > 0
-    assert np.allclose(vals[0], vals[1], rtol=1e-3, atol=1e-6)
+@pytest.mark.parametrize("per_view", [False, True], ids=["global", "per_view"])
+@pytest.mark.parametrize("half", [True, False], ids=["half", "float"])
+def test_compressed_plugin_scalar_in_process_agrees_with_the_vectorized_one(small_btf, tmp_path, per_view, half):
+    """The scalar kernels of the PCA texels (their blend of the factors and reconstruction) give the
+    vectorized values, with the Eq. 8 blend of several settings and with one setting; in process, so
+    that coverage and mutation tools see the scalar code run.  The texel bytes are the factors' own."""
+    c = compress_btf(small_btf, tmp_path / "c.btf", components=5, per_view=per_view, half_basis=half)
+    m = c.model()
+    K4 = 4 * -(-m.k // 4)
+    P = small_btf.shape[0] * small_btf.shape[1]
+    rng = np.random.default_rng(3)
+    n = 4
+    uv = rng.uniform(-0.5, 1.5, (n, 2))
+    wi = angles_to_vector(rng.uniform(0, 75, n), rng.uniform(-180, 180, n))
+    wo = angles_to_vector(rng.uniform(0, 75, n), rng.uniform(-180, 180, n))
+    first = mi.variant()
+    want = {}
+    for mode in ("eq8", "nearest"):
+        b = mi.load_dict({"type": "btf", "filename": str(c.path), "interpolation": mode})
+        si = dr.zeros(mi.SurfaceInteraction3f, n)
+        si.uv = mi.Point2f(uv[:, 0], uv[:, 1])
+        si.wi = mi.Vector3f(wi[:, 0], wi[:, 1], wi[:, 2])
+        si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+        want[mode] = np.array(b.eval(mi.BSDFContext(), si, mi.Vector3f(wo[:, 0], wo[:, 1], wo[:, 2]))).T
+        assert b.texel_bytes == m.groups * P * K4 * (2 if half else 4) + len(c) * c.shape[2] * K4 * 4 + m.mean.nbytes
+    assert np.abs(want["eq8"] - want["nearest"]).max() > 1e-4  # the blend is not one setting
+    try:
+        mitsuba_btf.set_variant("scalar_rgb")
+        for mode in ("eq8", "nearest"):
+            b = mi.load_dict({"type": "btf", "filename": str(c.path), "interpolation": mode})
+            assert b.texel_bytes == m.groups * P * K4 * 4 + len(c) * c.shape[2] * K4 * 4 + m.mean.nbytes
+            for i in range(n):
+                si = dr.zeros(mi.SurfaceInteraction3f)
+                si.uv = mi.Point2f(*uv[i])
+                si.wi = mi.Vector3f(*wi[i])
+                si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
+                got = np.array(b.eval(mi.BSDFContext(), si, mi.Vector3f(*wo[i]))).ravel()[:3]
+                np.testing.assert_allclose(got, want[mode][i], rtol=1e-3, atol=1e-6)
+    finally:
+        mitsuba_btf.set_variant(first)
+    assert mi.variant() == first
