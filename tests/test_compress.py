@@ -9,7 +9,7 @@ from mitsuba_btf.directions import angles_to_vector, curet_conditions, regular_g
 from mitsuba_btf.errors import InputError
 from mitsuba_btf.io.btf import BTF
 from mitsuba_btf.render.capture import capture_btf
-from conftest import run_cli
+from conftest import eval_one_query_at_a_time, run_cli
 
 
 @pytest.fixture(scope="module")
@@ -172,13 +172,7 @@ def test_compressed_plugin_scalar_in_process_agrees_with_the_vectorized_one(smal
         for mode in ("eq8", "nearest"):
             b = mi.load_dict({"type": "btf", "filename": str(c.path), "interpolation": mode})
             assert b.texel_bytes == m.groups * P * K4 * 4 + len(c) * c.shape[2] * K4 * 4 + m.mean.nbytes
-            for i in range(n):
-                si = dr.zeros(mi.SurfaceInteraction3f)
-                si.uv = mi.Point2f(*uv[i])
-                si.wi = mi.Vector3f(*wi[i])
-                si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
-                got = np.array(b.eval(mi.BSDFContext(), si, mi.Vector3f(*wo[i]))).ravel()[:3]
-                np.testing.assert_allclose(got, want[mode][i], rtol=1e-3, atol=1e-6)
+            np.testing.assert_allclose(eval_one_query_at_a_time(b, uv, wi, wo), want[mode], rtol=1e-3, atol=1e-6)
     finally:
         mitsuba_btf.set_variant(first)
     assert mi.variant() == first

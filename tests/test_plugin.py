@@ -7,6 +7,7 @@ import pytest
 import mitsuba_btf as mb
 import mitsuba as mi
 import drjit as dr
+from conftest import eval_one_query_at_a_time
 from mitsuba_btf.directions import angles_to_vector, eq8_weights, regular_grid
 from mitsuba_btf.io.btf import BTF
 from mitsuba_btf.materials import Material
@@ -414,13 +415,7 @@ def test_scalar_variant_in_process_agrees_with_the_vectorized_one(textured_btf, 
     try:
         mb.set_variant("scalar_rgb")
         b = mi.load_dict({"type": "btf", "filename": str(textured_btf), **props})
-        for i in range(n):
-            si = dr.zeros(mi.SurfaceInteraction3f)
-            si.uv = mi.Point2f(*uv[i])
-            si.wi = mi.Vector3f(*wi[i])
-            si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
-            got = np.array(b.eval(mi.BSDFContext(), si, mi.Vector3f(*wo[i]))).ravel()[:3]
-            np.testing.assert_allclose(got, want[i], rtol=1e-4, atol=1e-7)
+        np.testing.assert_allclose(eval_one_query_at_a_time(b, uv, wi, wo), want, rtol=1e-4, atol=1e-7)
     finally:
         mb.set_variant(first)
     assert mi.variant() == first
