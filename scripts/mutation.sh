@@ -6,6 +6,10 @@
 #   SCOPE: directions | io_btf | plugin | synthesis | blend | options | hfs | energy   (default: all eight)
 #   MUTATION_TESTS: the test files to run instead of the scope's list (quoted, comma-separated, as
 #   in TESTS below), e.g. '"tests/test_btf.py", "tests/test_pack.py"' for a quick partial figure.
+#   MUTATION_SAMPLE=N (and MUTATION_SEED, default 0): run only N mutants drawn uniformly at random
+#   from those not tested yet, and print, besides the exact figure over the tested ones, the kill
+#   share over the whole scope that the sample estimates, with its 95 % interval
+#   (scripts/mutation_sample.py).  A re-run continues the same sample.
 #   MUTATION_DIR (default /tmp/mitsuba-btf-mutation): one scratch copy per scope, so the checkout
 #   itself is never mutated; a re-run continues where an interrupted one stopped (mutmut's cache).
 #
@@ -67,7 +71,22 @@ for scope in "${scopes[@]}"; do
     [ "$scope" != energy ] || sed -i '/^@njit(\*\*_JIT)$/d' "$work/mitsuba_btf/recovery/energy.py"
   fi
   echo "== $scope: mutating ${SOURCES[$scope]} (in $work)"
-  (cd "$work" && "$mutmut" run --max-children "${MUTATION_CHILDREN:-2}" > run.log 2>&1) || true
+  if [ -n "${MUTATION_SAMPLE:-}" ]; then
+    (cd "$work" && "$mutmut" results --all true > results.txt 2>&1) || true
+    if ! grep -qE ': (not checked|killed|survived)$' "$work/results.txt"; then
+      # A fresh copy has no mutants yet: a name that matches none makes mutmut generate them (and
+      # its per-test statistics) and then stop.
+      (cd "$work" && "$mutmut" run "no-such-mutant" > run.log 2>&1) || true
+      (cd "$work" && "$mutmut" results --all true > results.txt 2>&1) || true
+    fi
+    "$py" scripts/mutation_sample.py draw "$work/results.txt" "$MUTATION_SAMPLE" "${MUTATION_SEED:-0}" "$work"
+    mapfile -t pending < <("$py" scripts/mutation_sample.py pending "$work/results.txt" "$work")
+    # Named mutants run whatever their stored result: only the sampled ones not tested yet are named.
+    [ ${#pending[@]} -eq 0 ] || [ -z "${pending[0]}" ] ||
+      (cd "$work" && "$mutmut" run --max-children "${MUTATION_CHILDREN:-2}" "${pending[@]}" > run.log 2>&1) || true
+  else
+    (cd "$work" && "$mutmut" run --max-children "${MUTATION_CHILDREN:-2}" > run.log 2>&1) || true
+  fi
   (cd "$work" && "$mutmut" results --all true > results.txt 2>&1) || true
   # Lines "    name: status"; statuses as mutmut prints them.
   killed=$(grep -cE ': (killed|timeout|segfault)$' "$work/results.txt" || true)
@@ -81,9 +100,18 @@ for scope in "${scopes[@]}"; do
   fi
   rate=$(( 1000 * killed / total ))
   verdict="meets"
-  [ "$rate" -ge $(( 10 * TARGET[$scope] )) ] || { verdict="MISSES"; status=1; }
+  [ "$rate" -ge $(( 10 * TARGET[$scope] )) ] || verdict="MISSES"
+  # With a sample, the tested mutants are not the whole scope: the estimate below decides.
+  if [ -n "${MUTATION_SAMPLE:-}" ]; then
+    verdict="$verdict over the tested ones"
+  elif [ "$verdict" = MISSES ]; then
+    status=1
+  fi
   printf '   killed %d of %d (%d.%d %%), target %d %%: %s; %d not run (no covering test, skipped, or not reached by an interrupted run)\n' \
     "$killed" "$total" $((rate / 10)) $((rate % 10)) "${TARGET[$scope]}" "$verdict" "$other"
   grep -E ': survived$' "$work/results.txt" | sed 's/: survived$//; s/^ */   survivor: /' || true
+  if [ -n "${MUTATION_SAMPLE:-}" ]; then
+    "$py" scripts/mutation_sample.py estimate "$work/results.txt" "$work" "${TARGET[$scope]}" || status=1
+  fi
 done
 exit $status

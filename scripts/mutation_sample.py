@@ -1,0 +1,118 @@
+"""Mutant sampling for ``scripts/mutation.sh`` (issue 24): draw, resume and estimate.
+
+A scope whose every mutant takes hours on two cores is measured in two strata: the mutants an
+earlier run already tested (their share is exact), and a uniform random sample of the rest (its
+share estimates the rest's).  The estimate over the whole scope weights the sampled share by the
+size of the stratum it was drawn from, and its 95 % interval is the Wilson interval of the sampled
+share carried through that weighting.
+
+Usage (paths are a scope's scratch files):
+
+    mutation_sample.py draw RESULTS N SEED OUTDIR   # writes OUTDIR/sample.txt and OUTDIR/unchecked.txt
+    mutation_sample.py pending RESULTS OUTDIR       # sampled names not tested yet, one per line
+    mutation_sample.py estimate RESULTS OUTDIR TARGET
+
+``RESULTS`` is ``mutmut results --all true``'s output: lines ``    name: status``.  ``draw`` keeps
+an existing sample (a re-run continues it rather than drawing again).  ``estimate`` exits 1 when
+the interval's upper end is under the target, 0 otherwise, and says which of the two it is.
+"""
+from __future__ import annotations
+
+import math
+import random
+import sys
+from pathlib import Path
+
+KILLED = ("killed", "timeout", "segfault")
+TESTED = KILLED + ("survived",)
+
+
+def read_results(path: str | Path) -> dict[str, str]:
+    """``{mutant name: status}`` from ``mutmut results --all true``'s output."""
+    out = {}
+    for line in Path(path).read_text().splitlines():
+        name, sep, status = line.strip().rpartition(": ")
+        if sep and name:
+            out[name] = status
+    return out
+
+
+def draw(results: dict[str, str], n: int, seed: int) -> tuple[list[str], list[str]]:
+    """``(sample, unchecked)``: ``n`` names drawn uniformly, without replacement, from the unchecked ones."""
+    unchecked = sorted(k for k, v in results.items() if v == "not checked")
+    sample = sorted(random.Random(seed).sample(unchecked, min(n, len(unchecked))))
+    return sample, unchecked
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a proportion ``k / n`` (``(0, 1)`` when ``n`` is 0)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def estimate(results: dict[str, str], sample: list[str], unchecked: list[str]) -> dict:
+    """Exact counts outside the sampled stratum, the sample's, and the weighted estimate of the kill share.
+
+    The stratum is ``unchecked`` (the names not tested when the sample was drawn); ``sample``'s
+    members not tested yet (an interrupted run) are left out of the sample's size.
+    """
+    stratum = set(unchecked)
+    outside = [v for k, v in results.items() if k not in stratum]
+    k_c = sum(v in KILLED for v in outside)
+    t_c = sum(v in TESTED for v in outside)
+    done = [results.get(k, "not checked") for k in sample]
+    done = [v for v in done if v != "not checked"]
+    k_s = sum(v in KILLED for v in done)
+    t_s = sum(v in TESTED for v in done)
+    # Each sampled mutant stands for len(stratum) / len(done) of the stratum.
+    f = len(stratum) / len(done) if done else 0.0
+    tested = t_c + f * t_s
+    lo, hi = wilson(k_s, t_s)
+    rate = (k_c + f * k_s) / tested if tested else float("nan")
+    low = (k_c + f * t_s * lo) / tested if tested else float("nan")
+    high = (k_c + f * t_s * hi) / tested if tested else float("nan")
+    return dict(killed_exact=k_c, tested_exact=t_c, stratum=len(stratum), sampled=len(done),
+                killed_sampled=k_s, tested_sampled=t_s, rate=rate, low=low, high=high)
+
+
+def _names(path: Path) -> list[str]:
+    return [s for s in path.read_text().split() if s] if path.exists() else []
+
+
+def main(argv: list[str]) -> int:
+    cmd, args = argv[0], argv[1:]
+    if cmd == "draw":
+        results, n, seed, out = read_results(args[0]), int(args[1]), int(args[2]), Path(args[3])
+        if (out / "sample.txt").exists():
+            print(f"   continuing the sample in {out / 'sample.txt'}")
+            return 0
+        sample, unchecked = draw(results, n, seed)
+        (out / "unchecked.txt").write_text("".join(f"{k}\n" for k in unchecked))
+        (out / "sample.txt").write_text("".join(f"{k}\n" for k in sample))
+        print(f"   drew {len(sample)} of the {len(unchecked)} mutants not tested yet (seed {seed})")
+        return 0
+    if cmd == "pending":
+        results, out = read_results(args[0]), Path(args[1])
+        print("\n".join(k for k in _names(out / "sample.txt") if results.get(k, "not checked") == "not checked"))
+        return 0
+    if cmd == "estimate":
+        results, out, target = read_results(args[0]), Path(args[1]), float(args[2])
+        e = estimate(results, _names(out / "sample.txt"), _names(out / "unchecked.txt"))
+        print(f"   tested before the sample: killed {e['killed_exact']} of {e['tested_exact']}; "
+              f"sample: killed {e['killed_sampled']} of {e['tested_sampled']} tested "
+              f"({e['sampled']} run of the {e['stratum']} not tested before)")
+        verdict = ("meets" if e["low"] >= target / 100 else
+                   "MISSES" if e["high"] < target / 100 else "undecided (the interval holds the target)")
+        print(f"   estimated over the whole scope: {100 * e['rate']:.1f} % killed "
+              f"(95 % interval {100 * e['low']:.1f}-{100 * e['high']:.1f} %), target {target:g} %: {verdict}")
+        return 1 if verdict == "MISSES" else 0
+    print(f"mutation_sample.py: unknown command '{cmd}' (draw, pending or estimate)", file=sys.stderr)
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
