@@ -1102,3 +1102,72 @@ def test_synthesizer_reference_is_the_warped_sample_with_its_own_params_and_cach
     irr = Synthesizer(replace(cfg, irradiance=True), s)
     a = irr.reference(turned, t)
     assert irr.reference(turned, t + np.array([0.0, 0.0, 5.0, 0.0])) is not a  # the light's θ scales it
+
+
+def test_synthesizer_on_a_sample_grid_takes_quadrilinear_nodes_and_folds_irradiance_into_coherent_weights(tmp_path):
+    """On samples forming a regular grid, ``interpolation="quadrilinear"`` blends the grid's nodes; the
+    coherent method under ``irradiance`` scales each sample by cos θ_l(target) / cos θ_l(sample)."""
+    from mitsuba_btf.io.samples import SampleSet
+    from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
+    grid = regular_grid(2, 4)
+    rng = np.random.default_rng(3)
+    imgs = {i: rng.uniform(0.1, 1.0, (12, 12, 3)).astype(np.float32) for i in range(len(grid))}
+    s = SampleSet(root=tmp_path, files=[tmp_path / f"{i}.exr" for i in range(len(grid))], settings=grid,
+                  _cache=dict(imgs))
+    rows, cols = np.meshgrid(np.arange(12), np.arange(12), indexing="ij")
+    coords = np.stack([rows, cols], axis=-1).astype(np.float32)
+    targets = np.array([[20.0, 30.0, 40.0, 100.0], [50.0, -60.0, 10.0, 200.0]])
+    kw = dict(samples=str(tmp_path), height=np.zeros((12, 12), np.float32), albedo=None, settings=targets,
+              interpolation="quadrilinear", method="coherent", coords=coords, relight=False, block=SMALL,
+              isotropic=False)
+    for irradiance in (False, True):
+        syn = Synthesizer(SynthesisConfig(irradiance=irradiance, **kw), s)
+        assert syn.grid == (2, 4)
+        for i, t in enumerate(targets):
+            ch = syn.choices(i)
+            want_ch = quadrilinear_choices(t, grid, (2, 4))
+            assert [(c.index, c.weight) for c in ch] == [(c.index, c.weight) for c in want_ch]
+            assert len(ch) > 1 and sum(c.weight for c in ch) == pytest.approx(1.0)
+            res, tpl, got_ch = syn.image(i)
+            assert tpl is None and got_ch == ch
+            np.testing.assert_allclose(res.weights, [c.weight for c in ch])
+            scale = [c.weight * (np.cos(np.radians(t[2])) / np.cos(np.radians(grid[c.index, 2])) if irradiance else 1.0)
+                     for c in ch]
+            want = sum(np.float32(k) * imgs[c.index] for k, c in zip(scale, ch))
+            np.testing.assert_allclose(res.image, want, rtol=1e-5, atol=1e-6)
+
+
+def test_synthesizer_reference_cache_keys_round_at_1e9_and_evict_the_least_recently_used(capture_set):
+    from mitsuba_btf.io.images import read_image
+    from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
+    from mitsuba_btf.synthesis.reference import ReferenceChoice
+    s = load_sample_set(capture_set)
+    h = read_image(capture_set / "truth" / "height.exr")
+    h = h[..., 0] if h.ndim == 3 else h
+    cfg = SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=s.settings[:1], refs=1,
+                          template_albedo=False, block=SMALL, periodic=True, irradiance=True, cache_size=2)
+    syn = Synthesizer(cfg, s)
+    t = s.settings[3] + np.array([0.0, 10.0, 0.0, 30.0])
+    turned = ReferenceChoice(5, 1.0, 0.1, 40.0, True)
+    a = syn.reference(turned, t)
+    # The key rounds its angles (rotation, the reflection's light azimuth, the light's θ) to the ninth
+    # decimal: 3e-10° away, the same reference; 0.3° away, another.
+    for d in (1e-11, 3e-10):
+        assert syn.reference(ReferenceChoice(5, 1.0, 0.1, 40.0 + d, True), t + np.array([0, 0, d, d])) is a
+    for d_rot, d_t in ((0.3, [0, 0, 0, 0]), (0, [0, 0, 0, 0.3]), (0, [0, 0, 0.3, 0])):
+        syn = Synthesizer(cfg, s)
+        a = syn.reference(turned, t)
+        b = syn.reference(ReferenceChoice(5, 1.0, 0.1, 40.0 + d_rot, True), t + np.array(d_t))
+        assert b is not a
+    # Least recently used first: a used again after b, then c evicts b and keeps a.
+    c_target = t + np.array([0.0, 0.0, 0.0, 5.0])
+    assert syn.reference(turned, t) is a
+    c = syn.reference(turned, c_target)
+    assert len(syn._cache) == 2 and syn.reference(turned, t) is a and syn.reference(turned, c_target) is c
+    assert all(v is not b for v in syn._cache.values())
+    # One is always kept, whatever cache_size says.
+    one = Synthesizer(SynthesisConfig(**{**cfg.__dict__, "cache_size": 0}), s)
+    r = one.reference(turned, t)
+    assert len(one._cache) == 1 and one.reference(turned, t) is r
+    r2 = one.reference(turned, c_target)
+    assert len(one._cache) == 1 and one.reference(turned, c_target) is r2
