@@ -19,7 +19,7 @@ from mitsuba_btf.io.samples import load_sample_set
 from mitsuba_btf.synthesis import (BlockCopyParams, ReferenceIndex, block_copy, choose_references,
                                    quadrilinear_choices, synthesize_btf, synthesize_image, warp_reference)
 from mitsuba_btf.synthesis.baselines import quilt
-from mitsuba_btf.synthesis.blockcopy import _resolve_conflicts, equalize
+from mitsuba_btf.synthesis.blockcopy import _resolve_conflicts, chromaticity, equalize
 from mitsuba_btf.report.plates import lights_plate, stages_figure
 from mitsuba_btf.synthesis.reference import warped_setting
 
@@ -409,6 +409,10 @@ def test_a_synthesized_btf_names_its_height_file_for_the_fig9_assets(capture_set
     # A BTF begun before the field existed gets it when resumed.
     BTF.open(tmp_path / "p.btf").update_meta(height_file=None)
     synthesize_btf(capture_set, hp, tmp_path / "p.btf", resume=True, **kw)
+    assert BTF.open(tmp_path / "p.btf").meta["height_file"] == str(hp.resolve())
+    # One that has it keeps it, resumed from a copy of the same heights elsewhere.
+    (tmp_path / "copy.exr").write_bytes(hp.read_bytes())
+    synthesize_btf(capture_set, tmp_path / "copy.exr", tmp_path / "p.btf", resume=True, **kw)
     assert BTF.open(tmp_path / "p.btf").meta["height_file"] == str(hp.resolve())
     # Heights given as an array leave no file to point at: scene-assets says what Fig. 9 then lacks,
     # and does not keep another BTF's heights under that name.
@@ -1171,3 +1175,106 @@ def test_synthesizer_reference_cache_keys_round_at_1e9_and_evict_the_least_recen
     assert len(one._cache) == 1 and one.reference(turned, t) is r
     r2 = one.reference(turned, c_target)
     assert len(one._cache) == 1 and one.reference(turned, c_target) is r2
+
+
+def test_radiometry_sentence_says_how_pixels_were_made_and_their_convention():
+    from types import SimpleNamespace
+    from mitsuba_btf.synthesis.driver import _radiometry
+    cap = SimpleNamespace(meta={"capture": {}}, encoding="linear")
+    photo = SimpleNamespace(meta={}, encoding="srgb")
+    cases = [((False, "blockcopy"), "pixels are copied from the sample images"),
+             ((False, "coherent"), "pixels are copied from the sample images"),
+             ((True, "coherent"), "pixels are sample pixels times template shading ratios"),
+             ((True, "blockcopy"), "pixels are sample pixels times one template brightness ratio per reference")]
+    for (relight, method), how in cases:
+        cfg = SimpleNamespace(relight=relight, method=method)
+        assert _radiometry(cap, cfg) == (how + ", so values keep their radiometric convention (linear radiance"
+                                         " under a unit-irradiance directional light, the capture simulator's)")
+        assert _radiometry(photo, cfg) == how + ", so values keep their radiometric convention (srgb decoded to linear)"
+
+
+def test_template_lobe_is_fitted_only_where_templates_can_carry_it(capture_set, monkeypatch):
+    from mitsuba_btf.synthesis import driver
+    from mitsuba_btf.synthesis.gloss import GlossLobe
+    s = load_sample_set(capture_set)
+    lobe = GlossLobe(alpha=0.2, specular=0.05, diffuse_scale=0.9, gain=1.1)
+    monkeypatch.setattr(driver, "fit_gloss_to_recovery", lambda samples, recovered: lobe)
+    tl = driver._template_lobe
+    for method, relight in (("blockcopy", True), ("blockcopy", False), ("coherent", True)):
+        assert tl(True, s, object(), True, method, relight) == lobe.as_dict()
+        assert tl("auto", s, object(), True, method, relight) == lobe.as_dict()
+    # Coherent synthesis without relighting renders no template: "auto" leaves the lobe out, True refuses.
+    assert tl("auto", s, object(), True, "coherent", False) is None
+    with pytest.raises(InputError, match=r"template_gloss needs templates \(relight\)$"):
+        tl(True, s, object(), True, "coherent", False)
+    with pytest.raises(InputError, match=r"needs a recovery folder \(recovered\), templates with the albedo$"):
+        tl(True, s, None, False, "blockcopy", True)
+    monkeypatch.setattr(driver, "fit_gloss_to_recovery", lambda samples, recovered: None)
+    assert tl("auto", s, object(), True, "blockcopy", True) is None  # nothing to fit: no lobe
+    assert tl(lobe, s, None, False, "coherent", False) == lobe.as_dict()  # a given lobe is kept as it is
+    assert tl(False, s, object(), True, "blockcopy", True) is None and tl(None, s, None, True, "x", True) is None
+
+
+def test_synthesis_description_hashes_the_coordinate_map(capture_set):
+    import hashlib
+    from mitsuba_btf.io.images import read_image
+    from mitsuba_btf.synthesis.driver import SynthesisConfig
+    s = load_sample_set(capture_set)
+    h = read_image(capture_set / "truth" / "height.exr")
+    h = h[..., 0] if h.ndim == 3 else h
+    coords = np.random.default_rng(0).uniform(0, 10, h.shape + (2,))
+    base = dict(samples=str(s.root), height=h, albedo=None, settings=s.settings[:1], refs=1, block=SMALL)
+    assert SynthesisConfig(**base).describe()["coords_sha1"] is None
+    d = SynthesisConfig(coords=coords, **base).describe()
+    assert d["coords_sha1"] == hashlib.sha1(coords.astype(np.float32).tobytes()).hexdigest()
+
+
+def test_block_copy_gains_undo_the_irradiance_scaling_and_the_albedo_colour_reaches_the_blend(capture_set, monkeypatch):
+    """Under ``irradiance`` the warped references carry cos θ_l(target) / cos θ_l(sample): each brightness
+    gain carries the inverse, so the gains differ from those without it by exactly that factor."""
+    from mitsuba_btf.io.images import read_image
+    from mitsuba_btf.synthesis import driver
+    from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
+    s = load_sample_set(capture_set)
+    h = read_image(capture_set / "truth" / "height.exr")
+    h = h[..., 0] if h.ndim == 3 else h
+    albedo = read_image(capture_set / "truth" / "albedo.exr")
+    seen = []
+    real = driver.synthesize_image
+    monkeypatch.setattr(driver, "synthesize_image", lambda *a, **kw: seen.append(kw) or real(*a, **kw))
+    t = np.array([[20.0, 40.0, 55.0, -120.0]])
+    cfg = dict(samples=str(s.root), height=h, albedo=albedo, settings=t, refs=3, template_spp=4,
+               block=BlockCopyParams(sizes=(9, 5), hole_size=3, colour_weight=0.5), calibration=1.0,
+               calibration_level="absolute")
+    plain = Synthesizer(SynthesisConfig(irradiance=False, **cfg), s)
+    _, _, ch = plain.image(0)
+    lit = Synthesizer(SynthesisConfig(irradiance=True, **cfg), s)
+    lit.image(0)
+    g0, g1 = np.array(seen[0]["gains"]), np.array(seen[1]["gains"])
+    want = np.cos(np.radians(s.settings[[c.index for c in ch], 2])) / np.cos(np.radians(t[0, 2]))
+    assert np.ptp(want) > 0.05  # the references' lights differ: a wrong angle shows
+    np.testing.assert_allclose(g1 / g0, want, rtol=1e-9)
+    for kw, syn in ((seen[0], plain), (seen[1], lit)):
+        assert kw["chroma"] is syn.target_chroma
+        np.testing.assert_allclose(kw["chroma"], chromaticity(albedo), atol=1e-6)
+
+
+def test_synthesis_progress_counts_every_setting_and_starts_at_the_finished_ones(capture_set, tmp_path, monkeypatch):
+    from contextlib import contextmanager
+    from mitsuba_btf.render.capture import load_truth
+    from mitsuba_btf.synthesis import driver
+    bars = []
+
+    @contextmanager
+    def bar(enabled, total, desc, initial=0, **options):
+        bars.append(dict(enabled=enabled, total=total, desc=desc, initial=initial, advanced=0))
+        yield lambda: bars[-1].update(advanced=bars[-1]["advanced"] + 1)
+
+    monkeypatch.setattr(driver, "progress_bar", bar)
+    truth = load_truth(capture_set)
+    kw = dict(settings=regular_grid(2, 3)[::9], refs=1, block=SMALL.as_dict(), relight=False)
+    n = len(kw["settings"])
+    synthesize_btf(capture_set, truth["height"], tmp_path / "p.btf", limit=1, **kw)
+    synthesize_btf(capture_set, truth["height"], tmp_path / "p.btf", resume=True, progress=False, **kw)
+    assert bars == [dict(enabled=True, total=n, desc="synthesize", initial=0, advanced=1),
+                    dict(enabled=False, total=n, desc="synthesize", initial=1, advanced=n - 1)]
