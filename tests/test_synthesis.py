@@ -1278,3 +1278,68 @@ def test_synthesis_progress_counts_every_setting_and_starts_at_the_finished_ones
     synthesize_btf(capture_set, truth["height"], tmp_path / "p.btf", resume=True, progress=False, **kw)
     assert bars == [dict(enabled=True, total=n, desc="synthesize", initial=0, advanced=1),
                     dict(enabled=False, total=n, desc="synthesize", initial=1, advanced=n - 1)]
+
+
+def _window_maxima(ranks, cand, radius):
+    """Candidates whose rank is the highest among the candidates within Chebyshev ``radius`` (loops)."""
+    H, W = ranks.shape
+    out = np.zeros_like(cand)
+    for y in range(H):
+        for x in range(W):
+            if cand[y, x]:
+                win = np.s_[max(0, y - radius):y + radius + 1, max(0, x - radius):x + radius + 1]
+                out[y, x] = ranks[y, x] >= ranks[win][cand[win]].max()
+    return out
+
+
+def test_local_maxima_ignore_non_candidates_whatever_their_rank():
+    from mitsuba_btf.synthesis.blockcopy import _local_maxima
+    rng = np.random.default_rng(1)
+    ranks = rng.permutation(20 * 24).reshape(20, 24).astype(np.int32)
+    cand = rng.random((20, 24)) < 0.4
+    # The lowest rank, alone among non-candidates: still a maximum.
+    j = np.argwhere(ranks == 0)[0]
+    ranks[tuple(j)], ranks[0, 0] = ranks[0, 0], 0
+    cand[:3, :3] = False
+    cand[0, 0] = True
+    for r in (1, 2, 4):
+        np.testing.assert_array_equal(_local_maxima(ranks, cand, r), _window_maxima(ranks, cand, r))
+    assert _local_maxima(ranks, cand, 2)[0, 0]
+
+
+def test_block_copy_first_pass_proposes_every_rank_maximum_one_smallest_block_apart():
+    """With one size, the first pass pastes a block at every priority maximum within ``size - 1``
+    (no two such blocks overlap); its counts accumulate over passes; ``prefer_large`` favours larger blocks."""
+    from mitsuba_btf.synthesis.blockcopy import equalize, priority_ranks
+    tpl = to_gray(_texture(40, 4))
+    ref = _texture(40, 5)
+    one = BlockCopyParams(sizes=(5,), hole_size=3, max_passes=1)
+    res = block_copy(tpl, ReferenceIndex(ref, params=one, periodic=True), one, np.random.default_rng(8))
+    ranks = priority_ranks(equalize(tpl), one, np.random.default_rng(8))
+    want = int(_window_maxima(ranks, np.ones(tpl.shape, bool), 4).sum())
+    assert res.stats["passes"] == 1 and res.stats["blocks"] == {5: want}
+    two = BlockCopyParams(sizes=(9, 5), hole_size=3, max_passes=1)
+    counts = []
+    for passes in (1, 2, 3):
+        p = BlockCopyParams(sizes=(9, 5), hole_size=3, max_passes=passes)
+        r = block_copy(tpl, ReferenceIndex(ref, params=p, periodic=True), p, np.random.default_rng(8))
+        counts.append(r.stats["blocks"])
+    for a, b in zip(counts, counts[1:]):  # later passes add blocks to the counts of the earlier ones
+        assert all(b[n] >= a[n] for n in (9, 5)) and sum(b.values()) > sum(a.values())
+    large = BlockCopyParams(sizes=(9, 5), hole_size=3, max_passes=1, prefer_large=1e6)
+    r0 = block_copy(tpl, ReferenceIndex(ref, params=two, periodic=True), two, np.random.default_rng(8))
+    r1 = block_copy(tpl, ReferenceIndex(ref, params=large, periodic=True), large, np.random.default_rng(8))
+    assert r1.stats["blocks"][9] > r0.stats["blocks"][9]
+
+
+def test_spatial_cost_wraps_on_periodic_references_only():
+    p = BlockCopyParams(sizes=(5,), hole_size=3, spatial_weight=0.5)
+    ref = _texture(24, 1)[:20]
+    per = ReferenceIndex(ref, params=p, periodic=True)
+    flat = ReferenceIndex(ref, params=p, periodic=False)
+    a = np.array([[0, 0], [0, 0], [3, 5], [19, 23]])
+    b = np.array([[19, 23], [10, 12], [3, 5], [0, 1]])
+    np.testing.assert_allclose(per.spatial_cost(a, b), 0.25 * np.array([1 + 1, 100 + 144, 0, 1 + 2 ** 2]))
+    np.testing.assert_allclose(flat.spatial_cost(a, b), 0.25 * np.array([19 ** 2 + 23 ** 2, 244, 0, 19 ** 2 + 22 ** 2]))
+    off = ReferenceIndex(ref, params=BlockCopyParams(sizes=(5,), hole_size=3), periodic=True)
+    np.testing.assert_array_equal(off.spatial_cost(a, b), np.zeros(4))
