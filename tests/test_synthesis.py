@@ -1343,3 +1343,32 @@ def test_spatial_cost_wraps_on_periodic_references_only():
     np.testing.assert_allclose(flat.spatial_cost(a, b), 0.25 * np.array([19 ** 2 + 23 ** 2, 244, 0, 19 ** 2 + 22 ** 2]))
     off = ReferenceIndex(ref, params=BlockCopyParams(sizes=(5,), hole_size=3), periodic=True)
     np.testing.assert_array_equal(off.spatial_cost(a, b), np.zeros(4))
+
+
+def test_hole_fill_continues_copied_blocks_front_by_front_on_a_wide_template():
+    """On a periodic reference every hole pixel next to a copied one has a continuation, so the fronts
+    never search; the trace keeps the first front's image; with no block pass there is no mean cost."""
+    tpl = to_gray(_texture(48, 6))[:24, :40]  # wider than high: rows and columns are bounded apart
+    ref = _texture(40, 7)
+    p = BlockCopyParams(sizes=(9, 5), hole_size=3, max_passes=1)
+    res = block_copy(tpl, ReferenceIndex(ref, params=p, periodic=True), p, np.random.default_rng(2), trace=True,
+                     template_periodic=False)
+    st = res.stats
+    assert st["hole_passes"] >= 2 and st["hole_blocks"] > 0 and st["hole_searches"] == 0
+    assert set(res.stages) == {"priority", "blocks", "hole_filling", "final"}
+    first, final = res.stages["hole_filling"], res.stages["final"]
+    assert not np.array_equal(first, final) and np.array_equal(final, res.image)
+    # The first front fills exactly the holes next to the copied blocks (4-neighbourhood).
+    blocks = res.stages["blocks"]
+    copied = np.any(blocks != 0, axis=-1)
+    near = copied.copy()
+    near[1:] |= copied[:-1]
+    near[:-1] |= copied[1:]
+    near[:, 1:] |= copied[:, :-1]
+    near[:, :-1] |= copied[:, 1:]
+    np.testing.assert_array_equal(np.any(first != 0, axis=-1), near)
+    none = BlockCopyParams(sizes=(9, 5), hole_size=3, max_passes=0)
+    r0 = block_copy(tpl, ReferenceIndex(ref, params=none, periodic=True), none, np.random.default_rng(2))
+    assert np.isnan(r0.stats["mean_cost"]) and r0.stats["passes"] == 0 and r0.stats["hole_passes"] > 0
+    # One seed block, then fronts: every pixel is the reference pixel its source names.
+    np.testing.assert_array_equal(r0.image, ref[r0.source[..., 0], r0.source[..., 1]])
