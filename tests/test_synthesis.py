@@ -104,6 +104,25 @@ def test_conflict_resolution_leaves_no_overlap():
     assert np.all(d > reach)
     top = int(np.argmax(rank))
     assert keep[top]  # the highest priority proposal always stays
+    # A proposal is dropped only for a higher-ranked one its block overlaps.
+    dall = np.abs(ctr[:, None] - ctr[None, :]).max(-1)
+    hits = (dall <= (size[:, None] + size[None, :]) // 2 - 1) & (rank[None, :] > rank[:, None])
+    assert np.all(hits[~keep].any(axis=1))
+    # At the boundary: blocks of 5 and 5 overlap 4 pixels apart, not 5; of 9 and 5, 6 and 7.
+    for a, b, d, both in ((5, 5, 4, False), (5, 5, 5, True), (9, 5, 6, False), (9, 5, 7, True)):
+        k2 = _resolve_conflicts(np.array([[20, 20], [20 + d, 20 - d // 2]]), np.array([a, b]), np.array([1, 0]))
+        assert list(k2) == [True, both]
+
+
+def test_dct_basis_is_orthonormal_dct_ii():
+    from mitsuba_btf.synthesis.blockcopy import dct_basis
+    for n, k in ((5, 3), (9, 9), (8, 20)):
+        B = dct_basis(n, k).astype(np.float64)
+        assert B.shape == (n, min(n, k))
+        np.testing.assert_allclose(B.T @ B, np.eye(min(n, k)), atol=1e-6)
+        x = np.arange(n) + 0.5
+        np.testing.assert_allclose(B[:, 1], np.sqrt(2 / n) * np.cos(np.pi * x / n), atol=1e-6)
+    assert dct_basis(5, 3).dtype == np.float32
 
 
 def test_block_copy_is_deterministic_for_a_seed_and_varies_with_it():
@@ -1341,7 +1360,8 @@ def test_spatial_cost_wraps_on_periodic_references_only():
     b = np.array([[19, 23], [10, 12], [3, 5], [0, 1]])
     np.testing.assert_allclose(per.spatial_cost(a, b), 0.25 * np.array([1 + 1, 100 + 144, 0, 1 + 2 ** 2]))
     np.testing.assert_allclose(flat.spatial_cost(a, b), 0.25 * np.array([19 ** 2 + 23 ** 2, 244, 0, 19 ** 2 + 22 ** 2]))
-    off = ReferenceIndex(ref, params=BlockCopyParams(sizes=(5,), hole_size=3), periodic=True)
+    off = ReferenceIndex(ref.astype(np.float64), params=BlockCopyParams(sizes=(5,), hole_size=3), periodic=True)
+    assert off.colour.dtype == np.float32 and np.array_equal(off.colour, ref)  # stored as float32
     np.testing.assert_array_equal(off.spatial_cost(a, b), np.zeros(4))
 
 
