@@ -1392,3 +1392,18 @@ def test_hole_fill_continues_copied_blocks_front_by_front_on_a_wide_template():
     assert np.isnan(r0.stats["mean_cost"]) and r0.stats["passes"] == 0 and r0.stats["hole_passes"] > 0
     # One seed block, then fronts: every pixel is the reference pixel its source names.
     np.testing.assert_array_equal(r0.image, ref[r0.source[..., 0], r0.source[..., 1]])
+
+
+def test_reference_index_takes_gray_references_and_a_given_gray_version():
+    from mitsuba_btf.io.images import to_gray
+    from mitsuba_btf.synthesis.blockcopy import equalize
+    col = _texture(24, 3)
+    g = to_gray(col)
+    flat = ReferenceIndex(g, params=SMALL, periodic=True)
+    assert flat.colour.shape == (24, 24, 1) and np.array_equal(flat.colour[..., 0], g)
+    res = block_copy(g, flat, SMALL, np.random.default_rng(0))
+    assert res.image.shape == (24, 24, 1)
+    # The gray version matched against defaults to the luminance; a given one replaces it.
+    np.testing.assert_array_equal(ReferenceIndex(col, params=SMALL).gray_eq, equalize(g))
+    other = col[..., 2] * 2.0 + 0.1 * col[..., 0]
+    np.testing.assert_array_equal(ReferenceIndex(col, params=SMALL, gray=other).gray_eq, equalize(other))
