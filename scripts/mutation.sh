@@ -10,6 +10,11 @@
 #   from those not tested yet, and print, besides the exact figure over the tested ones, the kill
 #   share over the whole scope that the sample estimates, with its 95 % interval
 #   (scripts/mutation_sample.py).  A re-run continues the same sample.
+#   MUTATION_REFRESH_TESTS=1: copy the checkout's tests/ into the scope's copy first (new tests,
+#   the same mutated code).  mutmut forgets every result when a test file changes, so the script
+#   keeps, in results.txt, each mutant's newest status over all runs (tests only grow: a kill stays
+#   a kill; a survivor from older tests is counted as one until it runs again).
+#   MUTATION_RERUN_SURVIVORS=1: run only the survivors again (after MUTATION_REFRESH_TESTS).
 #   MUTATION_DIR (default /tmp/mitsuba-btf-mutation): one scratch copy per scope, so the checkout
 #   itself is never mutated; a re-run continues where an interrupted one stopped (mutmut's cache).
 #
@@ -50,6 +55,15 @@ declare -A TESTS=(
 )
 declare -A TARGET=([directions]=90 [io_btf]=90 [plugin]=90 [synthesis]=80 [options]=90 [blend]=80 [hfs]=80 [energy]=80)
 
+collect() {  # $work/results.txt: the newest status of each mutant over the scope's runs
+  (cd "$work" && "$mutmut" results --all true > results_run.txt 2>&1) || true
+  if [ -s "$work/results.txt" ]; then
+    "$py" scripts/mutation_sample.py merge "$work/results.txt" "$work/results_run.txt" "$work/results.txt"
+  else
+    cp "$work/results_run.txt" "$work/results.txt"
+  fi
+}
+
 scopes=("$@")
 [ ${#scopes[@]} -gt 0 ] || scopes=(directions io_btf plugin synthesis blend options hfs energy)
 status=0
@@ -71,23 +85,35 @@ for scope in "${scopes[@]}"; do
     [ "$scope" != energy ] || sed -i '/^@njit(\*\*_JIT)$/d' "$work/mitsuba_btf/recovery/energy.py"
   fi
   echo "== $scope: mutating ${SOURCES[$scope]} (in $work)"
-  if [ -n "${MUTATION_SAMPLE:-}" ]; then
-    (cd "$work" && "$mutmut" results --all true > results.txt 2>&1) || true
+  if [ -n "${MUTATION_REFRESH_TESTS:-}" ]; then
+    # The checkout's tests replace the copy's (and mutmut's own copy of them); mutmut then forgets
+    # its results, and results.txt keeps each mutant's newest one (collect below).
+    collect
+    rm -rf "$work/tests" "$work/mutants/tests"
+    cp -r tests "$work/tests"
+    [ ! -d "$work/mutants" ] || cp -r tests "$work/mutants/tests"
+  fi
+  if [ -n "${MUTATION_SAMPLE:-}${MUTATION_RERUN_SURVIVORS:-}" ]; then
+    collect
     if ! grep -qE ': (not checked|killed|survived)$' "$work/results.txt"; then
       # A fresh copy has no mutants yet: a name that matches none makes mutmut generate them (and
       # its per-test statistics) and then stop.
       (cd "$work" && "$mutmut" run "no-such-mutant" > run.log 2>&1) || true
-      (cd "$work" && "$mutmut" results --all true > results.txt 2>&1) || true
+      collect
     fi
-    "$py" scripts/mutation_sample.py draw "$work/results.txt" "$MUTATION_SAMPLE" "${MUTATION_SEED:-0}" "$work"
-    mapfile -t pending < <("$py" scripts/mutation_sample.py pending "$work/results.txt" "$work")
-    # Named mutants run whatever their stored result: only the sampled ones not tested yet are named.
-    [ ${#pending[@]} -eq 0 ] || [ -z "${pending[0]}" ] ||
-      (cd "$work" && "$mutmut" run --max-children "${MUTATION_CHILDREN:-2}" "${pending[@]}" > run.log 2>&1) || true
+    if [ -n "${MUTATION_RERUN_SURVIVORS:-}" ]; then
+      mapfile -t named < <("$py" scripts/mutation_sample.py survivors "$work/results.txt")
+    else
+      "$py" scripts/mutation_sample.py draw "$work/results.txt" "$MUTATION_SAMPLE" "${MUTATION_SEED:-0}" "$work"
+      mapfile -t named < <("$py" scripts/mutation_sample.py pending "$work/results.txt" "$work")
+    fi
+    # Named mutants run whatever their stored result: only those chosen above are named.
+    [ ${#named[@]} -eq 0 ] || [ -z "${named[0]}" ] ||
+      (cd "$work" && "$mutmut" run --max-children "${MUTATION_CHILDREN:-2}" "${named[@]}" > run.log 2>&1) || true
   else
     (cd "$work" && "$mutmut" run --max-children "${MUTATION_CHILDREN:-2}" > run.log 2>&1) || true
   fi
-  (cd "$work" && "$mutmut" results --all true > results.txt 2>&1) || true
+  collect
   # Lines "    name: status"; statuses as mutmut prints them.
   killed=$(grep -cE ': (killed|timeout|segfault)$' "$work/results.txt" || true)
   survived=$(grep -cE ': survived$' "$work/results.txt" || true)

@@ -11,6 +11,8 @@ Usage (paths are a scope's scratch files):
     mutation_sample.py draw RESULTS N SEED OUTDIR   # writes OUTDIR/sample.txt and OUTDIR/unchecked.txt
     mutation_sample.py pending RESULTS OUTDIR       # sampled names not tested yet, one per line
     mutation_sample.py estimate RESULTS OUTDIR TARGET
+    mutation_sample.py merge KEPT RUN OUT              # the newest status of each mutant over both
+    mutation_sample.py survivors RESULTS               # the survivors' names, one per line
 
 ``RESULTS`` is ``mutmut results --all true``'s output: lines ``    name: status``.  ``draw`` keeps
 an existing sample (a re-run continues it rather than drawing again).  ``estimate`` exits 1 when
@@ -79,6 +81,13 @@ def estimate(results: dict[str, str], sample: list[str], unchecked: list[str]) -
                 killed_sampled=k_s, tested_sampled=t_s, rate=rate, low=low, high=high)
 
 
+def merge(kept: dict[str, str], run: dict[str, str]) -> dict[str, str]:
+    """Over ``run``'s mutants: ``run``'s status where it tested one, else ``kept``'s (mutmut forgets
+    every result when a test file changes; the tests only grow, so a kill stays a kill and a kept
+    survivor is pessimistic)."""
+    return {k: kept.get(k, v) if v == "not checked" else v for k, v in run.items()}
+
+
 def _names(path: Path) -> list[str]:
     return [s for s in path.read_text().split() if s] if path.exists() else []
 
@@ -110,7 +119,15 @@ def main(argv: list[str]) -> int:
         print(f"   estimated over the whole scope: {100 * e['rate']:.1f} % killed "
               f"(95 % interval {100 * e['low']:.1f}-{100 * e['high']:.1f} %), target {target:g} %: {verdict}")
         return 1 if verdict == "MISSES" else 0
-    print(f"mutation_sample.py: unknown command '{cmd}' (draw, pending or estimate)", file=sys.stderr)
+    if cmd == "merge":
+        m = merge(read_results(args[0]), read_results(args[1]))
+        Path(args[2]).write_text("".join(f"    {k}: {v}\n" for k, v in sorted(m.items())))
+        return 0
+    if cmd == "survivors":
+        print("\n".join(k for k, v in read_results(args[0]).items() if v == "survived"))
+        return 0
+    print(f"mutation_sample.py: unknown command '{cmd}' (draw, pending, estimate, merge or survivors)",
+          file=sys.stderr)
     return 2
 
 

@@ -95,3 +95,17 @@ def test_command_line_draws_once_resumes_and_decides_against_the_target(ms, tmp_
     assert ms.main(["estimate", str(res), str(tmp_path), "90"]) == 1
     assert "MISSES" in capsys.readouterr().out
     assert ms.main(["nonsense"]) == 2
+
+
+def test_merge_keeps_the_newest_status_over_the_current_mutants(ms, tmp_path, capsys):
+    kept = {"a": "killed", "b": "survived", "c": "survived", "gone": "killed"}
+    run = {"a": "not checked", "b": "killed", "c": "not checked", "d": "not checked", "e": "survived"}
+    assert ms.merge(kept, run) == {"a": "killed", "b": "killed", "c": "survived", "d": "not checked",
+                                   "e": "survived"}
+    k, r = tmp_path / "k.txt", tmp_path / "r.txt"
+    k.write_text("".join(f"    {n}: {v}\n" for n, v in kept.items()))
+    r.write_text("".join(f"    {n}: {v}\n" for n, v in run.items()))
+    assert ms.main(["merge", str(k), str(r), str(k)]) == 0  # in place, as mutation.sh does
+    assert ms.read_results(k) == ms.merge(kept, run)
+    ms.main(["survivors", str(k)])
+    assert capsys.readouterr().out.split() == ["c", "e"]
