@@ -1407,3 +1407,16 @@ def test_reference_index_takes_gray_references_and_a_given_gray_version():
     np.testing.assert_array_equal(ReferenceIndex(col, params=SMALL).gray_eq, equalize(g))
     other = col[..., 2] * 2.0 + 0.1 * col[..., 0]
     np.testing.assert_array_equal(ReferenceIndex(col, params=SMALL, gray=other).gray_eq, equalize(other))
+
+
+def test_reference_index_takes_blocks_whole_from_inside_a_non_periodic_reference():
+    ref = _texture(24, 2)[:20]
+    flat = ReferenceIndex(ref, params=SMALL, periodic=False)
+    for n in (9, 5, 3):
+        h = n // 2
+        want = np.zeros((20, 24), bool)
+        want[h:20 - h, h:24 - h] = True
+        np.testing.assert_array_equal(flat.block_ok[n], want)
+        assert ReferenceIndex(ref, params=SMALL, periodic=True).block_ok[n].all()
+    with pytest.raises(ValueError, match=r"^reference 6x8 too small for 9x9 blocks$"):
+        ReferenceIndex(ref[:8, :6], params=SMALL, periodic=False)
