@@ -1420,3 +1420,38 @@ def test_reference_index_takes_blocks_whole_from_inside_a_non_periodic_reference
         assert ReferenceIndex(ref, params=SMALL, periodic=True).block_ok[n].all()
     with pytest.raises(ValueError, match=r"^reference 6x8 too small for 9x9 blocks$"):
         ReferenceIndex(ref[:8, :6], params=SMALL, periodic=False)
+
+
+def test_equalize_gives_mid_ranks_exactly_with_and_without_a_mask():
+    a = np.array([[0.0, 0.0, 1.0], [5.0, 2.0, 0.0]], np.float32)
+    np.testing.assert_allclose(equalize(a), np.array([[1.5, 1.5, 3.5], [5.5, 4.5, 1.5]]) / 6, rtol=1e-6)
+    m = np.array([[False, True, True], [False, True, False]])  # the distribution of 0, 1, 2
+    # Each value's (count below + count at or below) / 2 among the masked ones, / 3.
+    np.testing.assert_allclose(equalize(a, m), np.array([[0.5, 0.5, 1.5], [3.0, 2.5, 0.5]]) / 3, rtol=1e-6)
+    assert equalize(a, np.zeros_like(m)).tolist() == np.zeros_like(a).tolist()
+
+
+@pytest.mark.parametrize("bad,message", [
+    (dict(sizes=(9, 4)), r"block sizes must be odd and positive, got \(9, 4\)"),
+    (dict(sizes=()), r"block sizes must be odd and positive, got \(\)"),
+    (dict(hole_size=2), r"hole_size must be odd and positive, got 2"),
+    (dict(hole_size=-1), r"hole_size must be odd and positive, got -1"),
+    (dict(basis=0), r"basis, candidates, max_positions must be positive, max_passes >= 0"),
+    (dict(candidates=0), r"basis, candidates, max_positions must be positive, max_passes >= 0"),
+    (dict(max_positions=0), r"basis, candidates, max_positions must be positive, max_passes >= 0"),
+    (dict(max_passes=-1), r"basis, candidates, max_positions must be positive, max_passes >= 0"),
+    (dict(eps=-0.1), r"eps, spatial_weight, colour_weight and prefer_large must be >= 0"),
+    (dict(prefer_large=-1.0), r"eps, spatial_weight, colour_weight and prefer_large must be >= 0"),
+])
+def test_block_copy_params_refuse_each_bad_value_by_name(bad, message):
+    with pytest.raises(ValueError, match="^" + message + "$"):
+        BlockCopyParams(**bad)
+
+
+def test_block_copy_params_take_the_smallest_good_values_and_index_at_most_max_positions():
+    p = BlockCopyParams(sizes=(5, 9, 5), hole_size=1, basis=1, candidates=1, max_positions=1, max_passes=0)
+    assert p.sizes == (9, 5)
+    ri = ReferenceIndex(_texture(64, 1), params=BlockCopyParams(sizes=(5,), hole_size=3, max_positions=100),
+                        periodic=True)
+    # A stride of ceil(sqrt(64² / 100)) = 7 pixels: 10 × 10 positions.
+    assert len(ri.positions[5]) == 100 and set(np.unique(ri.positions[5][:, 0])) == set(range(0, 64, 7))
