@@ -1425,6 +1425,8 @@ def test_reference_index_takes_blocks_whole_from_inside_a_non_periodic_reference
 def test_equalize_gives_mid_ranks_exactly_with_and_without_a_mask():
     a = np.array([[0.0, 0.0, 1.0], [5.0, 2.0, 0.0]], np.float32)
     np.testing.assert_allclose(equalize(a), np.array([[1.5, 1.5, 3.5], [5.5, 4.5, 1.5]]) / 6, rtol=1e-6)
+    b = np.array([[3.0, 1.0, 3.0], [1.0, 0.0, 7.0]], np.float32)  # ties after the smallest value
+    np.testing.assert_allclose(equalize(b), np.array([[4.0, 2.0, 4.0], [2.0, 0.5, 5.5]]) / 6, rtol=1e-6)
     m = np.array([[False, True, True], [False, True, False]])  # the distribution of 0, 1, 2
     # Each value's (count below + count at or below) / 2 among the masked ones, / 3.
     np.testing.assert_allclose(equalize(a, m), np.array([[0.5, 0.5, 1.5], [3.0, 2.5, 0.5]]) / 3, rtol=1e-6)
