@@ -536,7 +536,7 @@ def test_stochastic_filtering_converges_to_deterministic(textured_btf):
     assert np.array_equal(again, v.reshape(-1, 3)[:50])     # and deterministic per call
 
 
-def test_mono_variant(textured_btf):
+def test_mono_variant(textured_btf, tmp_path):
     """A mono variant returns the luminance (Rec. 709 weights) of the rgb value of the same query;
     in process, so that coverage and mutation tools see the mono code run."""
     if "llvm_ad_mono" not in mi.variants():
@@ -546,16 +546,29 @@ def test_mono_variant(textured_btf):
     n = 50
     uv, wi, wo = rng.uniform(0, 1, (n, 2)), _random_dirs(rng, n, 75), _random_dirs(rng, n, 75)
     rgb = _eval(mi.load_dict({"type": "btf", "filename": str(textured_btf)}), uv, wi, wo)
+    # The same BTF in one channel (its luminance): rgb variants give it in all three, mono as it is.
+    src = BTF.open(textured_btf)
+    gray_path = tmp_path / "gray.btf"
+    gray = BTF.create(gray_path, src.settings, src.shape[:2], dict(src.meta), pixel_type="float")
+    for k in range(len(src)):
+        gray.write(k, (src.image_at(k) @ np.array([0.212671, 0.715160, 0.072169])).astype(np.float32))
+    grey_rgb = _eval(mi.load_dict({"type": "btf", "filename": str(gray_path)}), uv, wi, wo)
+    mono = {}
     try:
         mb.set_variant("llvm_ad_mono")
-        b = mi.load_dict({"type": "btf", "filename": str(textured_btf)})
-        v = b.eval(mi.BSDFContext(), _si(n, uv, wi), mi.Vector3f(wo[:, 0], wo[:, 1], wo[:, 2]))
-        mono = np.array(v).ravel()
+        for name, path in (("rgb", textured_btf), ("gray", gray_path)):
+            b = mi.load_dict({"type": "btf", "filename": str(path)})
+            v = b.eval(mi.BSDFContext(), _si(n, uv, wi), mi.Vector3f(wo[:, 0], wo[:, 1], wo[:, 2]))
+            mono[name] = np.array(v).ravel()
     finally:
         mb.set_variant(first)
     assert mi.variant() == first
-    np.testing.assert_allclose(mono, rgb @ [0.212671, 0.715160, 0.072169], rtol=1e-4, atol=1e-7)
+    lum = rgb @ [0.212671, 0.715160, 0.072169]
+    np.testing.assert_allclose(mono["rgb"], lum, rtol=1e-4, atol=1e-7)
     assert np.std(rgb[:, 0] - rgb[:, 1]) > 1e-3  # the channels differ: the weights matter
+    # (The gray BTF is stored from the decoded half floats: they agree to the half's 2^-11.)
+    np.testing.assert_allclose(grey_rgb, np.repeat(lum[:, None], 3, axis=1), rtol=1e-3, atol=1e-7)
+    np.testing.assert_allclose(mono["gray"], grey_rgb[:, 0], rtol=1e-5, atol=1e-8)
 
 
 # -- no swirl: the texture stays where the uv puts it -------------------------------------------
