@@ -1457,3 +1457,37 @@ def test_block_copy_params_take_the_smallest_good_values_and_index_at_most_max_p
                         periodic=True)
     # A stride of ceil(sqrt(64² / 100)) = 7 pixels: 10 × 10 positions.
     assert len(ri.positions[5]) == 100 and set(np.unique(ri.positions[5][:, 0])) == set(range(0, 64, 7))
+
+
+def test_synthesizer_builds_its_template_renderer_for_what_it_renders(capture_set, monkeypatch):
+    from mitsuba_btf.io.images import read_image
+    from mitsuba_btf.synthesis import driver
+    from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
+    from mitsuba_btf.synthesis.gloss import GlossLobe, lobe_bsdf
+    made = []
+
+    class Recorder:
+        def __init__(self, *args, **kw):
+            made.append((args, kw))
+
+    monkeypatch.setattr(driver, "TemplateRenderer", Recorder)
+    s = load_sample_set(capture_set)
+    h = read_image(capture_set / "truth" / "height.exr")
+    h = h[..., 0] if h.ndim == 3 else h
+    t = np.array([[20.0, 0.0, 35.0, 10.0], [55.0, 90.0, 10.0, 0.0]])
+    base = dict(samples=str(s.root), height=h, albedo=None, settings=t, refs=1, block=SMALL, template_spp=3)
+    Synthesizer(SynthesisConfig(relight=False, **base))  # no sample set given: loaded from cfg.samples
+    (args, kw), = made
+    assert args[0] is base["height"] and args[3] == 3
+    assert kw == dict(max_theta_deg=55.0, bsdf=None, albedo_key="reflectance", albedo_scale=1.0)
+    # Relit, the samples' own settings are rendered too; a lobe makes the templates glossy.
+    lobe = GlossLobe(alpha=0.3, specular=0.04, diffuse_scale=0.8, gain=1.0).as_dict()
+    syn = Synthesizer(SynthesisConfig(relight=True, template_lobe=lobe, **base), s)
+    kw = made[-1][1]
+    assert kw["max_theta_deg"] == max(55.0, float(np.max(s.settings[:, [0, 2]]))) > 55.0
+    assert kw["bsdf"] == lobe_bsdf(lobe) and kw["albedo_key"] == "diffuse_reflectance"
+    assert kw["albedo_scale"] == 0.8 and isinstance(syn.templates, Recorder)
+    # Coherent synthesis without relighting renders no template at all.
+    coords = np.zeros(h.shape + (2,), np.float32)
+    none = Synthesizer(SynthesisConfig(relight=False, method="coherent", coords=coords, isotropic=False, **base), s)
+    assert none.templates is None and len(made) == 2
