@@ -1491,3 +1491,9 @@ def test_synthesizer_builds_its_template_renderer_for_what_it_renders(capture_se
     coords = np.zeros(h.shape + (2,), np.float32)
     none = Synthesizer(SynthesisConfig(relight=False, method="coherent", coords=coords, isotropic=False, **base), s)
     assert none.templates is None and len(made) == 2
+    # Matching colour needs a colour to match: an RGB albedo (and RGB samples).
+    colour = dict(base, block=BlockCopyParams(sizes=(9, 5), hole_size=3, colour_weight=0.5))
+    with pytest.raises(InputError, match=r"colour matching \(colour_weight\) needs an RGB albedo and RGB samples$"):
+        Synthesizer(SynthesisConfig(relight=False, **colour), s)
+    with pytest.raises(InputError, match="needs an RGB albedo"):
+        Synthesizer(SynthesisConfig(relight=False, **dict(colour, albedo=np.ones(h.shape, np.float32))), s)
