@@ -1497,3 +1497,5 @@ def test_synthesizer_builds_its_template_renderer_for_what_it_renders(capture_se
         Synthesizer(SynthesisConfig(relight=False, **colour), s)
     with pytest.raises(InputError, match="needs an RGB albedo"):
         Synthesizer(SynthesisConfig(relight=False, **dict(colour, albedo=np.ones(h.shape, np.float32))), s)
+    with pytest.raises(InputError, match="needs an RGB albedo"):
+        Synthesizer(SynthesisConfig(relight=False, **dict(colour, albedo=np.ones(h.shape + (1,), np.float32))), s)
