@@ -1499,3 +1499,20 @@ def test_synthesizer_builds_its_template_renderer_for_what_it_renders(capture_se
         Synthesizer(SynthesisConfig(relight=False, **dict(colour, albedo=np.ones(h.shape, np.float32))), s)
     with pytest.raises(InputError, match="needs an RGB albedo"):
         Synthesizer(SynthesisConfig(relight=False, **dict(colour, albedo=np.ones(h.shape + (1,), np.float32))), s)
+
+
+def test_resolve_resamples_to_the_size_asked_and_refuses_it_for_registered_synthesis(capture_set):
+    from mitsuba_btf.io.images import read_image
+    from mitsuba_btf.synthesis.driver import SynthesisConfig
+    from mitsuba_btf.synthesis.options import SynthesisOptions
+    s = load_sample_set(capture_set)
+    h = read_image(capture_set / "truth" / "height.exr")
+    h = h[..., 0] if h.ndim == 3 else h
+    a = read_image(capture_set / "truth" / "albedo.exr")
+    t = s.settings[:2]
+    cfg = SynthesisConfig.resolve(SynthesisOptions(size=20, settings=t), s, h, a)
+    assert cfg.height.shape == (20, 20) and cfg.albedo.shape == (20, 20, 3) and h.shape != (20, 20)
+    same = SynthesisConfig.resolve(SynthesisOptions(size=h.shape[0], settings=t, registered=True), s, h, a)
+    assert same.height.shape == h.shape and same.registered
+    with pytest.raises(InputError, match=r"^registered synthesis keeps the samples' grid: do not resample \(size\)$"):
+        SynthesisConfig.resolve(SynthesisOptions(size=20, settings=t, registered=True), s, h, a)
