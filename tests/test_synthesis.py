@@ -1378,15 +1378,16 @@ def test_hole_fill_continues_copied_blocks_front_by_front_on_a_wide_template():
     assert set(res.stages) == {"priority", "blocks", "hole_filling", "final"}
     first, final = res.stages["hole_filling"], res.stages["final"]
     assert not np.array_equal(first, final) and np.array_equal(final, res.image)
-    # The first front fills exactly the holes next to the copied blocks (4-neighbourhood).
-    blocks = res.stages["blocks"]
-    copied = np.any(blocks != 0, axis=-1)
+    # The first front fills exactly the holes next to the copied blocks (4-neighbourhood); the
+    # canvas starts as NaN.
+    copied = ~np.isnan(res.stages["blocks"]).any(axis=-1)
+    assert 0 < copied.mean() < 0.5
     near = copied.copy()
     near[1:] |= copied[:-1]
     near[:-1] |= copied[1:]
     near[:, 1:] |= copied[:, :-1]
     near[:, :-1] |= copied[:, 1:]
-    np.testing.assert_array_equal(np.any(first != 0, axis=-1), near)
+    np.testing.assert_array_equal(~np.isnan(first).any(axis=-1), near)
     none = BlockCopyParams(sizes=(9, 5), hole_size=3, max_passes=0)
     r0 = block_copy(tpl, ReferenceIndex(ref, params=none, periodic=True), none, np.random.default_rng(2))
     assert np.isnan(r0.stats["mean_cost"]) and r0.stats["passes"] == 0 and r0.stats["hole_passes"] > 0
