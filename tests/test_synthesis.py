@@ -468,10 +468,11 @@ def test_synthesize_btf_end_to_end(capture_set, tmp_path):
                          settings=targets, refs=1, progress=False, block=SMALL.as_dict(), pixel_type="float")
     g = lit.image_at(0) / np.maximum(img, 1e-12)
     assert lit.meta["params"]["relight"] is True and np.ptp(g[img > 1e-3]) < 1e-4 * g.max()
-    # Resuming a finished BTF with other parameters is refused.
-    with pytest.raises(InputError):
+    # Resuming a finished BTF with other parameters is refused, naming its header and what differs.
+    with pytest.raises(InputError, match=r"cannot resume: synthesis parameters differ from this run's \(") as e:
         synthesize_btf(capture_set, truth["height"], tmp_path / "a.btf", settings=targets, refs=2, resume=True,
                        progress=False, block=SMALL.as_dict(), pixel_type="float")
+    assert e.value.path == str(tmp_path / "a.btf" / "btf.json") and "refs" in e.value.problem
     with pytest.raises(InputError):
         synthesize_btf(capture_set, truth["height"], tmp_path / "b.btf", settings=targets,
                        interpolation="quadrilinear", progress=False)
@@ -1517,3 +1518,92 @@ def test_resolve_resamples_to_the_size_asked_and_refuses_it_for_registered_synth
     assert same.height.shape == h.shape and same.registered
     with pytest.raises(InputError, match=r"^registered synthesis keeps the samples' grid: do not resample \(size\)$"):
         SynthesisConfig.resolve(SynthesisOptions(size=20, settings=t, registered=True), s, h, a)
+
+
+def test_block_copy_defaults_trace_and_priority_without_levels():
+    """Found by stop 39's report sample of mutants (after its figure was taken)."""
+    from mitsuba_btf.synthesis.blockcopy import equalize, priority_ranks
+    tpl = to_gray(_texture(32, 2))
+    ref = _texture(32, 3)
+    ri = ReferenceIndex(ref, params=SMALL, periodic=True)
+    a = block_copy(tpl, ri, SMALL)  # no generator: the one seeded 0
+    np.testing.assert_array_equal(a.image, block_copy(tpl, ri, SMALL, np.random.default_rng(0)).image)
+    assert a.stages == {}  # no trace, no stages
+    # Without priority levels: the Harris response's order, ties broken by the generator.
+    from skimage.feature import corner_harris
+    flat = BlockCopyParams(sizes=(9, 5), hole_size=3, priority_levels=0)
+    T = equalize(tpl)
+    r = priority_ranks(T, flat, np.random.default_rng(5))
+    resp = corner_harris(T.astype(np.float64), sigma=flat.harris_sigma).ravel()
+    assert sorted(r.ravel().tolist()) == list(range(T.size))
+    assert np.all(np.diff(resp[np.argsort(r.ravel())]) >= 0)
+
+
+def test_reference_index_masks_a_periodic_reference_and_wraps_its_colour_means():
+    from mitsuba_btf.synthesis.blockcopy import block_means
+    ref = _texture(24, 4)
+    valid = np.ones((24, 24), bool)
+    valid[:, 10:13] = False
+    p = BlockCopyParams(sizes=(5,), hole_size=3, colour_weight=0.5)
+    ri = ReferenceIndex(ref, valid, p, periodic=True)
+    # A block is taken only where it lies wholly on valid pixels, wrapping at the borders.
+    for n in (5, 3):
+        h = n // 2
+        want = np.array([[all(valid[(y + dy) % 24, (x + dx) % 24] for dy in range(-h, h + 1) for dx in range(-h, h + 1))
+                          for x in range(24)] for y in range(24)])
+        np.testing.assert_array_equal(ri.block_ok[n], want)
+    np.testing.assert_allclose(ri.chroma[5], block_means(chromaticity(ri.colour), 5, True), atol=1e-7)
+    assert not np.allclose(ri.chroma[5], block_means(chromaticity(ri.colour), 5, False), atol=1e-5)
+    # The colour cost is λ_c² |Δ chroma|².
+    cand = np.array([[[3, 4], [10, 2]]])
+    target = np.array([[0.05, -0.02]])
+    d = ri.chroma[5][cand[..., 0], cand[..., 1]] - target[:, None]
+    np.testing.assert_allclose(ri.colour_cost(5, cand, target), 0.25 * (d ** 2).sum(-1), rtol=1e-6)
+
+
+def test_driver_colour_default_job_samples_and_refusal_paths(capture_set, tmp_path):
+    from mitsuba_btf.execution import Executor
+    from mitsuba_btf.io.images import read_image
+    from mitsuba_btf.synthesis import driver
+    from mitsuba_btf.synthesis.options import DEFAULT_COLOUR_WEIGHT, SynthesisOptions
+    s = load_sample_set(capture_set)
+    a = read_image(capture_set / "truth" / "albedo.exr")
+    assert driver._block_params(SynthesisOptions(), a, s).colour_weight == DEFAULT_COLOUR_WEIGHT > 0
+    assert driver._block_params(SynthesisOptions(), a[..., 0], s).colour_weight == 0.0
+    assert driver._block_params(SynthesisOptions(method="coherent"), a, s).colour_weight == 0.0
+    # Local workers read the set from its folder: an unmodified set is not sent, a modified one refused.
+    h = read_image(capture_set / "truth" / "height.exr")
+    h = h[..., 0] if h.ndim == 3 else h
+    cfg = driver.SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=s.settings[:2], refs=1,
+                                 block=SMALL)
+    ex = Executor(workers=2)
+    assert driver._job_samples(cfg, s, ex, 4) is None
+    edited = load_sample_set(capture_set)
+    edited.settings = edited.settings + 1.0
+    with pytest.raises(ValueError, match="workers > 1 need the sample set as written in its folder"):
+        driver._job_samples(cfg, edited, ex, 4)
+    assert driver._job_samples(cfg, edited, Executor(workers=1), 4) is edited
+    with pytest.raises(InputError, match=r"^template_gloss must be 'auto', a bool or a lobe, got 'maybe'$"):
+        driver._template_lobe("maybe", s, None, True, "blockcopy", True)
+
+
+def test_synthesizer_anchors_the_unrotated_surface_reference_to_the_coordinate_map(capture_set, monkeypatch):
+    from mitsuba_btf.io.images import read_image
+    from mitsuba_btf.synthesis import driver
+    from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
+    s = load_sample_set(capture_set)
+    h = read_image(capture_set / "truth" / "height.exr")
+    h = h[..., 0] if h.ndim == 3 else h
+    seen = []
+    real = driver.synthesize_image
+    monkeypatch.setattr(driver, "synthesize_image", lambda *a, **kw: seen.append(kw) or real(*a, **kw))
+    rows, cols = np.meshgrid(np.arange(h.shape[0]), np.arange(h.shape[1]), indexing="ij")
+    coords = np.stack([rows, cols], -1).astype(np.float32)
+    syn = Synthesizer(SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=s.settings[[4, 9]], refs=2,
+                                      block=SMALL, coords=coords, coherence=1.0, relight=False, isotropic=False), s)
+    for i in (0, 1):
+        _, _, ch = syn.image(i)
+        anchors = seen[-1]["anchors"]
+        assert len(anchors) == len(ch) and any(c.identity for c in ch)
+        for c, a in zip(ch, anchors):
+            assert (a is coords) if c.identity else (a is None)
