@@ -15,7 +15,7 @@ Usage (paths are a scope's scratch files):
     mutation_sample.py survivors RESULTS               # the survivors' names, one per line
 
 ``RESULTS`` is ``mutmut results --all true``'s output: lines ``    name: status``.  ``draw`` keeps
-an existing sample (a re-run continues it rather than drawing again).  ``estimate`` exits 1 when
+an existing sample (a re-run continues it rather than drawing again), or grows it to a larger N.  ``estimate`` exits 1 when
 the interval's upper end is under the target, 0 otherwise, and says which of the two it is.
 """
 from __future__ import annotations
@@ -44,6 +44,15 @@ def draw(results: dict[str, str], n: int, seed: int) -> tuple[list[str], list[st
     unchecked = sorted(k for k, v in results.items() if v == "not checked")
     sample = sorted(random.Random(seed).sample(unchecked, min(n, len(unchecked))))
     return sample, unchecked
+
+
+def extend(sample: list[str], stratum: list[str], n: int, seed: int) -> list[str]:
+    """``sample`` grown to ``n`` names of ``stratum``: the new ones drawn uniformly from those not in it
+    (a uniform sample of a uniform sample's remainder, so the whole is uniform too)."""
+    have = set(sample)
+    rest = [k for k in stratum if k not in have]
+    extra = random.Random(seed + len(sample)).sample(rest, min(n - len(sample), len(rest)))
+    return sorted(have | set(extra))
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -97,7 +106,13 @@ def main(argv: list[str]) -> int:
     if cmd == "draw":
         results, n, seed, out = read_results(args[0]), int(args[1]), int(args[2]), Path(args[3])
         if (out / "sample.txt").exists():
-            print(f"   continuing the sample in {out / 'sample.txt'}")
+            sample, stratum = _names(out / "sample.txt"), _names(out / "unchecked.txt")
+            if n > len(sample):  # a larger sample: the rest drawn uniformly from the stratum's remainder
+                more = extend(sample, stratum, n, seed)
+                (out / "sample.txt").write_text("".join(f"{k}\n" for k in more))
+                print(f"   extended the sample in {out / 'sample.txt'} from {len(sample)} to {len(more)}")
+            else:
+                print(f"   continuing the sample in {out / 'sample.txt'}")
             return 0
         sample, unchecked = draw(results, n, seed)
         (out / "unchecked.txt").write_text("".join(f"{k}\n" for k in unchecked))

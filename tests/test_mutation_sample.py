@@ -72,7 +72,7 @@ def test_command_line_draws_once_resumes_and_decides_against_the_target(ms, tmp_
     assert ms.main(["draw", str(res), "20", "0", str(tmp_path)]) == 0
     sample = (tmp_path / "sample.txt").read_text().split()
     assert len(sample) == 20 and len((tmp_path / "unchecked.txt").read_text().split()) == 100
-    ms.main(["draw", str(res), "30", "1", str(tmp_path)])  # an existing sample is continued
+    ms.main(["draw", str(res), "10", "1", str(tmp_path)])  # an existing sample is continued
     assert (tmp_path / "sample.txt").read_text().split() == sample
     # Half the sample tested (all killed): pending is the other half.
     tested = {int(k.rsplit("_", 1)[1]) for k in sample[:10]}
@@ -109,3 +109,24 @@ def test_merge_keeps_the_newest_status_over_the_current_mutants(ms, tmp_path, ca
     assert ms.read_results(k) == ms.merge(kept, run)
     ms.main(["survivors", str(k)])
     assert capsys.readouterr().out.split() == ["c", "e"]
+
+
+def test_a_sample_grows_uniformly_from_the_rest_of_its_stratum(ms, tmp_path):
+    stratum = [f"u{i:03d}" for i in range(60)]
+    first = ms.extend([], stratum, 20, 0)
+    grown = ms.extend(first, stratum, 35, 0)
+    assert set(first) <= set(grown) <= set(stratum) and len(grown) == 35
+    assert ms.extend(first, stratum, 500, 0) == sorted(stratum)
+    counts = dict.fromkeys(stratum, 0)
+    for seed in range(300):  # every name is as likely to be in the grown sample: 35 / 60
+        for k in ms.extend(ms.extend([], stratum, 20, seed), stratum, 35, seed):
+            counts[k] += 1
+    assert max(abs(c - 300 * 35 / 60) for c in counts.values()) < 5 * math.sqrt(300 * 35 / 60 * 25 / 60)
+    # Through the command line: the unchecked list stays the stratum drawn from.
+    res = _results_file(tmp_path, {i: "not checked" for i in range(60)})
+    ms.main(["draw", str(res), "20", "0", str(tmp_path)])
+    before = (tmp_path / "sample.txt").read_text().split()
+    ms.main(["draw", str(res), "35", "0", str(tmp_path)])
+    after = (tmp_path / "sample.txt").read_text().split()
+    assert set(before) < set(after) and len(after) == 35
+    assert len((tmp_path / "unchecked.txt").read_text().split()) == 60
