@@ -905,6 +905,10 @@ def test_table_resolution_options_reach_the_tables(tmp_path):
     assert tuple(t.views.n) == (12, 20) and tuple(t.lights.n) == (12, 20)
     t = lookup(curet, table_theta=3, table_phi=5, exact=False).table.table
     assert tuple(t.n) == (3, 5, 3, 5) and not t.exact
+    # By default 12 × 24 cells per hemisphere (a product set's tables at four times that).
+    t = lookup(grid).table
+    assert tuple(t.views.n) == (48, 96) and tuple(t.lights.n) == (48, 96)
+    assert tuple(lookup(curet, exact=False).table.table.n) == (12, 24, 12, 24)
 
 
 def test_plugin_refusals_sizes_and_defaults(tmp_path):
