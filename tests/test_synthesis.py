@@ -1607,3 +1607,67 @@ def test_synthesizer_anchors_the_unrotated_surface_reference_to_the_coordinate_m
         assert len(anchors) == len(ch) and any(c.identity for c in ch)
         for c, a in zip(ch, anchors):
             assert (a is coords) if c.identity else (a is None)
+
+
+def test_resolve_passes_every_option_on(capture_set):
+    """Found by stop 39's report sample (after its figure was taken): the resolved configuration
+    carries each option, and its defaults follow the inputs."""
+    from dataclasses import replace
+    from mitsuba_btf.io.images import read_image
+    from mitsuba_btf.synthesis import driver
+    from mitsuba_btf.synthesis.driver import REGISTERED_SPATIAL_WEIGHT, SynthesisConfig
+    from mitsuba_btf.synthesis.options import SynthesisOptions
+    s = load_sample_set(capture_set)
+    h = read_image(capture_set / "truth" / "height.exr")
+    h = h[..., 0] if h.ndim == 3 else h
+    a = read_image(capture_set / "truth" / "albedo.exr")
+    t = s.settings[:2]
+    o = SynthesisOptions(settings=t, irradiance=True)
+    cfg = SynthesisConfig.resolve(o, s, h, a)
+    assert cfg.irradiance is True and cfg.block == driver._block_params(o, a, s) and cfg.block.colour_weight > 0
+    assert cfg.template_albedo is True and cfg.periodic is True  # an albedo; a simulated capture: periodic
+    assert SynthesisConfig.resolve(SynthesisOptions(settings=t), s, h, None).template_albedo is False
+    assert SynthesisConfig.resolve(replace(o, template_albedo=False), s, h, a).template_albedo is False
+    assert SynthesisConfig.resolve(replace(o, template_albedo=True), s, h, a).template_albedo is True
+    assert SynthesisConfig.resolve(replace(o, periodic=False), s, h, a).periodic is False
+    photos = replace(s, meta={}, _cache={})
+    assert SynthesisConfig.resolve(o, photos, h, a).periodic is False  # rectified photos need not tile
+    # The lobe's conditions see the resolved template_albedo: only the recovery is missing.
+    with pytest.raises(InputError, match=r"template_gloss needs a recovery folder \(recovered\)$"):
+        SynthesisConfig.resolve(replace(o, template_gloss=True), s, h, a)
+    unrect = replace(s, rectified=False, _cache={})
+    with pytest.raises(InputError, match=r"needs a recovery folder \(recovered\), rectified samples$"):
+        driver._template_lobe(True, unrect, None, True, "blockcopy", True)
+    d = replace(cfg, registered=True).describe()
+    assert d["registered_spatial_weight"] == REGISTERED_SPATIAL_WEIGHT and cfg.describe()["registered_spatial_weight"] == 0.0
+    with pytest.raises(InputError, match="coherent synthesis needs coords"):
+        SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=t, refs=1, method="coherent",
+                        isotropic=False)
+    assert BlockCopyParams(sizes=(1,), hole_size=1).sizes == (1,)
+
+
+def test_synthesize_btf_limit_zero_synthesizes_nothing_and_names_an_array_height(capture_set, tmp_path, monkeypatch):
+    from mitsuba_btf.execution import Executor
+    from mitsuba_btf.render.capture import load_truth
+    from mitsuba_btf.synthesis import driver
+    truth = load_truth(capture_set)
+    kw = dict(settings=regular_grid(2, 3)[::9], refs=2, block=SMALL.as_dict(), relight=False, progress=False)
+    b = synthesize_btf(capture_set, truth["height"], tmp_path / "p.btf", limit=0, **kw)
+    assert len(b.missing()) == len(kw["settings"]) and b.meta["height_field"] == "array"
+    s = load_sample_set(capture_set)
+    cfg = driver.SynthesisConfig(samples=str(s.root), height=truth["height"], albedo=None, settings=s.settings[:2],
+                                 refs=1, block=SMALL)
+    assert driver._job_samples(cfg, s, Executor(workers=2), 1) is s  # one task: run here, the set as given
+    edited = load_sample_set(capture_set)
+    edited.settings = edited.settings + 1.0
+    with pytest.raises(ValueError, match=r"^workers > 1 need the sample set as written in its folder \(this one was modified\)$"):
+        driver._job_samples(cfg, edited, Executor(workers=2), 4)
+    # The Eq. 8 weights reach the blend as the choices give them.
+    seen = []
+    real = driver.synthesize_image
+    monkeypatch.setattr(driver, "synthesize_image", lambda *a, **k: seen.append(a) or real(*a, **k))
+    syn = driver.Synthesizer(driver.SynthesisConfig(samples=str(s.root), height=truth["height"], albedo=None,
+                                                    settings=np.array([[25.0, 20.0, 40.0, 170.0]]), refs=3,
+                                                    block=SMALL, relight=False), s)
+    _, _, ch = syn.image(0)
+    assert seen[-1][2] == [c.weight for c in ch] and np.ptp([c.weight for c in ch]) > 0
