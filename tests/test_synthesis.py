@@ -35,6 +35,13 @@ def _texture(n=48, seed=0):
     return (0.3 + 0.1 * base).astype(np.float32)
 
 
+def _samples_and_height(capture_set):
+    """The capture's sample set and its true height field ``(H, W)``."""
+    from mitsuba_btf.io.images import read_image
+    h = read_image(capture_set / "truth" / "height.exr")
+    return load_sample_set(capture_set), (h[..., 0] if h.ndim == 3 else h)
+
+
 @pytest.fixture(scope="module")
 def capture_set(tmp_path_factory):
     """A 32² plaster capture at 24 CUReT conditions (and its truth)."""
@@ -611,10 +618,7 @@ def test_detect_regular_grid():
 def test_coherent_synthesis_reads_samples_through_the_map_and_is_low_rank(capture_set, tmp_path):
     from mitsuba_btf.compress import compress_btf
     from mitsuba_btf.heightsynth import synthesize_height
-    from mitsuba_btf.io.images import read_image
-    s = load_sample_set(capture_set)
-    h = read_image(capture_set / "truth" / "height.exr")
-    h = h[..., 0] if h.ndim == 3 else h
+    s, h = _samples_and_height(capture_set)
     res = synthesize_height(h, 40, seed=1, tileable=True)
     targets = np.concatenate([s.settings[:3], [[30.0, 10.0, 50.0, -100.0], [70.0, 0.0, 20.0, 90.0]]])
     btf = synthesize_btf(s, res.height, tmp_path / "coh.btf", settings=targets, refs=3, method="coherent",
@@ -636,9 +640,7 @@ def test_coherent_relighting_moves_the_light_and_is_exact_at_a_sample_setting(ca
     from mitsuba_btf.heightsynth import synthesize_height
     from mitsuba_btf.io.images import read_image
     from mitsuba_btf.render.capture import capture
-    s = load_sample_set(capture_set)
-    h = read_image(capture_set / "truth" / "height.exr")
-    h = h[..., 0] if h.ndim == 3 else h
+    s, h = _samples_and_height(capture_set)
     res = synthesize_height(h, 32, seed=2, tileable=True, extra=[read_image(capture_set / "truth" / "albedo.exr")])
     j = int(np.argmin(s.settings[:, 2]))  # the sample lit from nearest the zenith
     far = s.settings[j].copy()
@@ -665,9 +667,7 @@ def test_blockcopy_relighting_gain_brings_the_target_brightness(capture_set, tmp
     from mitsuba_btf.io.images import read_image
     from mitsuba_btf.render.capture import capture
     from mitsuba_btf.synthesis.driver import relight_gain
-    s = load_sample_set(capture_set)
-    h = read_image(capture_set / "truth" / "height.exr")
-    h = h[..., 0] if h.ndim == 3 else h
+    s, h = _samples_and_height(capture_set)
     alb = read_image(capture_set / "truth" / "albedo.exr")
     j = int(np.argmin(s.settings[:, 2]))
     far = s.settings[j].copy()
@@ -684,11 +684,8 @@ def test_blockcopy_relighting_gain_brings_the_target_brightness(capture_set, tmp
 
 
 def test_calibration_moves_each_copy_to_the_template_brightness(capture_set, tmp_path):
-    from mitsuba_btf.io.images import read_image
     from mitsuba_btf.synthesis.driver import Synthesizer, calibrated_gain
-    s = load_sample_set(capture_set)
-    h = read_image(capture_set / "truth" / "height.exr")
-    h = h[..., 0] if h.ndim == 3 else h
+    s, h = _samples_and_height(capture_set)
     # Templates of constant albedo 0.5 against plaster's 0.82: the samples are ~1.6x brighter than
     # the templates say, so calibration 1 must darken every copy by the templates' T_s / I_s.
     kw = dict(refs=1, template_albedo=False, progress=False, block=SMALL.as_dict(), periodic=True, template_gloss=None)
@@ -728,11 +725,8 @@ def test_calibration_moves_each_copy_to_the_template_brightness(capture_set, tmp
 
 
 def test_part_level_sample_gives_each_copy_its_sample_level_and_gain_max_bounds_it(capture_set, tmp_path):
-    from mitsuba_btf.io.images import read_image
     from mitsuba_btf.synthesis.driver import Synthesizer, calibrated_gain, relight_gain
-    s = load_sample_set(capture_set)
-    h = read_image(capture_set / "truth" / "height.exr")
-    h = h[..., 0] if h.ndim == 3 else h
+    s, h = _samples_and_height(capture_set)
     kw = dict(refs=1, template_albedo=False, progress=False, block=SMALL.as_dict(), periodic=True, template_gloss=None,
               calibration=0.0)
     tset = s.settings[[2, 9, 17, 22]] + np.array([4.0, 10.0, -3.0, 25.0])
@@ -1041,11 +1035,8 @@ def test_source_map_refusals_name_the_map_and_read_the_recovery_crop(tmp_path):
 def test_synthesizer_sample_statistics_and_surface_images(capture_set):
     """The synthesizer's per-sample figures, each against its definition."""
     from dataclasses import replace
-    from mitsuba_btf.io.images import read_image
     from mitsuba_btf.synthesis.driver import LEVEL_SAMPLES, Synthesizer, SynthesisConfig
-    s = load_sample_set(capture_set)
-    h = read_image(capture_set / "truth" / "height.exr")
-    h = h[..., 0] if h.ndim == 3 else h
+    s, h = _samples_and_height(capture_set)
     cfg = SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=s.settings[:2], refs=1,
                           template_albedo=False, block=SMALL, periodic=True, calibration=1.0,
                           calibration_level="absolute", cache_size=2)
@@ -1073,12 +1064,9 @@ def test_synthesizer_sample_statistics_and_surface_images(capture_set):
 
 def test_only_unrotated_surface_references_of_a_coherent_block_copy_are_anchored(capture_set):
     from dataclasses import replace
-    from mitsuba_btf.io.images import read_image
     from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
     from mitsuba_btf.synthesis.reference import ReferenceChoice
-    s = load_sample_set(capture_set)
-    h = read_image(capture_set / "truth" / "height.exr")
-    h = h[..., 0] if h.ndim == 3 else h
+    s, h = _samples_and_height(capture_set)
     coords = np.zeros(h.shape + (2,), np.float32)
     cfg = SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=s.settings[:1], refs=1,
                           template_albedo=False, block=SMALL, periodic=True, coords=coords, coherence=0.2)
@@ -1092,19 +1080,24 @@ def test_only_unrotated_surface_references_of_a_coherent_block_copy_are_anchored
     assert not Synthesizer(cfg, s).anchored(plain)
 
 
+def _reference_case(capture_set, **options):
+    """``(samples, cfg, synthesizer, target, choice)``: a synthesizer of one setting keeping two
+    references, a target near sample 3, and sample 5 turned by 40° and reflected."""
+    from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
+    from mitsuba_btf.synthesis.reference import ReferenceChoice
+    s, h = _samples_and_height(capture_set)
+    cfg = SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=s.settings[:1], refs=1,
+                          template_albedo=False, block=SMALL, periodic=True, cache_size=2, **options)
+    return s, cfg, Synthesizer(cfg, s), s.settings[3] + np.array([0.0, 10.0, 0.0, 30.0]), \
+        ReferenceChoice(5, 1.0, 0.1, 40.0, True)
+
+
 def test_synthesizer_reference_is_the_warped_sample_with_its_own_params_and_cache(capture_set):
     from dataclasses import replace
-    from mitsuba_btf.io.images import read_image
-    from mitsuba_btf.synthesis.driver import REGISTERED_SPATIAL_WEIGHT, Synthesizer, SynthesisConfig
+    from mitsuba_btf.synthesis.driver import REGISTERED_SPATIAL_WEIGHT, Synthesizer
     from mitsuba_btf.synthesis.reference import ReferenceChoice
-    s = load_sample_set(capture_set)
-    h = read_image(capture_set / "truth" / "height.exr")
-    h = h[..., 0] if h.ndim == 3 else h
-    cfg = SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=s.settings[:1], refs=1,
-                          template_albedo=False, block=SMALL, periodic=True, registered=True, cache_size=2)
-    syn = Synthesizer(cfg, s)
-    t = s.settings[3] + np.array([0.0, 10.0, 0.0, 30.0])
-    turned = ReferenceChoice(5, 1.0, 0.1, 40.0, True)
+    s, cfg, syn, t, turned = _reference_case(capture_set, registered=True)
+    h = cfg.height
     ri = syn.reference(turned, t)
     w = warp_reference(s.image(5), s.settings[5], t, turned, rectified=s.rectified, periodic=True,
                        valid=syn.mask if s.rectified else None, resample=cfg.resample, irradiance=False)
@@ -1162,17 +1155,9 @@ def test_synthesizer_on_a_sample_grid_takes_quadrilinear_nodes_and_folds_irradia
 
 
 def test_synthesizer_reference_cache_keys_round_at_1e9_and_evict_the_least_recently_used(capture_set):
-    from mitsuba_btf.io.images import read_image
     from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
     from mitsuba_btf.synthesis.reference import ReferenceChoice
-    s = load_sample_set(capture_set)
-    h = read_image(capture_set / "truth" / "height.exr")
-    h = h[..., 0] if h.ndim == 3 else h
-    cfg = SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=s.settings[:1], refs=1,
-                          template_albedo=False, block=SMALL, periodic=True, irradiance=True, cache_size=2)
-    syn = Synthesizer(cfg, s)
-    t = s.settings[3] + np.array([0.0, 10.0, 0.0, 30.0])
-    turned = ReferenceChoice(5, 1.0, 0.1, 40.0, True)
+    s, cfg, syn, t, turned = _reference_case(capture_set, irradiance=True)
     a = syn.reference(turned, t)
     # The key rounds its angles (rotation, the reflection's light azimuth, the light's θ) to the ninth
     # decimal: 3e-10° away, the same reference; 0.3° away, another.
@@ -1237,11 +1222,8 @@ def test_template_lobe_is_fitted_only_where_templates_can_carry_it(capture_set, 
 
 def test_synthesis_description_hashes_the_coordinate_map(capture_set):
     import hashlib
-    from mitsuba_btf.io.images import read_image
     from mitsuba_btf.synthesis.driver import SynthesisConfig
-    s = load_sample_set(capture_set)
-    h = read_image(capture_set / "truth" / "height.exr")
-    h = h[..., 0] if h.ndim == 3 else h
+    s, h = _samples_and_height(capture_set)
     coords = np.random.default_rng(0).uniform(0, 10, h.shape + (2,))
     base = dict(samples=str(s.root), height=h, albedo=None, settings=s.settings[:1], refs=1, block=SMALL)
     assert SynthesisConfig(**base).describe()["coords_sha1"] is None
@@ -1255,9 +1237,7 @@ def test_block_copy_gains_undo_the_irradiance_scaling_and_the_albedo_colour_reac
     from mitsuba_btf.io.images import read_image
     from mitsuba_btf.synthesis import driver
     from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
-    s = load_sample_set(capture_set)
-    h = read_image(capture_set / "truth" / "height.exr")
-    h = h[..., 0] if h.ndim == 3 else h
+    s, h = _samples_and_height(capture_set)
     albedo = read_image(capture_set / "truth" / "albedo.exr")
     seen = []
     real = driver.synthesize_image
@@ -1462,7 +1442,6 @@ def test_block_copy_params_take_the_smallest_good_values_and_index_at_most_max_p
 
 
 def test_synthesizer_builds_its_template_renderer_for_what_it_renders(capture_set, monkeypatch):
-    from mitsuba_btf.io.images import read_image
     from mitsuba_btf.synthesis import driver
     from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
     from mitsuba_btf.synthesis.gloss import GlossLobe, lobe_bsdf
@@ -1473,9 +1452,7 @@ def test_synthesizer_builds_its_template_renderer_for_what_it_renders(capture_se
             made.append((args, kw))
 
     monkeypatch.setattr(driver, "TemplateRenderer", Recorder)
-    s = load_sample_set(capture_set)
-    h = read_image(capture_set / "truth" / "height.exr")
-    h = h[..., 0] if h.ndim == 3 else h
+    s, h = _samples_and_height(capture_set)
     t = np.array([[20.0, 0.0, 35.0, 10.0], [55.0, 90.0, 10.0, 0.0]])
     base = dict(samples=str(s.root), height=h, albedo=None, settings=t, refs=1, block=SMALL, template_spp=3)
     Synthesizer(SynthesisConfig(relight=False, **base))  # no sample set given: loaded from cfg.samples
@@ -1507,9 +1484,7 @@ def test_resolve_resamples_to_the_size_asked_and_refuses_it_for_registered_synth
     from mitsuba_btf.io.images import read_image
     from mitsuba_btf.synthesis.driver import SynthesisConfig
     from mitsuba_btf.synthesis.options import SynthesisOptions
-    s = load_sample_set(capture_set)
-    h = read_image(capture_set / "truth" / "height.exr")
-    h = h[..., 0] if h.ndim == 3 else h
+    s, h = _samples_and_height(capture_set)
     a = read_image(capture_set / "truth" / "albedo.exr")
     t = s.settings[:2]
     cfg = SynthesisConfig.resolve(SynthesisOptions(size=20, settings=t), s, h, a)
@@ -1588,12 +1563,9 @@ def test_driver_colour_default_job_samples_and_refusal_paths(capture_set, tmp_pa
 
 
 def test_synthesizer_anchors_the_unrotated_surface_reference_to_the_coordinate_map(capture_set, monkeypatch):
-    from mitsuba_btf.io.images import read_image
     from mitsuba_btf.synthesis import driver
     from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
-    s = load_sample_set(capture_set)
-    h = read_image(capture_set / "truth" / "height.exr")
-    h = h[..., 0] if h.ndim == 3 else h
+    s, h = _samples_and_height(capture_set)
     seen = []
     real = driver.synthesize_image
     monkeypatch.setattr(driver, "synthesize_image", lambda *a, **kw: seen.append(kw) or real(*a, **kw))
@@ -1617,9 +1589,7 @@ def test_resolve_passes_every_option_on(capture_set):
     from mitsuba_btf.synthesis import driver
     from mitsuba_btf.synthesis.driver import REGISTERED_SPATIAL_WEIGHT, SynthesisConfig
     from mitsuba_btf.synthesis.options import SynthesisOptions
-    s = load_sample_set(capture_set)
-    h = read_image(capture_set / "truth" / "height.exr")
-    h = h[..., 0] if h.ndim == 3 else h
+    s, h = _samples_and_height(capture_set)
     a = read_image(capture_set / "truth" / "albedo.exr")
     t = s.settings[:2]
     o = SynthesisOptions(settings=t, irradiance=True)
