@@ -15,8 +15,9 @@ Usage (paths are a scope's scratch files):
     mutation_sample.py survivors RESULTS               # the survivors' names, one per line
 
 ``RESULTS`` is ``mutmut results --all true``'s output: lines ``    name: status``.  ``draw`` keeps
-an existing sample (a re-run continues it rather than drawing again), or grows it to a larger N.  ``estimate`` exits 1 when
-the interval's upper end is under the target, 0 otherwise, and says which of the two it is.
+an existing sample (a re-run continues it rather than drawing again), or grows it to a larger N.
+``estimate`` exits 1 when the interval's upper end is under the target, 0 otherwise, and says
+which of the two it is.
 """
 from __future__ import annotations
 
@@ -42,8 +43,7 @@ def read_results(path: str | Path) -> dict[str, str]:
 def draw(results: dict[str, str], n: int, seed: int) -> tuple[list[str], list[str]]:
     """``(sample, unchecked)``: ``n`` names drawn uniformly, without replacement, from the unchecked ones."""
     unchecked = sorted(k for k, v in results.items() if v == "not checked")
-    sample = sorted(random.Random(seed).sample(unchecked, min(n, len(unchecked))))
-    return sample, unchecked
+    return extend([], unchecked, n, seed), unchecked
 
 
 def extend(sample: list[str], stratum: list[str], n: int, seed: int) -> list[str]:
@@ -101,8 +101,15 @@ def _names(path: Path) -> list[str]:
     return [s for s in path.read_text().split() if s] if path.exists() else []
 
 
+USAGE = {"draw": 4, "pending": 2, "estimate": 3, "merge": 3, "survivors": 1}
+
+
 def main(argv: list[str]) -> int:
-    cmd, args = argv[0], argv[1:]
+    cmd, args = (argv[0], argv[1:]) if argv else ("", [])
+    if USAGE.get(cmd) != len(args):
+        print(f"mutation_sample.py: expected one of {', '.join(f'{c} ({n} arguments)' for c, n in USAGE.items())},"
+              f" got {' '.join(argv) or 'nothing'}", file=sys.stderr)
+        return 2
     if cmd == "draw":
         results, n, seed, out = read_results(args[0]), int(args[1]), int(args[2]), Path(args[3])
         if (out / "sample.txt").exists():
@@ -141,9 +148,7 @@ def main(argv: list[str]) -> int:
     if cmd == "survivors":
         print("\n".join(k for k, v in read_results(args[0]).items() if v == "survived"))
         return 0
-    print(f"mutation_sample.py: unknown command '{cmd}' (draw, pending, estimate, merge or survivors)",
-          file=sys.stderr)
-    return 2
+    return 2  # not reached: USAGE names every command
 
 
 if __name__ == "__main__":
