@@ -546,12 +546,13 @@ def test_mono_variant(textured_btf, tmp_path):
     n = 50
     uv, wi, wo = rng.uniform(0, 1, (n, 2)), _random_dirs(rng, n, 75), _random_dirs(rng, n, 75)
     rgb = _eval(mi.load_dict({"type": "btf", "filename": str(textured_btf)}), uv, wi, wo)
+    rec709 = np.array([0.212671, 0.715160, 0.072169])
     # The same BTF in one channel (its luminance): rgb variants give it in all three, mono as it is.
     src = BTF.open(textured_btf)
     gray_path = tmp_path / "gray.btf"
     gray = BTF.create(gray_path, src.settings, src.shape[:2], dict(src.meta), pixel_type="float")
     for k in range(len(src)):
-        gray.write(k, (src.image_at(k) @ np.array([0.212671, 0.715160, 0.072169])).astype(np.float32))
+        gray.write(k, (src.image_at(k) @ rec709).astype(np.float32))
     grey_rgb = _eval(mi.load_dict({"type": "btf", "filename": str(gray_path)}), uv, wi, wo)
     mono = {}
     try:
@@ -563,7 +564,7 @@ def test_mono_variant(textured_btf, tmp_path):
     finally:
         mb.set_variant(first)
     assert mi.variant() == first
-    lum = rgb @ [0.212671, 0.715160, 0.072169]
+    lum = rgb @ rec709
     np.testing.assert_allclose(mono["rgb"], lum, rtol=1e-4, atol=1e-7)
     assert np.std(rgb[:, 0] - rgb[:, 1]) > 1e-3  # the channels differ: the weights matter
     # (The gray BTF is stored from the decoded half floats: they agree to the half's 2^-11.)
