@@ -10,6 +10,9 @@
 #   from those not tested yet, and print, besides the exact figure over the tested ones, the kill
 #   share over the whole scope that the sample estimates, with its 95 % interval
 #   (scripts/mutation_sample.py).  A re-run continues the same sample.
+#   MUTATION_ONLY (with MUTATION_SAMPLE; comma-separated shell patterns of mutant names, e.g.
+#   '*x_build_candidate_table__mutmut_*,*x_build_neighbour_table__mutmut_*'): draw the sample from
+#   the untested mutants these match only, to measure one part of a scope on its own.
 #   MUTATION_REFRESH_TESTS=1: copy the checkout's tests/ into the scope's copy first (new tests,
 #   the same mutated code).  mutmut forgets every result when a test file changes, so the script
 #   keeps, in results.txt, each mutant's newest status over all runs (tests only grow: a kill stays
@@ -104,7 +107,7 @@ for scope in "${scopes[@]}"; do
     if [ -n "${MUTATION_RERUN_SURVIVORS:-}" ]; then
       mapfile -t named < <("$py" scripts/mutation_sample.py survivors "$work/results.txt")
     else
-      "$py" scripts/mutation_sample.py draw "$work/results.txt" "$MUTATION_SAMPLE" "${MUTATION_SEED:-0}" "$work"
+      "$py" scripts/mutation_sample.py draw "$work/results.txt" "$MUTATION_SAMPLE" "${MUTATION_SEED:-0}" "$work" "${MUTATION_ONLY:-}"
       mapfile -t named < <("$py" scripts/mutation_sample.py pending "$work/results.txt" "$work")
     fi
     # Named mutants run whatever their stored result: only those chosen above are named.

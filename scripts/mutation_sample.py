@@ -8,19 +8,24 @@ share carried through that weighting.
 
 Usage (paths are a scope's scratch files):
 
-    mutation_sample.py draw RESULTS N SEED OUTDIR   # writes OUTDIR/sample.txt and OUTDIR/unchecked.txt
+    mutation_sample.py draw RESULTS N SEED OUTDIR [PATTERNS]  # writes OUTDIR/sample.txt, OUTDIR/unchecked.txt
     mutation_sample.py pending RESULTS OUTDIR       # sampled names not tested yet, one per line
     mutation_sample.py estimate RESULTS OUTDIR TARGET
     mutation_sample.py merge KEPT RUN OUT              # the newest status of each mutant over both
     mutation_sample.py survivors RESULTS               # the survivors' names, one per line
 
-``RESULTS`` is ``mutmut results --all true``'s output: lines ``    name: status``.  ``draw`` keeps
+``RESULTS`` is ``mutmut results --all true``'s output: lines ``    name: status``.  ``PATTERNS``
+(comma-separated shell patterns of mutant names, e.g. ``*x_build_candidate_table__mutmut_*``)
+narrows the stratum to the unchecked mutants they match, so a part of a scope can be sampled
+on its own; the unchecked mutants outside it are then neither tested nor estimated, and
+``estimate`` says how many they are.  ``draw`` keeps
 an existing sample (a re-run continues it rather than drawing again), or grows it to a larger N.
 ``estimate`` exits 1 when the interval's upper end is under the target, 0 otherwise, and says
 which of the two it is.
 """
 from __future__ import annotations
 
+import fnmatch
 import math
 import random
 import sys
@@ -40,9 +45,12 @@ def read_results(path: str | Path) -> dict[str, str]:
     return out
 
 
-def draw(results: dict[str, str], n: int, seed: int) -> tuple[list[str], list[str]]:
-    """``(sample, unchecked)``: ``n`` names drawn uniformly, without replacement, from the unchecked ones."""
-    unchecked = sorted(k for k, v in results.items() if v == "not checked")
+def draw(results: dict[str, str], n: int, seed: int,
+         patterns: list[str] | None = None) -> tuple[list[str], list[str]]:
+    """``(sample, unchecked)``: ``n`` names drawn uniformly, without replacement, from the unchecked
+    ones (those matching one of ``patterns``, when given)."""
+    unchecked = sorted(k for k, v in results.items() if v == "not checked"
+                       and (patterns is None or any(fnmatch.fnmatchcase(k, p) for p in patterns)))
     return extend([], unchecked, n, seed), unchecked
 
 
@@ -86,7 +94,9 @@ def estimate(results: dict[str, str], sample: list[str], unchecked: list[str]) -
     rate = (k_c + f * k_s) / tested if tested else float("nan")
     low = (k_c + f * t_s * lo) / tested if tested else float("nan")
     high = (k_c + f * t_s * hi) / tested if tested else float("nan")
-    return dict(killed_exact=k_c, tested_exact=t_c, stratum=len(stratum), sampled=len(done),
+    # Mutants neither tested nor in the stratum (a stratum narrowed by patterns) are left out.
+    left_out = sum(v == "not checked" for k, v in results.items() if k not in stratum)
+    return dict(killed_exact=k_c, tested_exact=t_c, stratum=len(stratum), sampled=len(done), left_out=left_out,
                 killed_sampled=k_s, tested_sampled=t_s, rate=rate, low=low, high=high)
 
 
@@ -101,13 +111,14 @@ def _names(path: Path) -> list[str]:
     return [s for s in path.read_text().split() if s] if path.exists() else []
 
 
-USAGE = {"draw": 4, "pending": 2, "estimate": 3, "merge": 3, "survivors": 1}
+USAGE = {"draw": (4, 5), "pending": (2,), "estimate": (3,), "merge": (3,), "survivors": (1,)}
 
 
 def main(argv: list[str]) -> int:
     cmd, args = (argv[0], argv[1:]) if argv else ("", [])
-    if USAGE.get(cmd) != len(args):
-        print(f"mutation_sample.py: expected one of {', '.join(f'{c} ({n} arguments)' for c, n in USAGE.items())},"
+    if len(args) not in USAGE.get(cmd, ()):
+        counts = {c: " or ".join(map(str, n)) for c, n in USAGE.items()}
+        print(f"mutation_sample.py: expected one of {', '.join(f'{c} ({n} arguments)' for c, n in counts.items())},"
               f" got {' '.join(argv) or 'nothing'}", file=sys.stderr)
         return 2
     if cmd == "draw":
@@ -121,10 +132,12 @@ def main(argv: list[str]) -> int:
             else:
                 print(f"   continuing the sample in {out / 'sample.txt'}")
             return 0
-        sample, unchecked = draw(results, n, seed)
+        patterns = [p for p in args[4].split(",") if p] if len(args) == 5 and args[4] else None
+        sample, unchecked = draw(results, n, seed, patterns)
         (out / "unchecked.txt").write_text("".join(f"{k}\n" for k in unchecked))
         (out / "sample.txt").write_text("".join(f"{k}\n" for k in sample))
-        print(f"   drew {len(sample)} of the {len(unchecked)} mutants not tested yet (seed {seed})")
+        among = f" matching {','.join(patterns)}" if patterns else ""
+        print(f"   drew {len(sample)} of the {len(unchecked)} mutants{among} not tested yet (seed {seed})")
         return 0
     if cmd == "pending":
         results, out = read_results(args[0]), Path(args[1])
@@ -138,7 +151,9 @@ def main(argv: list[str]) -> int:
               f"({e['sampled']} run of the {e['stratum']} not tested before)")
         verdict = ("meets" if e["low"] >= target / 100 else
                    "MISSES" if e["high"] < target / 100 else "undecided (the interval holds the target)")
-        print(f"   estimated over the whole scope: {100 * e['rate']:.1f} % killed "
+        where = ("the whole scope" if not e["left_out"] else
+                 f"the tested mutants and the sampled stratum ({e['left_out']} untested outside it left out)")
+        print(f"   estimated over {where}: {100 * e['rate']:.1f} % killed "
               f"(95 % interval {100 * e['low']:.1f}-{100 * e['high']:.1f} %), target {target:g} %: {verdict}")
         return 1 if verdict == "MISSES" else 0
     if cmd == "merge":

@@ -130,3 +130,30 @@ def test_a_sample_grows_uniformly_from_the_rest_of_its_stratum(ms, tmp_path):
     after = (tmp_path / "sample.txt").read_text().split()
     assert set(before) < set(after) and len(after) == 35
     assert len((tmp_path / "unchecked.txt").read_text().split()) == 60
+
+
+def test_patterns_narrow_the_stratum_and_the_estimate_names_what_it_leaves_out(ms, tmp_path, capsys):
+    # 40 unchecked mutants of f, 60 of g, 10 killed of g: a sample of f's alone.
+    lines = [f"    pkg.x_f__mutmut_{i}: not checked\n" for i in range(40)]
+    lines += [f"    pkg.x_g__mutmut_{i}: {'killed' if i < 10 else 'not checked'}\n" for i in range(70)]
+    res = tmp_path / "results.txt"
+    res.write_text("".join(lines))
+    results = ms.read_results(res)
+    sample, stratum = ms.draw(results, 8, 3, ["*x_f__mutmut_*"])
+    assert stratum == sorted(f"pkg.x_f__mutmut_{i}" for i in range(40)) and set(sample) <= set(stratum)
+    assert ms.main(["draw", str(res), "8", "3", str(tmp_path), "*x_f__mutmut_*,*x_h_*"]) == 0
+    assert (tmp_path / "sample.txt").read_text().split() == sample
+    assert "matching *x_f__mutmut_*,*x_h_*" in capsys.readouterr().out
+    # The sample tested: 6 killed, 2 survived.  Its 40 stand for 30 killed; with g's 10 exact: 40 of 50.
+    for i, name in enumerate(sample):
+        results[name] = "killed" if i < 6 else "survived"
+    e = ms.estimate(results, sample, stratum)
+    assert e["left_out"] == 60 and e["stratum"] == 40 and e["killed_exact"] == 10
+    assert e["rate"] == pytest.approx(40 / 50)
+    res.write_text("".join(f"    {k}: {v}\n" for k, v in results.items()))
+    assert ms.main(["estimate", str(res), str(tmp_path), "80"]) == 0
+    out = capsys.readouterr().out
+    assert "80.0 % killed" in out and "(60 untested outside it left out)" in out
+    # Without patterns, the same call draws from every unchecked mutant.
+    assert len(ms.draw(results | {n: "not checked" for n in sample}, 1000, 0)[1]) == 100
+    assert ms.main(["draw", str(res), "8"]) == 2
