@@ -324,3 +324,56 @@ def test_rotate_reflect_and_eq7_details():
     assert np.isclose(d.isotropic_distance(a, b, 4.0)[0], np.radians(20))
     v = d.angles_to_vector([10.0, 20.0, 30.0], 45.0)  # broadcast: three polar angles, one azimuth
     assert v.shape == (3, 3) and np.allclose(v[:, 0], v[:, 1])
+
+
+def test_integer_settings_and_edge_sized_grids():
+    # Integer input is read as float64: a fractional rotation or reflection is not truncated.
+    c = np.array([[30, 170, 40, -21]])
+    assert np.allclose(d.rotate_setting(c, 20.5), [[30, -169.5, 40, -0.5]])
+    assert np.allclose(d.reflect_setting(c), [[30, 148, 40, -21]])
+    assert np.allclose(d.reflect_setting([[30, 170, 40, -20.5]]), [[30, 149, 40, -20.5]])
+    # One polar bin or one azimuth is a valid grid, everywhere a grid is named.
+    assert np.allclose(d.hemisphere_grid(2, 1), [[22.5, 0], [67.5, 0]])
+    assert d.parse_grid("1x4") == (1, 4) and d.parse_grid("4x1") == (4, 1)
+    for nt, nphi in ((1, 4), (3, 1), (1, 1)):
+        got = d.regular_grid_order(d.regular_grid(nt, nphi))
+        assert got[:2] == (nt, nphi) and np.array_equal(got[2], np.arange((nt * nphi) ** 2))
+    with pytest.raises(ValueError, match=r"^grid sizes must be positive$"):
+        d.hemisphere_grid(2, 0)
+    with pytest.raises(ValueError, match=r"^grid '25x41': 1025 directions, at most 1024 \(1048576 view × light settings\)$"):
+        d.parse_grid("25x41")
+    with pytest.raises(ValueError, match=r"^zero-length direction vector$"):
+        d.vector_to_angles([0.0, 0.0, 0.0])
+
+
+def test_near_axis_vectors_azimuth_and_rounded_azimuths_in_a_grid():
+    # Within 1e-12 of the axis relative to the length, the azimuth is 0 (not arctan2 of rounding noise).
+    t, p = d.vector_to_angles([[0.0, 1e-12, 5.0], [0.0, 1e-9, 5.0]])
+    assert p[0] == 0.0 and np.isclose(p[1], 90.0) and np.allclose(t, 0.0, atol=1e-6)
+    # An azimuth a hair under 360° (or under 0°) is the grid's 0°.
+    g = d.regular_grid(2, 4)
+    s = g.copy()
+    s[s[:, 1] == 0.0, 1] = -3e-5
+    s[s[:, 3] == 0.0, 3] = 360.0 - 3e-5
+    got = d.regular_grid_order(s)
+    assert got is not None and np.array_equal(got[2], np.arange(len(g)))
+    # A target given as one row of settings is the same target.
+    i1, w1 = d.quadrilinear_weights([[31.0, 12.5, 50.0, 100.0]], 5, 12)
+    i2, w2 = d.quadrilinear_weights([31.0, 12.5, 50.0, 100.0], 5, 12)
+    assert np.array_equal(i1, i2) and np.array_equal(w1, w2)
+
+
+def test_azimuth_coverage_checks_the_light_when_every_view_is_at_the_normal():
+    normal_views = np.column_stack([np.zeros(3), [0.0, 30.0, 60.0], np.full(3, 45.0), [0.0, 30.0, 60.0]])
+    assert not d.covers_azimuths(normal_views)   # the light's azimuths leave a 300° gap
+    normal_lights = normal_views[:, [2, 3, 0, 1]]
+    assert not d.covers_azimuths(normal_lights)
+
+
+def test_eq8_weights_break_ties_low_among_many_equal_distances():
+    # More than 16 equal distances: numpy's default sort is not stable there, the Eq. 8 pick must be.
+    base = np.array([[40.0, 10.0, 30.0, -50.0]])
+    settings = np.vstack([base + [5.0, 0.0, 0.0, 0.0], np.repeat(base, 40, axis=0)])
+    for isotropic in (False, True):
+        idx, w, dist = d.eq8_weights(base[0], settings, m=25, isotropic=isotropic)
+        assert list(idx[0]) == list(range(1, 26)) and np.allclose(w, 1 / 25) and np.allclose(dist, 0, atol=1e-7)
