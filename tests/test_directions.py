@@ -279,9 +279,11 @@ def test_regular_grid_order_finds_a_shuffled_grid_and_nothing_else():
     assert d.regular_grid_order(d.regular_grid(2, 6).reshape(1, -1, 4))[:2] == (2, 6)  # any leading shape
     dup = s.copy()
     dup[4] = dup[5]
+    dup1 = s.copy()
+    dup1[1] = dup1[5]           # a duplicate at index 1: a missing setting must not read as index 1
     off = s.copy()
     off[4, 0] += 0.01           # one polar angle off the grid by 0.01°
-    for bad in (s[:-1], dup, off, d.curet_conditions(), np.vstack([s, s])):
+    for bad in (s[:-1], dup, dup1, off, d.curet_conditions(), np.vstack([s, s])):
         assert d.regular_grid_order(bad) is None
 
 
