@@ -378,8 +378,8 @@ def _cmd_ubo(args) -> int:
             raise InputError(None, "applies to ubo export only (imported values are stored unscaled)",
                              param="exposure")
         if str(args.src).lower().endswith(".btf") and Path(args.src).is_file():
-            for name in ("workers", "scheduler"):
-                if getattr(args, name) is not None:  # not silently ignored
+            for name in ("workers", "scheduler", "resume"):
+                if getattr(args, name) not in (None, False):  # not silently ignored
                     raise InputError(None, "applies to UBO2003/ATRIUM zips; a UBO2014 file is read in this process "
                                            "(btf-extractor)", param=name)
             b = import_ubo2014(args.src, args.dst, progress=not args.quiet)
@@ -582,7 +582,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="export: factor on the linear values before 8-bit sRGB encoding (default 1: a pixel is "
                         "our radiance under unit irradiance, rho*cos/pi for a Lambertian plane; readers that "
                         "return pixel/pi, such as pixel^2.2/pi, want pi)")
-    s.add_argument("--resume", action="store_true")
+    s.add_argument("--resume", action="store_true",
+                   help="import of a UBO2003/ATRIUM zip: continue an interrupted one")
     s.add_argument("--quiet", action="store_true")
     _add_execution(s)
     s.set_defaults(fn=_cmd_ubo)

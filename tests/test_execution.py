@@ -337,10 +337,10 @@ def test_cli_scheduler_unreachable_is_one_line_exit_2_and_nothing_written(captur
     assert r.returncode == 0 and (tmp_path / "o.btf" / "index.jsonl").is_file(), r.stderr
 
 
-def test_a_ubo2014_import_refuses_the_execution_flags_it_cannot_use(tmp_path):
+def test_a_ubo2014_import_refuses_the_flags_it_cannot_use(tmp_path):
     (tmp_path / "x.btf").write_bytes(b"\0" * 64)
-    for flag, value in (("--workers", "2"), ("--scheduler", "tcp://127.0.0.1:9")):
-        r = run_cli("ubo", "import", tmp_path / "x.btf", tmp_path / "out.btf", flag, value)
+    for flag, *value in (("--workers", "2"), ("--scheduler", "tcp://127.0.0.1:9"), ("--resume",)):
+        r = run_cli("ubo", "import", tmp_path / "x.btf", tmp_path / "out.btf", flag, *value)
         assert r.returncode == 2 and r.stderr.strip().splitlines() == [
             f"mitsuba-btf: error: argument {flag}: applies to UBO2003/ATRIUM zips; a UBO2014 file is read in "
             "this process (btf-extractor)"], r.stderr
