@@ -1148,6 +1148,108 @@ def test_neighbour_recall_is_the_share_of_queries_with_all_m_right():
     assert neighbour_recall(t, S, Q) == pytest.approx(share)
 
 
+def _cell_boxes(lo, hi, n):
+    """Each cell's centre ``(cells, D)`` in row-major order (the last axis fastest) and half-widths ``(D,)``."""
+    import itertools
+    lo, hi, n = (np.asarray(v, np.float64) for v in (lo, hi, n))
+    axes = [lo[d] + (np.arange(int(n[d])) + 0.5) * (hi[d] - lo[d]) / n[d] for d in range(len(n))]
+    return np.array(list(itertools.product(*axes))), 0.5 * (hi - lo) / n
+
+
+def _box_distances(centre, half, points, periodic, weights):
+    """The smallest and largest weighted distance (radians) from each point to the box, in float64."""
+    diff = np.abs(centre - points)
+    diff = np.where(periodic, np.minimum(np.mod(diff, 360.0), 360.0 - np.mod(diff, 360.0)), diff)
+    near = np.maximum(diff - half, 0.0)
+    far = np.where(periodic, np.minimum(diff + half, 180.0), diff + half)  # a turn's half at most
+    w = np.asarray(weights) * np.radians(1.0) ** 2
+    return np.sqrt(near ** 2 @ w), np.sqrt(far ** 2 @ w)
+
+
+# (points, lo, hi, n, periodic, weights, m): a hemisphere with one azimuth cell (every box spans the
+# turn), a 2-D one of 6 x 8 cells with azimuths given in [0, 360) (with M = 4, and with M = 23, where
+# a partial sort's order beyond its k-th element shows), a weighted 4-D grid, a 3-D box.
+def _bound_cases():
+    rng = np.random.default_rng(31)
+    hemi = np.column_stack([rng.uniform(0, 90, 60), rng.uniform(0, 360, 60)])
+    four = np.column_stack([rng.uniform(0, 90, 50), rng.uniform(-180, 180, 50),
+                            rng.uniform(0, 90, 50), rng.uniform(-180, 180, 50)])
+    three = np.column_stack([rng.uniform(0, 90, 40), rng.uniform(0, 180, 40), rng.uniform(0, 90, 40)])
+    return {
+        "one_azimuth_cell": (hemi, (0, -180), (90, 180), (5, 1), (False, True), (1.0, 1.0), 3),
+        "hemisphere": (hemi, (0, -180), (90, 180), (6, 8), (False, True), (1.0, 1.0), 4),
+        "many_neighbours": (hemi, (0, -180), (90, 180), (6, 8), (False, True), (1.0, 1.0), 23),
+        "weighted_4d": (four, (0, -180, 0, -180), (90, 180, 90, 180), (2, 3, 2, 3), (False, True, False, True),
+                        (1.0, 1.0, 2.5, 2.5), 4),
+        "box_3d": (three, (0, 0, 0), (90, 180, 90), (3, 2, 3), (False, False, False), (1.0, 0.4, 0.7), 2),
+    }
+
+
+@pytest.mark.parametrize("case", ["one_azimuth_cell", "hemisphere", "many_neighbours", "weighted_4d", "box_3d"])
+def test_candidate_rows_hold_what_the_bound_admits_and_no_more(case):
+    """Each cell's row against the module's bound written here in float64: every point with
+    lo <= U (U the M-th smallest hi) is in it, and none beyond U plus the float32 slack; rows in
+    increasing order, padded with the sentinel, k the longest row (at least M)."""
+    from mitsuba_btf.directions import wrap_deg
+    from mitsuba_btf.plugin.lookup import _SLACK, build_candidate_table
+    pts, lo, hi, n, periodic, w, m = _bound_cases()[case]
+    t = build_candidate_table(pts, m, lo, hi, n, periodic, w, exact=True)
+    centres, half = _cell_boxes(lo, hi, n)
+    assert np.array_equal(t.cell_index(centres), np.arange(len(centres)))
+    assert t.exact and t.m == m and t.n.dtype == np.int64 and t.cand.dtype == np.int32
+    assert np.allclose(t.points, np.where(periodic, wrap_deg(pts), pts))  # azimuths into (-180, 180]
+    P, longest = len(pts), 0
+    for c, row in zip(centres, t.cand):
+        near, far = _box_distances(c, half, pts, np.asarray(periodic), w)
+        u = np.sort(far)[m - 1]
+        got = row[row < P]
+        assert np.all(np.diff(got) > 0) and np.all(row[len(got):] == P)
+        must, may = np.nonzero(near <= u - 1e-6)[0], np.nonzero(near <= u + _SLACK + 1e-6)[0]
+        assert set(must) <= set(got) <= set(may), (c, sorted(set(must) - set(got)), sorted(set(got) - set(may)))
+        longest = max(longest, len(got))
+    assert t.k == max(longest, m)
+
+
+@pytest.mark.parametrize("case", ["one_azimuth_cell", "hemisphere", "many_neighbours", "weighted_4d", "box_3d"])
+def test_approximate_rows_are_the_m_nearest_of_each_cell_centre(case):
+    from mitsuba_btf.plugin.lookup import build_candidate_table
+    pts, lo, hi, n, periodic, w, m = _bound_cases()[case]
+    t = build_candidate_table(pts, m, lo, hi, n, periodic, w, exact=False)
+    centres, half = _cell_boxes(lo, hi, n)
+    assert not t.exact and t.k == m and t.cand.shape == (len(centres), m)
+    for c, row in zip(centres, t.cand):
+        d = _box_distances(c, 0.0 * half, pts, np.asarray(periodic), w)[0]
+        assert np.array_equal(row, np.sort(np.argsort(d)[:m]))
+
+
+def test_candidate_tables_with_m_at_or_above_the_point_count():
+    """M >= P: every cell holds every point (exact or not), M is clipped to P."""
+    from mitsuba_btf.plugin.lookup import build_candidate_table
+    pts, lo, hi, n, periodic, w, _ = _bound_cases()["hemisphere"]
+    few = pts[:5]
+    for m in (5, 9):
+        for exact in (True, False):
+            t = build_candidate_table(few, m, lo, hi, n, periodic, w, exact=exact)
+            assert t.m == 5 and t.k == 5 and np.all(t.cand == np.arange(5)), (m, exact)
+    t = build_candidate_table(few, 0, lo, hi, n, periodic, w)
+    assert t.m == 1 and t.exact
+
+
+def test_neighbour_table_product_choice_and_its_refusal():
+    from mitsuba_btf.directions import curet_conditions, hemisphere_grid
+    from mitsuba_btf.plugin.lookup import ProductTable, SettingTable, build_neighbour_table
+    grid = regular_grid(2, 4)
+    assert isinstance(build_neighbour_table(grid, 4, product=True), ProductTable)
+    assert isinstance(build_neighbour_table(grid, 4), ProductTable)
+    assert isinstance(build_neighbour_table(grid, 4, product=False), SettingTable)
+    with pytest.raises(ValueError, match=r"^the settings are not every view with every light$"):
+        build_neighbour_table(curet_conditions(), 4, product=True)
+    # A product set's tables pick min(M, views) views and min(M, lights) lights, and keep the pair index.
+    views_few = np.array([[*v, *lt] for v in ((20.0, 0.0), (40.0, 90.0)) for lt in hemisphere_grid(1, 6)])
+    t = build_neighbour_table(views_few, 4)
+    assert (t.views.m, t.lights.m, t.m) == (2, 4, 4) and len(t.pair) == len(views_few)
+
+
 def _kernel_array_bytes(obj, seen=None) -> int:
     """Bytes of the drjit arrays an object holds, itself and its kernel tables, counted from the arrays
     (its traversed parameters, opaque single values, are not tables)."""
