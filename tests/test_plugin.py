@@ -1235,6 +1235,36 @@ def test_candidate_tables_with_m_at_or_above_the_point_count():
     assert t.m == 1 and t.exact
 
 
+def test_candidate_table_reads_periodic_flags_given_as_numbers():
+    from mitsuba_btf.plugin.lookup import build_candidate_table
+    pts, lo, hi, n, periodic, w, m = _bound_cases()["hemisphere"]
+    flags = build_candidate_table(pts, m, lo, hi, n, periodic, w)
+    numbers = build_candidate_table(pts, m, lo, hi, n, [int(f) for f in periodic], w)
+    assert numbers.periodic.dtype == bool and np.array_equal(numbers.cand, flags.cand)
+    assert np.array_equal(numbers.points, flags.points)
+
+
+@pytest.mark.parametrize("case", ["curet", "curet_iso", "grid"])
+def test_tables_are_exact_on_the_ranges_own_ends(case):
+    """Queries at θ = 0° and exactly 90° (the last cell, not the first) and at azimuths ±180°: the M
+    distances found are the M smallest (on the grid these queries tie between views, and a product
+    table may then pick another of the tied settings than the lowest index: the same Eq. 8 weights)."""
+    from mitsuba_btf.directions import isotropic_distance, setting_distance
+    from mitsuba_btf.plugin.lookup import brute_force_neighbours, build_neighbour_table, canonicalize, table_neighbours
+    S, iso = _table_case(case)
+    ends = np.array(np.meshgrid([0.0, 90.0, 45.0], [-180.0, 180.0, 0.0], [0.0, 90.0, 30.0], [180.0, -180.0, 90.0],
+                                indexing="ij")).reshape(4, -1).T
+    t = build_neighbour_table(S, 4, isotropic=iso, exact=True)
+
+    def dist(idx):
+        if iso:
+            return isotropic_distance(canonicalize(ends)[0][:, None], canonicalize(S)[0][idx])[0]
+        return setting_distance(ends[:, None], S[idx])
+
+    got, true = table_neighbours(t, ends), brute_force_neighbours(S, ends, 4, isotropic=iso)
+    assert np.allclose(np.sort(dist(got), axis=1), np.sort(dist(true), axis=1), rtol=0, atol=1e-9)
+
+
 def test_neighbour_table_product_choice_and_its_refusal():
     from mitsuba_btf.directions import curet_conditions, hemisphere_grid
     from mitsuba_btf.plugin.lookup import ProductTable, SettingTable, build_neighbour_table
