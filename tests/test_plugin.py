@@ -1265,6 +1265,21 @@ def test_tables_are_exact_on_the_ranges_own_ends(case):
     assert np.allclose(np.sort(dist(got), axis=1), np.sort(dist(true), axis=1), rtol=0, atol=1e-9)
 
 
+def test_tables_tile_exactly_the_domain_of_their_queries():
+    """Each table's cells span its coordinates' whole range and no more (a cell beyond it, or a range
+    short of it, leaves queries outside every cell's box, where the bound does not hold)."""
+    from mitsuba_btf.directions import curet_conditions
+    from mitsuba_btf.plugin.lookup import build_neighbour_table
+    four = build_neighbour_table(curet_conditions(), 4, exact=True).table
+    three = build_neighbour_table(curet_conditions(), 4, isotropic=True, exact=True).table
+    product = build_neighbour_table(regular_grid(2, 4), 4)
+    for t, lo, hi, periodic in ((four, (0, -180, 0, -180), (90, 180, 90, 180), (False, True, False, True)),
+                                (three, (0, 0, 0), (90, 180, 90), (False, False, False)),
+                                (product.views, (0, -180), (90, 180), (False, True)),
+                                (product.lights, (0, -180), (90, 180), (False, True))):
+        assert np.array_equal(t.lo, lo) and np.array_equal(t.hi, hi) and np.array_equal(t.periodic, periodic)
+
+
 def test_neighbour_table_product_choice_and_its_refusal():
     from mitsuba_btf.directions import curet_conditions, hemisphere_grid
     from mitsuba_btf.plugin.lookup import ProductTable, SettingTable, build_neighbour_table
