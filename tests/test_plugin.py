@@ -1278,6 +1278,10 @@ def test_tables_tile_exactly_the_domain_of_their_queries():
                                 (product.views, (0, -180), (90, 180), (False, True)),
                                 (product.lights, (0, -180), (90, 180), (False, True))):
         assert np.array_equal(t.lo, lo) and np.array_equal(t.hi, hi) and np.array_equal(t.periodic, periodic)
+    # The tables carry the β they were built with (the product lookup weighs its pairs with it).
+    for kw in ({}, {"isotropic": True}):
+        assert build_neighbour_table(curet_conditions(), 4, beta=2.5, exact=False, **kw).beta == 2.5
+    assert build_neighbour_table(regular_grid(2, 4), 4, beta=2.5).beta == 2.5
 
 
 def test_neighbour_table_product_choice_and_its_refusal():
