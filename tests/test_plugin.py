@@ -1284,6 +1284,22 @@ def test_tables_tile_exactly_the_domain_of_their_queries():
     assert build_neighbour_table(regular_grid(2, 4), 4, beta=2.5).beta == 2.5
 
 
+def test_neighbour_table_defaults_and_the_canonical_tables_cells():
+    """M = 4 by default; the canonical 3-D table halves the azimuth cells (its view azimuth spans
+    180°), at least one, always a whole number."""
+    from mitsuba_btf.directions import curet_conditions
+    from mitsuba_btf.plugin.lookup import build_neighbour_table, neighbour_recall
+    S = curet_conditions()
+    assert build_neighbour_table(S, exact=False).m == 4 and build_neighbour_table(regular_grid(2, 4)).m == 4
+    for n_phi, cells in ((24, 12), (5, 2), (3, 1), (2, 1), (1, 1)):
+        t = build_neighbour_table(S, 4, isotropic=True, n_theta=3, n_phi=n_phi, exact=False).table
+        assert tuple(t.n) == (3, cells, 3) and t.n.dtype == np.int64, n_phi
+    # An odd azimuth count still gives cells that tile the domain: the exact table stays exact.
+    Q = _queries(np.random.default_rng(23), 1000)
+    t = build_neighbour_table(S, 4, isotropic=True, n_theta=3, n_phi=5, exact=True)
+    assert neighbour_recall(t, S, Q) == 1.0
+
+
 def test_neighbour_table_product_choice_and_its_refusal():
     from mitsuba_btf.directions import curet_conditions, hemisphere_grid
     from mitsuba_btf.plugin.lookup import ProductTable, SettingTable, build_neighbour_table
