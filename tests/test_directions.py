@@ -83,10 +83,15 @@ def test_regular_grid():
         d.parse_grid("25x41")
 
 
+def _random_settings(rng, n):
+    return np.column_stack([rng.uniform(0, 89, n), rng.uniform(-180, 180, n),
+                            rng.uniform(0, 89, n), rng.uniform(-180, 180, n)])
+
+
 def test_eq6_symmetry_and_wraparound():
     rng = np.random.default_rng(2)
-    a = np.column_stack([rng.uniform(0, 89, 50), rng.uniform(-180, 180, 50), rng.uniform(0, 89, 50), rng.uniform(-180, 180, 50)])
-    b = np.column_stack([rng.uniform(0, 89, 50), rng.uniform(-180, 180, 50), rng.uniform(0, 89, 50), rng.uniform(-180, 180, 50)])
+    a = _random_settings(rng, 50)
+    b = _random_settings(rng, 50)
     assert np.allclose(d.setting_distance(a, b, 2.0), d.setting_distance(b, a, 2.0))
     assert np.allclose(d.setting_distance(a, a), 0)
     # 350° and 10° are 20° apart.
@@ -145,11 +150,6 @@ def test_eq7_reflection_case():
     # A plain rotation needs no reflection.
     dist2, r2, refl2 = d.isotropic_distance(c1, d.rotate_setting(c1, 100.0))
     assert not refl2 and dist2 < 1e-9 and np.isclose(r2, -100.0)
-
-
-def _random_settings(rng, n):
-    return np.column_stack([rng.uniform(0, 89, n), rng.uniform(-180, 180, n),
-                            rng.uniform(0, 89, n), rng.uniform(-180, 180, n)])
 
 
 def _eq6_reference(c1, c2, beta):
