@@ -1185,19 +1185,13 @@ def _bound_cases():
     }
 
 
-@pytest.mark.parametrize("case", ["one_azimuth_cell", "hemisphere", "many_neighbours", "weighted_4d", "box_3d"])
-def test_candidate_rows_hold_what_the_bound_admits_and_no_more(case):
-    """Each cell's row against the module's bound written here in float64: every point with
-    lo <= U (U the M-th smallest hi) is in it, and none beyond U plus the float32 slack; rows in
-    increasing order, padded with the sentinel, k the longest row (at least M)."""
-    from mitsuba_btf.directions import wrap_deg
-    from mitsuba_btf.plugin.lookup import _SLACK, build_candidate_table
-    pts, lo, hi, n, periodic, w, m = _bound_cases()[case]
-    t = build_candidate_table(pts, m, lo, hi, n, periodic, w, exact=True)
-    centres, half = _cell_boxes(lo, hi, n)
-    assert np.array_equal(t.cell_index(centres), np.arange(len(centres)))
-    assert t.exact and t.m == m and t.n.dtype == np.int64 and t.cand.dtype == np.int32
-    assert np.allclose(t.points, np.where(periodic, wrap_deg(pts), pts))  # azimuths into (-180, 180]
+def _assert_rows_hold_the_bound(t, pts, periodic, w, m):
+    """Each row of ``t`` against the bound in float64 over the table's own cells (``t.lo``, ``t.hi``,
+    ``t.n``): every point with lo <= U (U the M-th smallest hi) in it, none beyond U plus the slack;
+    rows in increasing order, padded with the sentinel, k the longest row (at least M)."""
+    from mitsuba_btf.plugin.lookup import _SLACK
+    centres, half = _cell_boxes(t.lo, t.hi, t.n)
+    assert len(centres) == len(t.cand)
     P, longest = len(pts), 0
     for c, row in zip(centres, t.cand):
         near, far = _box_distances(c, half, pts, np.asarray(periodic), w)
@@ -1208,6 +1202,22 @@ def test_candidate_rows_hold_what_the_bound_admits_and_no_more(case):
         assert set(must) <= set(got) <= set(may), (c, sorted(set(must) - set(got)), sorted(set(got) - set(may)))
         longest = max(longest, len(got))
     assert t.k == max(longest, m)
+
+
+@pytest.mark.parametrize("case", ["one_azimuth_cell", "hemisphere", "many_neighbours", "weighted_4d", "box_3d"])
+def test_candidate_rows_hold_what_the_bound_admits_and_no_more(case):
+    """Each cell's row against the module's bound written here in float64: every point with
+    lo <= U (U the M-th smallest hi) is in it, and none beyond U plus the float32 slack; rows in
+    increasing order, padded with the sentinel, k the longest row (at least M)."""
+    from mitsuba_btf.directions import wrap_deg
+    from mitsuba_btf.plugin.lookup import build_candidate_table
+    pts, lo, hi, n, periodic, w, m = _bound_cases()[case]
+    t = build_candidate_table(pts, m, lo, hi, n, periodic, w, exact=True)
+    assert np.array_equal(t.n, n) and np.array_equal(t.lo, lo) and np.array_equal(t.hi, hi)
+    assert np.array_equal(t.cell_index(_cell_boxes(lo, hi, n)[0]), np.arange(len(t.cand)))
+    assert t.exact and t.m == m and t.n.dtype == np.int64 and t.cand.dtype == np.int32
+    assert np.allclose(t.points, np.where(periodic, wrap_deg(pts), pts))  # azimuths into (-180, 180]
+    _assert_rows_hold_the_bound(t, pts, periodic, w, m)
 
 
 @pytest.mark.parametrize("case", ["one_azimuth_cell", "hemisphere", "many_neighbours", "weighted_4d", "box_3d"])
@@ -1288,16 +1298,32 @@ def test_neighbour_table_defaults_and_the_canonical_tables_cells():
     """M = 4 by default; the canonical 3-D table halves the azimuth cells (its view azimuth spans
     180°), at least one, always a whole number."""
     from mitsuba_btf.directions import curet_conditions
-    from mitsuba_btf.plugin.lookup import build_neighbour_table, neighbour_recall
+    from mitsuba_btf.plugin.lookup import build_neighbour_table, canonical_coords, neighbour_recall
     S = curet_conditions()
     assert build_neighbour_table(S, exact=False).m == 4 and build_neighbour_table(regular_grid(2, 4)).m == 4
     for n_phi, cells in ((24, 12), (5, 2), (3, 1), (2, 1), (1, 1)):
         t = build_neighbour_table(S, 4, isotropic=True, n_theta=3, n_phi=n_phi, exact=False).table
         assert tuple(t.n) == (3, cells, 3) and t.n.dtype == np.int64, n_phi
-    # An odd azimuth count still gives cells that tile the domain: the exact table stays exact.
+    # An odd azimuth count still gives cells that tile the domain: the exact table stays exact, and
+    # each row holds what the bound over the table's own (whole) cells admits.
     Q = _queries(np.random.default_rng(23), 1000)
     t = build_neighbour_table(S, 4, isotropic=True, n_theta=3, n_phi=5, exact=True)
     assert neighbour_recall(t, S, Q) == 1.0
+    beta = 2.0
+    t = build_neighbour_table(S, 3, beta=beta, isotropic=True, n_theta=4, n_phi=7, exact=True).table
+    assert tuple(t.n) == (4, 3, 4)
+    _assert_rows_hold_the_bound(t, canonical_coords(S), (False, False, False), (1.0, beta / (1 + beta), beta), 3)
+
+
+def test_candidate_rows_admit_what_lies_within_the_slack_of_the_bound():
+    """The slack is in radians of the weighted distance: a point just inside it is a candidate, one
+    just past it is not (one cell, M = 1, the bound U the far side of the point at its centre)."""
+    from mitsuba_btf.plugin.lookup import _SLACK, build_candidate_table
+    w = 4.0  # distance 2 |Δ| (radians): U = 2 · 5° = 10°, a point at 10° + x lies 2 x from the box
+    x = np.degrees(np.radians(10.0) + np.array([0.5, 2.0]) * _SLACK) / 2.0
+    pts = np.array([[5.0], [10.0 + x[0]], [10.0 + x[1]]])
+    t = build_candidate_table(pts, 1, (0.0,), (10.0,), (1,), (False,), (w,), exact=True)
+    assert list(t.cand[0][t.cand[0] < 3]) == [0, 1]
 
 
 def test_neighbour_table_product_choice_and_its_refusal():
