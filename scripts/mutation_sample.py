@@ -90,14 +90,16 @@ def estimate(results: dict[str, str], sample: list[str], unchecked: list[str]) -
     # Each sampled mutant stands for len(stratum) / len(done) of the stratum.
     f = len(stratum) / len(done) if done else 0.0
     tested = t_c + f * t_s
-    lo, hi = wilson(k_s, t_s)
+    # A sample holding the whole stratum is a census: no sampling error is left.
+    census = bool(stratum) and len(done) == len(stratum) and t_s > 0
+    lo, hi = (k_s / t_s, k_s / t_s) if census else wilson(k_s, t_s)
     rate = (k_c + f * k_s) / tested if tested else float("nan")
     low = (k_c + f * t_s * lo) / tested if tested else float("nan")
     high = (k_c + f * t_s * hi) / tested if tested else float("nan")
     # Mutants neither tested nor in the stratum (a stratum narrowed by patterns) are left out.
     left_out = sum(v == "not checked" for k, v in results.items() if k not in stratum)
     return dict(killed_exact=k_c, tested_exact=t_c, stratum=len(stratum), sampled=len(done), left_out=left_out,
-                killed_sampled=k_s, tested_sampled=t_s, rate=rate, low=low, high=high)
+                killed_sampled=k_s, tested_sampled=t_s, rate=rate, low=low, high=high, census=census)
 
 
 def merge(kept: dict[str, str], run: dict[str, str]) -> dict[str, str]:
@@ -153,8 +155,9 @@ def main(argv: list[str]) -> int:
                    "MISSES" if e["high"] < target / 100 else "undecided (the interval holds the target)")
         where = ("the whole scope" if not e["left_out"] else
                  f"the tested mutants and the sampled stratum ({e['left_out']} untested outside it left out)")
-        print(f"   estimated over {where}: {100 * e['rate']:.1f} % killed "
-              f"(95 % interval {100 * e['low']:.1f}-{100 * e['high']:.1f} %), target {target:g} %: {verdict}")
+        spread = ("every mutant of the stratum run: exact" if e["census"] else
+                  f"95 % interval {100 * e['low']:.1f}-{100 * e['high']:.1f} %")
+        print(f"   estimated over {where}: {100 * e['rate']:.1f} % killed ({spread}), target {target:g} %: {verdict}")
         return 1 if verdict == "MISSES" else 0
     if cmd == "merge":
         m = merge(read_results(args[0]), read_results(args[1]))

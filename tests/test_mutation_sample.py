@@ -157,3 +157,22 @@ def test_patterns_narrow_the_stratum_and_the_estimate_names_what_it_leaves_out(m
     # Without patterns, the same call draws from every unchecked mutant.
     assert len(ms.draw(results | {n: "not checked" for n in sample}, 1000, 0)[1]) == 100
     assert ms.main(["draw", str(res), "8"]) == 2
+
+
+def test_a_sample_of_the_whole_stratum_is_exact(ms, tmp_path, capsys):
+    """Every mutant of the stratum run: the figure is a count, so its interval is the point; one
+    mutant short, the Wilson interval returns."""
+    results = {f"a{i}": "killed" for i in range(50)}
+    unchecked = [f"u{i}" for i in range(20)]
+    results |= {k: ("survived" if i < 2 else "killed") for i, k in enumerate(unchecked)}
+    e = ms.estimate(results, unchecked, unchecked)
+    assert e["census"] and e["rate"] == e["low"] == e["high"] == pytest.approx(68 / 70)
+    part = ms.estimate(results | {"u19": "not checked"}, unchecked, unchecked)
+    assert not part["census"] and part["low"] < part["rate"] < part["high"]
+    res = tmp_path / "results.txt"
+    res.write_text("".join(f"    {k}: {v}\n" for k, v in results.items()))
+    (tmp_path / "sample.txt").write_text("\n".join(unchecked))
+    (tmp_path / "unchecked.txt").write_text("\n".join(unchecked))
+    assert ms.main(["estimate", str(res), str(tmp_path), "97"]) == 0
+    out = capsys.readouterr().out
+    assert "97.1 % killed (every mutant of the stratum run: exact), target 97 %: meets" in out
