@@ -1292,6 +1292,11 @@ def test_tables_tile_exactly_the_domain_of_their_queries():
     for kw in ({}, {"isotropic": True}):
         assert build_neighbour_table(curet_conditions(), 4, beta=2.5, exact=False, **kw).beta == 2.5
     assert build_neighbour_table(regular_grid(2, 4), 4, beta=2.5).beta == 2.5
+    # The flag is a bool, as the dataclass says, whichever table is built.
+    from mitsuba_btf.directions import curet_conditions
+    S = curet_conditions()
+    assert build_neighbour_table(S, 4, exact=False).isotropic is False
+    assert build_neighbour_table(S, 4, isotropic=True, exact=False).isotropic is True
 
 
 def test_neighbour_table_defaults_and_the_canonical_tables_cells():
@@ -1324,6 +1329,11 @@ def test_candidate_rows_admit_what_lies_within_the_slack_of_the_bound():
     pts = np.array([[5.0], [10.0 + x[0]], [10.0 + x[1]]])
     t = build_candidate_table(pts, 1, (0.0,), (10.0,), (1,), (False,), (w,), exact=True)
     assert list(t.cand[0][t.cand[0] < 3]) == [0, 1]
+    # A bound well under a degree: U = 0.5° (a cell 1° wide), a point 0.4° from the box is admitted,
+    # one 0.6° away is not; a point inside the box is at distance 0.
+    pts = np.array([[0.5], [1.4], [1.6], [0.9]])
+    t = build_candidate_table(pts, 1, (0.0,), (1.0,), (1,), (False,), (1.0,), exact=True)
+    assert list(t.cand[0][t.cand[0] < 4]) == [0, 1, 3]
 
 
 def test_neighbour_table_product_choice_and_its_refusal():
