@@ -39,3 +39,10 @@ def eval_one_query_at_a_time(bsdf, uv, wi, wo):
         si.sh_frame = mi.Frame3f(mi.Vector3f(0, 0, 1))
         out.append(np.array(bsdf.eval(mi.BSDFContext(), si, mi.Vector3f(*wo[i]))).ravel()[:3])
     return np.array(out)
+
+
+def random_settings(rng, n):
+    """``n`` settings ``(θv, φv, θl, φl)`` in degrees, drawn uniformly (θ below 89°), ``(n, 4)``."""
+    import numpy as np
+    return np.column_stack([rng.uniform(0, 89, n), rng.uniform(-180, 180, n),
+                            rng.uniform(0, 89, n), rng.uniform(-180, 180, n)])

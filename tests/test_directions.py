@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from conftest import random_settings
 from mitsuba_btf import directions as d
 
 
@@ -83,15 +84,10 @@ def test_regular_grid():
         d.parse_grid("25x41")
 
 
-def _random_settings(rng, n):
-    return np.column_stack([rng.uniform(0, 89, n), rng.uniform(-180, 180, n),
-                            rng.uniform(0, 89, n), rng.uniform(-180, 180, n)])
-
-
 def test_eq6_symmetry_and_wraparound():
     rng = np.random.default_rng(2)
-    a = _random_settings(rng, 50)
-    b = _random_settings(rng, 50)
+    a = random_settings(rng, 50)
+    b = random_settings(rng, 50)
     assert np.allclose(d.setting_distance(a, b, 2.0), d.setting_distance(b, a, 2.0))
     assert np.allclose(d.setting_distance(a, a), 0)
     # 350° and 10° are 20° apart.
@@ -173,9 +169,9 @@ def _eq8_reference(target, settings, m, beta, gamma, distance):
 
 def test_eq8_weights_match_the_formula_written_from_its_definition():
     rng = np.random.default_rng(11)
-    settings = _random_settings(rng, 40)
+    settings = random_settings(rng, 40)
     for m, beta, gamma in ((4, 1.0, 8.0), (1, 2.5, 3.0), (7, 0.4, 20.0), (40, 1.0, 0.5)):
-        targets = _random_settings(rng, 5)
+        targets = random_settings(rng, 5)
         idx, w, dist = d.eq8_weights(targets, settings, m=m, beta=beta, gamma=gamma)
         assert idx.shape == w.shape == dist.shape == (5, m)
         for t, i_row, w_row, d_row in zip(targets, idx, w, dist):
@@ -191,7 +187,7 @@ def test_eq8_weights_match_the_formula_written_from_its_definition():
 
 def test_eq8_weights_clip_m_break_ties_low_and_survive_a_large_gamma():
     rng = np.random.default_rng(12)
-    settings = _random_settings(rng, 6)
+    settings = random_settings(rng, 6)
     t = settings[2] + 1.0
     assert d.eq8_weights(t, settings, m=0)[0].shape == (1, 1)        # at least one neighbour
     idx, w, _ = d.eq8_weights(t, settings, m=99)                      # at most all of them
@@ -210,13 +206,13 @@ def test_eq8_weights_clip_m_break_ties_low_and_survive_a_large_gamma():
 
 def test_eq8_weights_isotropic_use_eq7_minimised_by_brute_force():
     rng = np.random.default_rng(13)
-    settings = _random_settings(rng, 10)
+    settings = random_settings(rng, 10)
     beta = 1.7
 
     def eq7(c1, c2, b):
         return _brute_iso(c1, c2, b)[0]
 
-    for t in _random_settings(rng, 2):
+    for t in random_settings(rng, 2):
         idx, w, dist = d.eq8_weights(t, settings, m=4, beta=beta, gamma=8.0, isotropic=True)
         ri, rw, rd = _eq8_reference(t, settings, 4, beta, 8.0, eq7)
         assert list(idx[0]) == ri

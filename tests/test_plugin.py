@@ -7,7 +7,7 @@ import pytest
 import mitsuba_btf as mb
 import mitsuba as mi
 import drjit as dr
-from conftest import eval_one_query_at_a_time
+from conftest import eval_one_query_at_a_time, random_settings
 from mitsuba_btf.directions import angles_to_vector, eq8_weights, regular_grid
 from mitsuba_btf.io.btf import BTF
 from mitsuba_btf.materials import Material
@@ -134,11 +134,6 @@ def _const_btf(path, S, rng):
     return c
 
 
-def _queries(rng, n):
-    return np.column_stack([rng.uniform(0, 89, n), rng.uniform(-180, 180, n),
-                            rng.uniform(0, 89, n), rng.uniform(-180, 180, n)])
-
-
 def _ubo_like():
     """Every view with every light of UBO2003's 81 directions (θ rings 0..75°): 6561 settings."""
     rings = [(0, 1), (15, 6), (30, 12), (45, 18), (60, 20), (75, 24)]
@@ -153,10 +148,10 @@ def test_eq8_weights_match_brute_force(tmp_path, name):
     from mitsuba_btf.directions import curet_conditions
     rng = np.random.default_rng(3)
     S = {"grid": regular_grid(2, 4), "curet": curet_conditions(),
-         "random": _queries(rng, 250)}[name]
+         "random": random_settings(rng, 250)}[name]
     c = _const_btf(tmp_path / "const.btf", S, rng)
     n = 400
-    Q = _queries(rng, n)
+    Q = random_settings(rng, n)
     for m, gamma in ((4, 8.0), (2, 3.0), (1, 8.0)):
         b = mi.load_dict({"type": "btf", "filename": str(tmp_path / "const.btf"), "m": m, "gamma": gamma,
                           **({"exact": True} if name == "random" else {})})
@@ -181,7 +176,7 @@ def test_btf_image_has_the_plugins_modes_and_default(tmp_path):
     S = regular_grid(2, 4)
     _const_btf(tmp_path / "g.btf", S, rng)
     btf = BTF.open(tmp_path / "g.btf")
-    Q = _queries(rng, 40)
+    Q = random_settings(rng, 40)
     wv, wl = angles_to_vector(Q[:, 0], Q[:, 1]), angles_to_vector(Q[:, 2], Q[:, 3])
     uv = np.full((len(Q), 2), 0.5)
     raw = np.array([btf.image_at(i).mean() for i in range(len(S))])
@@ -230,7 +225,7 @@ def _table_case(name):
         turned[:, [1, 3]] = np.mod(turned[:, [1, 3]], 360.0)  # azimuths written in [0, 360)
         return turned, False
     sets = {"curet": curet_conditions, "grid": lambda: regular_grid(3, 8), "ubo": _ubo_like,
-            "irregular": lambda: _queries(np.random.default_rng(10), 300)}
+            "irregular": lambda: random_settings(np.random.default_rng(10), 300)}
     return sets[name.removesuffix("_iso")](), name.endswith("_iso")
 
 
@@ -242,7 +237,7 @@ def test_candidate_tables_are_exact_against_brute_force(case, m):
     from mitsuba_btf.plugin.lookup import (ProductTable, brute_force_neighbours, build_neighbour_table,
                                            neighbour_recall, table_neighbours)
     S, iso = _table_case(case)
-    Q = _queries(np.random.default_rng(9), 3000)
+    Q = random_settings(np.random.default_rng(9), 3000)
     t = build_neighbour_table(S, m, isotropic=iso, exact=True)
     assert isinstance(t, ProductTable) == (len(S) in (576, 6561) and not iso)
     assert t.k <= 130 or len(S) != 205  # the turned azimuths do not widen CUReT's cells
@@ -277,7 +272,7 @@ def test_candidate_tables_bound_matters():
     """Cells holding only the M settings nearest their centre are not exact."""
     from mitsuba_btf.directions import curet_conditions
     from mitsuba_btf.plugin.lookup import build_neighbour_table, neighbour_recall
-    Q = _queries(np.random.default_rng(9), 3000)
+    Q = random_settings(np.random.default_rng(9), 3000)
     approx = build_neighbour_table(curet_conditions(), 4, exact=False)
     assert approx.k == 4 and neighbour_recall(approx, curet_conditions(), Q) < 0.8
 
@@ -345,8 +340,7 @@ def test_quadrilinear_between_grid_nodes_matches_an_independent_reference(tmp_pa
     bsdf = mi.load_dict({"type": "btf", "filename": str(tmp_path / "q.btf"), "interpolation": "quadrilinear",
                          "filter": "nearest"})
     n = 300
-    q = np.stack([rng.uniform(0, 89, n), rng.uniform(-180, 180, n), rng.uniform(0, 89, n),
-                  rng.uniform(-180, 180, n)], 1)
+    q = random_settings(rng, n)
     r, c = rng.integers(0, 8, n), rng.integers(0, 8, n)
     uv = np.stack([(c + 0.5) / 8, (r + 0.5) / 8], 1)
     v = _eval(bsdf, uv, angles_to_vector(q[:, 0], q[:, 1]), angles_to_vector(q[:, 2], q[:, 3]))
@@ -687,7 +681,7 @@ def _eq7_texel(r, c, n, pv_q, pl_q, pl_j, refl_j):
     return row, col
 
 
-def _eq7_queries(rng, n, k):
+def _eq7random_settings(rng, n, k):
     """``k`` queries at texel centres of an ``n`` × ``n`` image, light azimuths in multiples of 90°,
     the view on either side of the light: ``(r, c, pl, pv, wi, wo)``."""
     r, c = rng.integers(0, n, k), rng.integers(0, n, k)
@@ -719,7 +713,7 @@ def test_rotate_texels_reads_where_eq7_puts_the_query(tmp_path, props):
     textured = _product_btf(tmp_path / "tex.btf", st, tex)
     flat = _product_btf(tmp_path / "flat.btf", st, np.ones_like(tex))
     k = 600
-    r, c, pl_q, pv_q, wi, wo = _eq7_queries(rng, n, k)
+    r, c, pl_q, pv_q, wi, wo = _eq7random_settings(rng, n, k)
     # Whole-tile offsets: the texture repeats, so they change no texel (and exercise the wrapping).
     uv = np.stack([(c + 0.5) / n, (r + 0.5) / n], 1) + rng.integers(-3, 4, (k, 2))
     got = _texture_ratio(textured, flat, {"filter": "nearest", "rotate_texels": True, **props}, uv, wi, wo)
@@ -946,7 +940,7 @@ def test_tables_and_brute_force_agree_in_order_with_ties_to_the_lower_index():
     from mitsuba_btf.directions import curet_conditions
     from mitsuba_btf.plugin.lookup import brute_force_neighbours, build_neighbour_table, table_neighbours
     rng = np.random.default_rng(16)
-    Q = _queries(rng, 400)
+    Q = random_settings(rng, 400)
     # exact=True: the doubled set is past the size where an exact table is the default.
     for S, kw in ((curet_conditions(), {"exact": True}), (_reduced_settings(), {"isotropic": True, "beta": 2.0}),
                   (regular_grid(2, 4), {})):
@@ -973,7 +967,7 @@ def test_reduced_isotropic_btf_blends_its_eq7_nearest(tmp_path):
     for i, s in enumerate(S):
         btf.write(i, np.full((2, 2, 1), c[i] * np.cos(np.radians(s[2])), np.float32))
     n = 400
-    Q = _queries(rng, n)
+    Q = random_settings(rng, n)
     uv, wi, wo = rng.uniform(0, 1, (n, 2)), angles_to_vector(Q[:, 0], Q[:, 1]), angles_to_vector(Q[:, 2], Q[:, 3])
     b = mi.load_dict({"type": "btf", "filename": str(tmp_path / "iso.btf"), "beta": 2.0, "gamma": 5.0})
     assert "isotropic=True" in b.to_string()
@@ -999,7 +993,7 @@ def test_rotate_texels_reads_each_nearest_image_in_its_own_frame(tmp_path):
     textured = _product_btf(tmp_path / "tex.btf", st, tex)
     flat = _product_btf(tmp_path / "flat.btf", st, np.ones_like(tex))
     k = 600
-    r, c, pl_q, pv_q, wi, wo = _eq7_queries(rng, n, k)
+    r, c, pl_q, pv_q, wi, wo = _eq7random_settings(rng, n, k)
     uv = np.stack([(c + 0.5) / n, (r + 0.5) / n], 1)
     # isotropic=true: these settings cover the azimuths, so Eq. 7 is not the default for them.
     opts = {"filter": "nearest", "interpolation": "nearest", "rotate_texels": True, "isotropic": True}
@@ -1128,7 +1122,7 @@ def test_beta_reaches_the_4d_search_and_tables():
     from mitsuba_btf.directions import curet_conditions
     from mitsuba_btf.plugin.lookup import brute_force_neighbours, build_neighbour_table, table_neighbours
     S = curet_conditions()
-    Q = _queries(np.random.default_rng(21), 500)
+    Q = random_settings(np.random.default_rng(21), 500)
     b2 = brute_force_neighbours(S, Q, 4, 2.0)
     assert not np.array_equal(b2, brute_force_neighbours(S, Q, 4, 1.0))
     assert np.array_equal(table_neighbours(build_neighbour_table(S, 4, beta=2.0, exact=True), Q), b2)
@@ -1140,7 +1134,7 @@ def test_neighbour_recall_is_the_share_of_queries_with_all_m_right():
     from mitsuba_btf.directions import curet_conditions
     from mitsuba_btf.plugin.lookup import brute_force_neighbours, build_neighbour_table, neighbour_recall, table_neighbours
     S = curet_conditions()
-    Q = _queries(np.random.default_rng(22), 400)
+    Q = random_settings(np.random.default_rng(22), 400)
     t = build_neighbour_table(S, 4, exact=False)
     got, true = table_neighbours(t, Q), brute_force_neighbours(S, Q, 4)
     share = np.mean([set(g) == set(b) for g, b in zip(got.tolist(), true.tolist())])
@@ -1275,13 +1269,14 @@ def test_tables_are_exact_on_the_ranges_own_ends(case):
     assert np.allclose(np.sort(dist(got), axis=1), np.sort(dist(true), axis=1), rtol=0, atol=1e-9)
 
 
-def test_tables_tile_exactly_the_domain_of_their_queries():
+def test_tables_tile_exactly_the_domain_of_theirrandom_settings():
     """Each table's cells span its coordinates' whole range and no more (a cell beyond it, or a range
     short of it, leaves queries outside every cell's box, where the bound does not hold)."""
     from mitsuba_btf.directions import curet_conditions
     from mitsuba_btf.plugin.lookup import build_neighbour_table
-    four = build_neighbour_table(curet_conditions(), 4, exact=True).table
-    three = build_neighbour_table(curet_conditions(), 4, isotropic=True, exact=True).table
+    S = curet_conditions()
+    four = build_neighbour_table(S, 4, exact=True).table
+    three = build_neighbour_table(S, 4, isotropic=True, exact=True).table
     product = build_neighbour_table(regular_grid(2, 4), 4)
     for t, lo, hi, periodic in ((four, (0, -180, 0, -180), (90, 180, 90, 180), (False, True, False, True)),
                                 (three, (0, 0, 0), (90, 180, 90), (False, False, False)),
@@ -1290,11 +1285,9 @@ def test_tables_tile_exactly_the_domain_of_their_queries():
         assert np.array_equal(t.lo, lo) and np.array_equal(t.hi, hi) and np.array_equal(t.periodic, periodic)
     # The tables carry the β they were built with (the product lookup weighs its pairs with it).
     for kw in ({}, {"isotropic": True}):
-        assert build_neighbour_table(curet_conditions(), 4, beta=2.5, exact=False, **kw).beta == 2.5
+        assert build_neighbour_table(S, 4, beta=2.5, exact=False, **kw).beta == 2.5
     assert build_neighbour_table(regular_grid(2, 4), 4, beta=2.5).beta == 2.5
     # The flag is a bool, as the dataclass says, whichever table is built.
-    from mitsuba_btf.directions import curet_conditions
-    S = curet_conditions()
     assert build_neighbour_table(S, 4, exact=False).isotropic is False
     assert build_neighbour_table(S, 4, isotropic=True, exact=False).isotropic is True
 
@@ -1311,7 +1304,7 @@ def test_neighbour_table_defaults_and_the_canonical_tables_cells():
         assert tuple(t.n) == (3, cells, 3) and t.n.dtype == np.int64, n_phi
     # An odd azimuth count still gives cells that tile the domain: the exact table stays exact, and
     # each row holds what the bound over the table's own (whole) cells admits.
-    Q = _queries(np.random.default_rng(23), 1000)
+    Q = random_settings(np.random.default_rng(23), 1000)
     t = build_neighbour_table(S, 4, isotropic=True, n_theta=3, n_phi=5, exact=True)
     assert neighbour_recall(t, S, Q) == 1.0
     beta = 2.0
