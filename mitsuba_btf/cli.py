@@ -132,9 +132,11 @@ def _cmd_validate(args) -> int:
 def _cmd_import(args) -> int:
     from .io.samples import import_curet, import_light_list, load_sample_set
     if args.layout == "curet":
+        if args.encoding is not None:
+            raise InputError(None, "applies to the lights layout (CUReT's bitmaps are sRGB)", param="encoding")
         out = import_curet(args.folder, args.out)
     else:
-        out = import_light_list(args.folder, args.lights, args.out)
+        out = import_light_list(args.folder, args.lights, args.out, encoding=args.encoding or "linear")
     s = load_sample_set(out, check_images=False)  # the importer has read every image
     print(f"wrote {out / 'samples.json'}: {len(s)} images")
     return 0
@@ -413,6 +415,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("folder")
     s.add_argument("--out", help="folder for samples.json (default: the input folder)")
     s.add_argument("--lights", help="light list file (default: lights.txt here or in the parent)")
+    s.add_argument("--encoding", choices=["linear", "srgb"], default=None,
+                   help="lights layout: how 8/16-bit pixel values relate to radiance (default linear: on a "
+                        "matte sphere's photos, photometric stereo fits linear values best; srgb decodes the "
+                        "sRGB curve)")
     s.set_defaults(fn=_cmd_import)
 
     s = sub.add_parser("capture", help="render a ground-truth sample set of a built-in material")

@@ -275,6 +275,30 @@ def setting_distance(c1, c2, beta: float = 1.0) -> np.ndarray:
     return np.sqrt(dv + beta * dl)
 
 
+def direction_distance(c1, c2, beta: float = 1.0) -> np.ndarray:
+    """``sqrt(∠(V1, V2)^2 + beta ∠(L1, L2)^2)``: Eq. 6 with the angles between the directions, in radians.
+
+    Eq. 6 measures differences of (polar, azimuth) coordinates, which near
+    the normal exaggerate: two lights 6° from the normal on opposite sides
+    are 12° apart, but 180° apart in azimuth.  This distance is the same
+    where the coordinates are fine, and true to the directions everywhere.
+
+    Parameters
+    ----------
+    c1, c2 : array_like, shape ``(..., 4)``
+        Settings in degrees; broadcast against each other.
+    beta : float
+        Relative weight of the light difference.
+    """
+    a, b = _as_settings(c1), _as_settings(c2)
+
+    def angle(x, y):
+        u, v = angles_to_vector(x[..., 0], x[..., 1]), angles_to_vector(y[..., 0], y[..., 1])
+        return np.arccos(np.clip(np.sum(u * v, axis=-1), -1.0, 1.0))
+
+    return np.sqrt(angle(a[..., :2], b[..., :2]) ** 2 + beta * angle(a[..., 2:], b[..., 2:]) ** 2)
+
+
 def covers_azimuths(settings, max_gap_deg: float = 90.0, min_theta_deg: float = 1.0) -> bool:
     """Whether the settings sample the whole circle of view and of light azimuths.
 
@@ -366,7 +390,7 @@ def isotropic_distance(c1, c2, beta: float = 1.0):
 
 
 def eq8_weights(target, settings, m: int = 4, beta: float = 1.0, gamma: float = 8.0,
-                isotropic: bool = False):
+                isotropic: bool = False, directions: bool = False):
     """Eq. 8 interpolation weights of the ``m`` stored settings nearest to each target.
 
     ``w_i = exp(-gamma * dist(C_T, C_i)) / sum_k exp(-gamma * dist(C_T, C_k))``
@@ -387,6 +411,9 @@ def eq8_weights(target, settings, m: int = 4, beta: float = 1.0, gamma: float = 
         Per radian (distances are in radians).
     isotropic : bool
         Eq. 7 distances (rotations about the normal and reflections) instead of Eq. 6.
+    directions : bool
+        :func:`direction_distance` (the angles between the directions) instead
+        of Eq. 6's coordinate differences; not with ``isotropic``.
 
     Returns
     -------
@@ -397,7 +424,11 @@ def eq8_weights(target, settings, m: int = 4, beta: float = 1.0, gamma: float = 
     t = np.atleast_2d(_as_settings(target))
     s = _as_settings(settings)
     m = int(min(max(m, 1), len(s)))
-    if isotropic:
+    if isotropic and directions:
+        raise ValueError("directions distances have no Eq. 7 form: give isotropic or directions, not both")
+    if directions:
+        d = direction_distance(t[:, None, :], s[None, :, :], beta)
+    elif isotropic:
         d = isotropic_distance(t[:, None, :], s[None, :, :], beta)[0]
     else:
         d = setting_distance(t[:, None, :], s[None, :, :], beta)

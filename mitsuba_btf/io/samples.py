@@ -130,7 +130,10 @@ def _looks_like_radians(settings: np.ndarray) -> bool:
 
 #: File names of the folders :func:`detect_layout` recognizes.
 CURET_NAME = re.compile(r"^(\d+)-(\d{3})\.(bmp|png|tif|tiff|exr)$", re.IGNORECASE)
-LIGHT_LIST_NAME = re.compile(r"^(.+)\.(\d+)\.(png|tif|tiff|bmp|exr|jpg)$", re.IGNORECASE)
+#: The image formats a light-list photo set may use (8/16-bit LDR through imageio, or EXR).
+LIGHT_LIST_SUFFIXES = "png|tga|tif|tiff|bmp|exr|jpg|jpeg"
+LIGHT_LIST_NAME = re.compile(rf"^(.+)\.(\d+)\.({LIGHT_LIST_SUFFIXES})$", re.IGNORECASE)
+LIGHT_LIST_MASK = re.compile(rf"^.+\.mask\.({LIGHT_LIST_SUFFIXES})$", re.IGNORECASE)
 
 
 def detect_layout(folder) -> str | None:
@@ -405,8 +408,11 @@ def read_light_list(path) -> np.ndarray:
 def import_light_list(folder, lights=None, out=None, encoding: str = "linear") -> Path:
     """Describe a fixed-frontal-camera photo set with a light list as a sample set.
 
-    Expects ``NAME.NN.png`` images (NN = the light's index in the list) and
-    optionally ``NAME.mask.png``.  The light list is found as ``lights.txt`` in
+    Expects ``NAME.NN.EXT`` images (NN = the light's index in the list, from
+    0; EXT any of PNG, TGA, TIFF, BMP, JPEG with 8 or 16 bits, or EXR) and
+    optionally ``NAME.mask.EXT``.  The list may hold more lights than there
+    are images: the images present name the lights they use, so a set with
+    some photos held out or discarded imports as it is.  The light list is found as ``lights.txt`` in
     the folder or its parent unless given.  Light vectors are taken in the
     camera frame x = right, y = up, z = toward the camera, which is the
     material frame for a frontal camera (checked on the gray sphere of the
@@ -433,16 +439,21 @@ def import_light_list(folder, lights=None, out=None, encoding: str = "linear") -
     L = read_light_list(lights)
     imgs, mask = [], None
     for f in sorted(folder.iterdir()):
-        if re.match(r"^.+\.mask\.(png|bmp|tif|tiff)$", f.name, re.IGNORECASE):
+        if LIGHT_LIST_MASK.match(f.name):
             mask = f
             continue
         m = LIGHT_LIST_NAME.match(f.name)
         if m:
             imgs.append((int(m.group(2)), f))
     if not imgs:
-        raise InputError(folder, "no images named NAME.NN.png")
-    if len(imgs) != len(L):
-        raise InputError(lights, f"{len(L)} lights but {len(imgs)} images in {folder}")
+        raise InputError(folder, "no images named NAME.NN.EXT (NN: the light's index; EXT: png, tga, tif, bmp, jpg, exr)")
+    if encoding not in ("linear", "srgb"):
+        raise InputError(None, f"must be 'linear' or 'srgb', got {encoding!r}", param="encoding")
+    seen: dict = {}
+    for idx, f in imgs:
+        if idx in seen:
+            raise InputError(f, f"light index {idx} is named twice (also {seen[idx].name})")
+        seen[idx] = f
     out = Path(out) if out else folder
     th, ph = vector_to_angles(L)
     entries = []

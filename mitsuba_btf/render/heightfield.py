@@ -43,8 +43,16 @@ def _grid_faces(rows: int, cols: int) -> np.ndarray:
     return np.stack([np.stack([b, c, d], 1), np.stack([b, d, a], 1)], 1).reshape(-1, 3)
 
 
-def heightfield_arrays(height: np.ndarray, border: int = 0):
+#: How a height-field mesh is extended past the patch (its ``border``): periodically, or by a
+#: flat floor at the field's lowest height, which casts no shadow onto the patch (a patch cut
+#: from a photo, whose surroundings are not known).
+EXTENSIONS = ("wrap", "lowest")
+
+
+def heightfield_arrays(height: np.ndarray, border: int = 0, extend: str = "wrap"):
     """Vertex positions, normals, texture coordinates and faces of a height-field mesh (numpy).
+
+    ``extend`` fills the ``border``: one of :data:`EXTENSIONS`.
 
     Returns
     -------
@@ -60,15 +68,21 @@ def heightfield_arrays(height: np.ndarray, border: int = 0):
     b = int(border)
     if b < 0:
         raise ValueError("border must be >= 0")
-    hp = np.pad(h, b, mode="wrap") if b else h
+    if extend not in EXTENSIONS:
+        raise ValueError(f"extend must be one of {', '.join(EXTENSIONS)}, got {extend!r}")
+    wrap = extend == "wrap"
+    hp = h if not b else np.pad(h, b, mode="wrap") if wrap else np.pad(h, b, constant_values=h.min())
     rows = np.arange(-b, H + b)
     cols = np.arange(-b, W + b)
     cc, rr = np.meshgrid(cols, rows)
     pos = np.stack([cc + 0.5, H - rr - 0.5, hp], axis=-1).reshape(-1, 3).astype(np.float32)
     uv = np.stack([(cc + 0.5) / W, (rr + 0.5) / H], axis=-1).reshape(-1, 2).astype(np.float32)
-    nrm = normals_from_height(h, periodic=True)
-    if b:
+    nrm = normals_from_height(h, periodic=wrap)
+    if b and wrap:
         nrm = np.pad(nrm, ((b, b), (b, b), (0, 0)), mode="wrap")
+    elif b:
+        inner, nrm = nrm, np.concatenate([np.zeros(hp.shape + (2,)), np.ones(hp.shape + (1,))], axis=-1)
+        nrm[b:b + H, b:b + W] = inner
     return pos, nrm.reshape(-1, 3), uv, _grid_faces(len(rows), len(cols))
 
 
@@ -87,7 +101,8 @@ def albedo_texture(albedo: np.ndarray, filter_type: str = "bilinear") -> dict:
             "filter_type": filter_type, "wrap_mode": "repeat"}
 
 
-def heightfield_mesh(height: np.ndarray, bsdf=None, border: int = 0, name: str = "heightfield"):
+def heightfield_mesh(height: np.ndarray, bsdf=None, border: int = 0, name: str = "heightfield",
+                     extend: str = "wrap"):
     """Build an ``mi.Mesh`` of a height field (see the module doc for the geometry).
 
     Parameters
@@ -98,7 +113,9 @@ def heightfield_mesh(height: np.ndarray, bsdf=None, border: int = 0, name: str =
         Any Mitsuba BSDF (a dict is loaded); default a 50 % ``diffuse``.  Use
         :func:`albedo_texture` to map an albedo onto one of its parameters.
     border : int
-        Texels of periodic extension on every side.
+        Texels of extension on every side.
+    extend : str
+        How the border continues the field (:data:`EXTENSIONS`).
 
     Returns
     -------
@@ -107,7 +124,7 @@ def heightfield_mesh(height: np.ndarray, bsdf=None, border: int = 0, name: str =
         texture coordinates.
     """
     import mitsuba as mi
-    pos, nrm, uv, faces = heightfield_arrays(height, border)
+    pos, nrm, uv, faces = heightfield_arrays(height, border, extend)
     props = mi.Properties()
     if bsdf is None:
         bsdf = {"type": "diffuse"}

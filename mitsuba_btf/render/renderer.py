@@ -99,12 +99,15 @@ class HeightFieldRenderer:
     indirect_every : int
         Every n-th sample of a pixel continues the path past the first
         vertex, with weight n (unbiased stratified splitting; 1 = all do).
+    extend : ``"wrap"`` | ``"lowest"``
+        How the border continues the height field
+        (:data:`~mitsuba_btf.render.heightfield.EXTENSIONS`).
     """
 
     def __init__(self, height, albedo=None, bsdf: dict | None = None, albedo_key: str = "reflectance",
                  border="auto", max_depth: int = 3, shadows: bool = True, interreflection: bool = True,
                  spp: int = 16, max_theta_deg: float = 81.0, indirect_every: int = 4,
-                 view_plane: bool = False):
+                 view_plane: bool = False, extend: str = "wrap"):
         import mitsuba as mi
         self.height = np.asarray(height, dtype=np.float32)
         self.H, self.W = self.height.shape
@@ -117,7 +120,7 @@ class HeightFieldRenderer:
         b = dict(bsdf) if bsdf is not None else {"type": "diffuse"}
         if albedo is not None:
             b[albedo_key] = albedo_texture(albedo)
-        self.mesh = heightfield_mesh(self.height, b, self.border)
+        self.mesh = heightfield_mesh(self.height, b, self.border, extend=extend)
         if max_depth < 2:
             raise ValueError("max_depth must be >= 2 (camera ray + one light path segment)")
         self.max_depth = int(max_depth)

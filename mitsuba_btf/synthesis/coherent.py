@@ -40,7 +40,8 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["exemplar_to_sample_coords", "gather", "coherent_image", "check_coords", "relight_ratio"]
+__all__ = ["exemplar_to_sample_coords", "gather", "coherent_image", "check_coords", "relight_ratio",
+           "identity_coords", "confidence_weights", "relit_gather"]
 
 #: Ratio floor, as a fraction of the sample template's mean: keeps shadowed template pixels from
 #: amplifying noise (a shadowed sample pixel is dark in the sample too).
@@ -76,6 +77,12 @@ def exemplar_to_sample_coords(coords: np.ndarray, exemplar_shape, crop=None) -> 
     r = y0 + (c[..., 0] + 0.5) * (h / He) - 0.5
     q = x0 + (c[..., 1] + 0.5) * (w / We) - 0.5
     return np.stack([r, q], axis=-1).astype(np.float32)
+
+
+def identity_coords(shape) -> np.ndarray:
+    """The map of a grid onto itself: ``(row, col)`` of every pixel, float32 ``(H, W, 2)``."""
+    r, c = np.meshgrid(np.arange(int(shape[0])), np.arange(int(shape[1])), indexing="ij")
+    return np.stack([r, c], axis=-1).astype(np.float32)
 
 
 def check_coords(coords: np.ndarray, sample_shape, where=None) -> np.ndarray:
@@ -150,6 +157,23 @@ def relight_confidence(sample_template: np.ndarray) -> np.ndarray:
     return np.maximum(s, 0) / (np.maximum(s, 0) + level)
 
 
+def confidence_weights(weights, confidences) -> list:
+    """Per-pixel blend weights ``w_m c_m(p) / Σ_n w_n c_n(p)`` (times ``Σ w``), ``(h, w)`` each.
+
+    Where every reference is unsure (``Σ w c`` near 0), the plain weights.
+    """
+    wc = [np.float32(w) * c for w, c in zip(weights, confidences)]
+    total = sum(wc)
+    norm = sum(np.float32(w) for w in weights)
+    return [np.where(total > 1e-6, x / np.maximum(total, 1e-12) * norm, np.float32(w)) for x, w in zip(wc, weights)]
+
+
+def relit_gather(reference: np.ndarray, coords: np.ndarray, target_template: np.ndarray,
+                 sample_template: np.ndarray) -> np.ndarray:
+    """``reference[coords[p]] · relight_ratio(T_T, T_m)[p]``: one reference moved to the target, ``(h, w, C)``."""
+    return gather(reference, coords) * relight_ratio(target_template, sample_template)[..., None]
+
+
 def coherent_image(references, weights, coords: np.ndarray, ratios=None, confidences=None) -> np.ndarray:
     """Eq. 8 blend of surface-plane ``references`` read through ``coords``.
 
@@ -173,12 +197,7 @@ def coherent_image(references, weights, coords: np.ndarray, ratios=None, confide
     """
     out = None
     if confidences is not None:
-        wc = [np.float32(w) * c for w, c in zip(weights, confidences)]
-        total = sum(wc)
-        norm = sum(np.float32(w) for w in weights)
-        # Where every reference is unsure, the plain weights.
-        weights = [np.where(total > 1e-6, x / np.maximum(total, 1e-12) * norm, np.float32(w))
-                   for x, w in zip(wc, weights)]
+        weights = confidence_weights(weights, confidences)
     for n, (ref, w) in enumerate(zip(references, weights)):
         v = gather(ref, coords) * (np.asarray(w, np.float32)[..., None] if np.ndim(w) else np.float32(w))
         if ratios is not None:

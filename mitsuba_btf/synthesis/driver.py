@@ -51,12 +51,13 @@ from ..surface import load_albedo, load_height
 from .blend import ImageResult, detect_regular_grid, quadrilinear_choices, synthesize_image
 from .blockcopy import BlockCopyParams, ReferenceIndex, chromaticity
 from .gloss import GlossLobe, fit_gloss_to_recovery, lobe_bsdf
-from .coherent import (RATIO_MAX, check_coords, coherent_image, exemplar_to_sample_coords, relight_confidence,
-                       relight_ratio)
+from .coherent import (RATIO_MAX, check_coords, coherent_image, confidence_weights,
+                       exemplar_to_sample_coords, identity_coords, relight_confidence, relight_ratio,
+                       relit_gather)
 from .reference import ReferenceChoice, choose_references, warp_reference
 from .options import (DEFAULT_CALIBRATION, DEFAULT_COLOUR_WEIGHT, DEFAULT_REFS, SynthesisOptions,  # noqa: F401
                       check_options)
-from .template import TemplateRenderer, template_seed
+from .template import TemplateRenderer, sink_outside, template_seed
 
 __all__ = ["SynthesisConfig", "Synthesizer", "synthesize_btf", "REGISTERED_SPATIAL_WEIGHT", "DEFAULT_COLOUR_WEIGHT",
            "DEFAULT_CALIBRATION", "DEFAULT_REFS", "calibrated_gain", "relight_gain", "load_height"]
@@ -106,6 +107,10 @@ class SynthesisConfig:
         The :class:`.gloss.GlossLobe` (as a dict) the templates are rendered
         with, over the albedo (``template_gloss`` resolved: fitted, given or
         none); None = Lambertian templates (the paper's).
+    layout : bool
+        Resolved ``layout_copy``: the layout rule is on (``coords`` is then
+        the map of the output texels onto the sample images, the identity
+        through the recovery's crop at the samples' own layout).
     calibration : float
         0 unless ``method="blockcopy"`` and ``relight``.
     calibration_level : str
@@ -138,6 +143,8 @@ class SynthesisConfig:
     coords: np.ndarray | None = None
     relight: bool = SynthesisOptions.relight
     coherence: float = SynthesisOptions.coherence
+    layout_copy: str = SynthesisOptions.layout_copy
+    layout: bool = False
     template_lobe: dict | None = None
     calibration: float = SynthesisOptions.calibration
     calibration_level: str = SynthesisOptions.calibration_level
@@ -180,16 +187,21 @@ class SynthesisConfig:
             h, a = _resample(h, a, int(o.size), height if isinstance(height, (str, os.PathLike)) else None)
         if o.method == "blockcopy" and o.coords is not None:
             src_map = _source_map(o.coords, o.recovered, samples, h.shape)
+        layout = _layout_applies(o, samples, h, src_map)
+        if layout and src_map is None:
+            src_map = _source_map(identity_coords(h.shape), o.recovered, samples, h.shape)
         lobe = _template_lobe(o.template_gloss, samples, o.recovered, template_albedo, o.method, o.relight)
         periodic = bool(samples.rectified and "capture" in samples.meta) if o.periodic is None else bool(o.periodic)
         calibration = float(o.calibration) if o.method == "blockcopy" and o.relight else 0.0
         return cls(samples=str(samples.root), height=h, albedo=a, settings=settings,
                    refs=int(o.refs), beta=float(o.beta), gamma=float(o.gamma),
-                   isotropic=bool(o.isotropic) and o.method != "coherent", interpolation=o.interpolation,
+                   isotropic=bool(o.isotropic) and o.method != "coherent" and not layout,
+                   interpolation=o.interpolation,
                    template_albedo=template_albedo, template_spp=int(o.template_spp),
                    block=_block_params(o, a, samples), registered=bool(o.registered), periodic=periodic,
                    seed=int(o.seed), resample=o.resample, irradiance=bool(o.irradiance), method=o.method,
                    coords=src_map, relight=bool(o.relight), coherence=float(o.coherence), template_lobe=lobe,
+                   layout_copy=o.layout_copy, layout=layout,
                    calibration=calibration, calibration_level=o.calibration_level if calibration else "absolute",
                    gain_max=float(o.gain_max), part_level=o.part_level)
 
@@ -213,6 +225,7 @@ class SynthesisConfig:
                   periodic=bool(p["periodic_samples"]), seed=int(p["seed"]), resample=p["resample"],
                   irradiance=bool(p["irradiance"]), method=p["method"], relight=bool(p["relight"]),
                   coherence=float(p.get("coherence", 0.0)), coords=coords,
+                  layout_copy=p.get("layout_copy", "off"), layout="layout_copy" in p,
                   template_lobe=p.get("template_lobe"), calibration=float(p.get("calibration", 0.0)),
                   calibration_level=p.get("calibration_level", "absolute"),
                   gain_max=float(p.get("gain_max", LEGACY_GAIN_MAX)), part_level=p.get("part_level", LEGACY_PART_LEVEL))
@@ -240,6 +253,7 @@ class SynthesisConfig:
                 **({} if self.template_lobe is None else {"template_lobe": dict(self.template_lobe)}),
                 **({} if self.calibration == 0 else {"calibration": float(self.calibration)}),
                 **({} if self.calibration_level == "absolute" else {"calibration_level": self.calibration_level}),
+                **({"layout_copy": self.layout_copy} if self.layout else {}),
                 # Present only where they differ from what BTFs made before them used.
                 **({} if self.gain_max == LEGACY_GAIN_MAX else {"gain_max": float(self.gain_max)}),
                 **({} if self.part_level == LEGACY_PART_LEVEL else {"part_level": self.part_level})}
@@ -306,11 +320,13 @@ class Synthesizer:
             if cfg.relight:  # the samples' own settings are rendered too (relighting templates)
                 maxt = max(maxt, float(np.max(self.samples.settings[:, [0, 2]])))
             lobe = cfg.template_lobe
-            self.templates = TemplateRenderer(cfg.height, cfg.albedo, cfg.template_albedo, cfg.template_spp,
+            self.templates = TemplateRenderer(self.template_height(), cfg.albedo, cfg.template_albedo, cfg.template_spp,
                                               max_theta_deg=max(maxt, 1.0),
                                               bsdf=None if lobe is None else lobe_bsdf(lobe),
                                               albedo_key="reflectance" if lobe is None else "diffuse_reflectance",
-                                              albedo_scale=1.0 if lobe is None else lobe["diffuse_scale"])
+                                              albedo_scale=1.0 if lobe is None else lobe["diffuse_scale"],
+                                              # A patch of non-periodic photos has no known surroundings.
+                                              extend="lowest" if cfg.layout and not cfg.periodic else "wrap")
         self.grid = detect_regular_grid(self.samples.settings) if cfg.interpolation == "quadrilinear" else None
         if cfg.interpolation == "quadrilinear" and self.grid is None:
             raise InputError(self.samples.root / "samples.json",
@@ -328,13 +344,29 @@ class Synthesizer:
         self._brightness: dict = {}
         self._level: float | None = None
 
+    def template_height(self) -> np.ndarray:
+        """The height field the templates render: ``cfg.height``, sunk outside the mask under the layout rule.
+
+        Under the layout rule every output texel has a sample pixel, and where
+        that pixel is outside the samples' mask the texel is no surface
+        (:func:`.template.sink_outside`).
+        """
+        if not self.cfg.layout or self.mask is None:
+            return self.cfg.height
+        c = np.rint(self.cfg.coords).astype(np.int64)
+        H, W = self.mask.shape
+        valid = self.mask[np.clip(c[..., 0], 0, H - 1), np.clip(c[..., 1], 0, W - 1)]
+        return sink_outside(self.cfg.height, valid)
+
     def choices(self, i: int) -> list[ReferenceChoice]:
         """References of target ``i`` with their weights."""
         t = self.cfg.settings[i]
         if self.grid is not None:
             return quadrilinear_choices(t, self.samples.settings, self.grid)
+        # The layout rule reads every reference at the texel's own sample point, so its
+        # references are the samples nearest in direction, unrotated.
         return choose_references(t, self.samples.settings, self.cfg.refs, self.cfg.beta, self.cfg.gamma,
-                                 self.cfg.isotropic)
+                                 self.cfg.isotropic, directions=self.cfg.layout)
 
     def anchored(self, choice: ReferenceChoice) -> bool:
         """Whether block copy from ``choice`` is pulled toward the coordinate map (``coherence``).
@@ -457,6 +489,9 @@ class Synthesizer:
                 conf = [relight_confidence(st) for st in stpl] if len(ch) > 1 else None
             img = coherent_image([self.surface_image(c.index) for c in ch], scale, self.cfg.coords, ratios, conf)
             return ImageResult(image=img, weights=w), tpl, ch
+        if self.cfg.layout:
+            img, tpl = self.layout_image(t, ch)
+            return ImageResult(image=img, weights=np.array([c.weight for c in ch])), tpl, ch
         tpl = self.template(i)
         refs = [self.reference(c, t) for c in ch]
         gains = levels = None
@@ -474,6 +509,31 @@ class Synthesizer:
         res = synthesize_image(tpl, refs, [c.weight for c in ch], seed=[self.cfg.seed, i], trace=trace, gains=gains,
                                anchors=anchors, chroma=self.target_chroma, levels=levels)
         return res, tpl, ch
+
+    def layout_image(self, target, choices: list[ReferenceChoice]) -> tuple[np.ndarray, np.ndarray]:
+        """The layout rule: each reference read where the layout says: ``(image, target template)``.
+
+        The output texel ``p`` shows sample point ``coords[p]`` in every
+        sample, so reference ``m`` gives ``sample_m[coords[p]] · T_T[p] /
+        T_m[p]`` (:func:`.coherent.relit_gather`): the measured pixel, moved
+        from its light and view to the target's by the templates' shading
+        ratio, cast shadows included.  Where the template ``T_m`` shows that
+        sample ``m`` did not see ``p`` lit, its pixel holds little of the lit
+        appearance: the references are blended with their Eq. 8 weights
+        times each pixel's confidence (:func:`.coherent.relight_confidence`),
+        so a pixel leans on the references that saw it lit.  A block matched
+        elsewhere is never better there: on real photos, block-copied pixels
+        where every reference was dark predicted the held-out photos worse
+        than the floored ratio (``scripts/eval_photos.py``).
+        """
+        tpl = self.relight_template(target)
+        values, confs = [], []
+        for c in choices:
+            st = self.sample_template(c.index)
+            values.append(relit_gather(self.surface_image(c.index), self.cfg.coords, tpl, st))
+            confs.append(relight_confidence(st))
+        w = confidence_weights([c.weight for c in choices], confs)
+        return sum(v * wk[..., None] for v, wk in zip(values, w)).astype(np.float32), tpl
 
 
 # ----------------------------------------------------------------------------- jobs
@@ -677,6 +737,30 @@ def _existing_file(path) -> str | None:
         return str(Path(path).resolve()) if Path(path).is_file() else None
     except OSError:  # e.g. a name too long for the file system
         return None
+
+
+def _recovery_file(recovered, name: str) -> Path:
+    """A file of a recovery folder, given the folder or its ``recover.json``."""
+    r = Path(recovered)
+    return (r if r.is_dir() else r.parent) / name
+
+
+def _is_recovered_height(height: np.ndarray, recovered) -> bool:
+    """Whether ``height`` is the recovery's own ``height.exr``: the samples' own layout, pixel for pixel."""
+    f = _recovery_file(recovered, "height.exr")
+    if not f.is_file():
+        return False
+    own = load_height(f)
+    return own.shape == height.shape and np.array_equal(own, np.asarray(height, np.float32))
+
+
+def _layout_applies(o: SynthesisOptions, samples: SampleSet, height: np.ndarray, src_map) -> bool:
+    """Whether the layout rule (``layout_copy``) is on for these options and inputs."""
+    if o.method != "blockcopy" or o.layout_copy == "off" or not o.relight or o.irradiance or not samples.rectified:
+        return False
+    if src_map is not None:
+        return o.layout_copy == "map"
+    return o.size is None and o.recovered is not None and _is_recovered_height(height, o.recovered)
 
 
 def _source_map(coords, recovered, samples: SampleSet, height_shape) -> np.ndarray:

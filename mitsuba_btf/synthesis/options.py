@@ -83,6 +83,7 @@ DEFAULT_PART_LEVEL = "sample"
 
 #: Accepted values of the options that name a mode.
 METHODS = ("blockcopy", "coherent")
+LAYOUT_COPIES = ("own", "map", "off")
 INTERPOLATIONS = ("eq8", "quadrilinear")
 CALIBRATION_LEVELS = ("absolute", "median")
 PART_LEVELS = ("copied", "sample")
@@ -143,6 +144,18 @@ class SynthesisOptions:
         its centre (normalized-SSD units per pixel of displacement; >= 0).
         The images of all settings then copy the same sample points wherever
         the template allows it; 0 = the paper's free choice.
+    layout_copy : ``"own"`` | ``"map"`` | ``"off"``, default ``"own"``
+        ``blockcopy``: where the output texels lie on the sample images (the
+        layout rule of :meth:`.driver.Synthesizer.layout_image`), each
+        reference is read at the texel's own sample point and relit there by
+        the per-pixel template ratio; the block copy supplies only the
+        pixels the templates show the sample did not see lit, and the
+        references are Eq. 6's (an Eq. 7 rotation would show other points).
+        ``"own"``: at the samples' own layout, that is when the height field
+        is the ``recovered`` folder's own (``height.exr``, its grid, no
+        ``size``).  ``"map"``: there and wherever ``coords`` maps the output
+        onto the samples (a synthesized layout).  ``"off"``: the paper's
+        block copy everywhere.
     relight : bool, default True
         Template-ratio relighting: ``coherent``, a per-pixel shading ratio per
         reference; ``blockcopy``, one brightness gain per reference
@@ -221,6 +234,7 @@ class SynthesisOptions:
     coords: object = None
     recovered: object = None
     coherence: float = 0.0
+    layout_copy: str = "own"
     relight: bool = True
     calibration: float = DEFAULT_CALIBRATION
     calibration_level: str = DEFAULT_CALIBRATION_LEVEL
@@ -300,6 +314,7 @@ CHECKS = {
     "calibration_level": _one_of(CALIBRATION_LEVELS),
     "part_level": _one_of(PART_LEVELS),
     "method": _one_of(METHODS),
+    "layout_copy": _one_of(LAYOUT_COPIES),
     "resample": _one_of(RESAMPLINGS),
     "pixel_type": _one_of(PIXEL_TYPES),
     "isotropic": _flag(),

@@ -116,7 +116,7 @@ class WarpedReference:
 
 
 def choose_references(target, settings, m: int = 1, beta: float = 1.0, gamma: float = 8.0,
-                      isotropic: bool = False) -> list[ReferenceChoice]:
+                      isotropic: bool = False, directions: bool = False) -> list[ReferenceChoice]:
     """The ``m`` samples nearest to ``target``, with Eq. 8 weights and Eq. 7 rotations.
 
     Parameters
@@ -135,6 +135,9 @@ def choose_references(target, settings, m: int = 1, beta: float = 1.0, gamma: fl
         Eq. 7 (rotations and reflections allowed) instead of Eq. 6 (default,
         as :func:`~mitsuba_btf.directions.eq8_weights`; the synthesis passes
         its ``isotropic`` option).
+    directions : bool
+        Distances between the directions themselves
+        (:func:`~mitsuba_btf.directions.direction_distance`), unrotated.
 
     Returns
     -------
@@ -142,7 +145,7 @@ def choose_references(target, settings, m: int = 1, beta: float = 1.0, gamma: fl
     """
     t = np.asarray(target, dtype=np.float64).reshape(4)
     s = np.asarray(settings, dtype=np.float64).reshape(-1, 4)
-    idx, w, d = eq8_weights(t, s, m, beta, gamma, isotropic)
+    idx, w, d = eq8_weights(t, s, m, beta, gamma, isotropic, directions)
     idx, w, d = idx[0], w[0], d[0]
     if not isotropic:
         return [ReferenceChoice(int(i), float(wi), float(di)) for i, wi, di in zip(idx, w, d)]

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..io.images import to_gray
 
-__all__ = ["TemplateRenderer", "template_seed"]
+__all__ = ["TemplateRenderer", "template_seed", "sink_outside"]
 
 #: Albedo of a constant-albedo template; any value works (templates are equalized).
 CONSTANT_ALBEDO = 0.5
@@ -29,6 +29,27 @@ def template_seed(seed: int, index: int, stream: int = 0x7E) -> int:
     use their own stream (and share one seed on purpose).
     """
     return int(np.random.SeedSequence([int(seed), int(index), int(stream)]).generate_state(1)[0])
+
+
+def sink_outside(height: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
+    """The height field the templates render where only ``valid`` pixels are material, ``(H, W)`` float32.
+
+    A pixel outside a sample set's mask is no surface (background, or the
+    far side of an object's silhouette, a depth edge), and whatever height
+    a recovery gave it must cast no shadow onto the material: it is lowered
+    to the lowest valid height, so the material's own relief alone shades
+    and shadows it.  Without a mask (or with no pixel outside it) the
+    height is returned as it is.
+    """
+    h = np.array(height, dtype=np.float32)
+    if valid is None:
+        return h
+    v = np.asarray(valid, dtype=bool)
+    if v.shape != h.shape:
+        raise ValueError(f"valid {v.shape} and height {h.shape} differ in size")
+    if v.any() and not v.all():
+        h[~v] = h[v].min()
+    return h
 
 
 class TemplateRenderer:
@@ -53,11 +74,14 @@ class TemplateRenderer:
         :func:`.gloss.lobe_bsdf` lobe).
     albedo_scale : float
         Factor of the albedo in the texture (a fitted lobe's ``diffuse_scale``).
+    extend : ``"wrap"`` | ``"lowest"``
+        How the height field continues past its border: periodically (a
+        tileable field) or by a floor that casts no shadow (a patch of a photo).
     """
 
     def __init__(self, height: np.ndarray, albedo: np.ndarray | None = None, use_albedo: bool = False,
                  spp: int = 16, max_theta_deg: float = 81.0, bsdf: dict | None = None,
-                 albedo_key: str = "reflectance", albedo_scale: float = 1.0):
+                 albedo_key: str = "reflectance", albedo_scale: float = 1.0, extend: str = "wrap"):
         from ..render import HeightFieldRenderer
         h = np.asarray(height, dtype=np.float32)
         if use_albedo and albedo is None:
@@ -70,7 +94,7 @@ class TemplateRenderer:
         self.use_albedo = bool(use_albedo)
         self.renderer = HeightFieldRenderer(h, albedo=np.clip(a * float(albedo_scale), 0.0, 1.0),
                                             bsdf=bsdf or {"type": "diffuse"}, albedo_key=albedo_key,
-                                            spp=self.spp, max_theta_deg=max_theta_deg)
+                                            spp=self.spp, max_theta_deg=max_theta_deg, extend=extend)
 
     def render(self, setting, seed: int = 0) -> np.ndarray:
         """Gray template ``(H, W)`` float32 at ``setting`` (degrees), surface plane."""
