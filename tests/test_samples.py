@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from mitsuba_btf.errors import InputError
-from mitsuba_btf.io.images import read_image, write_image, write_png
+from mitsuba_btf.io.images import read_image, srgb_to_linear, write_image, write_png
 from mitsuba_btf.io.samples import (import_curet, import_light_list, load_sample_set, read_light_list,
                                     write_sample_set)
 from mitsuba_btf.io.settings import read_settings_file, resolve_settings
@@ -258,3 +258,50 @@ def test_reads_on_many_threads_leave_stdout_and_stderr_as_they_were(tmp_path):
         imgs = list(ex.map(read_image, files * 50))
     assert len(imgs) == 400
     assert (sys.stdout, sys.stderr, os.fstat(1).st_ino, os.fstat(2).st_ino) == before
+
+
+def _photo_set(folder, indices, ext="png", n_lights=5):
+    """A light-list photo set: ``NAME.NN.ext`` for the given light indices, a mask and a light list."""
+    import imageio.v3 as iio
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(3)
+    for i in indices:
+        iio.imwrite(folder / f"obj.{i:02d}.{ext}", rng.integers(0, 255, (12, 14, 3), dtype=np.uint8))
+    iio.imwrite(folder / f"obj.mask.{ext}", np.full((12, 14), 255, np.uint8))
+    L = [[0.1 * k, 0.05, 1.0] for k in range(n_lights)]
+    (folder / "lights.txt").write_text(f"{n_lights}\n" + "\n".join(" ".join(map(str, v)) for v in L) + "\n")
+    return folder
+
+
+@pytest.mark.parametrize("ext", ["png", "tga", "tif", "jpg"])
+def test_light_list_import_reads_any_imageio_format_and_skips_lights_without_a_photo(tmp_path, ext):
+    f = _photo_set(tmp_path / "p", [0, 2, 3], ext=ext)
+    s = load_sample_set(import_light_list(f, out=tmp_path / "s"))
+    assert len(s) == 3 and s.mask_file is not None and s.mask().all()
+    L = read_light_list(f / "lights.txt")
+    from mitsuba_btf.directions import angles_to_vector
+    # Each photo keeps its own light: light 1 and 4 have no photo and are skipped.
+    assert np.allclose(angles_to_vector(s.settings[:, 2], s.settings[:, 3]), L[[0, 2, 3]], atol=1e-5)
+
+
+def test_light_list_import_encoding_and_refusals(tmp_path):
+    f = _photo_set(tmp_path / "p", [0, 1])
+    s = load_sample_set(import_light_list(f, out=tmp_path / "lin"))
+    t = load_sample_set(import_light_list(f, out=tmp_path / "srgb", encoding="srgb"))
+    assert s.encoding == "linear" and t.encoding == "srgb"
+    assert np.allclose(t.image(0), srgb_to_linear(s.image(0)), atol=1e-6)
+    with pytest.raises(InputError, match="encoding.*'linear' or 'srgb'"):
+        import_light_list(f, out=tmp_path / "x", encoding="gamma")
+    _photo_set(tmp_path / "q", [0, 7])
+    with pytest.raises(InputError, match="index 7 has no light"):
+        import_light_list(tmp_path / "q", out=tmp_path / "y")
+    assert not (tmp_path / "y").exists()
+
+
+def test_import_cli_encoding_flag(tmp_path):
+    f = _photo_set(tmp_path / "p", [0, 1])
+    r = run_cli("import", "lights", str(f), "--out", str(tmp_path / "s"), "--encoding", "srgb")
+    assert r.returncode == 0, r.stderr
+    assert load_sample_set(tmp_path / "s").encoding == "srgb"
+    r = run_cli("import", "curet", str(f), "--encoding", "srgb")
+    assert r.returncode == 2 and "--encoding" in r.stderr and "lights layout" in r.stderr

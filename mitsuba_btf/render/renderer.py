@@ -120,6 +120,7 @@ class HeightFieldRenderer:
         b = dict(bsdf) if bsdf is not None else {"type": "diffuse"}
         if albedo is not None:
             b[albedo_key] = albedo_texture(albedo)
+        self.extend = extend
         self.mesh = heightfield_mesh(self.height, b, self.border, extend=extend)
         if max_depth < 2:
             raise ValueError("max_depth must be >= 2 (camera ray + one light path segment)")
