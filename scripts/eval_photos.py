@@ -179,6 +179,35 @@ def run_split(obj: str, folder: Path, held: tuple, work: Path, workers: int) -> 
 METHODS = ("ours",) + BASELINES
 
 
+def sphere_normals(mask: np.ndarray) -> np.ndarray:
+    """Normals ``(H, W, 3)`` of a sphere seen from the front, from its circular mask (centroid, area radius)."""
+    ys, xs = np.nonzero(mask)
+    cy, cx, r = ys.mean(), xs.mean(), np.sqrt(mask.sum() / np.pi)
+    y, x = np.mgrid[0:mask.shape[0], 0:mask.shape[1]]
+    nx, ny = (x - cx) / r, -(y - cy) / r  # image rows go down; the material frame's y goes up
+    nz = np.sqrt(np.clip(1 - nx * nx - ny * ny, 0, 1))
+    return np.stack([nx, ny, nz], axis=-1)
+
+
+def encoding_check(folder: Path) -> dict:
+    """Photometric stereo's mean normal error (degrees) on a sphere's photos, decoded as linear and as sRGB.
+
+    The encoding under which a Lambertian sphere's photos fit photometric
+    stereo better is the one to import with; pixels within 10 % of the rim
+    (grazing, where the mask's edge dominates) are left out.
+    """
+    from mitsuba_btf.io.images import srgb_to_linear
+    from mitsuba_btf.recovery.photometric_stereo import woodham
+    P, L, mask, _, _ = read_set(folder)
+    n_true = sphere_normals(mask)
+    inner = mask & (n_true[..., 2] > 0.45)
+    out = {}
+    for enc, imgs in (("linear", P), ("srgb", srgb_to_linear(P))):
+        n, _ = woodham(imgs.mean(axis=-1), L)
+        out[enc] = float(np.degrees(np.arccos(np.clip(np.sum(n * n_true, -1), -1, 1)))[inner].mean())
+    return out
+
+
 def summarize(splits: list) -> dict:
     """Per method: the mean of each score over every held-out photo, and the spread of the split means."""
     out = {}
@@ -256,6 +285,12 @@ def main(argv=None) -> int:
                         "rows": [{"light": r["light"], **{m: {k: v for k, v in r[m].items() if k != "_image"}
                                                           for m in METHODS}} for r in s["rows"]]}
                        for s in splits]}
+    if (args.data / "gray").is_dir():
+        enc = encoding_check(args.data / "gray")
+        results["encoding_check_gray_deg"] = enc
+        print(f"\nencoding check (gray ball, photometric stereo's mean normal error): linear {enc['linear']:.2f}°, "
+              f"sRGB {enc['srgb']:.2f}° -> import default 'linear' "
+              f"{'supported' if enc['linear'] <= enc['srgb'] else 'NOT supported'}")
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(results, indent=1))
     print(f"wrote {args.out / 'results.json'} (code version {version[:12]})")

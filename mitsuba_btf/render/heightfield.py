@@ -49,10 +49,14 @@ def _grid_faces(rows: int, cols: int) -> np.ndarray:
 EXTENSIONS = ("wrap", "lowest")
 
 
-def heightfield_arrays(height: np.ndarray, border: int = 0, extend: str = "wrap"):
+def heightfield_arrays(height: np.ndarray, border: int = 0, extend: str = "wrap", normals: np.ndarray | None = None):
     """Vertex positions, normals, texture coordinates and faces of a height-field mesh (numpy).
 
-    ``extend`` fills the ``border``: one of :data:`EXTENSIONS`.
+    ``extend`` fills the ``border``: one of :data:`EXTENSIONS`.  ``normals``
+    ``(H, W, 3)``, optional, replace the height field's own as the vertex
+    (shading) normals: a recovery's photometric normals keep detail that
+    integrating them into heights smooths away, while the positions still
+    cast the relief's shadows.
 
     Returns
     -------
@@ -77,7 +81,13 @@ def heightfield_arrays(height: np.ndarray, border: int = 0, extend: str = "wrap"
     cc, rr = np.meshgrid(cols, rows)
     pos = np.stack([cc + 0.5, H - rr - 0.5, hp], axis=-1).reshape(-1, 3).astype(np.float32)
     uv = np.stack([(cc + 0.5) / W, (rr + 0.5) / H], axis=-1).reshape(-1, 2).astype(np.float32)
-    nrm = normals_from_height(h, periodic=wrap)
+    if normals is None:
+        nrm = normals_from_height(h, periodic=wrap)
+    else:
+        nrm = np.asarray(normals, dtype=np.float64)
+        if nrm.shape != (H, W, 3):
+            raise ValueError(f"normals must have shape {(H, W, 3)}, got {nrm.shape}")
+        nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-12)
     if b and wrap:
         nrm = np.pad(nrm, ((b, b), (b, b), (0, 0)), mode="wrap")
     elif b:
@@ -102,7 +112,7 @@ def albedo_texture(albedo: np.ndarray, filter_type: str = "bilinear") -> dict:
 
 
 def heightfield_mesh(height: np.ndarray, bsdf=None, border: int = 0, name: str = "heightfield",
-                     extend: str = "wrap"):
+                     extend: str = "wrap", normals: np.ndarray | None = None):
     """Build an ``mi.Mesh`` of a height field (see the module doc for the geometry).
 
     Parameters
@@ -116,6 +126,8 @@ def heightfield_mesh(height: np.ndarray, bsdf=None, border: int = 0, name: str =
         Texels of extension on every side.
     extend : str
         How the border continues the field (:data:`EXTENSIONS`).
+    normals : ndarray ``(H, W, 3)``, optional
+        Vertex normals in place of the height field's (:func:`heightfield_arrays`).
 
     Returns
     -------
@@ -124,7 +136,7 @@ def heightfield_mesh(height: np.ndarray, bsdf=None, border: int = 0, name: str =
         texture coordinates.
     """
     import mitsuba as mi
-    pos, nrm, uv, faces = heightfield_arrays(height, border, extend)
+    pos, nrm, uv, faces = heightfield_arrays(height, border, extend, normals)
     props = mi.Properties()
     if bsdf is None:
         bsdf = {"type": "diffuse"}

@@ -102,12 +102,15 @@ class HeightFieldRenderer:
     extend : ``"wrap"`` | ``"lowest"``
         How the border continues the height field
         (:data:`~mitsuba_btf.render.heightfield.EXTENSIONS`).
+    normals : ndarray ``(H, W, 3)``, optional
+        Shading normals in place of the height field's own
+        (:func:`~mitsuba_btf.render.heightfield.heightfield_arrays`).
     """
 
     def __init__(self, height, albedo=None, bsdf: dict | None = None, albedo_key: str = "reflectance",
                  border="auto", max_depth: int = 3, shadows: bool = True, interreflection: bool = True,
                  spp: int = 16, max_theta_deg: float = 81.0, indirect_every: int = 4,
-                 view_plane: bool = False, extend: str = "wrap"):
+                 view_plane: bool = False, extend: str = "wrap", normals: np.ndarray | None = None):
         import mitsuba as mi
         self.height = np.asarray(height, dtype=np.float32)
         self.H, self.W = self.height.shape
@@ -121,7 +124,7 @@ class HeightFieldRenderer:
         if albedo is not None:
             b[albedo_key] = albedo_texture(albedo)
         self.extend = extend
-        self.mesh = heightfield_mesh(self.height, b, self.border, extend=extend)
+        self.mesh = heightfield_mesh(self.height, b, self.border, extend=extend, normals=normals)
         if max_depth < 2:
             raise ValueError("max_depth must be >= 2 (camera ray + one light path segment)")
         self.max_depth = int(max_depth)

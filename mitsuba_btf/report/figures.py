@@ -70,18 +70,14 @@ def fig5(args: dict, figs: Path, btf: BTF, s) -> list:
     from ..synthesis import SynthesisConfig, Synthesizer
     from .plates import stages_figure
     params = btf.meta.get("params")
-    if params is None or params.get("method") != "blockcopy":  # captured or coherent: no block-copy stages
-        return []
+    if params is None or params.get("method") != "blockcopy" or params.get("layout_copy"):
+        return []  # captured, coherent or on the samples' layout: no block-copy stages
     height = load_height(args["height"])
     albedo = read_image(args["albedo"])
     coords = None
     if params.get("coords_sha1") is not None:
-        from ..synthesis.coherent import identity_coords
         from ..synthesis.driver import _source_map
-        # A BTF of the samples' own layout (layout_copy) was mapped by the identity.
-        given = args.get("coords")
-        coords = _source_map(identity_coords(height.shape) if given is None else given, args.get("recovered"), s,
-                             height.shape)
+        coords = _source_map(args["coords"], args.get("recovered"), s, height.shape)
     try:
         cfg = SynthesisConfig.from_description(params, args["samples"], height, albedo, btf.settings, coords)
     except ValueError as e:  # the run's inputs changed since the BTF was made: its stages cannot be replayed

@@ -51,12 +51,12 @@ from ..surface import load_albedo, load_height
 from .blend import ImageResult, detect_regular_grid, quadrilinear_choices, synthesize_image
 from .blockcopy import BlockCopyParams, ReferenceIndex, chromaticity
 from .gloss import GlossLobe, fit_gloss_to_recovery, lobe_bsdf
-from .coherent import (RATIO_MAX, check_coords, coherent_image, confidence_weights,
-                       exemplar_to_sample_coords, identity_coords, relight_confidence, relight_ratio,
-                       relit_gather)
+from .coherent import (RATIO_MAX, check_coords, coherent_image, exemplar_to_sample_coords, identity_coords,
+                       relight_confidence, relight_ratio)
 from .reference import ReferenceChoice, choose_references, warp_reference
 from .options import (DEFAULT_CALIBRATION, DEFAULT_COLOUR_WEIGHT, DEFAULT_REFS, SynthesisOptions,  # noqa: F401
                       check_options)
+from .layout import choose_relief, layout_blend
 from .template import TemplateRenderer, sink_outside, template_seed
 
 __all__ = ["SynthesisConfig", "Synthesizer", "synthesize_btf", "REGISTERED_SPATIAL_WEIGHT", "DEFAULT_COLOUR_WEIGHT",
@@ -111,6 +111,12 @@ class SynthesisConfig:
         Resolved ``layout_copy``: the layout rule is on (``coords`` is then
         the map of the output texels onto the sample images, the identity
         through the recovery's crop at the samples' own layout).
+    template_relief : float
+        Resolved under the layout rule (``"auto"`` chosen by
+        :meth:`Synthesizer.choose_relief`); unused without it.
+    template_normals : ndarray ``(H, W, 3)`` or None
+        The templates' shading normals: the recovery's ``normals.exr`` at
+        the samples' own layout, else None (the height field's own).
     calibration : float
         0 unless ``method="blockcopy"`` and ``relight``.
     calibration_level : str
@@ -145,6 +151,8 @@ class SynthesisConfig:
     coherence: float = SynthesisOptions.coherence
     layout_copy: str = SynthesisOptions.layout_copy
     layout: bool = False
+    template_relief: object = SynthesisOptions.template_relief
+    template_normals: np.ndarray | None = None
     template_lobe: dict | None = None
     calibration: float = SynthesisOptions.calibration
     calibration_level: str = SynthesisOptions.calibration_level
@@ -193,7 +201,8 @@ class SynthesisConfig:
         lobe = _template_lobe(o.template_gloss, samples, o.recovered, template_albedo, o.method, o.relight)
         periodic = bool(samples.rectified and "capture" in samples.meta) if o.periodic is None else bool(o.periodic)
         calibration = float(o.calibration) if o.method == "blockcopy" and o.relight else 0.0
-        return cls(samples=str(samples.root), height=h, albedo=a, settings=settings,
+        normals = _recovered_normals(o.recovered, h.shape) if layout and o.coords is None else None
+        cfg = cls(samples=str(samples.root), height=h, albedo=a, settings=settings,
                    refs=int(o.refs), beta=float(o.beta), gamma=float(o.gamma),
                    isotropic=bool(o.isotropic) and o.method != "coherent" and not layout,
                    interpolation=o.interpolation,
@@ -201,13 +210,17 @@ class SynthesisConfig:
                    block=_block_params(o, a, samples), registered=bool(o.registered), periodic=periodic,
                    seed=int(o.seed), resample=o.resample, irradiance=bool(o.irradiance), method=o.method,
                    coords=src_map, relight=bool(o.relight), coherence=float(o.coherence), template_lobe=lobe,
-                   layout_copy=o.layout_copy, layout=layout,
+                   layout_copy=o.layout_copy, layout=layout, template_relief=o.template_relief,
+                   template_normals=normals,
                    calibration=calibration, calibration_level=o.calibration_level if calibration else "absolute",
                    gain_max=float(o.gain_max), part_level=o.part_level)
+        if layout and o.template_relief == "auto":
+            cfg.template_relief = Synthesizer(cfg, samples).choose_relief()[0]
+        return cfg
 
     @classmethod
     def from_description(cls, params: dict, samples: str, height: np.ndarray, albedo, settings,
-                         coords=None) -> "SynthesisConfig":
+                         coords=None, normals=None) -> "SynthesisConfig":
         """The configuration a BTF was made with, from its stored :meth:`describe` and its inputs.
 
         ``height``, ``albedo`` and ``coords`` must be the arrays the BTF was
@@ -226,11 +239,12 @@ class SynthesisConfig:
                   irradiance=bool(p["irradiance"]), method=p["method"], relight=bool(p["relight"]),
                   coherence=float(p.get("coherence", 0.0)), coords=coords,
                   layout_copy=p.get("layout_copy", "off"), layout="layout_copy" in p,
+                  template_relief=float(p.get("template_relief", 1.0)), template_normals=normals,
                   template_lobe=p.get("template_lobe"), calibration=float(p.get("calibration", 0.0)),
                   calibration_level=p.get("calibration_level", "absolute"),
                   gain_max=float(p.get("gain_max", LEGACY_GAIN_MAX)), part_level=p.get("part_level", LEGACY_PART_LEVEL))
         got = cfg.describe()
-        for k in ("height_sha1", "albedo_sha1", "coords_sha1"):
+        for k in ("height_sha1", "albedo_sha1", "coords_sha1", "normals_sha1"):
             if k in p and got[k] != p[k]:
                 raise ValueError(f"{k.split('_')[0]} differs from the one the BTF was made with")
         return cfg
@@ -253,7 +267,9 @@ class SynthesisConfig:
                 **({} if self.template_lobe is None else {"template_lobe": dict(self.template_lobe)}),
                 **({} if self.calibration == 0 else {"calibration": float(self.calibration)}),
                 **({} if self.calibration_level == "absolute" else {"calibration_level": self.calibration_level}),
-                **({"layout_copy": self.layout_copy} if self.layout else {}),
+                **({"layout_copy": self.layout_copy, "template_relief": float(self.template_relief),
+                    "normals_sha1": None if self.template_normals is None else _sha1(self.template_normals)}
+                   if self.layout else {}),
                 # Present only where they differ from what BTFs made before them used.
                 **({} if self.gain_max == LEGACY_GAIN_MAX else {"gain_max": float(self.gain_max)}),
                 **({} if self.part_level == LEGACY_PART_LEVEL else {"part_level": self.part_level})}
@@ -316,17 +332,8 @@ class Synthesizer:
         self.mask = self.samples.mask()
         self.templates = None  # options are checked by SynthesisConfig itself
         if cfg.method == "blockcopy" or cfg.relight:
-            maxt = float(np.max(cfg.settings[:, [0, 2]])) if len(cfg.settings) else 81.0
-            if cfg.relight:  # the samples' own settings are rendered too (relighting templates)
-                maxt = max(maxt, float(np.max(self.samples.settings[:, [0, 2]])))
-            lobe = cfg.template_lobe
-            self.templates = TemplateRenderer(self.template_height(), cfg.albedo, cfg.template_albedo, cfg.template_spp,
-                                              max_theta_deg=max(maxt, 1.0),
-                                              bsdf=None if lobe is None else lobe_bsdf(lobe),
-                                              albedo_key="reflectance" if lobe is None else "diffuse_reflectance",
-                                              albedo_scale=1.0 if lobe is None else lobe["diffuse_scale"],
-                                              # A patch of non-periodic photos has no known surroundings.
-                                              extend="lowest" if cfg.layout and not cfg.periodic else "wrap")
+            relief = 1.0 if not cfg.layout or cfg.template_relief == "auto" else float(cfg.template_relief)
+            self.templates = self.template_renderer(relief)
         self.grid = detect_regular_grid(self.samples.settings) if cfg.interpolation == "quadrilinear" else None
         if cfg.interpolation == "quadrilinear" and self.grid is None:
             raise InputError(self.samples.root / "samples.json",
@@ -344,6 +351,41 @@ class Synthesizer:
         self._brightness: dict = {}
         self._level: float | None = None
 
+    def template_renderer(self, relief: float = 1.0) -> TemplateRenderer:
+        """The templates' renderer, of :meth:`template_height` times ``relief`` (the layout rule's height scale)."""
+        cfg = self.cfg
+        maxt = float(np.max(cfg.settings[:, [0, 2]])) if len(cfg.settings) else 81.0
+        if cfg.relight:  # the samples' own settings are rendered too (relighting templates)
+            maxt = max(maxt, float(np.max(self.samples.settings[:, [0, 2]])))
+        lobe = cfg.template_lobe
+        return TemplateRenderer(self.template_height() * np.float32(relief), cfg.albedo, cfg.template_albedo,
+                                cfg.template_spp, max_theta_deg=max(maxt, 1.0),
+                                bsdf=None if lobe is None else lobe_bsdf(lobe),
+                                albedo_key="reflectance" if lobe is None else "diffuse_reflectance",
+                                albedo_scale=1.0 if lobe is None else lobe["diffuse_scale"],
+                                # A patch of non-periodic photos has no known surroundings.
+                                extend="lowest" if cfg.layout and not cfg.periodic else "wrap",
+                                normals=cfg.template_normals)
+
+    def choose_relief(self) -> tuple[float, dict]:
+        """:func:`.layout.choose_relief` for this configuration: the relief scale, and each candidate's error."""
+        seed = template_seed(self.cfg.seed, 0, stream=0x5A)
+
+        def render(scale, indices):
+            r = self.template_renderer(scale)
+            return [r.render(self.samples.settings[k], seed=seed) for k in indices]
+
+        return choose_relief(render, self.surface_image, self.samples.settings, self.cfg.coords, self.valid_texels(),
+                             self.cfg.refs, self.cfg.beta, self.cfg.gamma)
+
+    def valid_texels(self) -> np.ndarray | None:
+        """Under the layout rule, the texels whose sample pixel is in the samples' mask (None: no mask)."""
+        if not self.cfg.layout or self.mask is None:
+            return None
+        c = np.rint(self.cfg.coords).astype(np.int64)
+        H, W = self.mask.shape
+        return self.mask[np.clip(c[..., 0], 0, H - 1), np.clip(c[..., 1], 0, W - 1)]
+
     def template_height(self) -> np.ndarray:
         """The height field the templates render: ``cfg.height``, sunk outside the mask under the layout rule.
 
@@ -351,12 +393,8 @@ class Synthesizer:
         that pixel is outside the samples' mask the texel is no surface
         (:func:`.template.sink_outside`).
         """
-        if not self.cfg.layout or self.mask is None:
-            return self.cfg.height
-        c = np.rint(self.cfg.coords).astype(np.int64)
-        H, W = self.mask.shape
-        valid = self.mask[np.clip(c[..., 0], 0, H - 1), np.clip(c[..., 1], 0, W - 1)]
-        return sink_outside(self.cfg.height, valid)
+        valid = self.valid_texels()
+        return self.cfg.height if valid is None else sink_outside(self.cfg.height, valid)
 
     def choices(self, i: int) -> list[ReferenceChoice]:
         """References of target ``i`` with their weights."""
@@ -527,13 +565,9 @@ class Synthesizer:
         than the floored ratio (``scripts/eval_photos.py``).
         """
         tpl = self.relight_template(target)
-        values, confs = [], []
-        for c in choices:
-            st = self.sample_template(c.index)
-            values.append(relit_gather(self.surface_image(c.index), self.cfg.coords, tpl, st))
-            confs.append(relight_confidence(st))
-        w = confidence_weights([c.weight for c in choices], confs)
-        return sum(v * wk[..., None] for v, wk in zip(values, w)).astype(np.float32), tpl
+        img = layout_blend([self.surface_image(c.index) for c in choices], [c.weight for c in choices],
+                           self.cfg.coords, tpl, [self.sample_template(c.index) for c in choices])
+        return img, tpl
 
 
 # ----------------------------------------------------------------------------- jobs
@@ -752,6 +786,15 @@ def _is_recovered_height(height: np.ndarray, recovered) -> bool:
         return False
     own = load_height(f)
     return own.shape == height.shape and np.array_equal(own, np.asarray(height, np.float32))
+
+
+def _recovered_normals(recovered, shape) -> np.ndarray | None:
+    """The recovery's ``normals.exr`` ``(H, W, 3)`` when it has the output grid ``shape``, else None."""
+    f = _recovery_file(recovered, "normals.exr")
+    if not f.is_file():
+        return None
+    n = read_image(f)
+    return n.astype(np.float32) if n.ndim == 3 and n.shape[:2] == tuple(shape) and n.shape[2] == 3 else None
 
 
 def _layout_applies(o: SynthesisOptions, samples: SampleSet, height: np.ndarray, src_map) -> bool:

@@ -156,6 +156,13 @@ class SynthesisOptions:
         ``size``).  ``"map"``: there and wherever ``coords`` maps the output
         onto the samples (a synthesized layout).  ``"off"``: the paper's
         block copy everywhere.
+    template_relief : ``"auto"`` or float, default ``"auto"``
+        Under the layout rule: the height scale of the relief the templates
+        render (its cast shadows; shading comes from the recovered normals
+        where the recovery has them).  ``"auto"``: the scale among
+        :data:`.layout.RELIEF_SCALES` under which the rule best predicts each
+        sample from the others (:func:`.layout.choose_relief`).  A number
+        (>= 0): that scale.
     relight : bool, default True
         Template-ratio relighting: ``coherent``, a per-pixel shading ratio per
         reference; ``blockcopy``, one brightness gain per reference
@@ -235,6 +242,7 @@ class SynthesisOptions:
     recovered: object = None
     coherence: float = 0.0
     layout_copy: str = "own"
+    template_relief: object = "auto"
     relight: bool = True
     calibration: float = DEFAULT_CALIBRATION
     calibration_level: str = DEFAULT_CALIBRATION_LEVEL
@@ -328,6 +336,9 @@ CHECKS = {
 
 def check_options(obj) -> None:
     """Check the attributes of ``obj`` that :data:`CHECKS` knows; InputError naming the first bad one."""
+    relief = getattr(obj, "template_relief", "auto")
+    if relief != "auto" and not _number(0.0)[0](relief):
+        raise InputError(None, f"must be 'auto' or a finite number >= 0, got {relief!r}", param="template_relief")
     for name, (ok, what) in CHECKS.items():
         if hasattr(obj, name) and not ok(getattr(obj, name)):
             raise InputError(None, f"must be {what}, got {getattr(obj, name)!r}", param=name)

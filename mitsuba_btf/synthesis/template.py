@@ -77,11 +77,14 @@ class TemplateRenderer:
     extend : ``"wrap"`` | ``"lowest"``
         How the height field continues past its border: periodically (a
         tileable field) or by a floor that casts no shadow (a patch of a photo).
+    normals : ndarray ``(H, W, 3)``, optional
+        Shading normals in place of the height field's own (a recovery's).
     """
 
     def __init__(self, height: np.ndarray, albedo: np.ndarray | None = None, use_albedo: bool = False,
                  spp: int = 16, max_theta_deg: float = 81.0, bsdf: dict | None = None,
-                 albedo_key: str = "reflectance", albedo_scale: float = 1.0, extend: str = "wrap"):
+                 albedo_key: str = "reflectance", albedo_scale: float = 1.0, extend: str = "wrap",
+                 normals: np.ndarray | None = None):
         from ..render import HeightFieldRenderer
         h = np.asarray(height, dtype=np.float32)
         if use_albedo and albedo is None:
@@ -94,7 +97,8 @@ class TemplateRenderer:
         self.use_albedo = bool(use_albedo)
         self.renderer = HeightFieldRenderer(h, albedo=np.clip(a * float(albedo_scale), 0.0, 1.0),
                                             bsdf=bsdf or {"type": "diffuse"}, albedo_key=albedo_key,
-                                            spp=self.spp, max_theta_deg=max_theta_deg, extend=extend)
+                                            spp=self.spp, max_theta_deg=max_theta_deg, extend=extend,
+                                            normals=normals)
 
     def render(self, setting, seed: int = 0) -> np.ndarray:
         """Gray template ``(H, W)`` float32 at ``setting`` (degrees), surface plane."""
