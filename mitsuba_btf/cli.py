@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
@@ -596,9 +597,37 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _value_flags(parser: argparse.ArgumentParser) -> set:
+    """Every option string, over the parser and its subcommands, that takes a value."""
+    flags = set()
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for sub in a.choices.values():
+                flags |= _value_flags(sub)
+        elif a.option_strings and a.nargs != 0:
+            flags.update(a.option_strings)
+    return flags
+
+
+def _attach_dash_values(argv: list, value_flags: set) -> list:
+    """``--grid -3x8`` as ``--grid=-3x8``: argparse takes a value that starts with a dash and is no
+    number for an unknown option, and the project's own check would never name what is wrong."""
+    out, i = [], 0
+    while i < len(argv):
+        t = argv[i]
+        if t in value_flags and i + 1 < len(argv) and re.match(r"^-[\d.]", argv[i + 1]):
+            out.append(f"{t}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(t)
+        i += 1
+    return out
+
+
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(_attach_dash_values(argv, _value_flags(parser)))
     try:
         return int(args.fn(args) or 0)
     except InputError as e:

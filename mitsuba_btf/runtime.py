@@ -215,6 +215,8 @@ def set_variant(variant: str | None = None) -> str:
             print(w, file=sys.stderr)
     import mitsuba as mi
     want = variant or _choice.variant
+    if not supported_variant(want):
+        raise ValueError(f"Mitsuba variant {want!r} is not supported: {UNSUPPORTED_WHY}")
     if want not in mi.variants():
         raise ValueError(f"Mitsuba variant {want!r} is not available; choose one of {mi.variants()}")
     if want.startswith("llvm") and os.environ.get("DRJIT_LIBLLVM_PATH") is None:
@@ -226,17 +228,30 @@ def set_variant(variant: str | None = None) -> str:
     return want
 
 
+#: Why spectral and polarized variants get no plugins.
+UNSUPPORTED_WHY = ("the btf BSDF stores RGB (or gray) texels; use an _rgb or _mono variant "
+                   "(e.g. llvm_ad_rgb, scalar_rgb, llvm_ad_mono)")
+
+
+def supported_variant(variant: str) -> bool:
+    """Whether the package's plugins exist for ``variant``: the RGB and mono ones, not spectral or polarized."""
+    return "spectral" not in variant and "polarized" not in variant
+
+
 def activate_at_import() -> str:
     """The variant ``import mitsuba_btf`` uses: the user's, when one is already set, else our choice.
 
-    Like mitransient, the package does not replace a variant the user chose
-    before importing it (a spectral or polarized one cannot hold RGB BTFs,
-    so then it chooses, as :func:`set_variant` does); it registers its
-    plugins for that variant.
+    Like mitransient, the package never replaces a variant the user chose
+    before importing it; it registers its plugins for that variant.  A
+    spectral or polarized variant cannot hold RGB BTFs: it is kept as it is,
+    with no plugins and one warning line on stderr.
     """
     mi = sys.modules.get("mitsuba")
     current = mi.variant() if mi is not None else None
-    if current and "spectral" not in current and "polarized" not in current:
+    if current and not supported_variant(current):
+        print(f"mitsuba_btf: variant {current!r} kept, with no btf plugin: {UNSUPPORTED_WHY}", file=sys.stderr)
+        return current
+    if current:
         for fn in _registrars:
             fn(current)
         return current

@@ -113,6 +113,10 @@ CASES = [
     ("recover-method-unknown", "recover {d}/samples {d}/rec --method magic", "--method"),
     ("import-layout-unknown", "import zip {d}/samples", "layout"),
     ("render-variant-unknown", "render {d}/broken.xml -o {d}/o.exr --variant cuda_nonsense", "cuda_nonsense"),
+    ("render-variant-spectral", "render {d}/broken.xml -o {d}/o.exr --variant scalar_spectral", "scalar_spectral"),
+    ("render-variant-polarized", "render {d}/broken.xml -o {d}/o.exr --variant llvm_ad_spectral_polarized",
+     "llvm_ad_spectral_polarized"),
+    ("run-grid-negative-separate", "run {d}/samples {d}/run --grid -3x8", "-3x8"),
     ("calibrate-brdf-unknown", "calibrate {d}/small.btf --brdf curet:999 {d}/cal.btf", "999"),
     # missing files, a folder as a file, a file as a folder
     ("info-missing", "info {d}/nothing.btf", "nothing.btf"),

@@ -7,7 +7,7 @@ import pytest
 
 import mitsuba_btf  # noqa: F401  (selects the variant)
 from mitsuba_btf.directions import direction_distance, eq8_weights, setting_distance
-from mitsuba_btf.io.images import write_image
+from mitsuba_btf.io.images import read_image, write_image
 from mitsuba_btf.io.samples import load_sample_set, write_sample_set
 from mitsuba_btf.render.heightfield import heightfield_arrays
 from mitsuba_btf.render.renderer import HeightFieldRenderer
@@ -30,6 +30,7 @@ def _scene():
         h += 3.0 * np.exp(-((y - cy) ** 2 + (x - cx) ** 2) / 8.0)
     alb = np.clip(0.5 + 0.15 * rng.standard_normal((N, N, 3)), 0.1, 0.9)
     mask = (y - N / 2) ** 2 + (x - N / 2) ** 2 < (0.45 * N) ** 2
+    h[~mask] = h[mask].min()  # an object on a floor: outside the mask is no surface of it
     return h.astype(np.float32), alb.astype(np.float32), mask
 
 
@@ -38,13 +39,15 @@ def photo_set(tmp_path_factory):
     """Samples rendered under LIGHTS (with the held-out truth), and a recovery folder holding the true height."""
     root = tmp_path_factory.mktemp("layout")
     h, alb, mask = _scene()
-    r = HeightFieldRenderer(h, albedo=alb, spp=16, border=0)
+    r = HeightFieldRenderer(h, albedo=alb, spp=64, border=0)
     imgs = [r.render(s, seed=1 + k) for k, s in enumerate(LIGHTS)]
     write_sample_set(root / "samples", imgs, LIGHTS, mask=mask)
     rec = root / "rec"
     rec.mkdir()
     write_image(rec / "height.exr", h)
     write_image(rec / "albedo.exr", alb)
+    from mitsuba_btf.surface import normals_from_height
+    write_image(rec / "normals.exr", normals_from_height(h, periodic=False))
     (rec / "recover.json").write_text(json.dumps({"size": [N, N], "crop": None}))
     return {"samples": root / "samples", "rec": rec, "h": h, "alb": alb, "mask": mask,
             "held": r.render(HELD, seed=99), "imgs": imgs}
@@ -164,3 +167,43 @@ def test_direction_distance_is_the_angle_between_the_directions():
     assert idx[0, 0] == 0 and dist[0, 0] == pytest.approx(np.radians(12))
     with pytest.raises(ValueError, match="not both"):
         eq8_weights(a, b[None], isotropic=True, directions=True)
+
+
+def test_choose_relief_takes_the_scale_whose_templates_predict_the_left_out_samples():
+    from mitsuba_btf.synthesis.layout import RELIEF_SCALES, choose_relief
+    from mitsuba_btf.synthesis.coherent import identity_coords
+    rng = np.random.default_rng(5)
+    base = rng.uniform(0.2, 0.8, size=(16, 18, 3)).astype(np.float32)
+    settings = np.array([[0, 0, 20, a] for a in range(0, 360, 45)], float)
+    shade = rng.uniform(0.3, 1.0, size=(len(settings), 16, 18)).astype(np.float32)
+
+    def templates(scale, idx):  # scale 0.5 is the samples' own shading; the others differ
+        return [shade[k] ** (1.0 + 4 * abs(scale - 0.5)) for k in idx]
+
+    images = lambda k: base * shade[k][..., None]  # noqa: E731
+    best, errors = choose_relief(templates, images, settings, identity_coords((16, 18)), None, 2, 1.0, 8.0)
+    assert best == 0.5 and set(errors) == set(RELIEF_SCALES)
+    # The ratio's floor keeps even the right templates from being exact; the wrong ones are far worse.
+    assert errors[0.5] < 0.3 * min(v for k, v in errors.items() if k != 0.5)
+    valid = np.zeros((16, 18), bool)
+    valid[:4] = True
+    assert choose_relief(templates, images, settings, identity_coords((16, 18)), valid, 2, 1.0, 8.0)[0] == 0.5
+
+
+def test_the_templates_take_the_recovered_normals_and_the_relief_that_predicts_the_samples(photo_set):
+    p = photo_set
+    s, o = _config(p)
+    cfg = SynthesisConfig.resolve(o, s, p["h"], p["alb"])
+    # The recovery here is the true relief, which cast the samples' shadows: auto keeps it whole.
+    assert cfg.template_relief == 1.0
+    assert np.array_equal(cfg.template_normals, read_image(p["rec"] / "normals.exr"))
+    d = cfg.describe()
+    assert d["template_relief"] == 1.0 and len(d["normals_sha1"]) == 40
+    s2, o2 = _config(p, template_relief=0.25)
+    assert SynthesisConfig.resolve(o2, s2, p["h"], p["alb"]).template_relief == 0.25
+    s3, o3 = _config(p, layout_copy="off")
+    off = SynthesisConfig.resolve(o3, s3, p["h"], p["alb"])
+    assert off.template_normals is None and "template_relief" not in off.describe()
+    for bad in (-1.0, "flat", float("nan")):
+        with pytest.raises(Exception, match="template_relief"):
+            SynthesisOptions(template_relief=bad)

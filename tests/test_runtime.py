@@ -86,6 +86,19 @@ def test_import_keeps_the_variant_the_user_set_and_registers_the_plugin_for_it()
     assert r.returncode == 0 and "kept" in r.stdout, r.stderr[-2000:]
 
 
+def test_a_spectral_variant_set_before_import_is_kept_with_one_warning_and_refused_by_set_variant():
+    code = ("import mitsuba as mi; mi.set_variant('scalar_spectral'); import mitsuba_btf; "
+            "assert mi.variant() == 'scalar_spectral', mi.variant(); import mitsuba_btf.plugin as p; "
+            "assert not any('spectral' in v for v in p._classes), p._classes\n"
+            "try:\n    mitsuba_btf.set_variant('scalar_spectral')\nexcept ValueError as e:\n    print('refused', e)\n"
+            "assert mi.variant() == 'scalar_spectral'; print('kept')")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0 and "kept" in r.stdout, r.stderr[-2000:]
+    assert "refused" in r.stdout and "not supported" in r.stdout and "_rgb or _mono" in r.stdout
+    warn = [ln for ln in r.stderr.splitlines() if "mitsuba_btf" in ln]
+    assert len(warn) == 1 and "scalar_spectral" in warn[0] and "no btf plugin" in warn[0], r.stderr
+
+
 SETUP = os.path.join(os.path.dirname(__file__), "..", "scripts", "setup.sh")
 
 

@@ -46,6 +46,16 @@ def test_render_cli_scalar_variant(assets, tmp_path):
     assert read_image(tmp_path / "s.exr").mean() > 0
 
 
+def test_render_cli_mono_variant_writes_a_gray_png(assets, tmp_path):
+    r = run_cli("render", scenes_dir() / "preview_sphere.xml", "-o", tmp_path / "m.exr", "--spp", "2",
+                "-D", f"assets={assets}", "-D", "material=plaster", "-D", "width=12", "-D", "height=8",
+                "--variant", "llvm_ad_mono", "--quiet")
+    assert r.returncode == 0, r.stderr[-2000:]
+    import imageio.v3 as iio
+    png = iio.imread(tmp_path / "m.png")
+    assert png.shape == (8, 12) and png.max() > 0 and read_image(tmp_path / "m.exr").mean() > 0
+
+
 def test_render_cli_bad_input(tmp_path, assets):
     r = run_cli("render", tmp_path / "missing.xml", "-o", tmp_path / "x.exr")
     assert r.returncode == 2 and "missing.xml" in r.stderr and not (tmp_path / "x.exr").exists()

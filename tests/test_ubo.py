@@ -111,3 +111,15 @@ def test_cli_export_exposure_scales_the_values(tmp_path):
     assert not (tmp_path / "x.btf").exists()
     r = run_cli("ubo", "export", tmp_path / "g.btf", tmp_path / "z.zip", "--exposure", "0")
     assert r.returncode == 2 and "--exposure" in r.stderr and not (tmp_path / "z.zip").exists()
+
+
+def test_export_into_a_missing_folder_creates_it(tmp_path):
+    from mitsuba_btf.directions import regular_grid
+    S = regular_grid(1, 4)
+    src = BTF.create(tmp_path / "g.btf", S, (4, 4, 3), {}, pixel_type="float")
+    for i in range(len(S)):
+        src.write(i, np.full((4, 4, 3), 0.1, np.float32))
+    r = run_cli("ubo", "export", tmp_path / "g.btf", tmp_path / "missing" / "dir" / "p.zip", "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "missing" / "dir" / "p.zip").is_file()
+    assert [f.name for f in (tmp_path / "missing" / "dir").iterdir()] == ["p.zip"]  # no temporary left

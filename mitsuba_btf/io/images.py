@@ -250,10 +250,13 @@ def write_png(path, img: np.ndarray, exposure: float | None = None, linear: bool
     """Write an 8-bit PNG (atomically); linear input is tone-mapped with :func:`tonemap`.
 
     With ``linear=False`` the values in [0, 1] are written as they are (e.g. masks, weights).
+    ``img`` is ``(H, W)``, ``(H, W, 1)`` (written gray), ``(H, W, 3)`` or ``(H, W, 4)``.
     """
     import imageio.v3 as iio
     path = Path(path)
     a = np.asarray(img)
+    if a.ndim == 3 and a.shape[2] == 1:  # one channel (a mono variant's render): a gray PNG
+        a = a[..., 0]
     if a.dtype != np.uint8:
         a = tonemap(a, exposure) if linear else np.round(np.clip(a, 0, 1) * 255).astype(np.uint8)
     tmp = _atomic_target(path)

@@ -193,6 +193,7 @@ def export_ubo_zip(btf: BTF, out, m: int = 4, gamma: float = 8.0, exposure: floa
     idx, wts, _ = eq8_weights(targets, btf.settings, m, gamma=gamma)
     job = _ExportJob(str(Path(btf.path).resolve()), idx, wts, float(exposure), int(quality))
     with Executor(workers, scheduler) as ex:
+        out.parent.mkdir(parents=True, exist_ok=True)  # as render, compress and ubo import do
         fd, tmp = tempfile.mkstemp(prefix="." + out.name + ".", dir=out.parent if str(out.parent) else ".")
         os.close(fd)
         try:
