@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import importlib.resources
 import math
+import os
 import shutil
 from pathlib import Path
 
@@ -149,8 +150,8 @@ def prepare_assets(folder, btfs: dict | None = None, size: int = 64, grid: tuple
     Parameters
     ----------
     btfs : dict, optional
-        ``{name: path to a BTF}`` to use (e.g. synthesized ones), copied in as
-        ``name.btf``; names need not be built-in materials.
+        ``{name: path to a BTF}`` to use (e.g. synthesized ones), linked in as
+        ``name.btf`` (a relative symbolic link); names need not be built-in materials.
     materials : sequence of str
         Built-in materials whose BTF is made here (a ground-truth capture on
         a ``grid`` of settings at ``size``², its height field written beside
@@ -192,9 +193,12 @@ def prepare_assets(folder, btfs: dict | None = None, size: int = 64, grid: tuple
         if name in btfs:
             src = Path(btfs[name])
             if src.resolve() != target.resolve():
-                if target.exists():
+                if target.is_symlink():
+                    target.unlink()
+                elif target.exists():
                     shutil.rmtree(target)
-                shutil.copytree(src, target)
+                # A relative link, not a copy: a BTF is large, and a folder holding both moves as one.
+                os.symlink(os.path.relpath(src.resolve(), folder.resolve()), target, target_is_directory=True)
         elif not target.exists():
             m = generate(name, size, 11)
             capture_btf(m, target, regular_grid(*grid), spp=spp, progress=progress)

@@ -1,3 +1,6 @@
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -68,3 +71,24 @@ def test_render_cli_bad_input(tmp_path, assets):
     # A -D parameter the scene does not use: the message says so and names it.
     r = run_cli("render", scenes_dir() / "preview_sphere.xml", "-o", tmp_path / "w.exr", "-D", "nosuch=3")
     assert r.returncode == 2 and "unused parameters" in r.stderr and "nosuch" in r.stderr
+
+
+def test_a_given_btf_is_linked_into_the_assets_not_copied(tmp_path):
+    from mitsuba_btf.directions import regular_grid
+    from mitsuba_btf.io.btf import BTF
+    S = regular_grid(1, 4)
+    src = BTF.create(tmp_path / "out" / "material.btf", S, (8, 8, 3), {}, pixel_type="float")
+    for i in range(len(S)):
+        src.write(i, np.full((8, 8, 3), 0.1 * (i + 1), np.float32))
+    assets = tmp_path / "out" / "assets"
+    got = prepare_assets(assets, {"material": src.path}, materials=(), progress=False)
+    link = assets / "material.btf"
+    assert got["material"] == link and link.is_symlink() and not Path(os.readlink(link)).is_absolute()
+    assert np.array_equal(BTF.open(link).image_at(3), src.image_at(3))
+    # The folder holding both moves as one; a second call replaces the link.
+    (tmp_path / "out").rename(tmp_path / "moved")
+    assert np.array_equal(BTF.open(tmp_path / "moved" / "assets" / "material.btf").image_at(2),
+                          np.full((8, 8, 3), 0.3, np.float32))
+    prepare_assets(tmp_path / "moved" / "assets", {"material": tmp_path / "moved" / "material.btf"}, materials=(),
+                   progress=False)
+    assert (tmp_path / "moved" / "assets" / "material.btf").is_symlink()
