@@ -1458,7 +1458,8 @@ def test_synthesizer_builds_its_template_renderer_for_what_it_renders(capture_se
     Synthesizer(SynthesisConfig(relight=False, **base))  # no sample set given: loaded from cfg.samples
     (args, kw), = made
     assert args[0] is base["height"] and args[3] == 3
-    assert kw == dict(max_theta_deg=55.0, bsdf=None, albedo_key="reflectance", albedo_scale=1.0)
+    assert kw == dict(max_theta_deg=55.0, bsdf=None, albedo_key="reflectance", albedo_scale=1.0, extend="wrap",
+                      normals=None)
     # Relit, the samples' own settings are rendered too; a lobe makes the templates glossy.
     lobe = GlossLobe(alpha=0.3, specular=0.04, diffuse_scale=0.8, gain=1.0).as_dict()
     syn = Synthesizer(SynthesisConfig(relight=True, template_lobe=lobe, **base), s)

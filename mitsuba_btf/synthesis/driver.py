@@ -358,7 +358,8 @@ class Synthesizer:
         if cfg.relight:  # the samples' own settings are rendered too (relighting templates)
             maxt = max(maxt, float(np.max(self.samples.settings[:, [0, 2]])))
         lobe = cfg.template_lobe
-        return TemplateRenderer(self.template_height() * np.float32(relief), cfg.albedo, cfg.template_albedo,
+        h = self.template_height()
+        return TemplateRenderer(h if relief == 1 else h * np.float32(relief), cfg.albedo, cfg.template_albedo,
                                 cfg.template_spp, max_theta_deg=max(maxt, 1.0),
                                 bsdf=None if lobe is None else lobe_bsdf(lobe),
                                 albedo_key="reflectance" if lobe is None else "diffuse_reflectance",
