@@ -15,6 +15,7 @@ from pathlib import Path
 from .errors import InputError
 from .heightsynth.detrend import MAX_DETREND_ORDER
 from .execution import SCHEDULER_ENV, default_scheduler, default_workers
+from .synthesis.options import LAYOUT_COPIES
 
 
 class _Parser(argparse.ArgumentParser):
@@ -63,6 +64,13 @@ FRACTION = _number(float, 0.0, 1.0)
 
 #: Library parameters whose command-line flag is not ``--`` + the name with dashes.
 FLAGS = {"btfs": "--btf", "overwrite": "--force", "settings": "--settings"}
+
+
+def _relief(text: str):
+    """``--template-relief``: ``auto`` or a finite number >= 0."""
+    if text == "auto":
+        return text
+    return _number(float, 0.0, 1e6)(text)
 
 
 def flag(param: str) -> str:
@@ -245,7 +253,10 @@ def _cmd_synthesize(args) -> int:
                          **({} if args.calibration is None else {"calibration": args.calibration}),
                          **({} if args.calibration_level is None else {"calibration_level": args.calibration_level}),
                          **({} if args.gain_max is None else {"gain_max": args.gain_max}),
-                         **({} if args.part_level is None else {"part_level": args.part_level}))
+                         **({} if args.part_level is None else {"part_level": args.part_level}),
+                         **({} if args.layout_copy is None else {"layout_copy": args.layout_copy}),
+                         **({} if args.template_relief is None else {"template_relief": args.template_relief}),
+                         registered=args.registered)
     print(f"wrote {args.out}: {len(btf)} settings, {btf.shape[1]}x{btf.shape[0]}")
     return 0
 
@@ -515,6 +526,16 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-relight", action="store_true",
                    help="no template-ratio relighting: pixels are the samples' own (the paper; coherent: exactly "
                         "low rank, but each setting keeps its nearest samples' lighting)")
+    s.add_argument("--layout-copy", choices=LAYOUT_COPIES, default=None,
+                   help="blockcopy: where texels lie on the sample images, read each at its own sample point, "
+                        "relit per pixel: 'own' (default) at the samples' own layout (--height is --recovered's "
+                        "height.exr), 'map' also through --coords, 'off' the paper's block copy everywhere")
+    s.add_argument("--template-relief", type=_relief, default=None, metavar="auto|S",
+                   help="with the layout rule: height scale of the relief the templates cast shadows with "
+                        "(default auto: the scale that best predicts each sample from the others)")
+    s.add_argument("--registered", action="store_true",
+                   help="the height field was recovered from these samples on their grid: unrotated references "
+                        "get a spatial term (no --size then)")
     s.add_argument("--resume", action="store_true", help="continue an interrupted run")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_synthesize)

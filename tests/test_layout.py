@@ -207,3 +207,20 @@ def test_the_templates_take_the_recovered_normals_and_the_relief_that_predicts_t
     for bad in (-1.0, "flat", float("nan")):
         with pytest.raises(Exception, match="template_relief"):
             SynthesisOptions(template_relief=bad)
+
+
+def test_the_command_line_passes_the_layout_options_and_registered(photo_set, tmp_path):
+    from conftest import run_cli
+    p = photo_set
+    (tmp_path / "s.txt").write_text("0 0 35 30\n")
+    common = ["synthesize", p["samples"], "--height", p["rec"] / "height.exr", "--albedo", p["rec"] / "albedo.exr",
+              "--recovered", p["rec"], "--settings", tmp_path / "s.txt", "--no-template-gloss", "--workers", "1",
+              "--quiet"]
+    r = run_cli(*common, tmp_path / "a.btf", "--template-relief", "0.25")
+    assert r.returncode == 0, r.stderr[-2000:]
+    params = json.loads((tmp_path / "a.btf" / "btf.json").read_text())["meta"]["params"]
+    assert params["layout_copy"] == "own" and params["template_relief"] == 0.25
+    r = run_cli(*common, tmp_path / "b.btf", "--layout-copy", "off", "--registered")
+    assert r.returncode == 0, r.stderr[-2000:]
+    params = json.loads((tmp_path / "b.btf" / "btf.json").read_text())["meta"]["params"]
+    assert "layout_copy" not in params and params["registered"] is True

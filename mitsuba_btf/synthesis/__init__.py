@@ -15,6 +15,8 @@ Modules, one concern each:
 - :mod:`.coherent` — the alternative ``method="coherent"``: every setting read
   through the geometry-synthesis coordinate map, relit by template ratios
   (a low-rank, compressible BTF);
+- :mod:`.layout` — the layout rule: where the output's texels lie on the
+  sample images, each read at its own sample point, relit per pixel;
 - :mod:`.options` — :class:`SynthesisOptions`, the validated options of a
   synthesis, each with its default, checked by parameter name;
 - :mod:`.driver` — :func:`synthesize_btf`, the driver over a list of settings
