@@ -127,7 +127,17 @@ def _cmd_info(args) -> int:
 
 
 def _cmd_validate(args) -> int:
-    from .io.samples import load_sample_set
+    from .io.samples import SAMPLES_JSON, detect_layout, light_list_problems, load_sample_set
+    folder = Path(args.folder)
+    if not (folder / SAMPLES_JSON).is_file() and detect_layout(folder) == "lights":
+        # A photo folder not yet imported: every problem that would stop the import, one per line.
+        problems = light_list_problems(folder, args.lights)
+        for p in problems:
+            print(f"mitsuba-btf: error: {p.message()}", file=sys.stderr)
+        if problems:
+            return 2
+        print(f"{folder}: a light-list photo folder that imports: mitsuba-btf import lights {folder} --out SET")
+        return 0
     s = load_sample_set(args.folder)
     if args.min_images:
         s.require(args.min_images, "this check")
@@ -417,9 +427,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="check every image's checksum, not only its size (reads the whole BTF)")
     s.set_defaults(fn=_cmd_info)
 
-    s = sub.add_parser("validate", help="check a sample set folder")
+    s = sub.add_parser("validate", help="check a sample set folder (or a light-list photo folder, one problem a line)")
     s.add_argument("folder")
     s.add_argument("--min-images", type=_number(int, 0, 10 ** 6), default=0, help="fail unless the set has at least this many images")
+    s.add_argument("--lights", help="a photo folder's light list (default: lights.txt here or in the parent)")
     s.set_defaults(fn=_cmd_validate)
 
     s = sub.add_parser("import", help="write samples.json for a CUReT folder or a light-list photo set")

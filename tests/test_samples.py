@@ -305,3 +305,27 @@ def test_import_cli_encoding_flag(tmp_path):
     assert load_sample_set(tmp_path / "s").encoding == "srgb"
     r = run_cli("import", "curet", str(f), "--encoding", "srgb")
     assert r.returncode == 2 and "--encoding" in r.stderr and "lights layout" in r.stderr
+
+
+def test_validate_lists_every_problem_of_a_photo_folder_one_per_line(tmp_path):
+    import imageio.v3 as iio
+    f = _photo_set(tmp_path / "p", [0, 1, 2], n_lights=2)
+    iio.imwrite(f / "obj.03.png", np.zeros((9, 14, 3), np.uint8))  # another size, and no light 3
+    (f / "obj.1.png").write_bytes((f / "obj.01.png").read_bytes())  # light 1 twice
+    (f / "obj.04.png").write_bytes((f / "obj.00.png").read_bytes()[:60])  # truncated
+    r = run_cli("validate", str(f))
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and all(ln.startswith("mitsuba-btf: error: ") for ln in lines), r.stderr
+    text = "\n".join(lines)
+    for what in ("obj.02.png: index 2 has no light", "obj.03.png: index 3 has no light", "named twice",
+                 "obj.04.png: unreadable or truncated", "obj.03.png: size 14x9 differs"):
+        assert what in text, (what, text)
+    assert not (f / "samples.json").exists()
+    ok = _photo_set(tmp_path / "q", [0, 1])
+    r = run_cli("validate", str(ok))
+    assert r.returncode == 0 and "imports" in r.stdout and "mitsuba-btf import lights" in r.stdout
+    (ok / "lights.txt").unlink()
+    r = run_cli("validate", str(ok))
+    assert r.returncode == 2 and "no lights.txt" in r.stderr
+    r = run_cli("validate", str(ok), "--lights", str(f / "lights.txt"))
+    assert r.returncode == 0, r.stderr

@@ -405,6 +405,71 @@ def read_light_list(path) -> np.ndarray:
     return L / np.linalg.norm(L, axis=1, keepdims=True)
 
 
+def light_list_problems(folder, lights=None) -> list[InputError]:
+    """Everything that keeps a light-list photo folder from importing, one :class:`InputError` each.
+
+    Checks what :func:`import_light_list` needs: a readable light list (here
+    or in the parent folder), photos named ``NAME.NN.EXT`` whose ``NN`` each
+    name a light of the list once, every photo readable and of one size, and
+    a mask (if any) of that size with material in it.  An empty list means
+    the folder imports.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return [InputError(folder, "folder not found")]
+    problems: list[InputError] = []
+    if lights is None:
+        lights = next((c for c in (folder / "lights.txt", folder.parent / "lights.txt") if c.is_file()), None)
+    L = None
+    if lights is None:
+        problems.append(InputError(folder, "no lights.txt here or in the parent folder"))
+    else:
+        try:
+            L = read_light_list(lights)
+        except InputError as e:
+            problems.append(e)
+    photos, masks, seen = [], [], {}
+    for f in sorted(folder.iterdir()):
+        if LIGHT_LIST_MASK.match(f.name):
+            masks.append(f)
+        elif (m := LIGHT_LIST_NAME.match(f.name)):
+            idx = int(m.group(2))
+            if idx in seen:
+                problems.append(InputError(f, f"light index {idx} is named twice (also {seen[idx].name})"))
+                continue
+            seen[idx] = f
+            if L is not None and idx >= len(L):
+                problems.append(InputError(f, f"index {idx} has no light in {lights} ({len(L)} lights)"))
+            photos.append(f)
+    if not photos:
+        problems.append(InputError(folder, "no images named NAME.NN.EXT (NN: the light's index; EXT: png, tga, "
+                                           "tif, bmp, jpg, exr)"))
+    if len(masks) > 1:
+        problems.append(InputError(folder, "more than one mask: " + ", ".join(m.name for m in masks)))
+    shapes = {}
+    for f in photos + masks[:1]:
+        try:
+            shapes[f] = read_image(f).shape[:2]
+        except InputError as e:
+            problems.append(e)
+    sizes = [shapes[f] for f in photos if f in shapes]
+    if sizes:
+        first = sizes[0]
+        for f in photos:
+            if f in shapes and shapes[f] != first:
+                problems.append(InputError(f, f"size {shapes[f][1]}x{shapes[f][0]} differs from the first photo's "
+                                              f"{first[1]}x{first[0]}"))
+        if masks and masks[0] in shapes:
+            if shapes[masks[0]] != first:
+                problems.append(InputError(masks[0], f"mask size {shapes[masks[0]][1]}x{shapes[masks[0]][0]} "
+                                                     f"differs from the photos' {first[1]}x{first[0]}"))
+            else:
+                m = read_image(masks[0])
+                if not np.any((m if m.ndim == 2 else m.max(axis=2)) > 0.5):
+                    problems.append(InputError(masks[0], "mask is empty (no pixel marks material)"))
+    return problems
+
+
 def import_light_list(folder, lights=None, out=None, encoding: str = "linear") -> Path:
     """Describe a fixed-frontal-camera photo set with a light list as a sample set.
 
