@@ -280,8 +280,8 @@ def direction_distance(c1, c2, beta: float = 1.0) -> np.ndarray:
 
     Eq. 6 measures differences of (polar, azimuth) coordinates, which near
     the normal exaggerate: two lights 6° from the normal on opposite sides
-    are 12° apart, but 180° apart in azimuth.  This distance is the same
-    where the coordinates are fine, and true to the directions everywhere.
+    are 12° apart, but 180° apart in azimuth.  Where the azimuths agree this
+    distance equals Eq. 6; everywhere it is true to the directions.
 
     Parameters
     ----------
