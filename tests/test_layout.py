@@ -224,3 +224,14 @@ def test_the_command_line_passes_the_layout_options_and_registered(photo_set, tm
     assert r.returncode == 0, r.stderr[-2000:]
     params = json.loads((tmp_path / "b.btf" / "btf.json").read_text())["meta"]["params"]
     assert "layout_copy" not in params and params["registered"] is True
+
+
+def test_outside_the_mask_the_references_are_blended_as_they_are(photo_set, tmp_path):
+    p = photo_set
+    b = _btf(p, tmp_path / "b", settings=HELD[None], refs=1)
+    s = load_sample_set(p["samples"])
+    from mitsuba_btf.synthesis import choose_references
+    k = choose_references(HELD, s.settings, 1, directions=True)[0].index
+    out = ~p["mask"]
+    assert np.allclose(b.image_at(0)[out], p["imgs"][k][out], atol=1e-6)
+    assert not np.allclose(b.image_at(0)[p["mask"]], p["imgs"][k][p["mask"]], atol=1e-3)  # relit inside

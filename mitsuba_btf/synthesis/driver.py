@@ -567,7 +567,7 @@ class Synthesizer:
         """
         tpl = self.relight_template(target)
         img = layout_blend([self.surface_image(c.index) for c in choices], [c.weight for c in choices],
-                           self.cfg.coords, tpl, [self.sample_template(c.index) for c in choices])
+                           self.cfg.coords, tpl, [self.sample_template(c.index) for c in choices], self.valid_texels())
         return img, tpl
 
 

@@ -40,8 +40,12 @@ LEAVE_OUT_PROBES = 12
 
 
 def layout_blend(references, weights, coords: np.ndarray, target_template: np.ndarray,
-                 sample_templates) -> np.ndarray:
+                 sample_templates, valid: np.ndarray | None = None) -> np.ndarray:
     """The rule's image ``(h, w, C)`` float32 from surface-plane ``references`` and their templates.
+
+    Texels outside ``valid`` (``(h, w)`` bool; None: all valid) are no
+    material: the templates say nothing there, and the references are
+    blended as they are, with no relighting.
 
     Parameters
     ----------
@@ -56,7 +60,11 @@ def layout_blend(references, weights, coords: np.ndarray, target_template: np.nd
     """
     values = [relit_gather(r, coords, target_template, st) for r, st in zip(references, sample_templates)]
     w = confidence_weights(list(weights), [relight_confidence(st) for st in sample_templates])
-    return sum(v * wk[..., None] for v, wk in zip(values, w)).astype(np.float32)
+    out = sum(v * wk[..., None] for v, wk in zip(values, w))
+    if valid is not None and not np.all(valid):
+        plain = sum(gather(r, coords) * np.float32(wk) for r, wk in zip(references, weights))
+        out = np.where(np.asarray(valid, bool)[..., None], out, plain)
+    return out.astype(np.float32)
 
 
 def _probes(n: int) -> np.ndarray:
@@ -117,7 +125,7 @@ def choose_relief(render_templates, images, settings, coords: np.ndarray, valid,
         tpl = dict(zip(needed, render_templates(float(scale), needed)))
         errors[float(scale)] = sum(
             _relative_error(layout_blend([images(i) for i, _ in v], [w for _, w in v], coords, tpl[k],
-                                         [tpl[i] for i, _ in v]), truth[k], valid)
+                                         [tpl[i] for i, _ in v], valid), truth[k], valid)
             for k, v in plan.items())
     best = min(errors, key=lambda sc: (errors[sc], list(errors).index(sc)))
     return best, errors
