@@ -330,6 +330,7 @@ class Synthesizer:
         self.cfg = cfg
         self.samples = samples if samples is not None else load_sample_set(cfg.samples)
         self.mask = self.samples.mask()
+        self._valid = None
         self.templates = None  # options are checked by SynthesisConfig itself
         if cfg.method == "blockcopy" or cfg.relight:
             relief = 1.0 if not cfg.layout or cfg.template_relief == "auto" else float(cfg.template_relief)
@@ -373,7 +374,8 @@ class Synthesizer:
         seed = template_seed(self.cfg.seed, 0, stream=0x5A)
 
         def render(scale, indices):
-            r = self.template_renderer(scale)
+            # The renderer built for an unresolved "auto" is the relief at scale 1.
+            r = self.templates if scale == 1 and self.templates is not None else self.template_renderer(scale)
             return [r.render(self.samples.settings[k], seed=seed) for k in indices]
 
         return choose_relief(render, self.surface_image, self.samples.settings, self.cfg.coords, self.valid_texels(),
@@ -383,9 +385,11 @@ class Synthesizer:
         """Under the layout rule, the texels whose sample pixel is in the samples' mask (None: no mask)."""
         if not self.cfg.layout or self.mask is None:
             return None
-        c = np.rint(self.cfg.coords).astype(np.int64)
-        H, W = self.mask.shape
-        return self.mask[np.clip(c[..., 0], 0, H - 1), np.clip(c[..., 1], 0, W - 1)]
+        if self._valid is None:  # every image of the layout rule needs it
+            c = np.rint(self.cfg.coords).astype(np.int64)
+            H, W = self.mask.shape
+            self._valid = self.mask[np.clip(c[..., 0], 0, H - 1), np.clip(c[..., 1], 0, W - 1)]
+        return self._valid
 
     def template_height(self) -> np.ndarray:
         """The height field the templates render: ``cfg.height``, sunk outside the mask under the layout rule.
