@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Speed of BTF synthesis (issue 6) and the Fig. 5 / Fig. 8 figures at full size.
+"""Speed of BTF synthesis and the Fig. 5 / Fig. 8 figures at full size.
 
 1. Per image: block copy + hole filling of one 256² image from one reference
    with its template given (the paper's 5 s on a Pentium III), median wall

@@ -5,12 +5,12 @@ Makes (once, in ``--out``) a BTF of every view with every light of UBO2003's 81 
 (6561 settings) with ``--size``² RGB half-float images of smooth noise, then loads it with
 the plugin in fresh processes, interleaved: as images (6561 EXR decodes) and packed
 (``mitsuba-btf pack``: one memory-mapped ``texels.npy``).  Prints the median load time, the
-peak RSS of the loading process against the texel bytes, and their ratio (issue 20's targets:
+peak RSS of the loading process against the texel bytes, and their ratio (targets:
 ≤ 3 s at 128², peak ≤ 1.2 × texels + 100 MiB).
 
 ``--render`` then renders a sphere under a point light (256², 16 spp, llvm, interleaved, median
 of ``--repeats``) with the packed BTF (deterministic ``eq8`` + bilinear, and ``stochastic``)
-against ``diffuse`` with a bitmap of the same texel size (issue 20's targets: ≤ 1.3× and ≤ 1.1×).
+against ``diffuse`` with a bitmap of the same texel size (targets: ≤ 1.3× and ≤ 1.1×).
 ``--floor`` adds, in the same interleaved run, the plugin itself with its lookup replaced by
 arithmetic on the directions (no search at all): ``stochastic`` on one setting (its hash and
 one texel) and the deterministic path on four settings × bilinear (the 16 texels of ``eq8``

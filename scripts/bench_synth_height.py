@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Benchmark of height-field synthesis (issue 5): quality and speed.
+"""Benchmark of height-field synthesis: quality and speed.
 
 Quality protocol, per material and trial t (3 trials by default):
 

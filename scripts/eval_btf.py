@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Quality of BTF synthesis (issue 6, paper Sec. 6): fidelity, consistency, statistics, figures.
+"""Quality of BTF synthesis (paper Sec. 6): fidelity, consistency, statistics, figures.
 
 Protocols (all images rectified to the surface plane, linear; sizes in pixels)
 -----------------------------------------------------------------------------

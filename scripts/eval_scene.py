@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Scene fidelity (issue 25): a synthesized BTF rendered in scenes, against a ground-truth BTF and a bump map.
+"""Scene fidelity: a synthesized BTF rendered in scenes, against a ground-truth BTF and a bump map.
 
 Protocol, per material
 ----------------------
@@ -38,7 +38,7 @@ Protocol, per material
    are exposed so the reference's 99th percentile is 0.8, encoded to sRGB
    and clipped to [0, 1].  PSNR (peak 1) and mean FLIP (``flip-evaluator``,
    LDR, 67 ppd).
-6. **Targets** (issue 25), per material and scene: PSNR ≥ bump + 3 dB and
+6. **Targets**, per material and scene: PSNR ≥ bump + 3 dB and
    ≥ 32 dB; FLIP below the bump map's.
 
 Tuning and report data

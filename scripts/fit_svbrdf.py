@@ -1,5 +1,5 @@
 """The strongest non-BTF baseline a Mitsuba user would build: a spatially varying ``principled`` BSDF
-fitted to the sample images by Mitsuba's differentiable evaluation (issue 25).
+fitted to the sample images by Mitsuba's differentiable evaluation.
 
 Model, per texel of the recovered height field's grid: ``bumpmap`` (the
 recovered height, as the bump-map baseline uses it) around ``principled``

@@ -1,4 +1,4 @@
-"""Held-out surface families for the geometry-recovery benchmark (issue 22), in numpy only.
+"""Held-out surface families for the geometry-recovery benchmark, in numpy only.
 
 Unlike the built-in materials (:mod:`mitsuba_btf.materials`), and written without them: each
 family gives a periodic height field (pixel spacings), an RGB albedo and a GGX lobe for

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Mutation testing (issue 24) with mutmut: per scope, the share of mutants the tests kill, and the
+# Mutation testing with mutmut: per scope, the share of mutants the tests kill, and the
 # survivors by name.  Too slow for CI (hours for every scope on two cores): run it by hand.
 #
 # Usage: scripts/mutation.sh [SCOPE ...]
@@ -22,7 +22,7 @@
 #   itself is never mutated; a re-run continues where an interrupted one stopped (mutmut's cache).
 #
 # Each scope mutates its modules and runs only the test files that exercise them (mutmut further
-# keeps, per mutant, the tests that call the mutated function).  Targets (issue 24): >= 90 % killed
+# keeps, per mutant, the tests that call the mutated function).  Targets: >= 90 % killed
 # for directions, io_btf and plugin, >= 80 % for synthesis and hfs.  "Killed" counts mutants a test
 # failed on, that timed out, or under which the test process crashed (mutmut's "segfault": an
 # out-of-range index reaching a compiled drjit kernel; the suite fails, so the mutant is detected);

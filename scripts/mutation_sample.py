@@ -1,4 +1,4 @@
-"""Mutant sampling for ``scripts/mutation.sh`` (issue 24): draw, resume and estimate.
+"""Mutant sampling for ``scripts/mutation.sh``: draw, resume and estimate.
 
 A scope whose every mutant takes hours on two cores is measured in two strata: the mutants an
 earlier run already tested (their share is exact), and a uniform random sample of the rest (its

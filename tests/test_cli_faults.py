@@ -1,4 +1,4 @@
-"""Command-line fault harness (issue 21): every sub-command against bad values, paths and files.
+"""Command-line fault harness: every sub-command against bad values, paths and files.
 
 Each case must give exactly one line on stderr that names the argument or
 file, exit status 2, and write nothing: no new file anywhere under the

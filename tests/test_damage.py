@@ -1,4 +1,4 @@
-"""Damaged data is never served as good (issue 21): BTF images, and a pipeline's finished stages."""
+"""Damaged data is never served as good: BTF images, and a pipeline's finished stages."""
 
 from __future__ import annotations
 

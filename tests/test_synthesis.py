@@ -1497,7 +1497,7 @@ def test_resolve_resamples_to_the_size_asked_and_refuses_it_for_registered_synth
 
 
 def test_block_copy_defaults_trace_and_priority_without_levels():
-    """Found by stop 39's report sample of mutants (after its figure was taken)."""
+    """The block copy's default parameters, its stage trace, and priorities without levels."""
     from mitsuba_btf.synthesis.blockcopy import equalize, priority_ranks
     tpl = to_gray(_texture(32, 2))
     ref = _texture(32, 3)
@@ -1583,8 +1583,7 @@ def test_synthesizer_anchors_the_unrotated_surface_reference_to_the_coordinate_m
 
 
 def test_resolve_passes_every_option_on(capture_set):
-    """Found by stop 39's report sample (after its figure was taken): the resolved configuration
-    carries each option, and its defaults follow the inputs."""
+    """The resolved configuration carries each option, and its defaults follow the inputs."""
     from dataclasses import replace
     from mitsuba_btf.io.images import read_image
     from mitsuba_btf.synthesis import driver
