@@ -258,6 +258,22 @@ def activate_at_import() -> str:
     return set_variant()
 
 
+def code_version(extra=()) -> str:
+    """SHA-1 of the package's Python sources (and of the ``extra`` files): what cached results are keyed on.
+
+    An evaluation that reuses a render, a BTF or a table only while this is
+    unchanged never reports the output of other code.
+    """
+    import hashlib
+    from pathlib import Path
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha1()
+    for f in sorted(root.rglob("*.py")) + [Path(e).resolve() for e in extra]:
+        h.update((f.relative_to(root).as_posix() if f.is_relative_to(root) else f.name).encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()
+
+
 def runtime_choice() -> RuntimeChoice:
     """The choice made at import (runs :func:`choose_variant` if needed)."""
     global _choice

@@ -48,7 +48,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import sys
@@ -65,12 +64,9 @@ BASELINES = ("woodham", "ambient", "ptm", "nearest_cosine", "recovered_lambertia
 
 
 def code_version() -> str:
-    """SHA-1 of the package's Python sources and this script: what the results are keyed on."""
-    h = hashlib.sha1()
-    for f in sorted((ROOT / "mitsuba_btf").rglob("*.py")) + [Path(__file__).resolve()]:
-        h.update(f.relative_to(ROOT).as_posix().encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()
+    """The package's code version with this script's source: what the results are keyed on."""
+    from mitsuba_btf.runtime import code_version as package_version
+    return package_version(extra=[__file__])
 
 
 def splits_for(n: int, k: int = 4) -> list[tuple[int, ...]]:

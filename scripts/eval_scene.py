@@ -21,8 +21,8 @@ Protocol, per material
    ``cylinder``, a cylinder under a point light; ``sphere``, a sphere under
    an area light and a sky; ``plane``, a tiled plane seen at a grazing angle
    (view θ ≈ 72° at its centre) under a low point light.
-4. **Renders.**  Each scene with: ground truth (seed 1: the reference;
-   seed 2: the floor), the produced BTF with the ``btf`` plugin's defaults,
+4. **Renders.**  Each scene with: ground truth (capture seed 1: the
+   reference; capture seed 2: the floor), the produced BTF with the ``btf`` plugin's defaults,
    the bump-map baseline (Mitsuba ``bumpmap`` of the synthesized height,
    ``diffuse`` with the carried albedo) and the strongest baseline without a
    BTF: ``bumpmap`` around a ``principled`` BSDF whose base-colour and
@@ -58,9 +58,13 @@ previous defaults fixed; ``lacquered_cobbles`` was written after the last
 change of defaults (the coat's bound) and first scored with them.  The table
 says which row is which.
 
-The floor renders its scene with another sampler seed (7) than every other
-render (0, the reference's), so it also carries the scene's Monte Carlo
-noise twice; a BTF close to the reference can score above it.
+Every render has its own sampler seed (:func:`render_seed`, one per scene
+and method), so no two compared renders share Monte Carlo paths: the
+plugin's sampling is the same whatever its texels hold, and a shared seed
+would cancel the noise of a method against the reference's.  The floor is
+the second ground truth rendered with its own seed.  Renders are reused only
+while their key (:func:`render_key`: the scene, the BSDF, the files it
+reads and the package's code version) is unchanged.
 
 Usage::
 
@@ -160,13 +164,22 @@ def bump_bsdf(height_exr: Path, albedo_exr: Path, scene: str) -> dict:
                      "reflectance": {"type": "bitmap", "filename": str(albedo_exr), "raw": True, "to_uv": uv}}}
 
 
-def render_key(bsdf: dict, scene: str, width: int, spp: int, seed: int) -> str:
-    """Checksum of what one render shows: the scene, the BSDF and the contents of the files it reads.
+def render_seed(scene: str, label: str) -> int:
+    """The sampler seed of the render of method ``label`` in ``scene``: its own, from a hash of both.
 
-    A render is reused only while this is unchanged, so a ground truth, BTF or map made again is
-    never scored through an older picture of it.
+    A method added to a table does not move the others' seeds.
     """
-    h = hashlib.sha1(json.dumps([scene, width, spp, seed], sort_keys=True).encode())
+    return int.from_bytes(hashlib.sha1(f"{scene}/{label}".encode()).digest()[:4], "little")
+
+
+def render_key(bsdf: dict, scene: str, width: int, spp: int, seed: int) -> str:
+    """Checksum of what one render shows: the scene, the BSDF, the contents of the files it reads and the code.
+
+    A render is reused only while this is unchanged, so a ground truth, BTF or map made again,
+    or any change of the package's code, is never scored through an older picture of it.
+    """
+    from mitsuba_btf.runtime import code_version
+    h = hashlib.sha1(json.dumps([scene, width, spp, seed, code_version()], sort_keys=True).encode())
 
     def walk(v):
         if isinstance(v, dict):
@@ -182,6 +195,13 @@ def render_key(bsdf: dict, scene: str, width: int, spp: int, seed: int) -> str:
             h.update(str(v).encode())
     walk(bsdf)
     return h.hexdigest()
+
+
+def check_seeds(scene: str, labels: list) -> None:
+    """Refuse a table in which two methods would share a sampler seed."""
+    seeds = [render_seed(scene, k) for k in labels]
+    if len(set(seeds)) != len(seeds):
+        raise RuntimeError(f"{scene}: methods share a render seed: {dict(zip(labels, seeds))}")
 
 
 def render(d: dict, seed: int = 0) -> np.ndarray:
@@ -506,9 +526,10 @@ def evaluate_material(out: Path, material: str, variants: dict, width: int, spp:
         bs["material"] = btf_bsdf(copy, sc)
         bs.update({k: btf_bsdf(path, sc, plug) for k, (path, plug) in btfs.items()})
         imgs = {}
+        check_seeds(sc, list(bs))
         for k, b in bs.items():
             f = renders / f"{sc}_{k}.exr"
-            seed = {"floor": 7}.get(k, 0)
+            seed = render_seed(sc, k)
             key = render_key(b, sc, width, spp, seed)
             stamp = f.with_suffix(".key")
             if not (f.is_file() and stamp.is_file() and stamp.read_text() == key):

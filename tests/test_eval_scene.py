@@ -39,3 +39,37 @@ def test_scores_are_taken_on_the_display_exposed_to_the_reference():
     srgb = eval_scene.linear_to_srgb(np.array([0.8, 1.0]))
     assert s["bright"]["psnr"] == pytest.approx(-10 * np.log10((srgb[1] - srgb[0]) ** 2), abs=0.006)
     assert s["bright"]["flip"] > 0
+
+
+def test_no_two_renders_of_a_scene_share_a_sampler_seed():
+    labels = ["gt", "floor", "bump", "principled", "material", "default", "aniso", "g16s"]
+    for scene in ("cylinder", "sphere", "plane"):
+        seeds = [eval_scene.render_seed(scene, k) for k in labels]
+        assert len(set(seeds)) == len(seeds)
+        eval_scene.check_seeds(scene, labels)
+    assert eval_scene.render_seed("cylinder", "gt") != eval_scene.render_seed("sphere", "gt")
+    assert eval_scene.render_seed("plane", "floor") == eval_scene.render_seed("plane", "floor")  # stable
+    import unittest.mock as um
+    with um.patch.object(eval_scene, "render_seed", lambda scene, label: 0):
+        with pytest.raises(RuntimeError, match="share a render seed"):
+            eval_scene.check_seeds("plane", ["gt", "default"])
+
+
+def test_the_render_key_follows_the_seed_and_the_code(monkeypatch):
+    a = eval_scene.render_key({"type": "diffuse"}, "plane", 64, 16, 1)
+    assert a == eval_scene.render_key({"type": "diffuse"}, "plane", 64, 16, 1)
+    assert a != eval_scene.render_key({"type": "diffuse"}, "plane", 64, 16, 2)
+    import mitsuba_btf.runtime as rt
+    monkeypatch.setattr(rt, "code_version", lambda extra=(): "other code")
+    assert a != eval_scene.render_key({"type": "diffuse"}, "plane", 64, 16, 1)
+
+
+def test_code_version_is_stable_and_follows_the_extra_sources(tmp_path):
+    from mitsuba_btf.runtime import code_version
+    v = code_version()
+    assert len(v) == 40 and v == code_version()
+    extra = tmp_path / "s.py"
+    extra.write_text("x = 1\n")
+    w = code_version(extra=[extra])
+    extra.write_text("x = 2\n")
+    assert w != v and code_version(extra=[extra]) != w
