@@ -58,7 +58,7 @@ class PipelineConfig:
     #: A Dask scheduler address: the ``btf`` stage's images are synthesized on its cluster (``workers`` unused).
     scheduler: str | None = None
     scene_spp: int = 32
-    scene_width: int = 384
+    scene_width: int = 768  # the gallery is looked at: Fig. 9 768 x 480, Fig. 10 768 x 576, the preview 512²
     seed: int = 0
     crop: list | None = None
     detrend: int = 2

@@ -69,14 +69,17 @@ def _grid_faces(nu: int, nv: int) -> np.ndarray:
 
 def torus_mesh(major: float = 1.0, minor: float = 0.4, nu: int = 192, nv: int = 96, tiles_v: float = 2.0):
     """Torus about z: returns positions, normals, uvs, faces.  ``u`` runs around the
-    major circle, ``v`` around the tube, tiled so texels are square on the tube's outer rim."""
+    major circle, ``v`` around the tube, tiled so texels are square on the tube's middle
+    circle (radius ``major``): ``1 + minor / major`` times wider on the outer rim and
+    ``major / (major - minor)`` times narrower on the inner one (1.4 and 1.7 for the
+    defaults), where square texels on the outer rim would be 2.3 times narrower on the inner."""
     u = np.linspace(0, 1, nu + 1)[:, None]
     v = np.linspace(0, 1, nv + 1)[None, :]
     a, b = 2 * np.pi * u, 2 * np.pi * v
     ring = major + minor * np.cos(b)
     pos = np.stack(np.broadcast_arrays(ring * np.cos(a), ring * np.sin(a), minor * np.sin(b)), -1)
     nrm = np.stack(np.broadcast_arrays(np.cos(b) * np.cos(a), np.cos(b) * np.sin(a), np.sin(b)), -1)
-    tiles_u = round(tiles_v * (major + minor) / minor)
+    tiles_u = round(tiles_v * major / minor)
     uv = np.stack(np.broadcast_arrays(u * tiles_u, v * tiles_v), -1)
     return pos.reshape(-1, 3), nrm.reshape(-1, 3), uv.reshape(-1, 2), _grid_faces(nu, nv)
 

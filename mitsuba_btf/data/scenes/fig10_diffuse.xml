@@ -9,7 +9,7 @@
     <bsdf type="diffuse" id="torus_mat">
         <texture name="reflectance" type="bitmap">
             <string name="filename" value="$assets/roughplastic_diffuse.exr"/><boolean name="raw" value="true"/>
-            <transform name="to_uv"><scale x="0.5" y="0.5"/></transform>
+            <transform name="to_uv"><scale x="1" y="1"/></transform>
         </texture>
     </bsdf>
     <bsdf type="diffuse" id="vase_mat">

@@ -80,7 +80,8 @@
         <ref id="cylinder_mat"/>
     </shape>
 
-    <!-- a metallic object and a half-transparent sphere -->
+    <!-- a metallic object and a half-transparent sphere (a thin glass shell: it does not focus the
+         lights into caustics, which a path tracer renders as fireflies) -->
     <shape type="sphere">
         <point name="center" x="1.2" y="-1.4" z="0.45"/><float name="radius" value="0.45"/>
         <bsdf type="roughconductor"><string name="material" value="Au"/><float name="alpha" value="0.08"/></bsdf>
@@ -89,7 +90,7 @@
         <point name="center" x="0.2" y="0.9" z="0.5"/><float name="radius" value="0.5"/>
         <bsdf type="mask">
             <float name="opacity" value="0.5"/>
-            <bsdf type="roughdielectric"><float name="alpha" value="0.05"/><float name="int_ior" value="1.5"/></bsdf>
+            <bsdf type="thindielectric"><float name="int_ior" value="1.5"/></bsdf>
         </bsdf>
     </shape>
 </scene>

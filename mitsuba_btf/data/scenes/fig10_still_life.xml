@@ -16,7 +16,7 @@
     <bsdf type="btf" id="torus_mat">
         <string name="filename" value="$torus_btf"/>
         <boolean name="stochastic" value="$stochastic"/>
-        <transform name="to_uv"><scale x="0.5" y="0.5"/></transform>
+        <transform name="to_uv"><scale x="1" y="1"/></transform>
     </bsdf>
     <bsdf type="btf" id="vase_mat">
         <string name="filename" value="$vase_btf"/>

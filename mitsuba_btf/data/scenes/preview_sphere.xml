@@ -8,7 +8,8 @@
     <!-- stochastic BTF filtering: same converged image, one texel gather per lookup -->
     <default name="stochastic" value="true"/>
     <default name="material" value="pebbles"/>
-    <!-- sphere uv: u around (2*pi), v pole to pole (pi): 6 x 3 tiles keeps texels square at the equator -->
+    <!-- sphere uv: u around (2*pi), v pole to pole (pi): 6 x 3 tiles keeps texels square at the equator;
+         the poles, where uv pinches, turned to the silhouette's left and right -->
     <default name="tiles_u" value="6"/>
     <default name="tiles_v" value="3"/>
 
@@ -26,6 +27,7 @@
     <emitter type="constant"><rgb name="radiance" value="0.15"/></emitter>
     <shape type="sphere">
         <float name="radius" value="1"/>
+        <transform name="to_world"><rotate y="1" angle="90"/></transform>
         <bsdf type="btf">
             <string name="filename" value="$assets/$material.btf"/>
             <boolean name="stochastic" value="$stochastic"/>
