@@ -18,7 +18,18 @@ pixel-spacing units with mean 0, albedo linear RGB.
                    lacquer; ``roughplastic`` (GGX α = 0.12).  Written after
                    the gloss fit's bound was chosen, to be scored only once
                    with those defaults fixed.
+``slate_shingles``  overlapping rows of slate shingles (each a wedge whose
+                   lower edge steps down onto the next row: one-sided cast
+                   shadows), blue-grey to purple; ``roughplastic`` α = 0.15
+``quilted_satin``  diamond quilting: pillowed cells between stitched grooves,
+                   two pastel tones and a sheen; ``roughplastic`` α = 0.30
+``enamel_studs``   hemispherical studs of red and ivory enamel on a dark
+                   ground (tall, isolated relief); ``roughplastic`` α = 0.06
 =================  ==========================================================
+
+:data:`FRESH` (the last three) were written together with the evaluation
+against the true material and are scored once with the defaults fixed; no
+default is chosen on them.
 """
 
 from __future__ import annotations
@@ -27,7 +38,8 @@ import numpy as np
 
 from mitsuba_btf.materials import Material, smooth_noise
 
-HELDOUT = ("glazed_tiles", "woven_ribbon", "lacquered_cobbles")
+FRESH = ("slate_shingles", "quilted_satin", "enamel_studs")
+HELDOUT = ("glazed_tiles", "woven_ribbon", "lacquered_cobbles") + FRESH
 
 
 def glazed_tiles(size: int, rng: np.random.Generator) -> Material:
@@ -97,6 +109,69 @@ def lacquered_cobbles(size: int, rng: np.random.Generator) -> Material:
     albedo = np.where(mortar[..., None], np.array([0.12, 0.11, 0.10]), albedo)
     bsdf = {"type": "roughplastic", "distribution": "ggx", "alpha": 0.12, "int_ior": 1.5}
     return _material("lacquered_cobbles", h, albedo, bsdf, "diffuse_reflectance")
+
+
+def slate_shingles(size: int, rng: np.random.Generator) -> Material:
+    """Overlapping slate shingles in staggered rows (see the module doc)."""
+    rows = max(2, round(size / 24))  # rows per patch: a whole number, so the patch is periodic
+    pitch = size / rows
+    y, x = np.mgrid[0:size, 0:size] + 0.5
+    r = np.floor(y / pitch).astype(int)
+    fy = y / pitch - r  # 0 at a row's top edge, 1 at its bottom
+    per_row = max(2, round(size / 28))
+    width = size / per_row
+    shift = (r % 2) * 0.5 * width  # staggered joints
+    c = np.floor((x + shift) / width).astype(int) % per_row
+    fx = ((x + shift) / width) % 1.0
+    # Each shingle rises toward its bottom edge, where it steps down onto the next row.
+    wedge = 5.0 * fy
+    joint = np.clip(np.minimum(fx, 1 - fx) * width / 1.5, 0.0, 1.0)  # a 1.5-px gap between shingles
+    tilt = rng.normal(0.0, 0.6, (rows, per_row))
+    h = wedge * joint + tilt[r % rows, c] * fy + 0.25 * smooth_noise((size, size), rng, 1.2)
+    palette = np.array([[0.20, 0.24, 0.30], [0.26, 0.22, 0.30], [0.18, 0.22, 0.22], [0.30, 0.30, 0.34]])
+    pick = rng.integers(len(palette), size=(rows, per_row))
+    albedo = palette[pick[r % rows, c]] * (1.0 + 0.10 * smooth_noise((size, size), rng, 2.5))[..., None]
+    albedo = np.where((joint < 0.5)[..., None], np.array([0.06, 0.06, 0.07]), albedo)
+    bsdf = {"type": "roughplastic", "distribution": "ggx", "alpha": 0.15, "int_ior": 1.5}
+    return _material("slate_shingles", h, albedo, bsdf, "diffuse_reflectance")
+
+
+def quilted_satin(size: int, rng: np.random.Generator) -> Material:
+    """Diamond-quilted satin (see the module doc)."""
+    n = max(2, round(size / 32))  # diamonds per side, whole: periodic
+    y, x = (np.mgrid[0:size, 0:size] + 0.5) * (n / size)
+    a, b = (x + y) % 1.0, (x - y) % 1.0  # coordinates along the two stitch directions
+    da, db = np.minimum(a, 1 - a), np.minimum(b, 1 - b)  # distance to the nearest stitch line, cells
+    pillow = np.sin(np.pi * np.clip(2 * da, 0, 1)) ** 0.6 * np.sin(np.pi * np.clip(2 * db, 0, 1)) ** 0.6
+    h = 4.0 * pillow + 0.6 * smooth_noise((size, size), rng, 6.0)
+    cell = (np.floor(x + y).astype(int) + np.floor(x - y).astype(int)) % 2
+    rose, sage = np.array([0.78, 0.52, 0.56]), np.array([0.56, 0.66, 0.52])
+    albedo = np.where((cell == 0)[..., None], rose, sage)
+    albedo = albedo * (0.75 + 0.25 * pillow)[..., None] * (1.0 + 0.04 * smooth_noise((size, size), rng, 1.0))[..., None]
+    bsdf = {"type": "roughplastic", "distribution": "ggx", "alpha": 0.30, "int_ior": 1.5}
+    return _material("quilted_satin", h, albedo, bsdf, "diffuse_reflectance")
+
+
+def enamel_studs(size: int, rng: np.random.Generator) -> Material:
+    """Enamel studs on a dark ground (see the module doc)."""
+    n = max(2, round(size / 22))  # studs per side on a jittered lattice, whole: periodic
+    pitch = size / n
+    y, x = np.mgrid[0:size, 0:size] + 0.5
+    jit = rng.uniform(-0.12, 0.12, (n, n, 2)) * pitch
+    iy, ix = np.floor(y / pitch).astype(int), np.floor(x / pitch).astype(int)
+    cy = (iy + 0.5) * pitch + jit[iy % n, ix % n, 0]
+    cx = (ix + 0.5) * pitch + jit[iy % n, ix % n, 1]
+    radius = rng.uniform(0.28, 0.36, (n, n))[iy % n, ix % n] * pitch
+    d = np.hypot(y - cy, x - cx)
+    dome = np.sqrt(np.clip(1.0 - (d / radius) ** 2, 0.0, 1.0))
+    h = radius * 0.8 * dome + 0.2 * smooth_noise((size, size), rng, 1.5)
+    red, ivory = np.array([0.62, 0.06, 0.05]), np.array([0.80, 0.76, 0.64])
+    pick = rng.integers(2, size=(n, n))[iy % n, ix % n]
+    stud = np.where((pick == 0)[..., None], red, ivory)
+    ground = np.array([0.05, 0.05, 0.06]) * (1.0 + 0.3 * smooth_noise((size, size), rng, 3.0))[..., None]
+    albedo = np.where((dome > 0)[..., None], stud, ground)
+    bsdf = {"type": "roughplastic", "distribution": "ggx", "alpha": 0.06, "int_ior": 1.5}
+    return _material("enamel_studs", h, albedo, bsdf, "diffuse_reflectance")
 
 
 def _material(name, h, albedo, bsdf, key) -> Material:
