@@ -416,7 +416,7 @@ def _pair(a, b):
     return A, B
 
 
-def psnr(a, b, peak: float | None = None) -> float:
+def psnr(a, b, peak: float | None = None, mask=None) -> float:
     """Peak signal-to-noise ratio of ``b`` against reference ``a``, in dB.
 
     Parameters
@@ -425,18 +425,54 @@ def psnr(a, b, peak: float | None = None) -> float:
     peak : float, optional
         Peak signal value (e.g. 1.0 for images in [0, 1]).  Default: the
         value range of both images together.
+    mask : array_like of bool, shape (H, W), optional
+        Only these pixels count (an object's pixels in a render).
 
     Returns
     -------
     float
-        ``inf`` for identical images.
+        ``inf`` for identical images (pixels).
     """
-    from skimage.metrics import peak_signal_noise_ratio
+    A, B = _pair(a, b)
+    if mask is not None:
+        m = np.asarray(mask, bool)
+        if m.shape != A.shape[:2]:
+            raise ValueError(f"mask must have shape {A.shape[:2]}, got {m.shape}")
+        if not m.any():
+            raise ValueError("mask selects no pixel")
+        A, B = A[m], B[m]
+    mse = float(np.mean((A - B) ** 2))
+    if mse == 0:
+        return float("inf")
+    return float(10 * np.log10(_data_range(A, B, peak) ** 2 / mse))
+
+
+def flip(a, b, mask=None, ppd: float = 67.0) -> float:
+    """Mean NVIDIA FLIP error of display image ``b`` against ``a`` (sRGB in [0, 1], LDR).
+
+    Parameters
+    ----------
+    a, b : array_like, shape (H, W, 3), same shape, display-encoded in [0, 1]
+    mask : array_like of bool, shape (H, W), optional
+        Only these pixels are averaged (the error map is computed on the whole image).
+    ppd : float
+        Pixels per degree of the viewing condition (67: FLIP's default monitor at 0.7 m).
+
+    Returns
+    -------
+    float
+        In [0, 1]; 0 for identical images.
+    """
+    import flip_evaluator
 
     A, B = _pair(a, b)
-    if np.array_equal(A, B):
-        return float("inf")
-    return float(peak_signal_noise_ratio(A, B, data_range=_data_range(A, B, peak)))
+    if A.ndim != 3 or A.shape[2] != 3:
+        raise ValueError(f"flip needs (H, W, 3) images, got shape {A.shape}")
+    err, _, _ = flip_evaluator.evaluate(np.ascontiguousarray(A, np.float32), np.ascontiguousarray(B, np.float32),
+                                        "LDR", applyMagma=False, parameters={"ppd": float(ppd)})
+    err = np.asarray(err)
+    err = err[..., 0] if err.ndim == 3 else err
+    return float(err[np.asarray(mask, bool)].mean() if mask is not None else err.mean())
 
 
 def ssim(a, b, peak: float | None = None) -> float:

@@ -281,6 +281,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--doc", type=Path, help="also write the tables as this Markdown page (e.g. docs/photos.md)")
+    ap.add_argument("--json", type=Path, help="also write the results here (e.g. docs/data/photos.json)")
     args = ap.parse_args(argv)
     if args.splits < 1:
         print("eval_photos: --splits must be at least 1", file=sys.stderr)
@@ -317,6 +318,9 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(results, indent=1))
     print(f"wrote {args.out / 'results.json'} (code version {version[:12]})")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(results, indent=1))
     if args.doc:
         write_doc(results, args.doc, "scripts/eval_photos.py " + " ".join(argv if argv is not None else sys.argv[1:]))
         print(f"wrote {args.doc}")

@@ -15,7 +15,11 @@ the texel's surface interaction.  The fit evaluates the Mitsuba BSDF itself
 of samples per step and minimizes the mean squared error in
 ``log(1 + value / scale)`` (highlights do not swamp the diffuse part), with
 Adam.  What it cannot model is what a BTF stores: cast shadows,
-masking and interreflection of the relief.
+masking, parallax and interreflection of the relief.  With ``masks`` (the
+default) the recovered relief says, per sample, which point each pixel shows
+and whether it is lit (:func:`visibility`): the model is evaluated at that
+point and shadowed pixels are left out, so shadows do not darken the fitted
+base colour.
 
 Usage (what ``eval_scene.py`` does)::
 
@@ -48,12 +52,18 @@ def _model(height_px: np.ndarray, base: np.ndarray, rough: np.ndarray, specular:
                      "specular": float(specular), "metallic": 0.0}}
 
 
-def _interactions(H: int, W: int, view_dirs: np.ndarray):
-    """Surface interactions at every texel centre for each view (stacked), in the BTF's frame."""
+def _interactions(H: int, W: int, view_dirs: np.ndarray, uv: np.ndarray | None = None):
+    """Surface interactions for each view (stacked), in the BTF's frame.
+
+    At every texel centre, or at ``uv`` ``(len(view_dirs), 2, H, W)``: the points each pixel shows.
+    """
     n = len(view_dirs) * H * W
-    rr, cc = np.mgrid[0:H, 0:W]
-    u = np.tile(((cc + 0.5) / W).ravel(), len(view_dirs))
-    v = np.tile(((rr + 0.5) / H).ravel(), len(view_dirs))
+    if uv is None:
+        rr, cc = np.mgrid[0:H, 0:W]
+        u = np.tile(((cc + 0.5) / W).ravel(), len(view_dirs))
+        v = np.tile(((rr + 0.5) / H).ravel(), len(view_dirs))
+    else:
+        u, v = np.mod(uv[:, 0], 1.0).ravel(), np.mod(uv[:, 1], 1.0).ravel()
     si = dr.zeros(mi.SurfaceInteraction3f, n)
     si.uv = mi.Point2f(u.astype(np.float32), v.astype(np.float32))
     si.p = mi.Point3f(u.astype(np.float32), -v.astype(np.float32), 0.0)
@@ -67,8 +77,23 @@ def _interactions(H: int, W: int, view_dirs: np.ndarray):
     return si
 
 
+def visibility(height_px: np.ndarray, settings: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per sample: the uv each pixel shows ``(N, 2, H, W)`` and whether it is lit ``(N, H, W)``.
+
+    From the relief (:func:`mitsuba_btf.render.independent.seen_points`): the fit then
+    evaluates the model at the point a pixel shows, and only where that point is lit.
+    """
+    from mitsuba_btf.render.independent import seen_points
+    uv, lit = [], []
+    for st in np.asarray(settings, np.float64):
+        u, v, k = seen_points(height_px, st)
+        uv.append(np.stack([u, v]))
+        lit.append(k)
+    return np.stack(uv).astype(np.float32), np.stack(lit)
+
+
 def fit_principled(samples, height_px: np.ndarray, albedo: np.ndarray, steps: int = 240, batch: int = 12,
-                   lr: float = 0.03, seed: int = 0, progress: bool = False) -> dict:
+                   lr: float = 0.03, seed: int = 0, progress: bool = False, masks: bool = True) -> dict:
     """Fit base colour, roughness and specular of ``bumpmap(principled)`` to a sample set.
 
     Parameters
@@ -79,6 +104,10 @@ def fit_principled(samples, height_px: np.ndarray, albedo: np.ndarray, steps: in
         Recovered height, pixel units.
     albedo : ndarray ``(H, W, 3)``
         Recovered albedo: the base colour's starting point.
+    masks : bool
+        Fit each pixel at the point it shows, and only where that point is lit, by the
+        relief ``height_px`` (:func:`visibility`): what the model cannot describe (cast
+        shadows, occlusion, parallax) is left out of the fit rather than averaged into it.
 
     Returns
     -------
@@ -94,6 +123,7 @@ def fit_principled(samples, height_px: np.ndarray, albedo: np.ndarray, steps: in
         from skimage.transform import resize
         imgs = np.stack([resize(im, (H, W, 3), order=1, anti_aliasing=True) for im in imgs]).astype(np.float32)
     st = np.asarray(samples.settings, np.float64)
+    seen, lit = visibility(height_px, st) if masks else (None, np.ones((len(st), H, W), bool))
     scale = float(np.percentile(imgs, 50)) + 1e-4
     bsdf = mi.load_dict(_model(height_px, np.clip(albedo, 0.02, 0.98), np.full((H, W), 0.5), 0.5))
     params = mi.traverse(bsdf)
@@ -119,13 +149,17 @@ def fit_principled(samples, height_px: np.ndarray, albedo: np.ndarray, steps: in
         params[keys["rough"]] = 0.02 + 0.98 * sig(opt["rough"])
         params[keys["spec"]] = dr.exp(opt["spec"]) * 0.5
         params.update()
-        si = _interactions(H, W, angles_to_vector(st[pick, 0], st[pick, 1]))
+        si = _interactions(H, W, angles_to_vector(st[pick, 0], st[pick, 1]), None if seen is None else seen[pick])
         wo = np.repeat(angles_to_vector(st[pick, 2], st[pick, 3]), H * W, axis=0).astype(np.float32)
         val = bsdf.eval(ctx, si, mi.Vector3f(wo[:, 0], wo[:, 1], wo[:, 2]))
         ref = imgs[pick].reshape(-1, 3)
         d = [dr.log(1 + dr.maximum(getattr(val, c), 0) / scale) - mi.Float(np.log1p(ref[:, k] / scale).astype(np.float32))
              for k, c in enumerate("xyz")]
-        loss = dr.mean(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        # The weights are normalized as data, not divided by a Python float: a literal that changes
+        # every step would compile a new kernel every step.
+        w = lit[pick].ravel().astype(np.float32)
+        w /= max(float(w.sum()), 1.0)
+        loss = dr.sum((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) * mi.Float(w))
         dr.backward(loss)
         opt.step()
         loss_v = float(np.asarray(loss).ravel()[0])

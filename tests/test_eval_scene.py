@@ -11,57 +11,87 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 import eval_scene  # noqa: E402
 
 
-def test_grazing_mirror_settings_are_grazing_views_with_the_light_near_their_mirror():
-    S = np.array([[75.0, 0.0, 75.0, 180.0],   # grazing, exact mirror: kept
-                  [75.0, 0.0, 60.0, 170.0],   # grazing, 17° off the mirror: kept
-                  [75.0, 0.0, 75.0, 0.0],     # grazing, light beside the camera (back-scatter): not
-                  [45.0, 0.0, 45.0, 180.0],   # mirror, but not grazing: not
-                  [60.0, 90.0, 60.0, 270.0],  # θ = 60° counts as grazing, azimuth 90°: kept
-                  [75.0, 0.0, 30.0, 180.0]])  # grazing, 45° off the mirror: not
-    assert eval_scene.grazing_mirror_settings(S).tolist() == [0, 1, 4]
-    many = np.tile(S[:1], (30, 1))
-    picked = eval_scene.grazing_mirror_settings(many, n=7)
-    assert len(picked) == 7 and len(set(picked.tolist())) == 7 and np.all(np.diff(picked) > 0)
+def _methods():
+    spec = lambda i: {"kind": "bump", "id": i}  # noqa: E731
+    return {"reference": spec("a/reference"), "ours": spec("a/ours"), "bump": spec("a/bump"),
+            "oracle": spec("a/oracle"), "shared": spec("b/ours")}
 
 
 def test_scores_are_taken_on_the_display_exposed_to_the_reference():
     # The reference's 99th percentile over the object is shown at 0.8 (linear, then sRGB): a render
-    # twice as bright clips at 1 there, one equal to the reference scores infinitely well, and the
-    # reference itself is not scored.
-    mask = np.zeros((8, 8), bool)
-    mask[2:6, 2:6] = True
-    ref = np.full((8, 8, 3), 0.25, np.float32)
+    # twice as bright clips at 1 there, one equal to the reference scores infinitely well.
+    mask = np.zeros((16, 16), bool)
+    mask[4:12, 4:12] = True
+    ref = np.full((16, 16, 3), 0.25, np.float32)
     ref[~mask] = 9.0  # outside the object: ignored by the exposure and the scores
-    imgs = {"ref": ref, "same": ref.copy(), "bright": 2 * ref}
-    s = eval_scene.scores_against(imgs, "ref", mask)
-    assert set(s) == {"same", "bright"}
-    assert s["same"]["psnr"] == float("inf") and s["same"]["flip"] == 0.0
+    methods = {"reference": {"id": "t/reference"}, "same": {"id": "t/same"}, "bright": {"id": "t/bright"}}
+    imgs = {"t/reference/ref": ref}
+    for k in range(eval_scene.SEEDS):
+        imgs.update({f"t/reference/floor{k}": ref.copy(), f"t/same/{k}": ref.copy(), f"t/bright/{k}": 2 * ref})
+    s, shown = eval_scene.score_table(imgs, methods, mask)
+    assert set(s) == {"floor", "same", "bright"} and set(shown) == {"reference", "floor", "same", "bright"}
+    assert s["same"]["psnr"] == [float("inf")] * eval_scene.SEEDS and s["same"]["flip"] == [0.0] * eval_scene.SEEDS
     srgb = eval_scene.linear_to_srgb(np.array([0.8, 1.0]))
-    assert s["bright"]["psnr"] == pytest.approx(-10 * np.log10((srgb[1] - srgb[0]) ** 2), abs=0.006)
-    assert s["bright"]["flip"] > 0
+    assert s["bright"]["psnr"][0] == pytest.approx(-10 * np.log10((srgb[1] - srgb[0]) ** 2), abs=0.006)
+    assert s["bright"]["flip"][0] > 0
 
 
-def test_no_two_renders_of_a_scene_share_a_sampler_seed():
-    labels = ["gt", "floor", "bump", "principled", "material", "default", "aniso", "g16s"]
-    for scene in ("cylinder", "sphere", "plane"):
-        seeds = [eval_scene.render_seed(scene, k) for k in labels]
+def test_every_render_of_a_table_has_its_own_seed_and_the_reference_more_samples():
+    plan = eval_scene.table_renders(_methods())
+    # The reference once at REF_SPP_FACTOR x spp; the floor and each method once per seed.
+    assert plan["a/reference/ref"] == ("reference", eval_scene.REF_SPP_FACTOR)
+    n = eval_scene.SEEDS
+    assert eval_scene.SEEDS >= 3 and len(plan) == 1 + n * len(_methods())
+    assert sum(1 for m, _ in plan.values() if m == "ours") == n
+    assert "b/ours/0" in plan  # a spec shared with another table keeps its renders
+    for scene in eval_scene.SCENES:
+        seeds = [eval_scene.render_seed(scene, k) for k in plan]
         assert len(set(seeds)) == len(seeds)
-        eval_scene.check_seeds(scene, labels)
-    assert eval_scene.render_seed("cylinder", "gt") != eval_scene.render_seed("sphere", "gt")
-    assert eval_scene.render_seed("plane", "floor") == eval_scene.render_seed("plane", "floor")  # stable
-    import unittest.mock as um
-    with um.patch.object(eval_scene, "render_seed", lambda scene, label: 0):
-        with pytest.raises(RuntimeError, match="share a render seed"):
-            eval_scene.check_seeds("plane", ["gt", "default"])
+        eval_scene.check_seeds(scene, plan)
+    assert eval_scene.render_seed("cylinder", "a/ours/0") != eval_scene.render_seed("plane", "a/ours/0")
+    assert eval_scene.render_seed("plane", "a/ours/0") == eval_scene.render_seed("plane", "a/ours/0")  # stable
 
 
-def test_the_render_key_follows_the_seed_and_the_code(monkeypatch):
-    a = eval_scene.render_key({"type": "diffuse"}, "plane", 64, 16, 1)
-    assert a == eval_scene.render_key({"type": "diffuse"}, "plane", 64, 16, 1)
-    assert a != eval_scene.render_key({"type": "diffuse"}, "plane", 64, 16, 2)
+def test_a_table_whose_renders_share_a_seed_is_refused(monkeypatch):
+    monkeypatch.setattr(eval_scene, "render_seed", lambda scene, label: 0)
+    with pytest.raises(RuntimeError, match="share a seed"):
+        eval_scene.check_seeds("plane", eval_scene.table_renders(_methods()))
+    with pytest.raises(RuntimeError, match="share a seed"):
+        eval_scene.render_table(Path("/nonexistent"), "plane", _methods(), 8, 1)
+
+
+def test_the_render_key_follows_the_seed_the_files_and_the_code(monkeypatch, tmp_path):
+    f = tmp_path / "h.exr"
+    f.write_bytes(b"one")
+    spec = {"kind": "bump", "bump": str(f)}
+    a = eval_scene.render_key(spec, "plane", 64, 16, 1)
+    assert a == eval_scene.render_key(spec, "plane", 64, 16, 1)
+    assert a != eval_scene.render_key(spec, "plane", 64, 16, 2)
+    f.write_bytes(b"two")
+    assert a != eval_scene.render_key(spec, "plane", 64, 16, 1)
+    b = eval_scene.render_key(spec, "plane", 64, 16, 1)
     import mitsuba_btf.runtime as rt
     monkeypatch.setattr(rt, "code_version", lambda extra=(): "other code")
-    assert a != eval_scene.render_key({"type": "diffuse"}, "plane", 64, 16, 1)
+    assert b != eval_scene.render_key(spec, "plane", 64, 16, 1)
+
+
+def test_targets_compare_ours_with_every_baseline():
+    row = lambda v: {"psnr": [v] * 3, "flip": [0.1 / v] * 3}  # noqa: E731
+    s = {"floor": row(40), "ours": row(30), "bump": row(26.9), "principled": row(27), "oracle": row(32.5)}
+    t = eval_scene.targets("a", s)
+    assert t == {"bump+3dB": True, "principled+3dB": True, "flip": True, "oracle-3dB": True}
+    s["principled"] = row(27.5)
+    s["oracle"] = row(33.5)
+    t = eval_scene.targets("a", s)
+    assert not t["principled+3dB"] and not t["oracle-3dB"] and t["bump+3dB"]
+    assert eval_scene.targets("b", {"ours": row(30), "bump": row(29), "principled": row(31)}) == \
+        {"above bump": True, "above principled": False}
+
+
+def test_gather_reads_through_the_coordinate_map_and_wraps():
+    a = np.arange(12.0).reshape(3, 4)
+    c = np.array([[[0, 0], [2.4, 3.0]], [[3.0, 4.0], [-1.0, 1.0]]])
+    assert eval_scene.gather(a, c).tolist() == [[0.0, 11.0], [0.0, 9.0]]
 
 
 def test_code_version_is_stable_and_follows_the_extra_sources(tmp_path):

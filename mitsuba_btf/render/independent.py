@@ -239,3 +239,48 @@ def render(height: np.ndarray, albedo, setting, lobe: GGXLobe | None = None, sha
         value = value + (spec[..., None] if value.ndim == spec.ndim + 1 else spec)
     out = value.mean(axis=(2, 3))
     return out.astype(np.float32)
+
+
+
+def seen_points(height: np.ndarray, setting) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What each pixel of a rectified image shows: the uv of its surface point, and whether it is lit.
+
+    A pixel of a rectified image (:func:`render`) shows the first surface point
+    along its view ray through the mean plane: with parallax and occlusion, not
+    in general its own texel's.  It is lit where that point faces the light and
+    is not in the relief's cast shadow.  A model without shadows, masking or
+    parallax (a bump-mapped BSDF) describes a pixel when it is evaluated at the
+    point seen, and only where that point is lit.
+
+    Parameters
+    ----------
+    height : ndarray ``(H, W)``
+        Heights, pixel spacings (periodic).
+    setting : array_like ``(4,)``
+        View θ, φ and light θ, φ in degrees.
+
+    Returns
+    -------
+    u, v : ndarray ``(H, W)``
+        Texture coordinates of the point seen (Mitsuba's bitmap convention, not wrapped into [0, 1)).
+    lit : ndarray ``(H, W)`` bool
+    """
+    h = np.asarray(height, np.float64)
+    if h.ndim != 2 or min(h.shape) < 2:
+        raise ValueError(f"height must be a 2-D array of at least 2x2, got shape {h.shape}")
+    H, W = h.shape
+    s = np.asarray(setting, np.float64).ravel()
+    v = np.asarray(angles_to_vector(s[0], s[1]), np.float64)
+    l = np.asarray(angles_to_vector(s[2], s[3]), np.float64)
+    surf = _Surface(h)
+    cols, rows = np.meshgrid(np.arange(W), np.arange(H))
+    base = np.stack([cols + 0.5, H - rows - 0.5, np.zeros((H, W))], -1)
+    origin = base + ((surf.zmax + 1.0) / v[2]) * v
+    span = (surf.zmax - h.min() + 2.0) / v[2]
+    t = _first_hit(surf, origin, -v, np.full((H, W), span))
+    t = np.where(np.isfinite(t), t, span)
+    p = origin - t[..., None] * v
+    p[..., 2] = surf.height(p[..., 0], p[..., 1])
+    n = surf.normal(p[..., 0], p[..., 1])
+    lit = (np.sum(n * l, -1) > 0) & ~_shadowed(surf, p, l)
+    return p[..., 0] / W, (H - p[..., 1]) / H, lit

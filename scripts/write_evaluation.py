@@ -1,0 +1,130 @@
+#!/usr/bin/env python
+"""Write ``docs/evaluation.md`` from the evaluations' JSON: nothing in it is pasted by hand.
+
+Sources (each written by the command named in the page):
+
+=========================  ===================================================
+``docs/data/scene.json``   ``scripts/eval_scene.py --json docs/data/scene.json``
+``docs/data/photos.json``  ``scripts/eval_photos.py --out OUT --json docs/data/photos.json``
+``docs/data/mutation.json``  the newest figure of each mutation scope
+                           (``scripts/mutation.sh``; the record is ``docs/mutation.md``)
+=========================  ===================================================
+
+A missing source is named in the page rather than skipped silently.
+``tests/test_evaluation_doc.py`` checks that the committed page is what this
+script writes from the committed JSON.
+
+Usage::
+
+    .venv/bin/python scripts/write_evaluation.py [--data docs/data] [--out docs/evaluation.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def scene_section(doc: dict) -> list[str]:
+    from eval_scene import TABLE_TITLES, format_tables, mean_std, targets
+    s = doc["setup"]
+    mats = doc["materials"]
+    met = {t: [sum(v for v in targets(t, row).values()) for r in mats.values() for row in r["tables"].get(t, {}).values()]
+           for t in ("a", "b")}
+    out = ["## Scenes, against the true material", "",
+           "Command: `.venv/bin/python scripts/eval_scene.py --json docs/data/scene.json` "
+           f"(code version `{doc['code_version'][:12]}`, variant `{doc['variant']}`, {s['width']} px wide, "
+           f"{s['spp']} spp per method and seed, the reference at {s['ref_spp']} spp, {s['seeds']} seeds). "
+           "The protocol is the docstring of `scripts/eval_scene.py`: the reference is the material's own relief "
+           "as displaced geometry with its true BSDF and albedo; every render has its own seed; `floor` is the "
+           "reference object rendered again, what noise alone costs. Sets: *tune* (defaults were chosen on "
+           "them), *seen* (reported before, looked at since), *fresh* (written with this evaluation, scored with "
+           "the defaults fixed).", ""]
+    for t in ("a", "b"):
+        n = sum(len(r["tables"].get(t, {})) for r in mats.values())
+        k = len(targets(t, next(iter(next(iter(mats.values()))["tables"][t].values())))) if n else 0
+        full = sum(1 for v in met[t] if v == k)
+        out.append(f"- {TABLE_TITLES[t]}: every target met on {full} of {n} (material, scene) rows.")
+    rows = [(m, sc, r["tables"]["a"][sc]) for m, r in mats.items() for sc in r["tables"].get("a", {})]
+    if rows:
+        share = []
+        for m, sc, row in rows:
+            f, o = mean_std(row["floor"]["psnr"])[0], mean_std(row["ours"]["psnr"])[0]
+            g, tr = mean_std(row["true_grid"]["psnr"])[0], mean_std(row["ours_true_relief"]["psnr"])[0]
+            share.append(f"{m} {sc}: floor {f:.1f}, ours {o:.1f}, ours from the true relief {tr:.1f}, "
+                         f"the true material on the BTF's grid {g:.1f}")
+        out += ["", "Where layout (a)'s error comes from (PSNR dB): the recovery's share is the step from *ours* to "
+                "*ours from the true relief*; the angular grid's is the step from the *true material on the BTF's grid* "
+                "to the floor.", ""] + [f"- {x}" for x in share]
+    out += [format_tables(mats), ""]
+    return out
+
+
+def photos_section(doc: dict) -> list[str]:
+    from eval_photos import table_lines
+    out = ["## Real photographs: predicting held-out photos", "",
+           "Command: `.venv/bin/python scripts/eval_photos.py --out eval_photos_out --json docs/data/photos.json` "
+           f"(code version `{doc['code_version'][:12]}`; needs the photo sets of `../shared/data/psm`). The protocol "
+           "is the docstring of `scripts/eval_photos.py`.", ""]
+    for obj, r in doc["objects"].items():
+        out += table_lines(obj, r["splits"], r["summary"]) + [""]
+    enc = doc.get("encoding_check_gray_deg")
+    if enc:
+        out += [f"Encoding check on the gray ball (photometric stereo's mean normal error): linear "
+                f"{enc['linear']:.2f}°, sRGB {enc['srgb']:.2f}°.", ""]
+    return out
+
+
+def mutation_section(doc: dict) -> list[str]:
+    cols = ["scope", "tests", "mutants", "killed", "target", "verdict"]
+    out = ["## Mutation testing", "", "Each scope's newest figure (`scripts/mutation.sh SCOPE`; how each run was made "
+           "is in `docs/mutation.md`).", "", "| " + " | ".join(cols) + " |", "|" + " --- |" * len(cols)]
+    out += ["| " + " | ".join(r[c] for c in cols) + " |" for r in doc["scopes"]]
+    return out + [""]
+
+
+SECTIONS = (("scene.json", scene_section), ("photos.json", photos_section), ("mutation.json", mutation_section))
+
+
+def render_page(data: Path) -> str:
+    """The whole page from the JSON files in ``data``."""
+    out = ["# Evaluation", "", "Generated by `.venv/bin/python scripts/write_evaluation.py` from the JSON in "
+           "`docs/data/`; each section names the command that wrote its JSON.", ""]
+    for name, section in SECTIONS:
+        f = data / name
+        if f.is_file():
+            out += section(json.loads(f.read_text()))
+        else:
+            out += [f"*(no `{f.relative_to(data.parent) if f.is_relative_to(data.parent) else f}`: "
+                    "run its command to fill this section)*", ""]
+    return "\n".join(out).rstrip() + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--data", type=Path, default=ROOT / "docs" / "data")
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "evaluation.md")
+    a = ap.parse_args(argv)
+    if not a.data.is_dir():
+        print(f"write_evaluation: --data {a.data}: no such folder", file=sys.stderr)
+        return 2
+    try:
+        page = render_page(a.data)
+    except (ValueError, KeyError) as e:
+        print(f"write_evaluation: {a.data}: unreadable results ({type(e).__name__}: {e})", file=sys.stderr)
+        return 2
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = a.out.with_name(f".{a.out.name}.tmp")
+    tmp.write_text(page)
+    tmp.replace(a.out)
+    print(f"wrote {a.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
