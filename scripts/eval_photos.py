@@ -41,7 +41,7 @@ tables.
 
 Usage::
 
-    .venv/bin/python scripts/eval_photos.py --out eval_photos_out --doc docs/photos.md   # rock, gray, cat
+    .venv/bin/python scripts/eval_photos.py --out eval_photos_out --json docs/data/photos.json   # rock, gray, cat
     .venv/bin/python scripts/eval_photos.py --objects rock --splits 1 --out OUT   # one object, one split
 """
 
@@ -280,7 +280,7 @@ def main(argv=None) -> int:
     ap.add_argument("--splits", type=int, default=3, help="how many held-out splits (at least 1)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--doc", type=Path, help="also write the tables as this Markdown page (e.g. docs/photos.md)")
+    ap.add_argument("--doc", type=Path, help="also write the tables as this Markdown page (a page of its own; docs/evaluation.md is written from --json)")
     ap.add_argument("--json", type=Path, help="also write the results here (e.g. docs/data/photos.json)")
     args = ap.parse_args(argv)
     if args.splits < 1:

@@ -66,3 +66,21 @@ def test_cast_shadows_fall_where_mitsuba_puts_them():
         shadow_mi = theirs < 0.5 * lit
         assert shadow_ours.sum() > 40  # a real shadow
         assert (shadow_ours ^ shadow_mi).sum() <= 0.15 * shadow_ours.sum(), c
+
+
+def test_seen_points_follow_parallax_and_shadows():
+    from mitsuba_btf.render.independent import seen_points
+    # A raised flat plateau: seen from overhead every pixel shows its own texel, all lit.
+    h = np.full((32, 32), 2.0)
+    u, v, lit = seen_points(h, [0, 0, 30, 0])
+    rows, cols = np.mgrid[0:32, 0:32]
+    assert np.allclose(u, (cols + 0.5) / 32) and np.allclose(v, (rows + 0.5) / 32) and lit.all()
+    # Seen at 45° along +x, a plateau 2 px above the mean plane is seen 2 px toward +x (parallax).
+    u, v, _ = seen_points(h, [45, 0, 0, 0])
+    assert np.allclose(u * 32 - (cols + 0.5), 2.0, atol=1e-3) and np.allclose(v, (rows + 0.5) / 32)
+    # A tall bump lit from low on one side shadows the other side, as the renderer's own shadows do.
+    b = _bump(amp=6.0, sigma=4.0)
+    _, _, lit = seen_points(b, [0, 0, 75, 180])
+    unshadowed = render(b, 0.6, [0, 0, 75, 180], shadows=False, samples=1)
+    dark = (render(b, 0.6, [0, 0, 75, 180], samples=1) < 0.5 * unshadowed) | (unshadowed == 0)  # shadowed or facing away
+    assert (~lit).sum() > 40 and ((~lit) ^ dark).sum() <= 0.05 * dark.sum()
