@@ -38,12 +38,8 @@ import mitsuba_btf
 import mitsuba as mi
 from mitsuba_btf.compress import compress_btf
 from mitsuba_btf.io.btf import BTF
+from mitsuba_btf.metrics import psnr
 from mitsuba_btf.scenes import prepare_assets, scenes_dir
-
-
-def psnr(a, b, peak):
-    mse = float(np.mean((a - b) ** 2))
-    return float("inf") if mse == 0 else 10 * np.log10(peak ** 2 / mse)
 
 
 def folder_mb(p: Path) -> float:

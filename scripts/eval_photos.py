@@ -109,15 +109,15 @@ def score(pred: np.ndarray, photo: np.ndarray, mask: np.ndarray) -> dict:
     """PSNR (dB, peak 1), masked SSIM and fine-detail correlation of ``pred`` after its least-squares gain."""
     from skimage.metrics import structural_similarity
 
+    from mitsuba_btf.metrics import psnr
     from mitsuba_btf.relighting import least_squares_gain
     p = np.asarray(pred, np.float64)
     t = np.asarray(photo, np.float64)
     p = p * least_squares_gain(p, t, mask)
-    mse = float(np.mean((p[mask] - t[mask]) ** 2))
     _, smap = structural_similarity(t, np.clip(p, 0, None), data_range=1.0, channel_axis=-1, full=True)
     a, b = detail(p)[mask], detail(t)[mask]
     corr = float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else 0.0
-    return {"psnr": 10 * np.log10(1.0 / max(mse, 1e-20)), "ssim": float(smap.mean(axis=-1)[mask].mean()),
+    return {"psnr": min(psnr(t, p, 1.0, mask), 200.0), "ssim": float(smap.mean(axis=-1)[mask].mean()),
             "detail": corr, "_image": p}
 
 

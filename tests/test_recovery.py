@@ -698,7 +698,7 @@ def test_pcg_minimises_an_ill_conditioned_quadratic():
 @pytest.fixture(scope="module")
 def independent_sets(tmp_path_factory):
     """A relief rendered by the numpy renderer (not Mitsuba), matte and with a GGX lobe (α 0.15),
-    frontal view, 12 lights: four for recovery, eight held out to decide the glossy lobe."""
+    frontal view, 12 lights: half for recovery, half held out to decide the glossy lobe."""
     from mitsuba_btf.materials import smooth_noise
     from mitsuba_btf.render import independent
     rng = np.random.default_rng(3)
@@ -723,7 +723,7 @@ def test_auto_gloss_keeps_the_lobe_only_where_held_out_images_want_it(independen
 
     matte = recover(sets["matte"], method="hfs")  # gloss="auto" by default
     g = matte.info["gloss"]
-    assert g["mode"] == "auto" and not g["used"] and len(g["heldout_images"]) == 8
+    assert g["mode"] == "auto" and not g["used"] and len(g["heldout_images"]) == 6 == len(matte.info["images"])
     assert not keeps_lobe(g["heldout_mse"]["lambert"], g["heldout_mse"]["gloss"])
     assert np.array_equal(matte.normals, recover(sets["matte"], method="hfs", gloss=False).normals)
     lam = recover(sets["glossy"], method="hfs", gloss=False)
@@ -757,8 +757,11 @@ def test_auto_gloss_refits_the_lobe_at_the_mild_weight_where_it_locked_in(indepe
 
     import mitsuba_btf.recovery.pipeline as P
     sets, _ = independent_sets
-    base = fit(np.full((4, 40, 40), 0.5), np.array([[0.3, 0, 0.95], [0, 0.3, 0.95], [-0.3, 0, 0.95], [0, -0.3, 0.95]]),
-               params=HFSParams(gloss=True), views=np.zeros((4, 2)))
+    n = P.auto_image_count(len(sets["matte"]))  # the images recovery fits
+    L = np.array([[0.3, 0, 0.95], [0, 0.3, 0.95], [-0.3, 0, 0.95], [0, -0.3, 0.95], [0.2, 0.2, 0.96],
+                  [-0.2, -0.2, 0.96]])[:n]
+    base = fit(np.full((n, 40, 40), 0.5), L / np.linalg.norm(L, axis=1, keepdims=True),
+               params=HFSParams(gloss=True), views=np.zeros((n, 2)))
     keys = [(False, 0.02), (True, 0.02), (True, P.MILD_OUTLIER_WEIGHT)]
     made, mse = [], {}
 
@@ -858,3 +861,8 @@ def test_recover_offers_the_robust_photometric_stereo(independent_sets):
     inner = np.s_[4:-4, 4:-4]
     assert angular_error_deg(r.normals[inner], nt[inner]) < angular_error_deg(
         recover(sets["glossy"], method="ps").normals[inner], nt[inner])
+
+
+def test_auto_takes_half_the_set_between_four_and_sixteen_images():
+    from mitsuba_btf.recovery.pipeline import auto_image_count
+    assert [auto_image_count(n) for n in (3, 8, 9, 12, 31, 40, 205)] == [4, 4, 4, 6, 15, 16, 16]

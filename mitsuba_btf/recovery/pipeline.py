@@ -58,6 +58,15 @@ from .weights import NORMAL
 __all__ = ["RecoveryResult", "recover", "recover_to_folder", "choose_images", "working_shape", "HELDOUT",
            "GLOSS_MIN_GAIN", "MILD_OUTLIER_WEIGHT", "LOCKED_IN_RATIO", "keeps_lobe", "locked_in"]
 
+#: The automatic choice takes half the set's images, at least :data:`AUTO_IMAGES_MIN` (the paper's
+#: four) and at most :data:`AUTO_IMAGES_MAX`.  Four lights determine a normal and an albedo, but
+#: the lights the choice finds among a set's near-frontal, unshadowed images share few azimuths,
+#: so four leave the normals' tilt poorly conditioned and its drift integrates into a tilted,
+#: too tall relief; more lights condition every direction and average out the pixels one light
+#: shadows.  The other half stays out: it decides ``gloss="auto"`` and checks the fit.
+#: Chosen on the tuning materials.
+AUTO_IMAGES_MIN = 4
+AUTO_IMAGES_MAX = 16
 #: Held-out images that decide ``gloss="auto"`` (the automatic choice's other candidates).
 HELDOUT = 16
 
@@ -137,10 +146,16 @@ def _gray_stack(imgs) -> np.ndarray:
     return np.stack([to_gray(i) for i in imgs]).astype(np.float64)
 
 
-def choose_images(sample_set: SampleSet, images="auto", n: int = 4) -> list[int]:
+def auto_image_count(n_images: int) -> int:
+    """How many images ``images="auto"`` takes from a set of ``n_images`` (see :data:`AUTO_IMAGES_MIN`)."""
+    return int(min(AUTO_IMAGES_MAX, max(AUTO_IMAGES_MIN, n_images // 2)))
+
+
+def choose_images(sample_set: SampleSet, images="auto", n: int | None = None) -> list[int]:
     """Resolve ``images`` (``"auto"``, ``"all"`` or a list of indices) to validated indices.
 
-    ``"auto"`` is :func:`mitsuba_btf.recovery.select.pick_images` over the
+    ``"auto"`` is :func:`mitsuba_btf.recovery.select.pick_images` of ``n``
+    images (default :func:`auto_image_count` of the set's size) over the
     whole set.  Raises :class:`InputError` for out-of-range or repeated
     indices and for sets with fewer than 3 images.
     """
@@ -153,7 +168,8 @@ def choose_images(sample_set: SampleSet, images="auto", n: int = 4) -> list[int]
             return list(range(N))
         if images != "auto":
             raise InputError(None, f"images must be 'auto', 'all' or a list of indices, got {images!r}")
-        return pick_images(sample_set.settings, _set_stats(sample_set), n=n, where=where)
+        return pick_images(sample_set.settings, _set_stats(sample_set), n=auto_image_count(N) if n is None else n,
+                           where=where)
     idx = [int(i) for i in images]
     bad = [i for i in idx if not 0 <= i < N]
     if bad:
@@ -208,7 +224,8 @@ def recover(samples, images="auto", method: str = "hfs", size: int | None = None
     samples : SampleSet or path-like
         A loaded set or its folder.
     images : ``"auto"`` | ``"all"`` | sequence of int
-        Which images: the paper's automatic choice of 4, all, or indices.
+        Which images: the automatic choice (:func:`auto_image_count`: half the set, 4 to 16), all,
+        or indices.
     method : str
         ``"hfs"`` (paper), ``"hfs-basic"`` (original Leclerc–Bobick) or
         ``"ps"`` (Woodham + integration) or ``"ps-robust"`` (the same, a shadowed or
