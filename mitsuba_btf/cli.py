@@ -173,8 +173,10 @@ def _cmd_capture(args) -> int:
     if args.albedo is not None and height is None:
         raise InputError(args.albedo, "--albedo needs --height")
     albedo = load_albedo(args.albedo, height.shape) if args.albedo else None
-    out = capture(args.material, args.out, settings, size=args.size, seed=args.seed,
-                  rectified=not args.unrectified, spp=args.spp, height=height, albedo=albedo,
+    from .render.capture import material_with
+    material = args.material if height is None else material_with(args.material, height, albedo, args.seed)
+    out = capture(material, args.out, settings, size=args.size, seed=args.seed,
+                  rectified=not args.unrectified, spp=args.spp,
                   preview=args.preview, overwrite=args.force, progress=not args.quiet, **_execution(args))
     print(f"wrote {out}: {len(settings)} images" + (f", contact sheet {out / 'contact_sheet.png'}" if args.preview else ""))
     return 0
@@ -417,22 +419,26 @@ def _cmd_ubo(args) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="mitsuba-btf", description="Synthesize and render Bidirectional Texture Functions.")
-    sub = p.add_subparsers(dest="command", required=True)
-
+def _parser_info(sub) -> None:
+    """The ``info`` command's arguments."""
     s = sub.add_parser("info", help="variant, libLLVM and versions (or describe a BTF file)")
     s.add_argument("file", nargs="?", help="a BTF file to describe (its images are checked against index.jsonl)")
     s.add_argument("--verify", action="store_true",
                    help="check every image's checksum, not only its size (reads the whole BTF)")
     s.set_defaults(fn=_cmd_info)
 
+
+def _parser_validate(sub) -> None:
+    """The ``validate`` command's arguments."""
     s = sub.add_parser("validate", help="check a sample set folder (or a light-list photo folder, one problem a line)")
     s.add_argument("folder")
     s.add_argument("--min-images", type=_number(int, 0, 10 ** 6), default=0, help="fail unless the set has at least this many images")
     s.add_argument("--lights", help="a photo folder's light list (default: lights.txt here or in the parent)")
     s.set_defaults(fn=_cmd_validate)
 
+
+def _parser_import(sub) -> None:
+    """The ``import`` command's arguments."""
     s = sub.add_parser("import", help="write samples.json for a CUReT folder or a light-list photo set")
     s.add_argument("layout", choices=["curet", "lights"])
     s.add_argument("folder")
@@ -444,6 +450,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "sRGB curve)")
     s.set_defaults(fn=_cmd_import)
 
+
+def _parser_capture(sub) -> None:
+    """The ``capture`` command's arguments."""
     s = sub.add_parser("capture", help="render a ground-truth sample set of a built-in material")
     s.add_argument("material")
     s.add_argument("out")
@@ -460,6 +469,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_execution(s)
     s.set_defaults(fn=_cmd_capture)
 
+
+def _parser_recover(sub) -> None:
+    """The ``recover`` command's arguments."""
     s = sub.add_parser("recover", help="height field and albedo from a few images (paper Sec. 4)")
     s.add_argument("samples")
     s.add_argument("out")
@@ -475,6 +487,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "model), or keep whichever predicts held-out images of the set better (default auto)")
     s.set_defaults(fn=_cmd_recover)
 
+
+def _parser_synth_height(sub) -> None:
+    """The ``synth-height`` command's arguments."""
     s = sub.add_parser("synth-height", help="synthesize a new, larger height field (paper Sec. 5)")
     s.add_argument("height")
     s.add_argument("out")
@@ -489,6 +504,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "e.g. the shape of a curved object in a recovered height field (default: none)")
     s.set_defaults(fn=_cmd_synth_height)
 
+
+def _parser_synthesize(sub) -> None:
+    """The ``synthesize`` command's arguments."""
     s = sub.add_parser("synthesize", help="synthesize a BTF from a sample set and a height field (paper Sec. 6)")
     s.add_argument("samples")
     s.add_argument("--height", required=True, help="height field EXR (pixel units), recovered or synthesized")
@@ -551,6 +569,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_synthesize)
 
+
+def _parser_demo(sub) -> None:
+    """The ``demo`` command's arguments."""
     s = sub.add_parser("demo", help="the whole chain on a built-in material, with a report (OUT/index.html)")
     s.add_argument("out", nargs="?", default="demo_out")
     s.add_argument("--material", default="pebbles")
@@ -562,6 +583,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_demo)
 
+
+def _parser_run(sub) -> None:
+    """The ``run`` command's arguments."""
     s = sub.add_parser("run", help="the whole chain on your own sample set (resumable), with a report")
     s.add_argument("samples", help="samples.json folder, CUReT folder or light-list photo folder")
     s.add_argument("out")
@@ -575,6 +599,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_run)
 
+
+def _parser_compress(sub) -> None:
+    """The ``compress`` command's arguments."""
     s = sub.add_parser("compress", help="compact BTF: truncated PCA of the per-texel ABRDFs")
     s.add_argument("src")
     s.add_argument("dst")
@@ -583,6 +610,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_compress)
 
+
+def _parser_calibrate(sub) -> None:
+    """The ``calibrate`` command's arguments."""
     s = sub.add_parser("calibrate", help="scale BTF images so the mean follows a measured average BRDF")
     s.add_argument("src")
     s.add_argument("--brdf", required=True, help="curet:N (CUReT sample N's abrdf row) or a table file")
@@ -590,6 +620,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_calibrate)
 
+
+def _parser_render(sub) -> None:
+    """The ``render`` command's arguments."""
     s = sub.add_parser("render", help="render an XML scene (EXR + tone-mapped PNG)")
     s.add_argument("scene")
     s.add_argument("-o", "--out", required=True, help="output .exr")
@@ -601,6 +634,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_render)
 
+
+def _parser_scene_assets(sub) -> None:
+    """The ``scene-assets`` command's arguments."""
     s = sub.add_parser("scene-assets", help="write the meshes, textures and BTFs the shipped scenes read")
     s.add_argument("folder")
     s.add_argument("--btf", action="append", metavar="MATERIAL=PATH", help="use this BTF for a material")
@@ -608,11 +644,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_scene_assets)
 
+
+def _parser_pack(sub) -> None:
+    """The ``pack`` command's arguments."""
     s = sub.add_parser("pack", help="pack a BTF's images into one memory-mapped file (texels.npy) for fast loading")
     s.add_argument("btf", help="BTF folder (every image written)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_pack)
 
+
+def _parser_ubo(sub) -> None:
+    """The ``ubo`` command's arguments."""
     s = sub.add_parser("ubo", help="import a Bonn UBO2003/ATRIUM zip (or UBO2014 .btf) into a BTF, or export one")
     s.add_argument("direction", choices=["import", "export"])
     s.add_argument("src", help="import: ZIP or .btf file; export: our BTF folder")
@@ -626,6 +668,34 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quiet", action="store_true")
     _add_execution(s)
     s.set_defaults(fn=_cmd_ubo)
+
+
+#: The subcommands, in ``--help`` order: each adds its parser to the subparsers.
+COMMANDS = (
+    _parser_info,
+    _parser_validate,
+    _parser_import,
+    _parser_capture,
+    _parser_recover,
+    _parser_synth_height,
+    _parser_synthesize,
+    _parser_demo,
+    _parser_run,
+    _parser_compress,
+    _parser_calibrate,
+    _parser_render,
+    _parser_scene_assets,
+    _parser_pack,
+    _parser_ubo,
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line: one subcommand per :data:`COMMANDS` entry."""
+    p = _Parser(prog="mitsuba-btf", description="Synthesize and render Bidirectional Texture Functions.")
+    sub = p.add_subparsers(dest="command", required=True)
+    for add in COMMANDS:
+        add(sub)
     return p
 
 

@@ -76,7 +76,7 @@ from mitsuba_btf.directions import angles_to_vector, curet_conditions, regular_g
 from mitsuba_btf.io.images import to_gray
 from mitsuba_btf.io.samples import SampleSet, load_sample_set, write_sample_set
 from mitsuba_btf.render import HeightFieldRenderer
-from mitsuba_btf.render.capture import capture, load_truth
+from mitsuba_btf.render.capture import capture, load_truth, material_with
 from mitsuba_btf.surface import angular_error_deg, normals_from_height
 from mitsuba_btf.synthesis import synthesize_btf
 from mitsuba_btf.synthesis.baselines import nearest_sample, quilt, sample_blend
@@ -258,7 +258,8 @@ def consistency(work: Path, materials, size, refs, out: Path) -> dict:
         ours = [btf.image_at(i) for i in range(len(sets))]
         ref_dir = work / f"consistency_truth_{m}"
         if not (ref_dir / "samples.json").is_file():
-            capture(m, ref_dir, sets, size=size, seed=capture_seed(3), spp=32, height=h, albedo=a, progress=False)
+            capture(material_with(m, h, a, seed=capture_seed(3)), ref_dir, sets, size=size, seed=capture_seed(3), spp=32,
+                    progress=False)
         gt = load_sample_set(ref_dir)
         truth_imgs = [gt.image(i) for i in range(len(sets))]
         indep = [quilt(nearest_sample(samples, c, isotropic=True, periodic=True), (size, size),
@@ -319,7 +320,8 @@ def statistics(work: Path, materials, size, refs, out: Path) -> dict:
             # height field and albedo (what geometry synthesis alone leaves of the statistics).
             sim_dir = work / f"simulator_{m}_{kind.split()[0]}"
             if not (sim_dir / "samples.json").is_file():
-                capture(m, sim_dir, sets, size=size, seed=capture_seed(7), spp=32, height=h, albedo=a, progress=False)
+                capture(material_with(m, h, a, seed=capture_seed(7)), sim_dir, sets, size=size, seed=capture_seed(7),
+                        spp=32, progress=False)
             sim = load_sample_set(sim_dir)
             runs = [("simulator", 0)] + [(meth, M) for meth in ("blockcopy", "coherent") for M in sorted({1, refs})]
             for method, M in runs:

@@ -639,7 +639,7 @@ def test_coherent_synthesis_reads_samples_through_the_map_and_is_low_rank(captur
 def test_coherent_relighting_moves_the_light_and_is_exact_at_a_sample_setting(capture_set, tmp_path):
     from mitsuba_btf.heightsynth import synthesize_height
     from mitsuba_btf.io.images import read_image
-    from mitsuba_btf.render.capture import capture
+    from mitsuba_btf.render.capture import capture, material_with
     s, h = _samples_and_height(capture_set)
     res = synthesize_height(h, 32, seed=2, tileable=True, extra=[read_image(capture_set / "truth" / "albedo.exr")])
     j = int(np.argmin(s.settings[:, 2]))  # the sample lit from nearest the zenith
@@ -655,8 +655,8 @@ def test_coherent_relighting_moves_the_light_and_is_exact_at_a_sample_setting(ca
     kw["refs"] = 4
     lit = synthesize_btf(s, res.height, tmp_path / "r.btf", settings=far[None], **kw).image_at(0)
     raw = synthesize_btf(s, res.height, tmp_path / "p.btf", settings=far[None], relight=False, **kw).image_at(0)
-    capture("plaster", tmp_path / "gt", far[None], size=32, seed=9, spp=64, height=res.height,
-            albedo=res.extra[0], progress=False)
+    capture(material_with("plaster", res.height, res.extra[0], seed=9), tmp_path / "gt", far[None], size=32, seed=9,
+            spp=64, progress=False)
     gt = to_gray(load_sample_set(tmp_path / "gt").image(0))
     corr = lambda img: np.corrcoef(to_gray(img).ravel(), gt.ravel())[0, 1]  # noqa: E731
     assert corr(lit) > corr(raw) + 0.03
@@ -665,7 +665,7 @@ def test_coherent_relighting_moves_the_light_and_is_exact_at_a_sample_setting(ca
 
 def test_blockcopy_relighting_gain_brings_the_target_brightness(capture_set, tmp_path):
     from mitsuba_btf.io.images import read_image
-    from mitsuba_btf.render.capture import capture
+    from mitsuba_btf.render.capture import capture, material_with
     from mitsuba_btf.synthesis.driver import relight_gain
     s, h = _samples_and_height(capture_set)
     alb = read_image(capture_set / "truth" / "albedo.exr")
@@ -675,7 +675,8 @@ def test_blockcopy_relighting_gain_brings_the_target_brightness(capture_set, tmp
     kw = dict(refs=2, albedo=alb, template_albedo=True, progress=False, block=SMALL.as_dict(), periodic=True)
     lit = synthesize_btf(s, h, tmp_path / "r.btf", settings=far[None], **kw).image_at(0)
     raw = synthesize_btf(s, h, tmp_path / "p.btf", settings=far[None], relight=False, **kw).image_at(0)
-    capture("plaster", tmp_path / "gt", far[None], size=32, seed=9, spp=64, height=h, albedo=alb, progress=False)
+    capture(material_with("plaster", h, alb, seed=9), tmp_path / "gt", far[None], size=32, seed=9, spp=64,
+            progress=False)
     gt = to_gray(load_sample_set(tmp_path / "gt").image(0)).mean()
     assert abs(to_gray(lit).mean() / gt - 1) < 0.5 * abs(to_gray(raw).mean() / gt - 1)
     # The gain itself: a ratio of template means, clipped; 1 for a black sample template.

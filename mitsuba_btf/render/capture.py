@@ -110,17 +110,39 @@ class RenderJob:
                                   seed=self.seed * 100003 + int(i))
 
 
+def material_with(name: str, height, albedo=None, seed: int = 0) -> Material:
+    """Built-in material ``name``'s BSDF on a given height field and albedo.
+
+    Parameters
+    ----------
+    name : str
+        A built-in material (:data:`mitsuba_btf.materials.MATERIALS`): its BSDF.
+    height : ndarray ``(H, W)`` or path-like
+        Heights, pixel units.
+    albedo : ndarray ``(H, W[, 3])`` or path-like, optional
+        Linear albedo; default the generator's mean albedo (of ``seed``) everywhere.
+    """
+    bsdf, key = material_bsdf(name)
+    h = load_height(height)
+    if albedo is None:
+        albedo = generate(name, 8, seed).albedo.mean(axis=(0, 1))[None, None, :] * np.ones(h.shape + (1,))
+    a = load_albedo(albedo, h.shape)
+    if a.ndim == 2:
+        a = np.repeat(a[..., None], 3, axis=2)
+    return Material(name, h, a, bsdf, key, {"given_height": True})
+
+
 def capture(material, out, settings, size: int = 256, seed: int = 0, rectified: bool = True,
-            spp: int = 32, height: np.ndarray | None = None, albedo: np.ndarray | None = None,
-            preview: bool = False, overwrite: bool = False, progress: bool = True,
+            spp: int = 32, preview: bool = False, overwrite: bool = False, progress: bool = True,
             max_depth: int = 3, half: bool = False, workers: int = 1, scheduler: str | None = None) -> Path:
     """Render a ground-truth sample set of a material (see the module doc for the layout).
 
     Parameters
     ----------
     material : str or Material
-        A built-in material name (its generator makes the height and albedo
-        unless given) or a :class:`~mitsuba_btf.materials.Material`.
+        A built-in material name (its generator makes the height and albedo)
+        or a :class:`~mitsuba_btf.materials.Material` (e.g. :func:`material_with`:
+        a built-in BSDF on a given height field).
     out : path-like
         New folder; written atomically (temp folder, then rename).
     settings : ndarray ``(N, 4)``
@@ -129,16 +151,13 @@ def capture(material, out, settings, size: int = 256, seed: int = 0, rectified: 
         Patch side in pixels for generated materials.
     rectified : bool
         Surface-plane images (True) or view-plane, foreshortened ones.
-    height, albedo : ndarray, optional
-        A given height field (pixel units) and albedo to render with the
-        named material's BSDF instead of its generator's.
     workers, scheduler
         Where the images are rendered (:class:`~mitsuba_btf.execution.Executor`):
         local processes, or a Dask scheduler's workers; this process writes them.
     """
     out = Path(out)
     settings = np.atleast_2d(np.asarray(settings, dtype=np.float64))
-    if int(size) < 8 and height is None:
+    if int(size) < 8 and not isinstance(material, Material):
         raise InputError(None, f"must be >= 8 pixels, got {size}", param="size")
     if int(spp) < 1:
         raise InputError(None, f"must be >= 1, got {spp}", param="spp")
@@ -146,19 +165,7 @@ def capture(material, out, settings, size: int = 256, seed: int = 0, rectified: 
         raise InputError(None, f"must be >= 0, got {seed}", param="seed")
     if out.exists() and not overwrite:
         raise InputError(out, "already exists (replace it with {overwrite})", fixes={"overwrite": True})
-    if isinstance(material, Material):
-        mat = material
-    elif height is not None:
-        bsdf, key = material_bsdf(material)
-        h = load_height(height)
-        if albedo is None:
-            albedo = generate(material, 8, seed).albedo.mean(axis=(0, 1))[None, None, :] * np.ones(h.shape + (1,))
-        a = load_albedo(albedo, h.shape)
-        if a.ndim == 2:
-            a = np.repeat(a[..., None], 3, axis=2)
-        mat = Material(material, h, a, bsdf, key, {"given_height": True})
-    else:
-        mat = generate(material, size, seed)
+    mat = material if isinstance(material, Material) else generate(material, size, seed)
     plane = "surface" if rectified else "view"
     job = RenderJob(mat, settings, int(spp), int(max_depth), int(seed), plane)
     names = _condition_names(settings)
