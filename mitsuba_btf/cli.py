@@ -15,7 +15,7 @@ from pathlib import Path
 from .errors import InputError
 from .heightsynth.detrend import MAX_DETREND_ORDER
 from .execution import SCHEDULER_ENV, default_scheduler, default_workers
-from .synthesis.options import LAYOUT_COPIES
+from .synthesis.options import LAYOUT_COPIES, METHODS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -526,7 +526,7 @@ def _parser_synthesize(sub) -> None:
                    help="render templates with the albedo (the default whenever --albedo is given)")
     s.add_argument("--no-template-albedo", dest="template_albedo", action="store_false",
                    help="gray templates even with --albedo (the paper's)")
-    s.add_argument("--method", choices=("blockcopy", "coherent"), default="blockcopy",
+    s.add_argument("--method", choices=METHODS, default=METHODS[0],
                    help="blockcopy: the paper's template-guided block copy (default); coherent: every setting "
                         "read through one coordinate map (needs --coords; compresses well)")
     s.add_argument("--coords", help="EXR of synth-height --coords-out: coherent reads through it, blockcopy anchors "
@@ -576,7 +576,7 @@ def _parser_demo(sub) -> None:
     s.add_argument("out", nargs="?", default="demo_out")
     s.add_argument("--material", default="pebbles")
     s.add_argument("--grid", default="3x8", help="BTF grid NTxNP per hemisphere (default 3x8: 576 settings)")
-    s.add_argument("--method", choices=("blockcopy", "coherent"), default="blockcopy",
+    s.add_argument("--method", choices=METHODS, default=METHODS[0],
                    help="BTF synthesis method (see `synthesize --help`)")
     s.add_argument("--detrend", type=DETREND, default=2, metavar="ORDER", help=DETREND_HELP)
     _add_execution(s)
@@ -590,7 +590,7 @@ def _parser_run(sub) -> None:
     s.add_argument("samples", help="samples.json folder, CUReT folder or light-list photo folder")
     s.add_argument("out")
     s.add_argument("--grid", default="3x8", help="BTF grid NTxNP per hemisphere (default 3x8)")
-    s.add_argument("--method", choices=("blockcopy", "coherent"), default="blockcopy",
+    s.add_argument("--method", choices=METHODS, default=METHODS[0],
                    help="BTF synthesis method (see `synthesize --help`)")
     s.add_argument("--size", type=_number(int, 16, 16384), help="working size of the recovered height field (pixels)")
     s.add_argument("--crop", help="x,y,w,h of the material in the images (default: largest square in the mask)")

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .directions import curet_conditions, eq8_weights
+from .directions import EQ8_GAMMA, EQ8_M, curet_conditions, eq8_weights
 from .errors import InputError
 from .io.atomic import atomic_folder, check_output
 from .io.btf import BTF
@@ -109,7 +109,7 @@ def _require_complete(src: BTF) -> None:
         raise InputError(src.path, f"{len(c['missing'])} images not written yet")
 
 
-def calibrate_btf(src: BTF, table_settings, table_values, out, m: int = 4, gamma: float = 8.0,
+def calibrate_btf(src: BTF, table_settings, table_values, out, m: int = EQ8_M, gamma: float = EQ8_GAMMA,
                   isotropic: bool = True, progress: bool = False) -> BTF:
     """Scale every image so its mean follows the table (see the module doc); returns the new BTF."""
     s = src.settings

@@ -389,7 +389,14 @@ def isotropic_distance(c1, c2, beta: float = 1.0):
     return np.where(refl, d1, d0), wrap_deg(np.where(refl, r1, r0)), refl
 
 
-def eq8_weights(target, settings, m: int = 4, beta: float = 1.0, gamma: float = 8.0,
+#: The defaults of Eq. 8 wherever it is evaluated (synthesis, ``BTF.image``, the plugin, compression,
+#: the viewer): M references, Eq. 6's light weight β and the weights' exponent γ.
+EQ8_M = 4
+EQ8_BETA = 1.0
+EQ8_GAMMA = 8.0
+
+
+def eq8_weights(target, settings, m: int = EQ8_M, beta: float = EQ8_BETA, gamma: float = EQ8_GAMMA,
                 isotropic: bool = False, directions: bool = False):
     """Eq. 8 interpolation weights of the ``m`` stored settings nearest to each target.
 

@@ -333,7 +333,7 @@ def fitted(work: Path, p: Pipeline, rec_h: np.ndarray, rec_a: np.ndarray) -> dic
     if not meta.is_file():
         maps = fit_principled(load_sample_set(p.out / "samples"), rec_h, rec_a)
         write_maps(out, base_color=maps["base_color"], roughness=maps["roughness"])
-        meta.write_text(json.dumps({"specular": maps["specular"], "loss": maps["loss"]}))
+        meta.write_text(json.dumps({k: maps[k] for k in ("specular", "loss", "heldout", "heldout_rel_rmse")}))
     return {"base_color": str(out / "base_color.exr"), "roughness": str(out / "roughness.exr"),
             "specular": json.loads(meta.read_text())["specular"]}
 
@@ -517,7 +517,9 @@ FIGURE_METHODS = {"a": ("ours", "bump", "principled", "oracle"), "b": ("ours", "
 def evaluate_material(out: Path, material: str, width: int, spp: int, workers: int, masks: dict) -> dict:
     tables, times = prepare_material(out, material, workers)
     t0 = time.perf_counter()
-    res = {"set": next(k for k, v in SETS.items() if material in v), "times": times, "tables": {}}
+    fit = json.loads((out / material / "principled_a" / "fit.json").read_text())
+    res = {"set": next(k for k, v in SETS.items() if material in v), "times": times, "tables": {},
+           "principled_fit": {k: fit.get(k) for k in ("specular", "heldout_rel_rmse")}}
     rows = []
     for sc in SCENES:
         for t, methods in tables.items():

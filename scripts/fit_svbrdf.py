@@ -93,7 +93,8 @@ def visibility(height_px: np.ndarray, settings: np.ndarray) -> tuple[np.ndarray,
 
 
 def fit_principled(samples, height_px: np.ndarray, albedo: np.ndarray, steps: int = 240, batch: int = 12,
-                   lr: float = 0.03, seed: int = 0, progress: bool = False, masks: bool = True) -> dict:
+                   lr: float = 0.03, seed: int = 0, progress: bool = False, masks: bool = True,
+                   holdout: int = 8) -> dict:
     """Fit base colour, roughness and specular of ``bumpmap(principled)`` to a sample set.
 
     Parameters
@@ -108,11 +109,15 @@ def fit_principled(samples, height_px: np.ndarray, albedo: np.ndarray, steps: in
         Fit each pixel at the point it shows, and only where that point is lit, by the
         relief ``height_px`` (:func:`visibility`): what the model cannot describe (cast
         shadows, occlusion, parallax) is left out of the fit rather than averaged into it.
+    holdout : int
+        Every ``holdout``-th sample is left out of the fit and predicted after it (0: none).
 
     Returns
     -------
     dict
-        ``base_color`` ``(H, W, 3)``, ``roughness`` ``(H, W)``, ``specular`` (float), ``loss`` (last).
+        ``base_color`` ``(H, W, 3)``, ``roughness`` ``(H, W)``, ``specular`` (float), ``loss`` (last),
+        ``heldout_rel_rmse``: on the left-out samples' lit pixels, the RMS error of the model's
+        prediction over the RMS of the images (linear), and ``heldout`` (their indices).
     """
     if not mi.variant().endswith(("ad_rgb",)) or mi.variant().startswith("scalar"):
         raise RuntimeError(f"fitting needs a vectorized AD RGB variant, not {mi.variant()}")
@@ -136,22 +141,27 @@ def fit_principled(samples, height_px: np.ndarray, albedo: np.ndarray, steps: in
     opt["rough"] = mi.TensorXf(np.zeros((H, W, 1), np.float32))
     opt["spec"] = mi.Float(0.0)
     rng = np.random.default_rng(seed)
+    held = np.arange(len(st))[::holdout] if holdout and len(st) > 2 * holdout else np.array([], int)
+    train = np.setdiff1d(np.arange(len(st)), held)
     ctx = mi.BSDFContext()
+
+    def predict(pick):
+        si = _interactions(H, W, angles_to_vector(st[pick, 0], st[pick, 1]), None if seen is None else seen[pick])
+        wo = np.repeat(angles_to_vector(st[pick, 2], st[pick, 3]), H * W, axis=0).astype(np.float32)
+        return bsdf.eval(ctx, si, mi.Vector3f(wo[:, 0], wo[:, 1], wo[:, 2]))
     loss_v = float("nan")
     it = range(steps)
     if progress:
         from tqdm import tqdm
         it = tqdm(it, desc="fit principled", unit="step")
     for _ in it:
-        pick = rng.choice(len(st), min(batch, len(st)), replace=False)
+        pick = rng.choice(train, min(batch, len(train)), replace=False)
         sig = lambda t: 1 / (1 + dr.exp(-t))  # noqa: E731
         params[keys["base"]] = sig(opt["base"])
         params[keys["rough"]] = 0.02 + 0.98 * sig(opt["rough"])
         params[keys["spec"]] = dr.exp(opt["spec"]) * 0.5
         params.update()
-        si = _interactions(H, W, angles_to_vector(st[pick, 0], st[pick, 1]), None if seen is None else seen[pick])
-        wo = np.repeat(angles_to_vector(st[pick, 2], st[pick, 3]), H * W, axis=0).astype(np.float32)
-        val = bsdf.eval(ctx, si, mi.Vector3f(wo[:, 0], wo[:, 1], wo[:, 2]))
+        val = predict(pick)
         ref = imgs[pick].reshape(-1, 3)
         d = [dr.log(1 + dr.maximum(getattr(val, c), 0) / scale) - mi.Float(np.log1p(ref[:, k] / scale).astype(np.float32))
              for k, c in enumerate("xyz")]
@@ -165,11 +175,20 @@ def fit_principled(samples, height_px: np.ndarray, albedo: np.ndarray, steps: in
         loss_v = float(np.asarray(loss).ravel()[0])
         if progress:
             it.set_postfix(loss=f"{loss_v:.4f}")
+    err = num = 0.0
+    for k in range(0, len(held), batch):
+        pick = held[k:k + batch]
+        with dr.suspend_grad():
+            val = np.stack([np.array(getattr(predict(pick), c)) for c in "xyz"], -1)
+        w = lit[pick].reshape(-1, 1)
+        err += float(np.sum(w * (val - imgs[pick].reshape(-1, 3)) ** 2))
+        num += float(np.sum(w * imgs[pick].reshape(-1, 3) ** 2))
     base = 1 / (1 + np.exp(-np.array(opt["base"])))
     rough = 0.02 + 0.98 / (1 + np.exp(-np.array(opt["rough"])))
     spec = float(np.exp(np.array(opt["spec"]).ravel()[0]) * 0.5)
     return {"base_color": base.astype(np.float32), "roughness": rough[..., 0].astype(np.float32),
-            "specular": spec, "loss": loss_v}
+            "specular": spec, "loss": loss_v, "heldout": held.tolist(),
+            "heldout_rel_rmse": float(np.sqrt(err / num)) if num > 0 else None}
 
 
 def principled_bsdf(base_color_exr, roughness_exr, specular: float, height_exr, tiles_u: float, tiles_v: float,

@@ -47,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..directions import eq8_weights, quadrilinear_weights, regular_grid_order, setting_distance
+from ..directions import EQ8_BETA, EQ8_GAMMA, EQ8_M, eq8_weights, quadrilinear_weights, regular_grid_order, setting_distance
 from ..errors import InputError
 from ..execution import progress_bar
 from .atomic import atomic_folder, write_json_atomic
@@ -340,8 +340,8 @@ class BTF:
     def _iso(self, isotropic):
         return bool(self.meta.get("isotropic", False)) if isotropic is None else bool(isotropic)
 
-    def image(self, view, light, interpolation: str = "eq8", m: int = 4, beta: float = 1.0,
-              gamma: float = 8.0) -> np.ndarray:
+    def image(self, view, light, interpolation: str = "eq8", m: int = EQ8_M, beta: float = EQ8_BETA,
+              gamma: float = EQ8_GAMMA) -> np.ndarray:
         """The BTF image for a view and light direction, each ``[θ, φ]`` in degrees.
 
         The modes and defaults are the ``btf`` plugin's (without its texel

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..directions import EQ8_GAMMA, EQ8_M
 from ..errors import InputError
 from ..execution import Executor, progress_bar
 from .atomic import check_output, publish
@@ -168,7 +169,7 @@ def _encode_target(fetch, idx, wts, exposure: float, quality: int) -> bytes:
     return buf.getvalue()
 
 
-def export_ubo_zip(btf: BTF, out, m: int = 4, gamma: float = 8.0, exposure: float = 1.0, quality: int = 95,
+def export_ubo_zip(btf: BTF, out, m: int = EQ8_M, gamma: float = EQ8_GAMMA, exposure: float = 1.0, quality: int = 95,
                    progress: bool = False, workers: int = 1, scheduler: str | None = None) -> Path:
     """Resample a BTF to the 81 × 81 UBO directions (Eq. 8) and write a UBO2003-style zip.
 

@@ -15,7 +15,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..directions import covers_azimuths
+from ..directions import EQ8_GAMMA, covers_azimuths
 from ..io.btf import BTF
 from .backend import Backend
 from .interpolation import LOOKUPS
@@ -153,7 +153,7 @@ class BTFBSDF(mi.BSDF):
         # Every property is read, even where a mode ignores it (``nearest`` and ``m``), so that a
         # scene can switch the interpolation alone without Mitsuba refusing an unreferenced one.
         options = {"m": int(props.get("m", 4)), "beta": float(props.get("beta", 1.0)),
-                   "gamma": float(props.get("gamma", 8.0)), "isotropic": bool(props.get("isotropic", reduced)),
+                   "gamma": float(props.get("gamma", EQ8_GAMMA)), "isotropic": bool(props.get("isotropic", reduced)),
                    "rotate_texels": bool(props.get("rotate_texels", False)),
                    "table_theta": int(props.get("table_theta", 12)), "table_phi": int(props.get("table_phi", 24)),
                    "exact": None if props.get("exact", None) is None else bool(props.get("exact"))}

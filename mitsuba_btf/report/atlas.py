@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..directions import EQ8_BETA, EQ8_GAMMA, EQ8_M
 from ..errors import InputError
 from ..io.btf import BTF
 from ..io.images import tonemap
@@ -227,7 +228,7 @@ def _png_bytes(img: np.ndarray) -> bytes:
 
 
 def viewer_data(atlas: ViewerAtlas, sheet_files: list[str], sheet_bytes: list[bytes],
-                m: int = 4, beta: float = 1.0, gamma: float = 8.0) -> dict:
+                m: int = EQ8_M, beta: float = EQ8_BETA, gamma: float = EQ8_GAMMA) -> dict:
     """The object the page's script reads as ``window.BTF_VIEWER_DATA``."""
     return {
         "version": 1,
@@ -244,8 +245,8 @@ def viewer_data(atlas: ViewerAtlas, sheet_files: list[str], sheet_bytes: list[by
     }
 
 
-def write_atlas(atlas: ViewerAtlas, folder: str | Path, m: int = 4, beta: float = 1.0,
-                gamma: float = 8.0) -> dict:
+def write_atlas(atlas: ViewerAtlas, folder: str | Path, m: int = EQ8_M, beta: float = EQ8_BETA,
+                gamma: float = EQ8_GAMMA) -> dict:
     """Write the sheets (``atlas-000.png`` ...) and ``btf-data.js`` into ``folder``.
 
     Returns

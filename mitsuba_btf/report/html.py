@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any, TypedDict
 from urllib.parse import quote
 
+from ..directions import EQ8_BETA, EQ8_GAMMA, EQ8_M
 from ..errors import InputError
 from .atlas import DATA_JS, DEFAULT_BUDGET_PX, ViewerAtlas, build_atlas, write_atlas
 from .style import CSS
@@ -437,8 +438,8 @@ def render_page(title: str, body: str, scripts: Sequence[str] = (), intro: str |
 
 
 def write_report(out_dir: str | os.PathLike, sections: Sequence[Mapping[str, Any]],
-                 btf_path: str | os.PathLike | None = None, viewer_m: int = 4, viewer_gamma: float = 8.0,
-                 title: str = "BTF synthesis report", *, viewer_beta: float = 1.0,
+                 btf_path: str | os.PathLike | None = None, viewer_m: int = EQ8_M, viewer_gamma: float = EQ8_GAMMA,
+                 title: str = "BTF synthesis report", *, viewer_beta: float = EQ8_BETA,
                  viewer_max_px: int = 128, viewer_budget_px: int = DEFAULT_BUDGET_PX,
                  viewer_exposure: float | None = None, intro: str | None = None,
                  base_dir: str | os.PathLike | None = None) -> Path:

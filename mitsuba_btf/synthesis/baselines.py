@@ -16,13 +16,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.signal import fftconvolve
 
+from ..directions import EQ8_BETA, EQ8_GAMMA, EQ8_M
 from .blend import blend
 from .reference import choose_references, warp_reference
 
 __all__ = ["nearest_sample", "sample_blend", "quilt"]
 
 
-def sample_blend(samples, target, m: int = 4, beta: float = 1.0, gamma: float = 8.0, isotropic: bool = True,
+def sample_blend(samples, target, m: int = EQ8_M, beta: float = EQ8_BETA, gamma: float = EQ8_GAMMA, isotropic: bool = True,
                  periodic: bool = False) -> np.ndarray:
     """Eq. 8 blend of the ``m`` nearest samples warped to ``target`` (surface plane), ``(H, W, C)``.
 

@@ -29,6 +29,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from ..directions import EQ8_BETA, EQ8_GAMMA
 from ..errors import InputError
 
 #: ``M``, references blended per synthesized image (Eq. 8), in ``synthesize_btf``, ``synthesize``
@@ -233,8 +234,8 @@ class SynthesisOptions:
     size: int | None = None
     refs: int = DEFAULT_REFS
     seed: int = 0
-    beta: float = 1.0
-    gamma: float = 8.0
+    beta: float = EQ8_BETA
+    gamma: float = EQ8_GAMMA
     isotropic: bool = True
     interpolation: str = "eq8"
     method: str = "blockcopy"

@@ -57,7 +57,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..directions import eq8_weights, isotropic_distance, wrap_deg
+from ..directions import EQ8_BETA, EQ8_GAMMA, eq8_weights, isotropic_distance, wrap_deg
 from ..warp import rectify, warp_affine
 
 __all__ = ["ReferenceChoice", "WarpedReference", "choose_references", "warp_reference", "warped_setting",
@@ -115,7 +115,7 @@ class WarpedReference:
     setting: np.ndarray
 
 
-def choose_references(target, settings, m: int = 1, beta: float = 1.0, gamma: float = 8.0,
+def choose_references(target, settings, m: int = 1, beta: float = EQ8_BETA, gamma: float = EQ8_GAMMA,
                       isotropic: bool = False, directions: bool = False) -> list[ReferenceChoice]:
     """The ``m`` samples nearest to ``target``, with Eq. 8 weights and Eq. 7 rotations.
 
