@@ -235,3 +235,15 @@ def test_outside_the_mask_the_references_are_blended_as_they_are(photo_set, tmp_
     out = ~p["mask"]
     assert np.allclose(b.image_at(0)[out], p["imgs"][k][out], atol=1e-6)
     assert not np.allclose(b.image_at(0)[p["mask"]], p["imgs"][k][p["mask"]], atol=1e-3)  # relit inside
+
+
+def test_the_relighting_ratio_keeps_a_change_of_light_level_exact():
+    # A lower light darkens every pixel by one factor: the ratio is that factor everywhere, shadows
+    # included; a floor shared by both templates would pull it toward 1 (a brighter BTF).
+    from mitsuba_btf.synthesis.coherent import RATIO_MAX, relight_ratio
+    rng = np.random.default_rng(0)
+    s = rng.uniform(0.0, 1.0, (16, 16)).astype(np.float32)
+    s[:4] = 0.0  # shadowed in both
+    for k in (0.25, 0.6, 2.0):
+        assert np.allclose(relight_ratio(k * s, s), k, rtol=1e-5)
+    assert np.all(relight_ratio(100 * s, s) <= RATIO_MAX)

@@ -43,7 +43,7 @@ from ..errors import InputError
 __all__ = ["exemplar_to_sample_coords", "gather", "coherent_image", "check_coords", "relight_ratio",
            "identity_coords", "confidence_weights", "relit_gather"]
 
-#: Ratio floor, as a fraction of the sample template's mean: keeps shadowed template pixels from
+#: Ratio floor, as a fraction of each template's own mean: keeps shadowed template pixels from
 #: amplifying noise (a shadowed sample pixel is dark in the sample too).
 RATIO_FLOOR = 0.1
 #: Largest relighting gain.
@@ -134,14 +134,20 @@ def relight_ratio(target_template: np.ndarray, sample_template: np.ndarray) -> n
     ``target_template[p] / sample_template[p]`` carries it to the target's
     light and view — shadows included — while the measured pixel keeps its
     own albedo, texture and highlights (a quotient-image relighting,
-    Shashua & Riklin-Raviv, IEEE PAMI 23(2), 2001).  The denominator is
-    floored at :data:`RATIO_FLOOR` × its mean and the ratio capped at
-    :data:`RATIO_MAX`.
+    Shashua & Riklin-Raviv, IEEE PAMI 23(2), 2001).  Each template is
+    raised by :data:`RATIO_FLOOR` × its own mean before the quotient, and the
+    ratio is capped at :data:`RATIO_MAX`.  The floors keep shadowed pixels
+    from amplifying noise; being proportional to each template's own level,
+    they leave a change of the overall light level exact (a lower light
+    makes every pixel darker by one factor, and so does the ratio), where one
+    floor on both would pull every ratio toward 1 and brighten the BTF at
+    grazing lights.
     """
     t = np.asarray(target_template, dtype=np.float32)
     s = np.asarray(sample_template, dtype=np.float32)
-    floor = np.float32(RATIO_FLOOR * max(float(s.mean()), 1e-12))
-    return np.minimum((t + floor) / (s + floor), np.float32(RATIO_MAX))
+    floor_t = np.float32(RATIO_FLOOR * max(float(t.mean()), 1e-12))
+    floor_s = np.float32(RATIO_FLOOR * max(float(s.mean()), 1e-12))
+    return np.minimum((t + floor_t) / (s + floor_s), np.float32(RATIO_MAX))
 
 
 def relight_confidence(sample_template: np.ndarray) -> np.ndarray:
