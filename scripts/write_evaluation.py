@@ -66,18 +66,12 @@ def scene_section(doc: dict) -> list[str]:
 
 
 def photos_section(doc: dict) -> list[str]:
-    from eval_photos import table_lines
-    out = ["## Real photographs: predicting held-out photos", "",
-           "Command: `.venv/bin/python scripts/eval_photos.py --out eval_photos_out --json docs/data/photos.json` "
-           f"(code version `{doc['code_version'][:12]}`; needs the photo sets of `../shared/data/psm`). The protocol "
-           "is the docstring of `scripts/eval_photos.py`.", ""]
-    for obj, r in doc["objects"].items():
-        out += table_lines(obj, r["splits"], r["summary"]) + [""]
-    enc = doc.get("encoding_check_gray_deg")
-    if enc:
-        out += [f"Encoding check on the gray ball (photometric stereo's mean normal error): linear "
-                f"{enc['linear']:.2f}°, sRGB {enc['srgb']:.2f}°.", ""]
-    return out
+    from eval_photos import result_lines
+    return ["## Real photographs: predicting held-out photos", "",
+            "Command: `.venv/bin/python scripts/eval_photos.py --out eval_photos_out --json docs/data/photos.json` "
+            f"(code version `{doc['code_version'][:12]}`; needs the photo sets of `../shared/data/psm`). The protocol "
+            "is the docstring of `scripts/eval_photos.py`. Columns: ours = the BTF's image at the held-out setting "
+            "(all defaults), then the baselines fitted to the same kept photos.", ""] + result_lines(doc)
 
 
 def mutation_section(doc: dict) -> list[str]:

@@ -167,15 +167,5 @@ def displaced_mesh(surface: Surface, height: np.ndarray, bsdf: dict, name: str =
         A Mitsuba BSDF dict; its textures use the object's uv (give them the ``to_uv`` of
         :meth:`Surface.tiles`).
     """
-    import mitsuba as mi
-    pos, nrm, uv, faces = displaced_arrays(surface, height)
-    props = mi.Properties()
-    props["bsdf"] = mi.load_dict(bsdf)
-    mesh = mi.Mesh(name, len(pos), len(faces), props, has_vertex_normals=True, has_vertex_texcoords=True)
-    p = mi.traverse(mesh)
-    p["vertex_positions"] = type(p["vertex_positions"])(pos.ravel())
-    p["vertex_normals"] = type(p["vertex_normals"])(nrm.ravel())
-    p["vertex_texcoords"] = type(p["vertex_texcoords"])(uv.ravel())
-    p["faces"] = type(p["faces"])(faces.ravel())
-    p.update()
-    return mesh
+    from .heightfield import mesh_from_arrays
+    return mesh_from_arrays(name, *displaced_arrays(surface, height), bsdf)

@@ -135,18 +135,21 @@ def heightfield_mesh(height: np.ndarray, bsdf=None, border: int = 0, name: str =
         With the height field's normals as vertex normals (module doc) and
         texture coordinates.
     """
-    import mitsuba as mi
     pos, nrm, uv, faces = heightfield_arrays(height, border, extend, normals)
+    return mesh_from_arrays(name, pos, nrm, uv, faces, {"type": "diffuse"} if bsdf is None else bsdf)
+
+
+def mesh_from_arrays(name: str, positions, normals, texcoords, faces, bsdf):
+    """An ``mi.Mesh`` of numpy arrays (as :func:`heightfield_arrays` returns them) with ``bsdf`` (dict or BSDF)."""
+    import mitsuba as mi
     props = mi.Properties()
-    if bsdf is None:
-        bsdf = {"type": "diffuse"}
     props["bsdf"] = mi.load_dict(bsdf) if isinstance(bsdf, dict) else bsdf
-    mesh = mi.Mesh(name, len(pos), len(faces), props, has_vertex_normals=True, has_vertex_texcoords=True)
+    mesh = mi.Mesh(name, len(positions), len(faces), props, has_vertex_normals=True, has_vertex_texcoords=True)
     p = mi.traverse(mesh)
     # Buffer types differ per variant (dynamic arrays even in scalar ones).
-    p["vertex_positions"] = type(p["vertex_positions"])(pos.ravel())
-    p["vertex_normals"] = type(p["vertex_normals"])(nrm.ravel())
-    p["vertex_texcoords"] = type(p["vertex_texcoords"])(uv.ravel())
-    p["faces"] = type(p["faces"])(faces.ravel())
+    p["vertex_positions"] = type(p["vertex_positions"])(np.ravel(positions))
+    p["vertex_normals"] = type(p["vertex_normals"])(np.ravel(normals))
+    p["vertex_texcoords"] = type(p["vertex_texcoords"])(np.ravel(texcoords))
+    p["faces"] = type(p["faces"])(np.ravel(faces))
     p.update()
     return mesh
