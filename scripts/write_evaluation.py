@@ -37,7 +37,8 @@ def scene_section(doc: dict) -> list[str]:
     met = {t: [sum(v for v in targets(t, row).values()) for r in mats.values() for row in r["tables"].get(t, {}).values()]
            for t in ("a", "b")}
     out = ["## Scenes, against the true material", "",
-           "Command: `.venv/bin/python scripts/eval_scene.py --json docs/data/scene.json` "
+           f"Command: `.venv/bin/python scripts/eval_scene.py --width {s['width']} --spp {s['spp']} "
+           "--json docs/data/scene.json` "
            f"(code version `{doc['code_version'][:12]}`, variant `{doc['variant']}`, {s['width']} px wide, "
            f"{s['spp']} spp per method and seed, the reference at {s['ref_spp']} spp, {s['seeds']} seeds). "
            "The protocol is the docstring of `scripts/eval_scene.py`: the reference is the material's own relief "

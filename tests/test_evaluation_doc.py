@@ -40,6 +40,7 @@ def test_the_page_shows_the_json_numbers_and_follows_them(tmp_path):
     page = write_evaluation.render_page(data)
     # Means ± spread over the seeds, as the JSON holds them; the verdicts follow the targets.
     assert "| pebbles | tune | plane | 33.00 ± 0.16 / 0.100 | 27.25 ± 0.16 / 0.100 |" in page
+    assert "eval_scene.py --width 64 --spp 8 --json" in page
     assert "bump+3dB met, principled+3dB met, flip MISSED, oracle-3dB met" in page
     assert "above bump met, above principled MISSED" in page
     assert "every target met on 0 of 1 (material, scene) rows" in page
