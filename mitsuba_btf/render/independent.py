@@ -136,6 +136,20 @@ def _first_hit(surf: _Surface, origin: np.ndarray, direction: np.ndarray, t_end:
     return hi
 
 
+def _seen_point(surf: _Surface, base: np.ndarray, v: np.ndarray, h_min: float) -> np.ndarray:
+    """The first surface point along the view ray through each mean-plane point ``base`` ``(..., 3)``.
+
+    The ray is marched down from above the relief to below its lowest point.
+    """
+    origin = base + ((surf.zmax + 1.0) / v[2]) * v
+    span = (surf.zmax - h_min + 2.0) / v[2]
+    t = _first_hit(surf, origin, -v, np.full(base.shape[:-1], span))
+    t = np.where(np.isfinite(t), t, span)
+    p = origin - t[..., None] * v
+    p[..., 2] = surf.height(p[..., 0], p[..., 1])
+    return p
+
+
 def _shadowed(surf: _Surface, points: np.ndarray, light: np.ndarray) -> np.ndarray:
     """True where the ray from a surface point toward the light meets the relief."""
     if light[2] >= 1.0 - 1e-9:
@@ -217,14 +231,7 @@ def render(height: np.ndarray, albedo, setting, lobe: GGXLobe | None = None, sha
     y = (H - rows)[..., None, None] - off[None, None, None, :]
     x, y = np.broadcast_arrays(x, y)
     base = np.stack([x, y, np.zeros_like(x)], -1)
-    # March down the view ray from above the relief to the mean plane and below it.
-    t_top = (surf.zmax + 1.0) / v[2]
-    origin = base + t_top * v
-    span = (surf.zmax - h.min() + 2.0) / v[2]
-    t = _first_hit(surf, origin, -v, np.full(x.shape, span))
-    t = np.where(np.isfinite(t), t, span)
-    p = origin - t[..., None] * v
-    p[..., 2] = surf.height(p[..., 0], p[..., 1])
+    p = _seen_point(surf, base, v, float(h.min()))
     n = surf.normal(p[..., 0], p[..., 1])
     cos_l = np.clip(np.sum(n * l, -1), 0.0, None)
     cos_v = np.sum(n * v, -1)
@@ -275,12 +282,7 @@ def seen_points(height: np.ndarray, setting) -> tuple[np.ndarray, np.ndarray, np
     surf = _Surface(h)
     cols, rows = np.meshgrid(np.arange(W), np.arange(H))
     base = np.stack([cols + 0.5, H - rows - 0.5, np.zeros((H, W))], -1)
-    origin = base + ((surf.zmax + 1.0) / v[2]) * v
-    span = (surf.zmax - h.min() + 2.0) / v[2]
-    t = _first_hit(surf, origin, -v, np.full((H, W), span))
-    t = np.where(np.isfinite(t), t, span)
-    p = origin - t[..., None] * v
-    p[..., 2] = surf.height(p[..., 0], p[..., 1])
+    p = _seen_point(surf, base, v, float(h.min()))
     n = surf.normal(p[..., 0], p[..., 1])
     lit = (np.sum(n * l, -1) > 0) & ~_shadowed(surf, p, l)
     return p[..., 0] / W, (H - p[..., 1]) / H, lit
