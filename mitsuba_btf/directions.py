@@ -51,7 +51,7 @@ __all__ = [
     "angles_to_vector", "vector_to_angles", "wrap_deg", "curet_conditions",
     "regular_grid", "hemisphere_grid", "setting_distance", "isotropic_distance",
     "rotate_setting", "reflect_setting", "parse_grid", "eq8_weights", "covers_azimuths",
-    "regular_grid_order", "quadrilinear_weights",
+    "regular_grid_order", "quadrilinear_weights", "INTERPOLATIONS", "resolve_interpolation",
 ]
 
 
@@ -154,6 +154,31 @@ def regular_grid(n_theta: int = 5, n_phi: int = 12) -> np.ndarray:
     v = np.repeat(d, n, axis=0)
     l = np.tile(d, (n, 1))
     return np.concatenate([v, l], axis=1)
+
+
+#: The interpolation modes of a BTF lookup (the ``btf`` plugin's and :meth:`~mitsuba_btf.io.btf.BTF.image`'s).
+INTERPOLATIONS = ("auto", "eq8", "nearest", "quadrilinear")
+
+
+def resolve_interpolation(mode: str, settings) -> str:
+    """The lookup ``mode`` stands for on a BTF of ``settings`` (degrees ``(N, 4)``).
+
+    ``"auto"`` is ``"quadrilinear"`` on a full regular grid (:func:`regular_grid_order`) and
+    ``"eq8"`` on any other set: on a grid, weights linear in each angle between the 16
+    surrounding nodes follow the grid's cells, where Eq. 8's M nearest settings mix nodes
+    from either side of the query (``scripts/eval_grid.py`` measures both against the
+    material).  Any other mode is returned as it is.
+
+    Raises
+    ------
+    ValueError
+        ``mode`` is not one of :data:`INTERPOLATIONS`.
+    """
+    if mode not in INTERPOLATIONS:
+        raise ValueError(f"interpolation must be {', '.join(INTERPOLATIONS)}, got {mode!r}")
+    if mode != "auto":
+        return mode
+    return "quadrilinear" if regular_grid_order(settings) is not None else "eq8"
 
 
 #: Decimals of a degree to which two directions are the same one when settings are matched

@@ -6,12 +6,14 @@
    and CPU time over ``--settings`` (≥ 50) settings of the 5×12×5×12 grid;
    reported beside it, per image: the reference warp + index build and the
    template rendering.  Target: ≤ 0.1 s.
-2. Grid: ``synthesize_btf`` (templates included, one reference) on a random
+2. Profile: where one image's time goes with ``--refs`` references (``run``'s
+   default 3): templates, reference warp + k-d trees, block copy, blend, the rest.
+3. Grid: ``synthesize_btf`` (templates included, one reference) on a random
    sample of ``--grid-sample`` settings of the 3600-setting grid with
    ``--workers`` processes; the steady rate between the first and the last
    image plus the measured start-up extrapolates the full grid.  ``--full``
    runs all 3600 instead.  Target: ≤ 15 min with 2 workers.
-3. Figures: Fig. 5 (stages of one block copy) and Fig. 8 (one view under 12
+4. Figures: Fig. 5 (stages of one block copy) and Fig. 8 (one view under 12
    lights) written to ``--out``.
 
 The machine is shared: the load average is printed with the figures, and
@@ -20,7 +22,8 @@ CPU times (``time.process_time``) are given beside wall times.
 Usage::
 
     .venv/bin/python scripts/bench_btf.py [--out bench_btf_out] [--size 256] [--settings 50]
-        [--grid-sample 60] [--workers 2] [--full] [--material pebbles]
+        [--grid-sample 60] [--workers 2] [--full] [--material pebbles] [--refs 3]
+        [--only image,profile,grid,figures]
 """
 
 from __future__ import annotations
@@ -120,6 +123,46 @@ def grid_run(samples, truth, out: Path, n: int, workers: int, full: bool) -> dic
             "cpu_per_image": cpu / len(sets), "estimate_idle_s": est_cpu}
 
 
+#: The stages of one image in :func:`profile_split`: a function of the synthesis, and its label.
+STAGES = (("template.py", "render", "templates (target and relighting)"),
+          ("driver.py", "reference", "references: warp + k-d trees"),
+          ("blockcopy.py", "block_copy", "block copy + hole filling"),
+          ("blend.py", "blend", "Eq. 8 blend"))
+
+
+def profile_split(samples, truth, settings, refs: int) -> dict:
+    """Where one image's time goes: ``synthesize_btf``'s own per-image work, profiled in this process.
+
+    The synthesizer is built and its first image made outside the profile (start-up: kernel
+    compilation, the relighting templates of the samples it meets first), then ``settings`` are
+    synthesized with ``refs`` references each, as ``run`` does.  Returns seconds per image by stage.
+    """
+    import cProfile
+    import pstats
+    cfg = SynthesisConfig(samples=str(samples.root), height=truth["height"], albedo=truth["albedo"],
+                          settings=settings, periodic=True, refs=refs, template_albedo=True)
+    syn = Synthesizer(cfg, samples)
+    syn.image(0)
+    prof = cProfile.Profile()
+    t = time.perf_counter()
+    prof.enable()
+    for i in range(1, len(settings)):
+        syn.image(i)
+    prof.disable()
+    n = len(settings) - 1
+    per = {"total": (time.perf_counter() - t) / n}
+    stats = pstats.Stats(prof).stats  # {(file, line, name): (cc, nc, tottime, cumtime, callers)}
+    for file, name, label in STAGES:
+        per[label] = sum(v[3] for k, v in stats.items() if k[0].endswith(file) and k[2] == name) / n
+    per["other"] = per["total"] - sum(per[label] for _, _, label in STAGES)
+    print(f"  per image, {refs} references, profiled over {n} settings of the 5×12×5×12 grid: "
+          f"{per['total']:.3f} s  [{load()}]")
+    for k, v in per.items():
+        if k != "total":
+            print(f"    {k:38s} {v:.3f} s  {100 * v / per['total']:4.0f} %")
+    return per
+
+
 def _cpu() -> float:
     """CPU seconds of this process and of its reaped children (the pool's workers)."""
     import resource
@@ -144,7 +187,8 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--full", action="store_true")
     ap.add_argument("--material", default="pebbles")
-    ap.add_argument("--only", default="image,grid,figures")
+    ap.add_argument("--refs", type=int, default=3, help="references per image of the profile (run's default: 3)")
+    ap.add_argument("--only", default="image,profile,grid,figures")
     a = ap.parse_args()
     out = Path(a.out)
     (out / "work").mkdir(parents=True, exist_ok=True)
@@ -161,6 +205,10 @@ def main() -> int:
         grid = regular_grid(5, 12)
         sets = grid[np.random.default_rng(SEED + 1).choice(len(grid), a.settings, replace=False)]
         per_image(samples, truth, sets, out)
+    if "profile" in only:
+        grid = regular_grid(5, 12)
+        sets = grid[np.random.default_rng(SEED + 2).choice(len(grid), a.settings + 1, replace=False)]
+        profile_split(samples, truth, sets, a.refs)
     if "grid" in only:
         grid_run(samples, truth, out, a.grid_sample, a.workers, a.full)
     if "figures" in only:

@@ -156,7 +156,7 @@ def render_ratios(btf_path: Path, size: int, repeats: int, floor: bool = False) 
     def bitmap():
         return {"type": "bitmap", "bitmap": mi.Bitmap(img), "raw": True}
     bsdfs = {"diffuse + bitmap": {"type": "diffuse", "reflectance": bitmap()},
-             "btf eq8 + bilinear": {"type": "btf", "filename": str(btf_path)},
+             "btf eq8 + bilinear": {"type": "btf", "filename": str(btf_path), "interpolation": "eq8"},
              "btf stochastic": {"type": "btf", "filename": str(btf_path), "stochastic": True}}
     if floor:
         _floor_bsdf(btf_path)

@@ -43,7 +43,7 @@ if mode == "diffuse + bitmap":
     img = np.asarray(BTF.open(path).image_at(0), np.float32)
     bsdf = {"type": "diffuse", "reflectance": {"type": "bitmap", "bitmap": mi.Bitmap(img), "raw": True}}
 else:
-    bsdf = {"type": "btf", "filename": path, **({"stochastic": True} if mode == "btf stochastic" else {})}
+    bsdf = {"type": "btf", "filename": path, "interpolation": "eq8", **({"stochastic": True} if mode == "btf stochastic" else {})}
 scene = mi.load_dict(_sphere(bsdf))
 out = {"variant": mi.variant()}
 for k, seed in (("cold_s", 1), ("warm_s", 2)):

@@ -161,7 +161,8 @@ def build_object(spec: dict, surf: Surface):
     tiles = surf.tiles(shape)
     kind = spec["kind"]
     if kind == "btf":
-        return surf.shape_dict({"type": "btf", "filename": str(spec["filename"]),
+        extra = {"interpolation": spec["interpolation"]} if "interpolation" in spec else {}
+        return surf.shape_dict({"type": "btf", "filename": str(spec["filename"]), **extra,
                                 "to_uv": mi.ScalarTransform4f().scale([tiles[0], tiles[1], 1])})
     if kind == "displaced":
         h = read_image(spec["height"])

@@ -5,6 +5,7 @@ Sources (each written by the command named in the page):
 
 =========================  ===================================================
 ``docs/data/scene.json``   ``scripts/eval_scene.py --json docs/data/scene.json``
+``docs/data/grid.json``    ``scripts/eval_grid.py --json docs/data/grid.json``
 ``docs/data/photos.json``  ``scripts/eval_photos.py --out OUT --json docs/data/photos.json``
 ``docs/data/mutation.json``  the newest figure of each mutation scope
                            (``scripts/mutation.sh``; the record is ``docs/mutation.md``)
@@ -66,6 +67,20 @@ def scene_section(doc: dict) -> list[str]:
     return out
 
 
+def grid_section(doc: dict) -> list[str]:
+    from eval_grid import format_table
+    s = doc["setup"]
+    return ["## The angular grid: the true material at regular grids, by interpolation", "",
+            f"Command: `.venv/bin/python scripts/eval_grid.py --grids {','.join(s['grids'])} --modes "
+            f"{','.join(s['modes'])} --width {s['width']} --spp {s['spp']} --json docs/data/grid.json` "
+            f"(code version `{doc['code_version'][:12]}`, variant `{doc['variant']}`, the reference at "
+            f"{s['ref_spp']} spp, {s['seeds']} seeds). The true material (relief, albedo, BSDF) captured at every "
+            "setting of each grid and rendered through the `btf` plugin, in the scenes and with the protocol of "
+            "`scripts/eval_scene.py`: what a perfect BTF on that grid loses to the material. The plugin's "
+            "`auto` interpolation (quadrilinear on a full regular grid) was chosen on the *tune* rows. "
+            "Cells: PSNR dB mean ± std over seeds / mean FLIP.", "", format_table(doc), ""]
+
+
 def photos_section(doc: dict) -> list[str]:
     from eval_photos import result_lines
     return ["## Real photographs: predicting held-out photos", "",
@@ -83,7 +98,8 @@ def mutation_section(doc: dict) -> list[str]:
     return out + [""]
 
 
-SECTIONS = (("scene.json", scene_section), ("photos.json", photos_section), ("mutation.json", mutation_section))
+SECTIONS = (("scene.json", scene_section), ("grid.json", grid_section), ("photos.json", photos_section),
+            ("mutation.json", mutation_section))
 
 
 def render_page(data: Path) -> str:

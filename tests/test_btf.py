@@ -294,14 +294,22 @@ def test_missing_checks_checksums_by_default(tmp_path):
     assert b.missing(verify=False) == list(range(3, 16))
 
 
-def test_image_defaults_are_the_plugins_eq8_blend(tmp_path):
+def test_image_defaults_are_the_plugins(tmp_path):
+    """Eq. 8's defaults are the plugin's (M 4, β 1, γ 8), and ``auto`` picks quadrilinear on a
+    full regular grid, Eq. 8 on any other set."""
     from mitsuba_btf.directions import eq8_weights
     b = _partial(tmp_path / "e.btf", range(16))
     view, light = [40.0, 20.0], [50.0, 130.0]
     idx, w, _ = eq8_weights(view + light, b.settings, 4, 1.0, 8.0)
     want = sum(wk * b.image_at(int(i)) for i, wk in zip(idx[0], w[0]))
-    np.testing.assert_allclose(b.image(view, light), want, rtol=1e-6)
-    assert not np.allclose(b.image(view, light, m=2), want, rtol=1e-3)
+    np.testing.assert_allclose(b.image(view, light, interpolation="eq8"), want, rtol=1e-6)
+    assert not np.allclose(b.image(view, light, interpolation="eq8", m=2), want, rtol=1e-3)
+    np.testing.assert_allclose(b.image(view, light), b.image(view, light, interpolation="quadrilinear"))
+    assert not np.allclose(b.image(view, light), want, rtol=1e-3)
+    part = BTF.create(tmp_path / "p.btf", b.settings[:15], (3, 2, 1), {})
+    for i in range(15):
+        part.write(i, np.full((3, 2, 1), 0.1 * (i + 1), np.float32))
+    np.testing.assert_allclose(part.image(view, light), part.image(view, light, interpolation="eq8"))
 
 
 def test_refusals_name_their_file_and_pack_shows_its_progress(tmp_path):

@@ -375,3 +375,19 @@ def test_eq8_weights_break_ties_low_among_many_equal_distances():
     for isotropic in (False, True):
         idx, w, dist = d.eq8_weights(base[0], settings, m=25, isotropic=isotropic)
         assert list(idx[0]) == list(range(1, 26)) and np.allclose(w, 1 / 25) and np.allclose(dist, 0, atol=1e-7)
+
+
+def test_resolve_interpolation_picks_quadrilinear_on_full_grids_only():
+    """``auto`` is quadrilinear on a full regular grid (any order), Eq. 8 on CUReT's set and on a
+    grid with a setting missing; named modes pass through; the plugin's lookups are the modes."""
+    from mitsuba_btf.directions import INTERPOLATIONS, curet_conditions, regular_grid, resolve_interpolation
+    from mitsuba_btf.plugin.interpolation import LOOKUPS
+    g = regular_grid(2, 4)
+    assert resolve_interpolation("auto", g) == "quadrilinear"
+    assert resolve_interpolation("auto", g[::-1]) == "quadrilinear"
+    assert resolve_interpolation("auto", g[1:]) == "eq8"
+    assert resolve_interpolation("auto", curet_conditions()) == "eq8"
+    assert resolve_interpolation("nearest", g) == "nearest"
+    assert set(INTERPOLATIONS) - {"auto"} == set(LOOKUPS)
+    with pytest.raises(ValueError, match="interpolation must be auto, eq8, nearest, quadrilinear, got 'cubic'"):
+        resolve_interpolation("cubic", g)

@@ -103,3 +103,34 @@ def test_code_version_is_stable_and_follows_the_extra_sources(tmp_path):
     w = code_version(extra=[extra])
     extra.write_text("x = 2\n")
     assert w != v and code_version(extra=[extra]) != w
+
+
+def test_a_btf_spec_names_its_interpolation_and_the_grid_evaluation_refuses_bad_arguments(tmp_path, capsys):
+    """``eval_scene.build_object`` passes a spec's interpolation to the plugin (the grid evaluation
+    compares them), and ``scripts/eval_grid.py`` refuses a bad argument with one line and status 2."""
+    import eval_grid
+    from mitsuba_btf.directions import regular_grid
+    from mitsuba_btf.io.btf import BTF
+    b = BTF.create(tmp_path / "g.btf", regular_grid(1, 4), (4, 4, 3), {}, pixel_type="float")
+    for i in range(len(b.settings)):
+        b.write(i, np.full((4, 4, 3), 0.2, np.float32))
+    surf = eval_scene.SURFACES["plane"]
+    for spec, want in (({}, None), ({"interpolation": "nearest"}, "nearest")):
+        obj = eval_scene.build_object({"kind": "btf", "filename": str(b.path), **spec}, surf)
+        assert obj["bsdf"].get("interpolation") == want
+    for args, what in ((["--materials", "granite"], "--materials: unknown granite"),
+                       (["--grids", "5by12"], "--grids:"), (["--modes", "cubic"], "--modes:"),
+                       (["--spp", "0"], "--spp must be at least 1")):
+        assert eval_grid.main(args) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("eval_grid: ") and what in err and "\n" not in err, err
+
+
+def test_the_grid_table_shows_each_row_and_the_floor_first():
+    import eval_grid
+    row = lambda v: {"psnr": [v, v + 0.2, v - 0.2], "flip": [0.1, 0.1, 0.1]}  # noqa: E731
+    doc = {"materials": {"pebbles": {"set": "tune", "tables": {
+        "plane": {"floor": row(30.0), "3x8 eq8": row(25.0), "3x8 quadrilinear": row(26.5)}}}}}
+    t = eval_grid.format_table(doc).splitlines()
+    assert t[0] == "| material | set | scene | floor | 3x8 eq8 | 3x8 quadrilinear |"
+    assert t[2] == "| pebbles | tune | plane | 30.00 ± 0.16 / 0.100 | 25.00 ± 0.16 / 0.100 | 26.50 ± 0.16 / 0.100 |"

@@ -53,6 +53,11 @@ def test_the_page_shows_the_json_numbers_and_follows_them(tmp_path):
     photos = json.loads((data / "photos.json").read_text())
     rock = photos["objects"]["rock"]["summary"]["ours"]["psnr"]
     assert f"**{rock:.2f}**" in page
+    grid = json.loads((data / "grid.json").read_text())
+    m, r = next(iter(grid["materials"].items()))
+    sc, row = next(iter(r["tables"].items()))
+    v = row["floor"]["psnr"]
+    assert f"| {m} | {r['set']} | {sc} | {sum(v) / len(v):.2f} ±" in page and "eval_grid.py --grids" in page
 
 
 def test_a_missing_source_is_named_and_bad_input_refused(tmp_path, capsys):

@@ -154,7 +154,7 @@ def test_eq8_weights_match_brute_force(tmp_path, name):
     Q = random_settings(rng, n)
     for m, gamma in ((4, 8.0), (2, 3.0), (1, 8.0)):
         b = mi.load_dict({"type": "btf", "filename": str(tmp_path / "const.btf"), "m": m, "gamma": gamma,
-                          **({"exact": True} if name == "random" else {})})
+                          "interpolation": "eq8", **({"exact": True} if name == "random" else {})})
         assert "table=" + ("product" if name == "grid" else "exact 4-D") in b.to_string()
         v = _eval(b, rng.uniform(0, 1, (n, 2)), angles_to_vector(Q[:, 0], Q[:, 1]), angles_to_vector(Q[:, 2], Q[:, 3]))
         idx, w, _ = eq8_weights(Q, S, m=m, gamma=gamma)
@@ -171,7 +171,8 @@ def test_eq8_weights_match_brute_force(tmp_path, name):
 
 
 def test_btf_image_has_the_plugins_modes_and_default(tmp_path):
-    """``BTF.image`` (numpy) and the plugin give the same value for every mode, the same default."""
+    """``BTF.image`` (numpy) and the plugin give the same value for every mode, the same default
+    (``auto``: quadrilinear on this regular grid)."""
     rng = np.random.default_rng(6)
     S = regular_grid(2, 4)
     _const_btf(tmp_path / "g.btf", S, rng)
@@ -181,13 +182,13 @@ def test_btf_image_has_the_plugins_modes_and_default(tmp_path):
     uv = np.full((len(Q), 2), 0.5)
     raw = np.array([btf.image_at(i).mean() for i in range(len(S))])
     unit = raw / np.cos(np.radians(S[:, 2]))  # the plugin relights each image by its own cos θl
-    for mode in (None, "eq8", "nearest", "quadrilinear"):
+    for mode in (None, "auto", "eq8", "nearest", "quadrilinear"):
         b = mi.load_dict({"type": "btf", "filename": str(tmp_path / "g.btf"), **({} if mode is None else
                                                                                 {"interpolation": mode})})
         plugin = _eval(b, uv, wv, wl)[:, 0] / np.cos(np.radians(Q[:, 2]))
         numpy_ = np.array([(btf.image(q[:2], q[2:]) if mode is None else
                             btf.image(q[:2], q[2:], interpolation=mode)).mean() for q in Q])
-        if mode == "quadrilinear":
+        if mode in (None, "auto", "quadrilinear"):
             idx, w = map(np.array, zip(*[_quad(btf, q) for q in Q]))
         elif mode == "nearest":
             idx, w = np.array([[btf.nearest(q[:2], q[2:], isotropic=False)] for q in Q]), np.ones((len(Q), 1))
@@ -619,7 +620,8 @@ def test_isotropic_btf_covering_azimuths_renders_as_without_rotation(tmp_path):
     p = _product_btf(tmp_path / "tex.btf", regular_grid(3, 6), tex)
 
     def cylinder(extra):
-        bsdf = {"type": "btf", "filename": str(p), "to_uv": mi.ScalarTransform4f().scale([4, 2, 1]), **extra}
+        bsdf = {"type": "btf", "filename": str(p), "to_uv": mi.ScalarTransform4f().scale([4, 2, 1]),
+                "interpolation": "eq8", **extra}
         return mi.load_dict({
             "type": "scene", "integrator": {"type": "direct"},
             "shape": {"type": "cylinder", "radius": 0.8, "p0": [0, 0, -1], "p1": [0, 0, 1], "bsdf": bsdf},
@@ -846,7 +848,7 @@ def test_pdf_and_eval_pdf_zero_where_the_view_grazes_and_on_inactive_lanes(textu
 def test_gamma_is_traversed_and_drives_the_eq8_weights(textured_btf):
     """``mi.traverse`` exposes Eq. 8's γ with the plugin's value; raising it through the parameters
     (no reload) turns the blend into the nearest stored image's."""
-    b = mi.load_dict({"type": "btf", "filename": str(textured_btf), "gamma": 5.0})
+    b = mi.load_dict({"type": "btf", "filename": str(textured_btf), "gamma": 5.0, "interpolation": "eq8"})
     params = mi.traverse(b)
     assert "gamma" in params and float(np.ravel(params["gamma"])[0]) == pytest.approx(5.0)
     rng = np.random.default_rng(14)
@@ -877,7 +879,9 @@ def test_lookup_describes_its_table_and_quadrilinear_needs_a_grid(tmp_path):
 
     def describe(p, **props):
         return mi.load_dict({"type": "btf", "filename": str(p), **props}).lookup.describe()
-    assert "table=product" in describe(grid)
+    assert "table=product" in describe(grid, interpolation="eq8")
+    # The default on a full regular grid is quadrilinear, on any other set eq8.
+    assert describe(grid) == "quadrilinear" and "table=exact 4-D" in describe(curet, interpolation="auto")
     assert "table=exact 4-D" in describe(curet)
     assert "table=approximate 4-D" in describe(curet, exact=False)
     assert "3-D" in describe(reduced, isotropic=True) and "isotropic=True" in describe(reduced, isotropic=True)
@@ -896,12 +900,12 @@ def test_table_resolution_options_reach_the_tables(tmp_path):
 
     def lookup(p, **props):
         return mi.load_dict({"type": "btf", "filename": str(p), **props}).lookup
-    t = lookup(grid, table_theta=3, table_phi=5).table
+    t = lookup(grid, table_theta=3, table_phi=5, interpolation="eq8").table
     assert tuple(t.views.n) == (12, 20) and tuple(t.lights.n) == (12, 20)
     t = lookup(curet, table_theta=3, table_phi=5, exact=False).table.table
     assert tuple(t.n) == (3, 5, 3, 5) and not t.exact
     # By default 12 × 24 cells per hemisphere (a product set's tables at four times that).
-    t = lookup(grid).table
+    t = lookup(grid, interpolation="eq8").table
     assert tuple(t.views.n) == (48, 96) and tuple(t.lights.n) == (48, 96)
     assert tuple(lookup(curet, exact=False).table.table.n) == (12, 24, 12, 24)
 
@@ -918,7 +922,7 @@ def test_plugin_refusals_sizes_and_defaults(tmp_path):
     # The loader wraps the plugin's traceback; the error's own line ends it, word for word.
     with pytest.raises(Exception, match=r"ValueError: btf: the 'filename' parameter is required\s*$"):
         mi.load_dict({"type": "btf"})
-    with pytest.raises(Exception, match=r"ValueError: btf: interpolation must be eq8, nearest, quadrilinear, got 'cubic'\s*$"):
+    with pytest.raises(Exception, match=r"ValueError: btf: interpolation must be auto, eq8, nearest, quadrilinear, got 'cubic'\s*$"):
         mi.load_dict({"type": "btf", "filename": str(path), "interpolation": "cubic"})
     with pytest.raises(Exception, match=r"ValueError: btf: filter must be bilinear or nearest, got 'box'\s*$"):
         mi.load_dict({"type": "btf", "filename": str(path), "filter": "box"})
@@ -1373,6 +1377,8 @@ def test_table_bytes_are_the_lookup_arrays(tmp_path, textured_btf, case):
         props = {"rotate_texels": True}
     elif case in ("nearest", "quadrilinear"):
         props = {"interpolation": case}
+    elif case == "product":
+        props = {"interpolation": "eq8"}
     b = mi.load_dict({"type": "btf", "filename": str(path), **props})
     want = _kernel_array_bytes(b.lookup)
     assert want > 0 and b.table_bytes() == want

@@ -47,7 +47,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..directions import EQ8_BETA, EQ8_GAMMA, EQ8_M, eq8_weights, quadrilinear_weights, regular_grid_order, setting_distance
+from ..directions import (EQ8_BETA, EQ8_GAMMA, EQ8_M, eq8_weights, quadrilinear_weights, regular_grid_order,
+                          resolve_interpolation, setting_distance)
 from ..errors import InputError
 from ..execution import progress_bar
 from .atomic import atomic_folder, write_json_atomic
@@ -340,7 +341,7 @@ class BTF:
     def _iso(self, isotropic):
         return bool(self.meta.get("isotropic", False)) if isotropic is None else bool(isotropic)
 
-    def image(self, view, light, interpolation: str = "eq8", m: int = EQ8_M, beta: float = EQ8_BETA,
+    def image(self, view, light, interpolation: str = "auto", m: int = EQ8_M, beta: float = EQ8_BETA,
               gamma: float = EQ8_GAMMA) -> np.ndarray:
         """The BTF image for a view and light direction, each ``[θ, φ]`` in degrees.
 
@@ -348,23 +349,23 @@ class BTF:
         rotation): ``"eq8"`` blends the ``m`` nearest settings with the Eq. 8
         weights (Eq. 6 distances); ``"nearest"`` returns the stored image of
         the nearest setting (exact at a stored setting); ``"quadrilinear"``
-        interpolates the 16 surrounding nodes of a full regular grid BTF.
+        interpolates the 16 surrounding nodes of a full regular grid BTF;
+        ``"auto"`` is ``quadrilinear`` on a full regular grid, else ``eq8``.
         """
         t = list(view) + list(light)
+        interpolation = resolve_interpolation(interpolation, self.settings)
         if interpolation == "nearest":
             return self.image_at(self.nearest(view, light, isotropic=False))
         if interpolation == "eq8":
             idx, w, _ = eq8_weights(t, self.settings, m, beta, gamma)
             idx, w = idx[0], w[0]
-        elif interpolation == "quadrilinear":
+        else:
             grid = regular_grid_order(self.settings)
             if grid is None:
                 raise ValueError("quadrilinear interpolation needs a BTF on a full regular grid")
             n_theta, n_phi, order = grid
             g, w = quadrilinear_weights(t, n_theta, n_phi)
             idx = order[g]
-        else:
-            raise ValueError(f"interpolation must be 'eq8', 'nearest' or 'quadrilinear', got {interpolation!r}")
         return sum(wk * self.image_at(int(i)) for i, wk in zip(idx, w) if wk > 0).astype(np.float32)
 
     def load_all(self, dtype=np.float16) -> np.ndarray:

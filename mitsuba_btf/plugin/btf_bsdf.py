@@ -15,7 +15,7 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..directions import EQ8_GAMMA, covers_azimuths
+from ..directions import EQ8_GAMMA, covers_azimuths, resolve_interpolation
 from ..io.btf import BTF
 from .backend import Backend
 from .interpolation import LOOKUPS
@@ -48,8 +48,10 @@ class BTFBSDF(mi.BSDF):
        * - ``interpolation``
          - string
          - ``eq8`` (the M nearest stored settings, Eq. 8 weights), ``nearest``
-           (one image), or ``quadrilinear`` (regular ``grid`` BTFs only).
-         - ``eq8``
+           (one image), ``quadrilinear`` (regular ``grid`` BTFs only), or ``auto``:
+           ``quadrilinear`` on a full regular grid, else ``eq8``
+           (:func:`mitsuba_btf.directions.resolve_interpolation`).
+         - ``auto``
        * - ``m``, ``beta``, ``gamma``
          - int, float, float
          - Eq. 8 neighbour count (``nearest`` accepts and ignores it), Eq. 6 light
@@ -145,9 +147,11 @@ class BTFBSDF(mi.BSDF):
         # Relative paths resolve like Mitsuba's own plugins: against the scene file's folder.
         self.filename = str(mi.file_resolver().resolve(str(props["filename"])))
         self.btf = BTF.open(self.filename)
-        self.interpolation = props.get("interpolation", "eq8")
-        if self.interpolation not in LOOKUPS:
-            raise ValueError(f"btf: interpolation must be {', '.join(LOOKUPS)}, got {self.interpolation!r}")
+        mode = props.get("interpolation", "auto")
+        try:
+            self.interpolation = resolve_interpolation(mode, self.btf.settings)
+        except ValueError as e:
+            raise ValueError(f"btf: {e}") from None
         # Eq. 7 at render time only where the BTF lacks azimuths (class doc, ``isotropic``).
         reduced = bool(self.btf.meta.get("isotropic", False)) and not covers_azimuths(self.btf.settings)
         # Every property is read, even where a mode ignores it (``nearest`` and ``m``), so that a
