@@ -372,7 +372,7 @@ def _cmd_render(args) -> int:
 
 
 def _cmd_scene_assets(args) -> int:
-    from .scenes import prepare_assets
+    from .scene_assets import prepare_assets
     btfs = {}
     for b in args.btf or []:
         if "=" not in b:

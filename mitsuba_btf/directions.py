@@ -28,7 +28,7 @@ Names used across the package
     synthesized image.  It is independent of the plugin's ``m``, which blends
     the *stored* images at render time.
 ``k``
-    A candidate-table cell's capacity (``plugin.lookup``), not a neighbour count.
+    A candidate-table cell's capacity (``plugin.candidates``), not a neighbour count.
 ``isotropic``
     Eq. 7 distances instead of Eq. 6.  The formulas (:func:`eq8_weights`,
     :func:`~mitsuba_btf.synthesis.choose_references`) default to False, the plain

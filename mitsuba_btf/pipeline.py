@@ -318,7 +318,7 @@ class Pipeline:
 
     def stage_scenes(self) -> dict:
         from .render.scene import render_scene
-        from .scenes import prepare_assets, scenes_dir
+        from .scene_assets import prepare_assets, scenes_dir
         assets = self.out / "assets"
         prepare_assets(assets, {"material": self.btf_path}, materials=(), progress=False)
         w = self.cfg.scene_width

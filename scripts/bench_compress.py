@@ -39,7 +39,7 @@ import mitsuba as mi
 from mitsuba_btf.compress import compress_btf
 from mitsuba_btf.io.btf import BTF
 from mitsuba_btf.metrics import psnr
-from mitsuba_btf.scenes import prepare_assets, scenes_dir
+from mitsuba_btf.scene_assets import prepare_assets, scenes_dir
 
 
 def folder_mb(p: Path) -> float:

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Build time of the ``btf`` plugin's lookup tables (:mod:`mitsuba_btf.plugin.lookup`), M = 4, median of 3.
+"""Build time of the ``btf`` plugin's lookup tables (:mod:`mitsuba_btf.plugin.candidates`), M = 4, median of 3.
 
 For a UBO-like 81 × 81 = 6561-setting BTF, CUReT's 205 settings and a 3 × 8 grid: the
 exact tables the plugin builds by default beside the former approximate 4-D table (the M
@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from mitsuba_btf.directions import curet_conditions, regular_grid
-from mitsuba_btf.plugin.lookup import build_neighbour_table
+from mitsuba_btf.plugin.candidates import build_neighbour_table
 
 
 def ubo_like() -> np.ndarray:

@@ -6,7 +6,7 @@ Target: BTF / diffuse time ratio <= 1.5.  Assets (meshes, textures, ground-truth
 in ASSETS (default /tmp/mitsuba_btf_bench_assets) unless present; ``--btf-size`` sets their texels.
 
 The BTF scene is rendered twice, interleaved: with the plugin's exact lookup (the default:
-the query's own M nearest settings, :mod:`mitsuba_btf.plugin.lookup`) and with the former
+the query's own M nearest settings, :mod:`mitsuba_btf.plugin.candidates`) and with the former
 approximate one (``--approximate``: the M settings nearest each 4-D cell's centre, 4 gathers).
 
     .venv/bin/python scripts/bench_render.py [--assets DIR] [--res 256] [--spp 64] [--repeats 5]
@@ -23,7 +23,7 @@ import numpy as np
 
 import mitsuba_btf
 import mitsuba as mi
-from mitsuba_btf.scenes import prepare_assets, scenes_dir
+from mitsuba_btf.scene_assets import prepare_assets, scenes_dir
 
 
 def rss_bytes() -> int:

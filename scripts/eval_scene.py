@@ -102,7 +102,7 @@ from mitsuba_btf.metrics import flip, psnr  # noqa: E402
 from mitsuba_btf.pipeline import Pipeline, PipelineConfig  # noqa: E402
 from mitsuba_btf.render.capture import capture, capture_btf, load_truth  # noqa: E402
 from mitsuba_btf.render.displaced import Surface, displaced_mesh  # noqa: E402
-from mitsuba_btf.scenes import bump_height  # noqa: E402
+from mitsuba_btf.scene_assets import bump_height  # noqa: E402
 from mitsuba_btf.synthesis import synthesize_btf  # noqa: E402
 
 TUNE = ("pebbles", "plaster", "roughplastic")

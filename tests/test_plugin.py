@@ -235,7 +235,7 @@ def _table_case(name):
 @pytest.mark.parametrize("case", ["curet", "turned", "curet_iso", "grid", "grid_iso", "ubo", "irregular"])
 def test_candidate_tables_are_exact_against_brute_force(case, m):
     """Every table kind at CUReT and UBO densities, and on an irregular set, against a search over all."""
-    from mitsuba_btf.plugin.lookup import (ProductTable, brute_force_neighbours, build_neighbour_table,
+    from mitsuba_btf.plugin.candidates import (ProductTable, brute_force_neighbours, build_neighbour_table,
                                            neighbour_recall, table_neighbours)
     S, iso = _table_case(case)
     Q = random_settings(np.random.default_rng(9), 3000)
@@ -252,7 +252,7 @@ def test_default_table_is_exact_up_to_the_build_limit_and_the_candidate_bound(mo
     """``exact=None`` builds the exact table where cells x settings <= EXACT_BUILD_LIMIT and it has
     at most EXACT_MAX_K candidates per cell, else the approximate one (both bounds inclusive)."""
     from mitsuba_btf.directions import curet_conditions
-    from mitsuba_btf.plugin import lookup
+    from mitsuba_btf.plugin import candidates as lookup
     S = curet_conditions()
     cost = 12 * 24 * 12 * 24 * len(S)  # the default 4-D grid's cells x CUReT's settings
     k = lookup.build_neighbour_table(S, 4, exact=True).k
@@ -272,7 +272,7 @@ def test_default_table_is_exact_up_to_the_build_limit_and_the_candidate_bound(mo
 def test_candidate_tables_bound_matters():
     """Cells holding only the M settings nearest their centre are not exact."""
     from mitsuba_btf.directions import curet_conditions
-    from mitsuba_btf.plugin.lookup import build_neighbour_table, neighbour_recall
+    from mitsuba_btf.plugin.candidates import build_neighbour_table, neighbour_recall
     Q = random_settings(np.random.default_rng(9), 3000)
     approx = build_neighbour_table(curet_conditions(), 4, exact=False)
     assert approx.k == 4 and neighbour_recall(approx, curet_conditions(), Q) < 0.8
@@ -942,7 +942,7 @@ def test_tables_and_brute_force_agree_in_order_with_ties_to_the_lower_index():
     stored twice) to the lower index, on a 4-D table, a 3-D (Eq. 7) table with β ≠ 1 and a
     product table."""
     from mitsuba_btf.directions import curet_conditions
-    from mitsuba_btf.plugin.lookup import brute_force_neighbours, build_neighbour_table, table_neighbours
+    from mitsuba_btf.plugin.candidates import brute_force_neighbours, build_neighbour_table, table_neighbours
     rng = np.random.default_rng(16)
     Q = random_settings(rng, 400)
     # exact=True: the doubled set is past the size where an exact table is the default.
@@ -1002,7 +1002,7 @@ def test_rotate_texels_reads_each_nearest_image_in_its_own_frame(tmp_path):
     # isotropic=true: these settings cover the azimuths, so Eq. 7 is not the default for them.
     opts = {"filter": "nearest", "interpolation": "nearest", "rotate_texels": True, "isotropic": True}
     got = _texture_ratio(textured, flat, opts, uv, wi, wo)
-    from mitsuba_btf.plugin.lookup import brute_force_neighbours
+    from mitsuba_btf.plugin.candidates import brute_force_neighbours
     q = np.column_stack([np.degrees(np.arccos(wi[:, 2])), pv_q, np.degrees(np.arccos(wo[:, 2])), pl_q])
     j = brute_force_neighbours(st, q, 1, isotropic=True)[:, 0]
     refl_j = ((st[j, 1] - st[j, 3] + 180.0) % 360.0 - 180.0) < 0
@@ -1110,7 +1110,7 @@ def test_canonicalize_reflects_negative_relative_azimuths_only():
     """Eq. 7's canonical form: light azimuth 0, view at |relative azimuth|; reflected only where the
     view lies at a negative azimuth from the light (not at 0, however small the angle on either side),
     rotation the light azimuth removed."""
-    from mitsuba_btf.plugin.lookup import canonicalize
+    from mitsuba_btf.plugin.candidates import canonicalize
     s = np.array([[30, 0.5, 40, 0], [30, -0.5, 40, 0], [30, 0, 40, 0], [30, 200, 40, 10], [60, 95, 20, 90.25]])
     canon, rot, refl = canonicalize(s)
     np.testing.assert_allclose(canon, [[30, 0.5, 40, 0], [30, 0.5, 40, 0], [30, 0, 40, 0], [30, 170, 40, 0],
@@ -1124,7 +1124,7 @@ def test_beta_reaches_the_4d_search_and_tables():
     """β weighs the light term of the 4-D distance (Eq. 6): the brute-force search and the exact
     table agree at β = 2, and differ from β = 1."""
     from mitsuba_btf.directions import curet_conditions
-    from mitsuba_btf.plugin.lookup import brute_force_neighbours, build_neighbour_table, table_neighbours
+    from mitsuba_btf.plugin.candidates import brute_force_neighbours, build_neighbour_table, table_neighbours
     S = curet_conditions()
     Q = random_settings(np.random.default_rng(21), 500)
     b2 = brute_force_neighbours(S, Q, 4, 2.0)
@@ -1136,7 +1136,7 @@ def test_neighbour_recall_is_the_share_of_queries_with_all_m_right():
     """On the approximate table: the share of queries whose M neighbours (as sets) are the true ones,
     counted here query by query."""
     from mitsuba_btf.directions import curet_conditions
-    from mitsuba_btf.plugin.lookup import brute_force_neighbours, build_neighbour_table, neighbour_recall, table_neighbours
+    from mitsuba_btf.plugin.candidates import brute_force_neighbours, build_neighbour_table, neighbour_recall, table_neighbours
     S = curet_conditions()
     Q = random_settings(np.random.default_rng(22), 400)
     t = build_neighbour_table(S, 4, exact=False)
@@ -1187,7 +1187,7 @@ def _assert_rows_hold_the_bound(t, pts, periodic, w, m):
     """Each row of ``t`` against the bound in float64 over the table's own cells (``t.lo``, ``t.hi``,
     ``t.n``): every point with lo <= U (U the M-th smallest hi) in it, none beyond U plus the slack;
     rows in increasing order, padded with the sentinel, k the longest row (at least M)."""
-    from mitsuba_btf.plugin.lookup import _SLACK
+    from mitsuba_btf.plugin.candidates import _SLACK
     centres, half = _cell_boxes(t.lo, t.hi, t.n)
     assert len(centres) == len(t.cand)
     P, longest = len(pts), 0
@@ -1208,7 +1208,7 @@ def test_candidate_rows_hold_what_the_bound_admits_and_no_more(case):
     lo <= U (U the M-th smallest hi) is in it, and none beyond U plus the float32 slack; rows in
     increasing order, padded with the sentinel, k the longest row (at least M)."""
     from mitsuba_btf.directions import wrap_deg
-    from mitsuba_btf.plugin.lookup import build_candidate_table
+    from mitsuba_btf.plugin.candidates import build_candidate_table
     pts, lo, hi, n, periodic, w, m = _bound_cases()[case]
     t = build_candidate_table(pts, m, lo, hi, n, periodic, w, exact=True)
     assert np.array_equal(t.n, n) and np.array_equal(t.lo, lo) and np.array_equal(t.hi, hi)
@@ -1220,7 +1220,7 @@ def test_candidate_rows_hold_what_the_bound_admits_and_no_more(case):
 
 @pytest.mark.parametrize("case", ["one_azimuth_cell", "hemisphere", "many_neighbours", "weighted_4d", "box_3d"])
 def test_approximate_rows_are_the_m_nearest_of_each_cell_centre(case):
-    from mitsuba_btf.plugin.lookup import build_candidate_table
+    from mitsuba_btf.plugin.candidates import build_candidate_table
     pts, lo, hi, n, periodic, w, m = _bound_cases()[case]
     t = build_candidate_table(pts, m, lo, hi, n, periodic, w, exact=False)
     centres, half = _cell_boxes(lo, hi, n)
@@ -1232,7 +1232,7 @@ def test_approximate_rows_are_the_m_nearest_of_each_cell_centre(case):
 
 def test_candidate_tables_with_m_at_or_above_the_point_count():
     """M >= P: every cell holds every point (exact or not), M is clipped to P."""
-    from mitsuba_btf.plugin.lookup import build_candidate_table
+    from mitsuba_btf.plugin.candidates import build_candidate_table
     pts, lo, hi, n, periodic, w, _ = _bound_cases()["hemisphere"]
     few = pts[:5]
     for m in (5, 9):
@@ -1244,7 +1244,7 @@ def test_candidate_tables_with_m_at_or_above_the_point_count():
 
 
 def test_candidate_table_reads_periodic_flags_given_as_numbers():
-    from mitsuba_btf.plugin.lookup import build_candidate_table
+    from mitsuba_btf.plugin.candidates import build_candidate_table
     pts, lo, hi, n, periodic, w, m = _bound_cases()["hemisphere"]
     flags = build_candidate_table(pts, m, lo, hi, n, periodic, w)
     numbers = build_candidate_table(pts, m, lo, hi, n, [int(f) for f in periodic], w)
@@ -1258,7 +1258,7 @@ def test_tables_are_exact_on_the_ranges_own_ends(case):
     distances found are the M smallest (on the grid these queries tie between views, and a product
     table may then pick another of the tied settings than the lowest index: the same Eq. 8 weights)."""
     from mitsuba_btf.directions import isotropic_distance, setting_distance
-    from mitsuba_btf.plugin.lookup import brute_force_neighbours, build_neighbour_table, canonicalize, table_neighbours
+    from mitsuba_btf.plugin.candidates import brute_force_neighbours, build_neighbour_table, canonicalize, table_neighbours
     S, iso = _table_case(case)
     ends = np.array(np.meshgrid([0.0, 90.0, 45.0], [-180.0, 180.0, 0.0], [0.0, 90.0, 30.0], [180.0, -180.0, 90.0],
                                 indexing="ij")).reshape(4, -1).T
@@ -1277,7 +1277,7 @@ def test_tables_tile_exactly_the_domain_of_theirrandom_settings():
     """Each table's cells span its coordinates' whole range and no more (a cell beyond it, or a range
     short of it, leaves queries outside every cell's box, where the bound does not hold)."""
     from mitsuba_btf.directions import curet_conditions
-    from mitsuba_btf.plugin.lookup import build_neighbour_table
+    from mitsuba_btf.plugin.candidates import build_neighbour_table
     S = curet_conditions()
     four = build_neighbour_table(S, 4, exact=True).table
     three = build_neighbour_table(S, 4, isotropic=True, exact=True).table
@@ -1300,7 +1300,7 @@ def test_neighbour_table_defaults_and_the_canonical_tables_cells():
     """M = 4 by default; the canonical 3-D table halves the azimuth cells (its view azimuth spans
     180°), at least one, always a whole number."""
     from mitsuba_btf.directions import curet_conditions
-    from mitsuba_btf.plugin.lookup import build_neighbour_table, canonical_coords, neighbour_recall
+    from mitsuba_btf.plugin.candidates import build_neighbour_table, canonical_coords, neighbour_recall
     S = curet_conditions()
     assert build_neighbour_table(S, exact=False).m == 4 and build_neighbour_table(regular_grid(2, 4)).m == 4
     for n_phi, cells in ((24, 12), (5, 2), (3, 1), (2, 1), (1, 1)):
@@ -1320,7 +1320,7 @@ def test_neighbour_table_defaults_and_the_canonical_tables_cells():
 def test_candidate_rows_admit_what_lies_within_the_slack_of_the_bound():
     """The slack is in radians of the weighted distance: a point just inside it is a candidate, one
     just past it is not (one cell, M = 1, the bound U the far side of the point at its centre)."""
-    from mitsuba_btf.plugin.lookup import _SLACK, build_candidate_table
+    from mitsuba_btf.plugin.candidates import _SLACK, build_candidate_table
     w = 4.0  # distance 2 |Δ| (radians): U = 2 · 5° = 10°, a point at 10° + x lies 2 x from the box
     x = np.degrees(np.radians(10.0) + np.array([0.5, 2.0]) * _SLACK) / 2.0
     pts = np.array([[5.0], [10.0 + x[0]], [10.0 + x[1]]])
@@ -1335,7 +1335,7 @@ def test_candidate_rows_admit_what_lies_within_the_slack_of_the_bound():
 
 def test_neighbour_table_product_choice_and_its_refusal():
     from mitsuba_btf.directions import curet_conditions, hemisphere_grid
-    from mitsuba_btf.plugin.lookup import ProductTable, SettingTable, build_neighbour_table
+    from mitsuba_btf.plugin.candidates import ProductTable, SettingTable, build_neighbour_table
     grid = regular_grid(2, 4)
     assert isinstance(build_neighbour_table(grid, 4, product=True), ProductTable)
     assert isinstance(build_neighbour_table(grid, 4), ProductTable)

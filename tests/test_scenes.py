@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from mitsuba_btf.io.images import read_image
-from mitsuba_btf.scenes import lathe_mesh, prepare_assets, scenes_dir, torus_mesh
+from mitsuba_btf.scene_assets import lathe_mesh, prepare_assets, scenes_dir, torus_mesh
 from conftest import run_cli
 
 

@@ -417,7 +417,7 @@ def test_figures(tmp_path):
 def test_a_synthesized_btf_names_its_height_file_for_the_fig9_assets(capture_set, tmp_path):
     from mitsuba_btf.io.images import read_image, write_image
     from mitsuba_btf.render.capture import load_truth
-    from mitsuba_btf.scenes import prepare_assets
+    from mitsuba_btf.scene_assets import prepare_assets
     from conftest import run_cli
     truth = load_truth(capture_set)
     hp = tmp_path / "h.exr"

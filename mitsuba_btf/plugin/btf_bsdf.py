@@ -86,7 +86,7 @@ class BTFBSDF(mi.BSDF):
        * - ``table_theta``, ``table_phi``
          - int
          - Cells per hemisphere (polar, azimuth) of the precomputed candidate tables
-           (:mod:`mitsuba_btf.plugin.lookup`): each cell holds every stored setting
+           (:mod:`mitsuba_btf.plugin.candidates`): each cell holds every stored setting
            that can be among the M nearest of a query inside it, and ``eval`` picks
            the query's own M nearest among them.  A BTF holding every view with
            every light (a product set: UBO's, the project's grids) uses two 2-D

@@ -9,7 +9,7 @@ one class here, registered in :data:`LOOKUPS`, and its test.
 
 * ``eq8`` (:class:`Eq8Lookup`): the M nearest stored settings by Eq. 6 (or
   Eq. 7 for reduced, isotropic BTFs), picked among a precomputed cell's
-  candidates (:mod:`mitsuba_btf.plugin.lookup`: exactly the query's own M
+  candidates (:mod:`mitsuba_btf.plugin.candidates`: exactly the query's own M
   nearest), weighted by Eq. 8 with the query's true distances.
 * ``nearest`` (:class:`NearestLookup`): ``eq8`` with M = 1.
 * ``quadrilinear`` (:class:`QuadrilinearLookup`): the 16 grid nodes around
@@ -25,7 +25,7 @@ import numpy as np
 
 from ..directions import regular_grid_order
 from .backend import Backend
-from .lookup import ProductTable, build_neighbour_table, canonicalize
+from .candidates import ProductTable, build_neighbour_table, canonicalize
 
 _DEG = 180.0 / math.pi
 _TWO_PI = 2.0 * math.pi
@@ -93,7 +93,7 @@ def _keep_best(best: list, item: tuple) -> list:
 
 
 class _KernelTable:
-    """A :class:`~mitsuba_btf.plugin.lookup.CandidateTable` on the kernel side: its cell and its M nearest."""
+    """A :class:`~mitsuba_btf.plugin.candidates.CandidateTable` on the kernel side: its cell and its M nearest."""
 
     def __init__(self, table, backend: Backend):
         self.t = table
@@ -158,7 +158,7 @@ class Eq8Lookup(Lookup):
     ``rotate_texels`` (Eq. 7 applied to the texture, with ``isotropic``),
     ``table_theta`` and ``table_phi`` (12, 24: cells per hemisphere of the
     candidate tables), ``exact`` (None = automatic; see
-    :func:`~mitsuba_btf.plugin.lookup.build_neighbour_table`).
+    :func:`~mitsuba_btf.plugin.candidates.build_neighbour_table`).
     """
 
     traversed = {"gamma": "gamma"}
