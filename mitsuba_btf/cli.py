@@ -15,6 +15,7 @@ from pathlib import Path
 from .errors import InputError
 from .heightsynth.detrend import MAX_DETREND_ORDER
 from .execution import SCHEDULER_ENV, default_scheduler, default_workers
+from .pipeline import DEFAULT_GRID
 from .synthesis.options import LAYOUT_COPIES, METHODS
 
 
@@ -570,12 +571,16 @@ def _parser_synthesize(sub) -> None:
     s.set_defaults(fn=_cmd_synthesize)
 
 
+#: ``run``'s and ``demo``'s grid, as ``--grid`` spells it.
+_DEFAULT_GRID = "%dx%d" % DEFAULT_GRID
+
+
 def _parser_demo(sub) -> None:
     """The ``demo`` command's arguments."""
     s = sub.add_parser("demo", help="the whole chain on a built-in material, with a report (OUT/index.html)")
     s.add_argument("out", nargs="?", default="demo_out")
     s.add_argument("--material", default="pebbles")
-    s.add_argument("--grid", default="3x8", help="BTF grid NTxNP per hemisphere (default 3x8: 576 settings)")
+    s.add_argument("--grid", default=_DEFAULT_GRID, help=f"BTF grid NTxNP per hemisphere (default {_DEFAULT_GRID})")
     s.add_argument("--method", choices=METHODS, default=METHODS[0],
                    help="BTF synthesis method (see `synthesize --help`)")
     s.add_argument("--detrend", type=DETREND, default=2, metavar="ORDER", help=DETREND_HELP)
@@ -589,7 +594,7 @@ def _parser_run(sub) -> None:
     s = sub.add_parser("run", help="the whole chain on your own sample set (resumable), with a report")
     s.add_argument("samples", help="samples.json folder, CUReT folder or light-list photo folder")
     s.add_argument("out")
-    s.add_argument("--grid", default="3x8", help="BTF grid NTxNP per hemisphere (default 3x8)")
+    s.add_argument("--grid", default=_DEFAULT_GRID, help=f"BTF grid NTxNP per hemisphere (default {_DEFAULT_GRID})")
     s.add_argument("--method", choices=METHODS, default=METHODS[0],
                    help="BTF synthesis method (see `synthesize --help`)")
     s.add_argument("--size", type=_number(int, 16, 16384), help="working size of the recovered height field (pixels)")

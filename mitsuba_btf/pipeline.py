@@ -38,6 +38,9 @@ from .io.samples import load_sample_set
 from .prepare import auto_crop, import_any, surface_plane_images, write_cropped
 
 STAGES = ("samples", "recover", "heightsynth", "btf", "scenes", "report")
+#: The BTF's view × light grid of ``run`` and ``demo`` (θ × φ per hemisphere): the paper's 5 × 12 × 5 × 12
+#: = 3600 settings, which ``scripts/eval_grid.py`` finds 0.7–1.6 dB closer to the material than 3 × 8.
+DEFAULT_GRID = (5, 12)
 
 
 @dataclass
@@ -49,7 +52,7 @@ class PipelineConfig:
     capture_spp: int = 16
     work_size: int = 128
     synth_size: int = 192
-    grid: tuple = (3, 8)
+    grid: tuple = DEFAULT_GRID
     # mitsuba_btf.synthesis.DEFAULT_REFS (not imported here: the pipeline loads Mitsuba lazily; a
     # test checks that the two agree).
     refs: int = 3

@@ -225,10 +225,14 @@ class BTFBSDF(mi.BSDF):
         if self.stochastic:
             return self._lookup_stochastic(u, v, wv, wl, active)
         tex = self.tex
+        nodes = self._neighbours(wv, wl, active)
+        if _B.scalar and tex.blends_in_numpy and all(xf is None for _, _, xf in nodes):
+            weighted = [(j, w * _B.gather(self.inv_cos, j)) for j, w, _ in nodes]
+            return self._colour(tex.fetch_blend(weighted, tex.taps(u, v)), dr.maximum(wl.z, 0.0))
         acc = [0.0] * tex.C
         shared = None
         blended = []
-        for j, w, xf in self._neighbours(wv, wl, active):
+        for j, w, xf in nodes:
             # Each image divided by its own light cosine (class doc).
             w = w * _B.gather(self.inv_cos, j)
             if xf is None and tex.shared_blend:

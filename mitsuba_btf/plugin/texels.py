@@ -33,6 +33,8 @@ class ImageTexels:
     """The images of a plain BTF, with the texel filter ``filter`` (``bilinear`` or ``nearest``)."""
 
     shared_blend = False  # each setting is fetched on its own
+    #: :meth:`fetch_blend` reads these texels (scalar variants: one numpy read for a whole blend).
+    blends_in_numpy = True
 
     def __init__(self, btf, filter: str, backend: Backend):
         if filter not in FILTERS:
@@ -47,6 +49,8 @@ class ImageTexels:
         data = btf.load_all(np.float16)
         self.texels = self.b.array(data.reshape(-1), np.float16)
         self.nbytes = int(data.nbytes)
+        if self.b.scalar:  # a view, one row per texel: fetch_blend's table
+            self._rows = self.texels.reshape(-1, self.C)
 
     # -- the filter ---------------------------------------------------------
     def taps(self, u, v) -> list:
@@ -93,8 +97,23 @@ class ImageTexels:
         return acc
 
 
+    def fetch_blend(self, weighted, taps) -> list:
+        """``Σ w · fetch(j, taps)`` over ``weighted`` = [(j, w), ...], as C floats (scalar variants only).
+
+        A scalar variant calls the BSDF once per shading point, so each drjit operation is a
+        Python call: the blend's 16–64 texel reads are one numpy gather and one contraction.
+        """
+        J, Wj = zip(*weighted)
+        P, Wp = zip(*taps)
+        idx = np.add.outer(np.multiply(J, self.H * self.W), P).ravel()
+        w = np.multiply.outer(np.asarray(Wj, np.float64), np.asarray(Wp, np.float64)).ravel()
+        return (w @ self._rows[idx].astype(np.float64)).tolist()
+
+
 class PCATexels(ImageTexels):
     """The factors of a compressed (``pca``) BTF (see the module doc)."""
+
+    blends_in_numpy = False
 
     def _load(self, btf) -> None:
         model = btf.model()
