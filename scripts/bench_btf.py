@@ -12,7 +12,7 @@
    sample of ``--grid-sample`` settings of the 3600-setting grid with
    ``--workers`` processes; the steady rate between the first and the last
    image plus the measured start-up extrapolates the full grid.  ``--full``
-   runs all 3600 instead.  Target: ≤ 15 min with 2 workers.
+   runs all 3600 instead, ``--refs`` references an image.  Target: ≤ 4 min with 2 workers.
 4. Figures: Fig. 5 (stages of one block copy) and Fig. 8 (one view under 12
    lights) written to ``--out``.
 
@@ -48,6 +48,8 @@ from mitsuba_btf.synthesis.driver import SynthesisConfig, Synthesizer
 from mitsuba_btf.synthesis.reference import warp_reference
 
 SEED = 2001
+#: The full 5×12×5×12 grid at 256² on 2 workers, minutes.
+TARGET_MIN = 4
 
 
 def load() -> str:
@@ -88,7 +90,7 @@ def per_image(samples, truth, settings, out: Path) -> dict:
     return r
 
 
-def grid_run(samples, truth, out: Path, n: int, workers: int, full: bool) -> dict:
+def grid_run(samples, truth, out: Path, n: int, workers: int, full: bool, refs: int = 3) -> dict:
     grid = regular_grid(5, 12)
     rng = np.random.default_rng(SEED)
     sets = grid if full else grid[np.sort(rng.choice(len(grid), n, replace=False))]
@@ -99,7 +101,7 @@ def grid_run(samples, truth, out: Path, n: int, workers: int, full: bool) -> dic
     stamps = []
     cpu0 = _cpu()
     t0 = time.perf_counter()
-    synthesize_btf(samples, truth["height"], path, settings=sets, refs=1, workers=workers, progress=full,
+    synthesize_btf(samples, truth["height"], path, settings=sets, refs=refs, workers=workers, progress=full,
                    periodic=True, callback=lambda i: stamps.append(time.perf_counter()))
     total = time.perf_counter() - t0
     cpu = _cpu() - cpu0  # parent + reaped workers, start-up (imports, kernel compile) included
@@ -111,14 +113,14 @@ def grid_run(samples, truth, out: Path, n: int, workers: int, full: bool) -> dic
     print(f"  grid: {len(sets)} settings with --workers {workers} in {total:.1f} s (first image after {startup:.1f} s, "
           f"then {rate:.2f} images/s); {cpu / len(sets):.3f} CPU-s per image (start-up included)  [{load()}]")
     if full:
-        print(f"  full 3600-setting grid measured: {total / 60:.1f} min (target <= 15 min: "
-              f"{'PASS' if total <= 900 else 'FAIL'})")
+        print(f"  full 3600-setting grid measured: {total / 60:.1f} min (target <= {TARGET_MIN} min: "
+              f"{'PASS' if total <= 60 * TARGET_MIN else 'FAIL'})")
     else:
         print(f"  3600-setting grid extrapolated from the measured rate: {startup:.0f} s + 3600 / {rate:.2f} = "
-              f"{est / 60:.1f} min (target <= 15 min: {'PASS' if est <= 900 else 'FAIL'}; a sample of {len(sets)}, "
+              f"{est / 60:.1f} min (target <= {TARGET_MIN} min: {'PASS' if est <= 60 * TARGET_MIN else 'FAIL'}; a sample of {len(sets)}, "
               f"not the full run, on the shared machine)")
         print(f"  ... from the CPU time, with {min(workers, cores)} otherwise idle cores: {est_cpu / 60:.1f} min "
-              f"(target <= 15 min: {'PASS' if est_cpu <= 900 else 'FAIL'})")
+              f"(target <= {TARGET_MIN} min: {'PASS' if est_cpu <= 60 * TARGET_MIN else 'FAIL'})")
     return {"settings": len(sets), "total_s": total, "startup_s": startup, "rate": rate, "estimate_s": est,
             "cpu_per_image": cpu / len(sets), "estimate_idle_s": est_cpu}
 
@@ -187,7 +189,7 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--full", action="store_true")
     ap.add_argument("--material", default="pebbles")
-    ap.add_argument("--refs", type=int, default=3, help="references per image of the profile (run's default: 3)")
+    ap.add_argument("--refs", type=int, default=3, help="references per image of the profile and the grid (run's default: 3)")
     ap.add_argument("--only", default="image,profile,grid,figures")
     a = ap.parse_args()
     out = Path(a.out)
@@ -210,7 +212,7 @@ def main() -> int:
         sets = grid[np.random.default_rng(SEED + 2).choice(len(grid), a.settings + 1, replace=False)]
         profile_split(samples, truth, sets, a.refs)
     if "grid" in only:
-        grid_run(samples, truth, out, a.grid_sample, a.workers, a.full)
+        grid_run(samples, truth, out, a.grid_sample, a.workers, a.full, a.refs)
     if "figures" in only:
         fig8(samples, truth, out)
     print(f"figures in {out}/")

@@ -73,12 +73,15 @@ __all__ = ["BlockCopyParams", "BlockCopyResult", "ReferenceIndex", "block_copy",
 class BlockCopyParams:
     """Tuning of :func:`block_copy` (all sizes in pixels).
 
-    The defaults were chosen on simulated captures (``scripts/eval_btf.py``):
-    with the paper's normalized-SSD rule the smallest size wins most blocks,
-    and including 3×3 blocks made photometric stereo on the synthesized
-    images markedly more consistent (Fig. 4 test) at about the same cost;
-    ``candidates=2, eps=3`` keep a 256² image near 0.1 s with no measurable
-    loss there.
+    The defaults were chosen on simulated captures (``scripts/eval_btf.py``
+    and the *tune* materials of ``scripts/eval_scene.py``): with the paper's
+    normalized-SSD rule 3×3 blocks win about 99 % of the blocks even when
+    9×9 and 5×5 compete (larger blocks pay a larger normalized SSD for the
+    same misalignment), and offering the larger sizes too changes the
+    synthesized BTF in a scene by less than the seeds' spread while it
+    doubles the per-reference index build; so ``sizes`` is ``(3,)``, and
+    larger sizes stay available.  ``candidates=2, eps=3`` keep a 256² image
+    near 0.1 s with no measurable loss.
 
     Attributes
     ----------
@@ -120,7 +123,7 @@ class BlockCopyParams:
         points of the same colour, not only the same brightness; 0 = off.
     """
 
-    sizes: tuple = (9, 5, 3)
+    sizes: tuple = (3,)
     hole_size: int = 3
     basis: int = 3
     candidates: int = 2
