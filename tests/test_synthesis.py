@@ -1642,3 +1642,33 @@ def test_synthesize_btf_limit_zero_synthesizes_nothing_and_names_an_array_height
                                                     block=SMALL, relight=False), s)
     _, _, ch = syn.image(0)
     assert seen[-1][2] == [c.weight for c in ch] and np.ptp([c.weight for c in ch]) > 0
+
+
+def test_a_prepared_template_gives_the_raw_templates_block_copy():
+    """The template's side computed once (``PreparedTemplate``, shared by an image's references)
+    gives each reference the block copy of the raw template: same pixels and sources, with and
+    without the colour term, periodic or mirrored; a preparation for other sizes is refused."""
+    from mitsuba_btf.synthesis.blockcopy import PreparedTemplate
+    ref, tpl = _texture(40, 3), to_gray(_texture(32, 8))
+    chroma = chromaticity(_texture(32, 8))
+    for params, c in ((SMALL, None), (BlockCopyParams(sizes=(5, 3), hole_size=3, colour_weight=0.5), chroma)):
+        ri = ReferenceIndex(ref, params=params, periodic=True)
+        for periodic in (True, False):
+            raw = block_copy(tpl, ri, params, np.random.default_rng(4), template_periodic=periodic, chroma=c)
+            prep = PreparedTemplate(tpl, params, periodic, c)
+            for _ in range(2):  # a second reference reuses the preparation
+                got = block_copy(prep, ri, params, np.random.default_rng(4))
+                np.testing.assert_array_equal(got.image, raw.image)
+                np.testing.assert_array_equal(got.source, raw.source)
+    # Its blocks at the border are the template's, wrapped or mirrored; its hues the chroma's block means.
+    corner = np.array([[0, 0], [31, 5]])
+    for periodic, mode in ((True, "wrap"), (False, "reflect")):
+        prep = PreparedTemplate(tpl, SMALL, periodic, chroma)
+        padded = np.pad(equalize(tpl), 4, mode=mode)
+        np.testing.assert_array_equal(prep.blocks_at(9, corner)[0], padded[:9, :9])
+        np.testing.assert_array_equal(prep.blocks_at(3, corner)[1], padded[34:37, 8:11])
+        means = np.pad(chroma, ((2, 2), (2, 2), (0, 0)), mode="wrap" if periodic else "edge")[31:36, 5:10].mean((0, 1))
+        np.testing.assert_allclose(prep.hue(5, corner)[1], means, rtol=1e-5)
+    with pytest.raises(ValueError, match="prepared template was made with other block sizes"):
+        block_copy(PreparedTemplate(tpl, SMALL), ReferenceIndex(ref, params=BlockCopyParams(sizes=(3,)), periodic=True),
+                   BlockCopyParams(sizes=(3,)))

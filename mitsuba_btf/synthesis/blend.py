@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..directions import quadrilinear_weights, regular_grid_order, setting_distance
-from .blockcopy import BlockCopyParams, ReferenceIndex, block_copy
+from .blockcopy import BlockCopyParams, PreparedTemplate, ReferenceIndex, _template_key, block_copy
 from .reference import ReferenceChoice, WarpedReference
 
 __all__ = ["detect_regular_grid", "quadrilinear_choices", "blend", "synthesize_image", "level_factor", "ImageResult"]
@@ -157,8 +157,14 @@ def synthesize_image(template: np.ndarray, references, weights=None, params: Blo
     anchors = [None] * len(refs) if anchors is None else list(anchors)
     if len(anchors) != len(refs):
         raise ValueError(f"need one anchor (or None) per reference ({len(refs)}), got {len(anchors)}")
-    parts = [block_copy(template, r, r.params, np.random.default_rng(base + [k]), trace=trace, anchor=a,
-                        chroma=chroma if r.chroma else None)
+    prepared: dict = {}
+
+    def prepare(r):  # the template's side, once per image (per kind of reference)
+        key = (_template_key(r.params), bool(r.chroma))
+        if key not in prepared:
+            prepared[key] = PreparedTemplate(template, r.params, True, chroma if r.chroma else None)
+        return prepared[key]
+    parts = [block_copy(prepare(r), r, r.params, np.random.default_rng(base + [k]), trace=trace, anchor=a)
              for k, (r, a) in enumerate(zip(refs, anchors))]
     imgs = [p.image for p in parts]
     if gains is not None and levels is None:

@@ -66,7 +66,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from scipy.ndimage import maximum_filter
 
 __all__ = ["BlockCopyParams", "BlockCopyResult", "ReferenceIndex", "block_copy", "equalize",
-           "priority_ranks", "dct_basis", "chromaticity", "block_means"]
+           "priority_ranks", "dct_basis", "chromaticity", "block_means", "PreparedTemplate"]
 
 
 @dataclass(frozen=True)
@@ -242,20 +242,86 @@ def priority_ranks(template_eq: np.ndarray, params: BlockCopyParams, rng: np.ran
     seeded random permutation, so the order is a deterministic function of
     the template and the generator.
     """
+    resp, level = _harris_levels(template_eq, params)
+    return _ranks(resp, level, rng).reshape(template_eq.shape)
+
+
+def _harris_levels(template_eq: np.ndarray, params: BlockCopyParams) -> tuple[np.ndarray, np.ndarray | None]:
+    """The Harris response ``(H·W,)`` of an equalized template and its quantile level (None: exact order)."""
     from skimage.feature import corner_harris
     resp = corner_harris(template_eq.astype(np.float64), sigma=params.harris_sigma).ravel()
+    if params.priority_levels <= 0:
+        return resp, None
+    N = resp.size
+    level = np.empty(N, np.int64)
+    level[np.argsort(resp)] = np.arange(N) * params.priority_levels // N  # quantile levels
+    return resp, level
+
+
+def _ranks(resp: np.ndarray, level: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
+    """Ranks ``(H·W,)`` int32 of :func:`_harris_levels`' order, ties broken by ``rng``."""
     N = resp.size
     tie = rng.permutation(N).astype(np.int64)
-    if params.priority_levels > 0:
-        level = np.empty(N, np.int64)
-        level[np.argsort(resp)] = np.arange(N) * params.priority_levels // N  # quantile levels
-        key = level * N + tie
-    else:
-        key = None
-    order = np.argsort(key) if key is not None else np.lexsort((tie, resp))  # ascending: last = highest
+    order = np.argsort(level * N + tie) if level is not None else np.lexsort((tie, resp))  # last = highest
     ranks = np.empty(N, dtype=np.int32)
     ranks[order] = np.arange(N, dtype=np.int32)
-    return ranks.reshape(template_eq.shape)
+    return ranks
+
+
+class PreparedTemplate:
+    """The template's side of :func:`block_copy`, computed once for every reference of one image.
+
+    An image blends several references (Eq. 8), each block-copied against the
+    same template: its equalization, Harris response and priority levels, padded
+    blocks and the target's block chromaticities do not depend on the reference.
+
+    Parameters
+    ----------
+    template : ndarray ``(H, W)``
+        Gray template, any units.
+    params : BlockCopyParams
+        Its block sizes, Harris scale and priority levels are used.
+    periodic : bool
+        Template blocks that cross the border wrap around (else are mirrored).
+    chroma : ndarray ``(H, W, 2)``, optional
+        The target's chromaticity, for references that match colour.
+    """
+
+    def __init__(self, template: np.ndarray, params: BlockCopyParams, periodic: bool = True,
+                 chroma: np.ndarray | None = None):
+        self.equalized = equalize(np.asarray(template, dtype=np.float32))
+        self.shape = self.equalized.shape
+        self.key = _template_key(params)
+        self.sizes = self.key[0]
+        self.response, self.level = _harris_levels(self.equalized, params)
+        self.pad = P = self.sizes[0] // 2
+        padded = np.pad(self.equalized, P, mode="wrap" if periodic else "reflect")
+        self._windows = {n: sliding_window_view(padded, (n, n)) for n in self.sizes}
+        self.chroma_means = None
+        if chroma is not None:
+            chroma = np.asarray(chroma, dtype=np.float32)
+            if chroma.shape != self.shape + (2,):
+                raise ValueError(f"chroma must have shape {self.shape + (2,)}, got {chroma.shape}")
+            self.chroma_means = {n: block_means(chroma, n, periodic) for n in self.sizes}
+
+    def ranks(self, rng: np.random.Generator) -> np.ndarray:
+        """:func:`priority_ranks` of the template with ``rng``'s tie-breaking, ``(H, W)``."""
+        return _ranks(self.response, self.level, rng).reshape(self.shape)
+
+    def blocks_at(self, n: int, ctr: np.ndarray) -> np.ndarray:
+        """Equalized n×n blocks ``(q, n, n)`` centred at pixels ``ctr (q, 2)``."""
+        P = self.pad
+        return self._windows[n][ctr[:, 0] + P - n // 2, ctr[:, 1] + P - n // 2]
+
+    def hue(self, n: int, ctr: np.ndarray) -> np.ndarray | None:
+        """The target blocks' mean chromaticity ``(q, 2)`` (None without a chroma)."""
+        return None if self.chroma_means is None else self.chroma_means[n][ctr[:, 0], ctr[:, 1]]
+
+
+def _template_key(params: BlockCopyParams) -> tuple:
+    """What a :class:`PreparedTemplate` depends on in ``params``: its sizes (descending), Harris scale, levels."""
+    return (tuple(sorted(set(params.sizes) | {params.hole_size}, reverse=True)), params.harris_sigma,
+            params.priority_levels)
 
 
 def dct_basis(n: int, k: int) -> np.ndarray:
@@ -560,7 +626,7 @@ class _Canvas:
         self.covered[dr, dc] = True
 
 
-def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCopyParams | None = None,
+def block_copy(template, reference: ReferenceIndex, params: BlockCopyParams | None = None,
                rng: np.random.Generator | None = None, trace: bool = False,
                template_periodic: bool = True, anchor: np.ndarray | None = None,
                chroma: np.ndarray | None = None) -> BlockCopyResult:
@@ -568,8 +634,10 @@ def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCop
 
     Parameters
     ----------
-    template : ndarray ``(H, W)``
-        Gray rendering of the height field at the target setting, any units.
+    template : ndarray ``(H, W)`` or PreparedTemplate
+        Gray rendering of the height field at the target setting, any units,
+        or its :class:`PreparedTemplate` (shared by an image's references; it
+        carries its own ``template_periodic`` and ``chroma``).
         With ``spatial_weight > 0`` it must lie on the reference's pixel grid.
     reference : ReferenceIndex
         The warped reference, prepared with the same ``params``.
@@ -600,35 +668,26 @@ def block_copy(template: np.ndarray, reference: ReferenceIndex, params: BlockCop
     """
     params = params or reference.params
     rng = rng if rng is not None else np.random.default_rng(0)
-    T = equalize(np.asarray(template, dtype=np.float32))
-    H, W = T.shape
+    if isinstance(template, PreparedTemplate):
+        prep = template
+        if prep.key != _template_key(params):
+            raise ValueError("the prepared template was made with other block sizes, Harris scale or levels")
+    else:
+        prep = PreparedTemplate(template, params, template_periodic, chroma)
+    H, W = prep.shape
     if anchor is not None:
         anchor = np.asarray(anchor, dtype=np.float64)
         if anchor.shape != (H, W, 2):
             raise ValueError(f"anchor must have shape {(H, W, 2)}, got {anchor.shape}")
     elif params.spatial_weight > 0 and (H, W) != reference.shape:
-        raise ValueError(f"spatial_weight needs template and reference on one grid, got {T.shape} "
+        raise ValueError(f"spatial_weight needs template and reference on one grid, got {prep.shape} "
                          f"and {reference.shape}")
 
     def target(ctr):  # where the spatial term wants the source of blocks centred at ctr
         return ctr if anchor is None else anchor[ctr[:, 0], ctr[:, 1]]
 
-    if chroma is not None:
-        chroma = np.asarray(chroma, dtype=np.float32)
-        if chroma.shape != (H, W, 2):
-            raise ValueError(f"chroma must have shape {(H, W, 2)}, got {chroma.shape}")
-        chroma_means = {n: block_means(chroma, n, template_periodic) for n in reference.sizes}
-
-    def hue(n, ctr):  # the target blocks' mean chromaticity (None without a colour term)
-        return None if chroma is None else chroma_means[n][ctr[:, 0], ctr[:, 1]]
-
-    ranks = priority_ranks(T, params, rng)
-    P = max(max(params.sizes), params.hole_size) // 2
-    Tp = np.pad(T, P, mode="wrap" if template_periodic else "reflect")
-    windows = {n: sliding_window_view(Tp, (n, n)) for n in reference.sizes}
-
-    def blocks_at(n, ctr):
-        return windows[n][ctr[:, 0] + P - n // 2, ctr[:, 1] + P - n // 2]
+    hue, blocks_at = prep.hue, prep.blocks_at
+    ranks = prep.ranks(rng)
 
     canvas = _Canvas((H, W), reference.colour.shape[2])
     stages: dict = {}
