@@ -21,31 +21,32 @@ _BINOMIAL5 = np.array([1.0, 4.0, 6.0, 4.0, 1.0]) / 16.0
 
 @dataclass(frozen=True)
 class Params:
-    """Resolved tuning parameters (see ``DEFAULT_OPTIONS`` in the package)."""
+    """Resolved tuning parameters: every field is required, the defaults live in ``DEFAULT_OPTIONS``
+    of the package (:func:`mitsuba_btf.heightsynth.synthesize_height` resolves them)."""
 
     levels: int
     passes: tuple[int, ...]   # correction passes per level, coarsest first (len == levels)
-    radius: int = 2
-    coarse_radius: int = 3
-    guide_radius: int = 1
-    guide_weight: float = 1.0
-    k: int = 2
-    block: int = 12
-    eps_quilt: float = 0.3
-    eps: float = 0.0
-    n_random: int = 0
-    coherence: float = 3.0
-    usage: float = 1.0
-    pca_var: float = 0.99
-    pca_max: int = 16
-    knn_exclude: int = 3
-    inherit_from: int | None = 1
-    exemplar_periodic: bool = False
-    margin: int | None = 0
-    window_sigma: float | None = None
-    tol: float = 1e-3
-    chunk: int = 4096
-    finest_k: int = 1         # k on the finest level (1: coherent candidates only)
+    radius: int
+    coarse_radius: int
+    guide_radius: int
+    guide_weight: float
+    k: int
+    block: int
+    eps_quilt: float
+    eps: float
+    n_random: int
+    coherence: float
+    usage: float
+    pca_var: float
+    pca_max: int
+    knn_exclude: int
+    inherit_from: int | None
+    exemplar_periodic: bool
+    margin: int | None
+    window_sigma: float | None
+    tol: float
+    chunk: int
+    finest_k: int             # k on the finest level (1: coherent candidates only)
 
 
 # ---------------------------------------------------------------------- image helpers
