@@ -7,7 +7,7 @@ Protocols (all images rectified to the surface plane, linear; sizes in pixels)
 renders one instance under the 205 CUReT conditions (the sample set) and under
 ``--held`` settings drawn from the paper's 5×12×5×12 grid (held out: never in
 the sample set, ground truth only).  The height field and albedo are
-recovered from 4 sample images (``mitsuba_btf.recovery.recover``, method
+recovered from 4 sample images (``mitsuba_btf.recovery.from_samples``, method
 ``hfs``); the held-out settings are synthesized and compared with the
 simulator's ground truth: PSNR (peak = the ground truth's maximum, the same
 for every method) and SSIM (gray, data range = the ground truth's range).

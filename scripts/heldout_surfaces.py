@@ -18,7 +18,7 @@ family gives a periodic height field (pixel spacings), an RGB albedo and a GGX l
 
 Tuning and report split (chosen before any recovery was run on them): seed 0 of every family
 is for tuning; seeds 1 and 2 are the report.  One recovery choice was designed on the tuning seeds
-(the second glossy fit at a mild outlier weight, :data:`mitsuba_btf.recovery.recover.MILD_OUTLIER_WEIGHT`,
+(the second glossy fit at a mild outlier weight, :data:`mitsuba_btf.recovery.from_samples.MILD_OUTLIER_WEIGHT`,
 on the stepped terraces); nothing was tuned on the report seeds.
 """
 

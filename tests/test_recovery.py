@@ -714,7 +714,7 @@ def independent_sets(tmp_path_factory):
 
 
 def test_auto_gloss_keeps_the_lobe_only_where_held_out_images_want_it(independent_sets):
-    from mitsuba_btf.recovery.recover import keeps_lobe
+    from mitsuba_btf.recovery.from_samples import keeps_lobe
     sets, nt = independent_sets
     inner = np.s_[4:-4, 4:-4]
 
@@ -755,7 +755,7 @@ def test_auto_gloss_refits_the_lobe_at_the_mild_weight_where_it_locked_in(indepe
     Each fit is told apart here by a factor on its albedo."""
     import dataclasses
 
-    import mitsuba_btf.recovery.recover as P
+    import mitsuba_btf.recovery.from_samples as P
     sets, _ = independent_sets
     n = P.auto_image_count(len(sets["matte"]))  # the images recovery fits
     L = np.array([[0.3, 0, 0.95], [0, 0.3, 0.95], [-0.3, 0, 0.95], [0, -0.3, 0.95], [0.2, 0.2, 0.96],
@@ -804,7 +804,7 @@ def test_recover_cli_gloss_flag(independent_sets, tmp_path):
 def test_the_lobe_must_lower_the_held_out_error_by_a_margin():
     """Measured held-out errors (tuning materials): rough plastic's lobe is kept, the spurious
     lobes of plaster and pebbles (a 0.4-1.5 % lower error) are not."""
-    from mitsuba_btf.recovery.recover import keeps_lobe
+    from mitsuba_btf.recovery.from_samples import keeps_lobe
     assert keeps_lobe(0.008103, 0.006922)  # rough plastic, the demo's chain
     for lam, glo in ((0.00595, 0.00586), (0.00682, 0.00676), (0.0014402, 0.0014191)):  # plaster, pebbles
         assert not keeps_lobe(lam, glo)
@@ -864,5 +864,5 @@ def test_recover_offers_the_robust_photometric_stereo(independent_sets):
 
 
 def test_auto_takes_half_the_set_between_four_and_sixteen_images():
-    from mitsuba_btf.recovery.recover import auto_image_count
+    from mitsuba_btf.recovery.from_samples import auto_image_count
     assert [auto_image_count(n) for n in (3, 8, 9, 12, 31, 40, 205)] == [4, 4, 4, 6, 15, 16, 16]

@@ -16,7 +16,7 @@ result → files).
 """
 
 from .methods import METHODS, Fit, HFSParams, fit
-from .recover import RecoveryResult, choose_images, recover, recover_to_folder, write_result
+from .from_samples import RecoveryResult, choose_images, recover, recover_to_folder, write_result
 from .registration import Registered, parallax_offsets, rectify_and_register, undo_parallax
 
 __all__ = ["recover", "recover_to_folder", "write_result", "RecoveryResult", "choose_images", "HFSParams",

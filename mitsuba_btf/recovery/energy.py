@@ -9,7 +9,7 @@ the numpy callers too (:meth:`.hfs.HFSProblem.gloss_terms`).
 The kernels run in float64 (a float32 variant loses the energy differences of
 small CG steps in its rounding) without ``fastmath`` (the result must not
 depend on the machine's vector width) and release the GIL, so that the two
-fits of :func:`mitsuba_btf.recovery.recover`'s ``gloss="auto"`` run on two
+fits of :func:`mitsuba_btf.recovery.from_samples`'s ``gloss="auto"`` run on two
 threads at once.  Compiled code is cached beside the module (numba's
 ``cache=True``): only a process's first call after an install compiles.
 """

@@ -111,7 +111,7 @@ class HFSParams:
         paper); ``hfs`` only, on the finest level.
     gloss : bool
         Fit a global glossy lobe with the heights (:mod:`.hfs` module doc);
-        ``hfs`` only, needs the views.  :func:`mitsuba_btf.recovery.recover`
+        ``hfs`` only, needs the views.  :func:`mitsuba_btf.recovery.from_samples`
         decides it per sample set (``gloss="auto"``).
     """
 

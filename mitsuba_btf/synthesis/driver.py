@@ -815,7 +815,7 @@ def _source_map(coords, recovered, samples: SampleSet, height_shape) -> np.ndarr
     """The coherent method's map onto the sample images, validated (float32 ``(h, w, 2)``)."""
     import json
 
-    from ..recovery.recover import working_shape
+    from ..recovery.from_samples import working_shape
     where = coords if isinstance(coords, (str, os.PathLike)) else None
     if coords is None:
         raise InputError(None, "{method} needs {coords}: the height synthesis' coordinate map",

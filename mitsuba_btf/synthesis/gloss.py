@@ -351,7 +351,7 @@ def fit_gloss_to_recovery(samples, recovered, **kw) -> GlossLobe | None:
 
     from ..errors import InputError
     from ..io.images import read_image
-    from ..recovery.recover import working_shape
+    from ..recovery.from_samples import working_shape
     if not samples.rectified:
         return None
     root = Path(recovered)
