@@ -15,8 +15,10 @@ from pathlib import Path
 from .errors import InputError
 from .heightsynth.detrend import MAX_DETREND_ORDER
 from .execution import SCHEDULER_ENV, default_scheduler, default_workers
-from .pipeline import DEFAULT_GRID
-from .synthesis.options import LAYOUT_COPIES, METHODS
+from .synthesis.options import DEFAULT_GRID, LAYOUT_COPIES, METHODS
+
+#: The BTF grid of ``synthesize``, ``run`` and ``demo``, as ``--grid`` spells it.
+_DEFAULT_GRID = "%dx%d" % DEFAULT_GRID
 
 
 class _Parser(argparse.ArgumentParser):
@@ -254,7 +256,7 @@ def _cmd_synthesize(args) -> int:
     elif args.settings:
         settings = args.settings
     else:
-        settings = "grid:5x12"
+        settings = f"grid:{_DEFAULT_GRID}"
     btf = synthesize_btf(args.samples, args.height, args.out, albedo=args.albedo, settings=settings, size=args.size,
                          **({} if args.refs is None else {"refs": args.refs}), **_execution(args),
                          resume=args.resume, seed=args.seed,
@@ -513,7 +515,7 @@ def _parser_synthesize(sub) -> None:
     s.add_argument("--height", required=True, help="height field EXR (pixel units), recovered or synthesized")
     s.add_argument("--albedo", help="albedo EXR for the templates")
     s.add_argument("out", help="BTF folder to write")
-    s.add_argument("--grid", help="NTxNP per hemisphere (default 5x12: the paper's 3600 settings)")
+    s.add_argument("--grid", help=f"NTxNP per hemisphere (default {_DEFAULT_GRID}: the paper's 3600 settings)")
     s.add_argument("--conditions", help="curet | curet92")
     s.add_argument("--settings", help="settings file")
     s.add_argument("--size", type=SIDE, help="output side in pixels (default: the height field's)")
@@ -569,10 +571,6 @@ def _parser_synthesize(sub) -> None:
     s.add_argument("--resume", action="store_true", help="continue an interrupted run")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(fn=_cmd_synthesize)
-
-
-#: ``run``'s and ``demo``'s grid, as ``--grid`` spells it.
-_DEFAULT_GRID = "%dx%d" % DEFAULT_GRID
 
 
 def _parser_demo(sub) -> None:

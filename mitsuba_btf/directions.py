@@ -160,14 +160,16 @@ def regular_grid(n_theta: int = 5, n_phi: int = 12) -> np.ndarray:
 INTERPOLATIONS = ("auto", "eq8", "nearest", "quadrilinear")
 
 
-def resolve_interpolation(mode: str, settings) -> str:
+def resolve_interpolation(mode: str, settings, grid=False) -> str:
     """The lookup ``mode`` stands for on a BTF of ``settings`` (degrees ``(N, 4)``).
 
     ``"auto"`` is ``"quadrilinear"`` on a full regular grid (:func:`regular_grid_order`) and
     ``"eq8"`` on any other set: on a grid, weights linear in each angle between the 16
     surrounding nodes follow the grid's cells, where Eq. 8's M nearest settings mix nodes
     from either side of the query (``scripts/eval_grid.py`` measures both against the
-    material).  Any other mode is returned as it is.
+    material).  Any other mode is returned as it is.  ``grid``: the settings'
+    :func:`regular_grid_order` where the caller has it already (None: not a grid); by
+    default it is found here.
 
     Raises
     ------
@@ -178,7 +180,9 @@ def resolve_interpolation(mode: str, settings) -> str:
         raise ValueError(f"interpolation must be {', '.join(INTERPOLATIONS)}, got {mode!r}")
     if mode != "auto":
         return mode
-    return "quadrilinear" if regular_grid_order(settings) is not None else "eq8"
+    if grid is False:
+        grid = regular_grid_order(settings)
+    return "quadrilinear" if grid is not None else "eq8"
 
 
 #: Decimals of a degree to which two directions are the same one when settings are matched

@@ -35,12 +35,10 @@ from .io.atomic import check_output, exclusive_writer
 from .execution import default_workers
 from .io.images import read_image, write_image
 from .io.samples import load_sample_set
+from .synthesis.options import DEFAULT_GRID
 from .prepare import auto_crop, import_any, surface_plane_images, write_cropped
 
 STAGES = ("samples", "recover", "heightsynth", "btf", "scenes", "report")
-#: The BTF's view × light grid of ``run`` and ``demo`` (θ × φ per hemisphere): the paper's 5 × 12 × 5 × 12
-#: = 3600 settings, which ``scripts/eval_grid.py`` finds 0.7–1.6 dB closer to the material than 3 × 8.
-DEFAULT_GRID = (5, 12)
 
 
 @dataclass

@@ -34,7 +34,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import eval_scene as E  # noqa: E402  (selects the variant, registers the btf plugin)
-from mitsuba_btf.directions import parse_grid, regular_grid  # noqa: E402
+from mitsuba_btf.directions import INTERPOLATIONS, parse_grid, regular_grid  # noqa: E402
 from mitsuba_btf.errors import InputError  # noqa: E402
 from mitsuba_btf.materials import Material  # noqa: E402
 from mitsuba_btf.render.capture import load_truth  # noqa: E402
@@ -99,34 +99,26 @@ def main(argv=None) -> int:
     from mitsuba_btf.runtime import code_version
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="eval_grid_out")
-    ap.add_argument("--materials", default="tune", help="tune, seen, fresh, or a comma-separated list")
+    ap.add_argument("--materials", default="tune", help="all, tune, seen, fresh, or a comma-separated list")
     ap.add_argument("--grids", default="3x8,5x12", help="comma-separated NTxNP grids")
     ap.add_argument("--modes", default="eq8,quadrilinear", help="comma-separated plugin interpolations")
-    ap.add_argument("--width", type=int, default=192)
-    ap.add_argument("--spp", type=int, default=32)
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--json", type=Path, help="also write the results here (e.g. docs/data/grid.json)")
+    E.add_run_arguments(ap, 192, 32, "docs/data/grid.json")
     a = ap.parse_args(argv)
-    known = E.TUNE + E.SEEN + E.FRESH
-    mats = E.SETS.get(a.materials) or tuple(m.strip() for m in a.materials.split(",") if m.strip())
-    bad = [m for m in mats if m not in known]
-    if bad or not mats:
-        print(f"eval_grid: --materials: unknown {', '.join(bad) or '(none)'} (choose from {', '.join(known)})",
-              file=sys.stderr)
+    problems = E.run_argument_problems(a)
+    if problems:
+        print(f"eval_grid: {problems[0]}", file=sys.stderr)
         return 2
+    mats = a.materials
     try:
         grids = [parse_grid(g) for g in a.grids.split(",")]
     except (InputError, ValueError) as e:
         print(f"eval_grid: --grids: {e}", file=sys.stderr)
         return 2
     modes = [m.strip() for m in a.modes.split(",") if m.strip()]
-    if not modes or any(m not in ("eq8", "nearest", "quadrilinear") for m in modes):
-        print(f"eval_grid: --modes: choose from eq8, nearest, quadrilinear, got {a.modes!r}", file=sys.stderr)
+    named = [m for m in INTERPOLATIONS if m != "auto"]  # a row names the lookup it measures
+    if not modes or any(m not in named for m in modes):
+        print(f"eval_grid: --modes: choose from {', '.join(named)}, got {a.modes!r}", file=sys.stderr)
         return 2
-    for name in ("width", "spp", "workers"):
-        if getattr(a, name) < 1:
-            print(f"eval_grid: --{name} must be at least 1, got {getattr(a, name)}", file=sys.stderr)
-            return 2
     version = code_version(extra=[__file__, Path(E.__file__)])
     out = Path(a.out) / version[:12]
     out.mkdir(parents=True, exist_ok=True)

@@ -562,29 +562,43 @@ def format_tables(results: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
-    from mitsuba_btf.runtime import code_version
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--out", default="eval_scene_out")
-    ap.add_argument("--materials", default="all", help="all, tune, seen, fresh, or a comma-separated list")
-    ap.add_argument("--width", type=int, default=256)
-    ap.add_argument("--spp", type=int, default=64)
+def add_run_arguments(ap: argparse.ArgumentParser, width: int, spp: int, json_example: str) -> None:
+    """The render and output arguments this script shares with ``scripts/eval_grid.py``."""
+    ap.add_argument("--width", type=int, default=width)
+    ap.add_argument("--spp", type=int, default=spp)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--json", type=Path, help="also write the results here (e.g. docs/data/scene.json)")
-    a = ap.parse_args(argv)
+    ap.add_argument("--json", type=Path, help=f"also write the results here (e.g. {json_example})")
+
+
+def run_argument_problems(a: argparse.Namespace) -> list[str]:
+    """What is wrong with ``--materials`` and the :func:`add_run_arguments` of ``a``, one line each.
+
+    ``--materials`` is ``all``, a set name (:data:`SETS`) or a comma-separated list; on success
+    ``a.materials`` becomes the tuple of names.
+    """
     known = TUNE + SEEN + FRESH
     mats = known if a.materials == "all" else SETS.get(a.materials)
     if mats is None:
         mats = tuple(m.strip() for m in a.materials.split(",") if m.strip())
         bad = [m for m in mats if m not in known]
         if bad or not mats:
-            print(f"eval_scene: --materials: unknown {', '.join(bad) or '(none)'} (choose from {', '.join(known)})",
-                  file=sys.stderr)
-            return 2
-    for name in ("width", "spp", "workers"):
-        if getattr(a, name) < 1:
-            print(f"eval_scene: --{name} must be at least 1, got {getattr(a, name)}", file=sys.stderr)
-            return 2
+            return [f"--materials: unknown {', '.join(bad) or '(none)'} (choose from {', '.join(known)})"]
+    a.materials = mats
+    return [f"--{n} must be at least 1, got {getattr(a, n)}" for n in ("width", "spp", "workers") if getattr(a, n) < 1]
+
+
+def main(argv=None) -> int:
+    from mitsuba_btf.runtime import code_version
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="eval_scene_out")
+    ap.add_argument("--materials", default="all", help="all, tune, seen, fresh, or a comma-separated list")
+    add_run_arguments(ap, 256, 64, "docs/data/scene.json")
+    a = ap.parse_args(argv)
+    problems = run_argument_problems(a)
+    if problems:
+        print(f"eval_scene: {problems[0]}", file=sys.stderr)
+        return 2
+    mats = a.materials
     version = code_version(extra=[__file__, Path(__file__).with_name("fit_svbrdf.py"),
                                   Path(__file__).with_name("heldout_materials.py")])
     out = Path(a.out) / version[:12]

@@ -109,6 +109,7 @@ class BTF:
         self.pixel_type = header.get("pixel_type", "half")
         self._model = None
         self._sizes = None  # logged image sizes, read on the first image_at
+        self._grid = False  # regular_grid_order of the settings, found on the first use
 
     # -- creation --------------------------------------------------------------
     @classmethod
@@ -353,17 +354,18 @@ class BTF:
         ``"auto"`` is ``quadrilinear`` on a full regular grid, else ``eq8``.
         """
         t = list(view) + list(light)
-        interpolation = resolve_interpolation(interpolation, self.settings)
+        if self._grid is False:
+            self._grid = regular_grid_order(self.settings)
+        interpolation = resolve_interpolation(interpolation, self.settings, self._grid)
         if interpolation == "nearest":
             return self.image_at(self.nearest(view, light, isotropic=False))
         if interpolation == "eq8":
             idx, w, _ = eq8_weights(t, self.settings, m, beta, gamma)
             idx, w = idx[0], w[0]
         else:
-            grid = regular_grid_order(self.settings)
-            if grid is None:
+            if self._grid is None:
                 raise ValueError("quadrilinear interpolation needs a BTF on a full regular grid")
-            n_theta, n_phi, order = grid
+            n_theta, n_phi, order = self._grid
             g, w = quadrilinear_weights(t, n_theta, n_phi)
             idx = order[g]
         return sum(wk * self.image_at(int(i)) for i, wk in zip(idx, w) if wk > 0).astype(np.float32)

@@ -32,6 +32,10 @@ import numpy as np
 from ..directions import EQ8_BETA, EQ8_GAMMA
 from ..errors import InputError
 
+#: The BTF's view × light grid by default (θ × φ per hemisphere): the paper's 5 × 12 × 5 × 12 = 3600
+#: settings, which ``scripts/eval_grid.py`` finds 0.7–1.6 dB closer to the material than 3 × 8.
+DEFAULT_GRID = (5, 12)
+
 #: ``M``, references blended per synthesized image (Eq. 8), in ``synthesize_btf``, ``synthesize``
 #: and the pipeline.  Three render closer to the ground truth than one or two in scenes
 #: (``scripts/eval_scene.py``: higher PSNR and lower FLIP on all nine tuning scenes than two): the
@@ -230,7 +234,7 @@ class SynthesisOptions:
         The BTF's stored pixels.
     """
 
-    settings: object = "grid:5x12"
+    settings: object = "grid:%dx%d" % DEFAULT_GRID
     size: int | None = None
     refs: int = DEFAULT_REFS
     seed: int = 0
