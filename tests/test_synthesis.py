@@ -1672,3 +1672,107 @@ def test_a_prepared_template_gives_the_raw_templates_block_copy():
     with pytest.raises(ValueError, match="prepared template was made with other block sizes"):
         block_copy(PreparedTemplate(tpl, SMALL), ReferenceIndex(ref, params=BlockCopyParams(sizes=(3,)), periodic=True),
                    BlockCopyParams(sizes=(3,)))
+
+
+def _block_copy_cases():
+    """Single-size block copies that exercise every term: (params, reference index, block_copy keywords)."""
+    ref, tpl = _texture(40, 3), to_gray(_texture(32, 8))
+    chroma = chromaticity(_texture(32, 8))
+    valid = np.ones((40, 40), bool)
+    valid[:6, :9] = False
+    anchor = np.stack(np.meshgrid(np.arange(32.0), np.arange(32.0), indexing="ij"), -1) * 1.2
+    for n, passes in ((3, 64), (5, 2), (3, 1)):
+        plain = BlockCopyParams(sizes=(n,), hole_size=3, max_passes=passes)
+        yield plain, ReferenceIndex(ref, params=plain, periodic=True), {}
+        yield plain, ReferenceIndex(ref, valid, params=plain, periodic=False), {"template_periodic": False}
+        pulled = BlockCopyParams(sizes=(n,), hole_size=3, max_passes=passes, spatial_weight=0.05)
+        yield pulled, ReferenceIndex(ref, params=pulled, periodic=True), {"anchor": anchor}
+        yield pulled, ReferenceIndex(ref, valid, params=pulled, periodic=False), {"anchor": anchor}
+        hued = BlockCopyParams(sizes=(n,), hole_size=3, max_passes=passes, colour_weight=0.5)
+        yield hued, ReferenceIndex(ref, params=hued, periodic=True), {"chroma": chroma}
+    yield tpl
+
+
+def test_one_size_block_phase_walks_to_the_passes_blocks(monkeypatch):
+    """With one block size the greedy walk (one search batch) places exactly the blocks, passes and
+    first-pass stage of the batched passes, whatever the terms and ``max_passes``."""
+    from mitsuba_btf.synthesis import blockcopy
+    *cases, tpl = _block_copy_cases()
+    for params, ri, kw in cases:
+        fast = block_copy(tpl, ri, params, np.random.default_rng(5), trace=True, **kw)
+        with monkeypatch.context() as m:
+            m.setattr(blockcopy, "_greedy_phase", blockcopy._pass_phase)
+            slow = block_copy(tpl, ri, params, np.random.default_rng(5), trace=True, **kw)
+        for key in ("passes", "blocks", "searches", "hole_passes", "hole_blocks", "hole_searches"):
+            assert fast.stats[key] == slow.stats[key], (params, key)
+        assert fast.stats["mean_cost"] == pytest.approx(slow.stats["mean_cost"], rel=1e-6)  # float32 cache
+        for a, b in ((fast.image, slow.image), (fast.source, slow.source), (fast.size_map, slow.size_map),
+                     (fast.stages["priority"], slow.stages["priority"])):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_each_hole_pixel_takes_the_neighbour_continuation_of_least_exact_cost():
+    """The first hole front, checked against the definition: every hole pixel next to a copied one
+    copies the continuation of a copied 4-neighbour's source that ``ReferenceIndex.score`` rates best
+    (spatial, colour and validity terms included)."""
+    from mitsuba_btf.synthesis.blockcopy import PreparedTemplate
+    *cases, tpl = _block_copy_cases()
+    checked = 0
+    for params, ri, kw in cases:
+        res = block_copy(tpl, ri, params, np.random.default_rng(5), trace=True, **kw)
+        prep = PreparedTemplate(tpl, params, kw.get("template_periodic", True), kw.get("chroma"))
+        covered = ~np.isnan(res.stages["blocks"]).any(-1)
+        H, W = covered.shape
+        for y, x in zip(*np.nonzero(~covered)):
+            cands = []
+            for dy, dx in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+                ny, nx = y + dy, x + dx
+                if 0 <= ny < H and 0 <= nx < W and covered[ny, nx]:
+                    c = res.source[ny, nx] - (dy, dx)
+                    if ri.periodic:
+                        c = np.mod(c, ri.shape)
+                    elif not (0 <= c[0] < ri.shape[0] and 0 <= c[1] < ri.shape[1] and ri.block_ok[3][c[0], c[1]]):
+                        continue
+                    cands.append(c)
+            if not cands:
+                continue
+            ctr = np.array([[y, x]])
+            where = ctr if "anchor" not in kw else kw["anchor"][y, x][None]
+            cost = ri.score(3, prep.blocks_at(3, ctr), where, np.array(cands)[None], prep.hue(3, ctr))[0]
+            np.testing.assert_array_equal(res.source[y, x], cands[int(np.argmin(cost))])
+            checked += 1
+    assert checked > 1000
+
+
+def test_greedy_rounds_are_the_rounds_of_the_parallel_greedy_passes():
+    """The one-walk rounds against the passes run literally: each round selects every undecided pixel
+    that outranks its undecided pixels within ``reach`` and removes their undecided neighbours."""
+    from mitsuba_btf.synthesis.blockcopy_kernels import greedy_rounds
+    rounds = []
+    for seed, (H, W), reach in ((0, (23, 31), 2), (1, (17, 17), 4), (2, (9, 40), 1)):
+        rng = np.random.default_rng(seed)
+        # Smooth ranks make long chains (many rounds); the noise breaks ties.
+        ranks = np.argsort(np.argsort((to_gray(_texture(48, seed))[:H, :W] + 1e-3 * rng.random((H, W))).ravel()))
+        want = np.zeros(H * W, np.int32)
+        undecided = np.ones((H, W), bool)
+        r = 0
+        grid = ranks.reshape(H, W)
+        while undecided.any():
+            r += 1
+            joins = []
+            for y, x in zip(*np.nonzero(undecided)):
+                win = (slice(max(0, y - reach), y + reach + 1), slice(max(0, x - reach), x + reach + 1))
+                if grid[y, x] == grid[win][undecided[win]].max():
+                    joins.append((y, x))
+            for y, x in joins:
+                want[y * W + x] = r
+            for y, x in joins:
+                win = (slice(max(0, y - reach), y + reach + 1), slice(max(0, x - reach), x + reach + 1))
+                sub = want.reshape(H, W)[win]
+                sub[undecided[win] & (sub == 0)] = -r
+                undecided[win] = False
+        order = np.argsort(-ranks)
+        got = greedy_rounds(order, H, W, reach)
+        rounds.append(r)
+        np.testing.assert_array_equal(got, want)
+    assert max(rounds) > 3

@@ -65,6 +65,8 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy.ndimage import maximum_filter
 
+from .blockcopy_kernels import greedy_rounds, hole_front, paste_blocks
+
 __all__ = ["BlockCopyParams", "BlockCopyResult", "ReferenceIndex", "block_copy", "equalize",
            "priority_ranks", "dct_basis", "chromaticity", "block_means", "PreparedTemplate"]
 
@@ -295,8 +297,8 @@ class PreparedTemplate:
         self.sizes = self.key[0]
         self.response, self.level = _harris_levels(self.equalized, params)
         self.pad = P = self.sizes[0] // 2
-        padded = np.pad(self.equalized, P, mode="wrap" if periodic else "reflect")
-        self._windows = {n: sliding_window_view(padded, (n, n)) for n in self.sizes}
+        self.padded = np.pad(self.equalized, P, mode="wrap" if periodic else "reflect")
+        self._windows = {n: sliding_window_view(self.padded, (n, n)) for n in self.sizes}
         self.chroma_means = None
         if chroma is not None:
             chroma = np.asarray(chroma, dtype=np.float32)
@@ -605,25 +607,9 @@ class _Canvas:
 
         ``label`` is what :attr:`size_map` records (default ``n``).
         """
-        h = n // 2
-        off = np.arange(-h, h + 1)
-        q = len(dst)
-        dr = np.broadcast_to(dst[:, 0, None, None] + off[None, :, None], (q, n, n))
-        dc = np.broadcast_to(dst[:, 1, None, None] + off[None, None, :], (q, n, n))
-        sr = np.broadcast_to(src[:, 0, None, None] + off[None, :, None], (q, n, n))
-        sc = np.broadcast_to(src[:, 1, None, None] + off[None, None, :], (q, n, n))
-        H, W = self.covered.shape
-        m = (dr >= 0) & (dr < H) & (dc >= 0) & (dc < W)
-        dr, dc, sr, sc = dr[m], dc[m], sr[m], sc[m]
-        if only_holes:
-            free = ~self.covered[dr, dc]
-            dr, dc, sr, sc = dr[free], dc[free], sr[free], sc[free]
-        self.image[dr, dc] = ref.pixels(sr, sc)
-        Hr, Wr = ref.shape
-        self.source[dr, dc, 0] = np.mod(sr, Hr)
-        self.source[dr, dc, 1] = np.mod(sc, Wr)
-        self.size_map[dr, dc] = n if label is None else label
-        self.covered[dr, dc] = True
+        paste_blocks(self.image, self.covered, self.source, self.size_map, ref.colour_pad, ref.pad,
+                     np.ascontiguousarray(dst, np.int64), np.ascontiguousarray(src, np.int64), int(n),
+                     int(n if label is None else label), bool(only_holes))
 
 
 def block_copy(template, reference: ReferenceIndex, params: BlockCopyParams | None = None,
@@ -693,6 +679,30 @@ def block_copy(template, reference: ReferenceIndex, params: BlockCopyParams | No
     stages: dict = {}
     stats = {"passes": 0, "hole_passes": 0, "blocks": {int(n): 0 for n in params.sizes}, "hole_blocks": 0,
              "hole_searches": 0, "searches": 0}
+    phase = _greedy_phase if len(params.sizes) == 1 else _pass_phase
+    chosen_costs = phase(canvas, prep, reference, params, ranks, target, stats, stages if trace else None)
+    stats["covered_before_holes"] = float(canvas.covered.mean())
+    if trace:
+        stages["blocks"] = canvas.image.copy()
+    if not canvas.covered.any():
+        # No block pass ran (max_passes=0): seed with the highest-priority pixel's best block.
+        smin = params.sizes[-1]
+        top = np.array([np.unravel_index(int(np.argmax(ranks)), (H, W))], np.int32)
+        src, _ = reference.search(smin, blocks_at(smin, top), target(top), hue(smin, top))
+        canvas.paste(reference, smin, top, src, only_holes=False)
+    _fill_holes(canvas, reference, params, prep, target, stats, stages if trace else None)
+    if trace:
+        stages["final"] = canvas.image.copy()
+    stats["mean_cost"] = float(np.concatenate(chosen_costs).mean()) if chosen_costs else float("nan")
+    return BlockCopyResult(image=canvas.image, source=canvas.source, size_map=canvas.size_map,
+                           stages=stages, stats=stats)
+
+
+def _pass_phase(canvas: _Canvas, prep: PreparedTemplate, reference: ReferenceIndex, params: BlockCopyParams,
+                ranks: np.ndarray, target, stats: dict, stages: dict | None) -> list:
+    """The non-overlapping phase as batched passes (any block sizes): the chosen blocks' costs, per pass."""
+    H, W = prep.shape
+    hue, blocks_at = prep.hue, prep.blocks_at
     sizes = params.sizes  # descending
     smin = sizes[-1]
     # A pixel's match for a size never changes (the template and reference
@@ -737,26 +747,45 @@ def block_copy(template, reference: ReferenceIndex, params: BlockCopyParams | No
                 stats["blocks"][int(n)] += int(g.sum())
         chosen_costs.append(best[keep])
         stats["passes"] += 1
-        if trace and stats["passes"] == 1:
+        if stages is not None and stats["passes"] == 1:
             stages["priority"] = canvas.image.copy()
-    stats["covered_before_holes"] = float(canvas.covered.mean())
-    if trace:
-        stages["blocks"] = canvas.image.copy()
-    if not canvas.covered.any():
-        # No block pass ran (max_passes=0): seed with the highest-priority pixel's best block.
-        top = np.array([np.unravel_index(int(np.argmax(ranks)), (H, W))], np.int32)
-        src, _ = reference.search(smin, blocks_at(smin, top), target(top), hue(smin, top))
-        canvas.paste(reference, smin, top, src, only_holes=False)
-    _fill_holes(canvas, reference, params, blocks_at, target, hue, stats, stages if trace else None)
-    if trace:
-        stages["final"] = canvas.image.copy()
-    stats["mean_cost"] = float(np.concatenate(chosen_costs).mean()) if chosen_costs else float("nan")
-    return BlockCopyResult(image=canvas.image, source=canvas.source, size_map=canvas.size_map,
-                           stages=stages, stats=stats)
+    return chosen_costs
 
 
-def _fill_holes(canvas: _Canvas, ref: ReferenceIndex, params: BlockCopyParams, blocks_at, target, hue, stats,
-                stages) -> None:
+def _greedy_phase(canvas: _Canvas, prep: PreparedTemplate, reference: ReferenceIndex, params: BlockCopyParams,
+                  ranks: np.ndarray, target, stats: dict, stages: dict | None) -> list:
+    """The non-overlapping phase for one block size: the passes' blocks found in one walk, searched at once.
+
+    With a single size every proposal of a pass is placed (proposals are
+    ``n`` apart), so the passes select the greedy maximal set of
+    non-overlapping blocks in rank order, and :func:`.blockcopy_kernels.greedy_rounds`
+    gives each block its pass; ``max_passes`` keeps the first passes' blocks.
+    The output equals :func:`_pass_phase`'s.
+    """
+    (n,) = params.sizes
+    H, W = prep.shape
+    order = np.empty(H * W, np.int64)
+    order[H * W - 1 - ranks.ravel()] = np.arange(H * W)  # highest rank first
+    rounds = greedy_rounds(order, H, W, n - 1)
+    passes = min(int(rounds.max()), params.max_passes)
+    flat = np.flatnonzero((rounds > 0) & (rounds <= passes))
+    if len(flat) == 0:
+        return []
+    ctr = np.stack([flat // W, flat % W], 1).astype(np.int32)
+    src, cost = reference.search(n, prep.blocks_at(n, ctr), target(ctr), prep.hue(n, ctr))
+    stats["searches"] += len(ctr)
+    stats["blocks"][int(n)] += len(ctr)
+    stats["passes"] = passes
+    first = rounds[flat] == 1
+    for part in ((first, ~first) if stages is not None else (slice(None),)):
+        canvas.paste(reference, n, ctr[part], src[part], only_holes=False)
+        if stages is not None and "priority" not in stages:
+            stages["priority"] = canvas.image.copy()
+    return [cost.astype(np.float64)]
+
+
+def _fill_holes(canvas: _Canvas, ref: ReferenceIndex, params: BlockCopyParams, prep: PreparedTemplate, target,
+                stats: dict, stages: dict | None) -> None:
     """Fill the pixels left between blocks with small blocks that overlap the copied ones.
 
     Runs as fronts: in one pass every hole pixel next to a copied pixel
@@ -771,35 +800,26 @@ def _fill_holes(canvas: _Canvas, ref: ReferenceIndex, params: BlockCopyParams, b
     the number of fronts.
     """
     n = params.hole_size
-    offs = np.array([[-1, 0], [1, 0], [0, -1], [0, 1]])
-    cross = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], bool)
-    H, W = canvas.covered.shape
-    Hr, Wr = ref.shape
     if not canvas.covered.any():
         return
+    H, W = canvas.covered.shape
+    everywhere = np.stack(np.indices((H, W)), -1).reshape(-1, 2)
+    spatial, colour = float(ref.params.spatial_weight), float(ref.params.colour_weight)
+    unused = np.zeros((1, 1, 2))
+    goal = target(everywhere).reshape(H, W, 2).astype(np.float64) if spatial > 0 else unused
+    ref_chroma, tgt_chroma = unused, unused
+    if colour > 0:
+        if prep.chroma_means is None:
+            raise ValueError("this reference matches colour (colour_weight > 0): give the target's chroma")
+        ref_chroma, tgt_chroma = ref.chroma[n].astype(np.float64), prep.chroma_means[n].astype(np.float64)
+    block_ok = ref.block_ok[n]
     while not canvas.covered.all():
-        near = maximum_filter(canvas.covered, footprint=cross, mode="constant")
-        ys, xs = np.nonzero(near & ~canvas.covered)
-        ctr = np.stack([ys, xs], 1).astype(np.int32)
-        nb = ctr[:, None, :] + offs[None]                                   # (q, K, 2)
-        inside = (nb[..., 0] >= 0) & (nb[..., 0] < H) & (nb[..., 1] >= 0) & (nb[..., 1] < W)
-        nbc = np.clip(nb, 0, [H - 1, W - 1])
-        ok = inside & canvas.covered[nbc[..., 0], nbc[..., 1]]
-        cand = canvas.source[nbc[..., 0], nbc[..., 1]] - offs[None]
-        if ref.periodic:
-            cand = np.mod(cand, [Hr, Wr])
-        else:
-            inb = (cand[..., 0] >= 0) & (cand[..., 0] < Hr) & (cand[..., 1] >= 0) & (cand[..., 1] < Wr)
-            cc = np.clip(cand, 0, [Hr - 1, Wr - 1])
-            ok &= inb & ref.block_ok[n][cc[..., 0], cc[..., 1]]
-            cand = cc
-        cost = np.where(ok, ref.score(n, blocks_at(n, ctr), target(ctr), cand, hue(n, ctr)), np.inf)
-        j = np.argmin(cost, axis=1)
-        src = cand[np.arange(len(ctr)), j].astype(np.int32)
-        lost = ~np.isfinite(cost[np.arange(len(ctr)), j])
+        ctr, src, lost = hole_front(canvas.covered, canvas.source, prep.padded, prep.pad, ref.gray_pad, ref.pad,
+                                    ref.periodic, block_ok, n, spatial, goal, colour, ref_chroma, tgt_chroma)
         if lost.any():  # no valid continuation (edges of a non-periodic reference): search
             small = min(params.sizes)
-            src[lost], _ = ref.search(small, blocks_at(small, ctr[lost]), target(ctr[lost]), hue(small, ctr[lost]))
+            src[lost], _ = ref.search(small, prep.blocks_at(small, ctr[lost]), target(ctr[lost]),
+                                      prep.hue(small, ctr[lost]))
             stats["hole_searches"] += int(lost.sum())
         canvas.paste(ref, 1, ctr, src, only_holes=True, label=n)
         stats["hole_blocks"] += len(ctr)
