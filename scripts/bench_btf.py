@@ -5,7 +5,8 @@
    with its template given (the paper's 5 s on a Pentium III), median wall
    and CPU time over ``--settings`` (≥ 50) settings of the 5×12×5×12 grid;
    reported beside it, per image: the reference warp + index build and the
-   template rendering.  Target: ≤ 0.1 s.
+   template rendering.  Target: ≤ 0.1 s.  Beside it, the templates' noise
+   against 256 spp and their time, at the default sampling and at others.
 2. Profile: where one image's time goes with ``--refs`` references (``run``'s
    default 3): templates, reference warp + k-d trees, block copy, blend, the rest.
 3. Grid: ``synthesize_btf`` (templates included, one reference) on a random
@@ -125,6 +126,39 @@ def grid_run(samples, truth, out: Path, n: int, workers: int, full: bool, refs: 
             "cpu_per_image": cpu / len(sets), "estimate_idle_s": est_cpu}
 
 
+#: Template sampling compared by :func:`template_noise`: (spp, every n-th sample carries the interreflection).
+TEMPLATE_SAMPLING = ((4, 2), (8, 4), (16, 4))
+
+
+def template_noise(truth, settings) -> dict:
+    """Relative RMS noise and render time of templates at each :data:`TEMPLATE_SAMPLING`.
+
+    The reference is the same template at 256 spp, every sample carrying the
+    interreflection, with its own seed.  The first row is the synthesis'
+    default (``SynthesisOptions.template_spp`` and ``TemplateRenderer``'s
+    ``indirect_every``).
+    """
+    from mitsuba_btf.synthesis.template import TemplateRenderer
+    h, a = truth["height"], truth["albedo"]
+    ref = TemplateRenderer(h, a, True, 256, indirect_every=1)
+    want = [ref.render(s, seed=SEED) for s in settings]
+    rows = {}
+    for spp, every in TEMPLATE_SAMPLING:
+        r = TemplateRenderer(h, a, True, spp, indirect_every=every)
+        r.render(settings[0], seed=1)  # compile outside the timing
+        t = time.perf_counter()
+        got = [r.render(s, seed=SEED + 1 + i) for i, s in enumerate(settings)]
+        dt = (time.perf_counter() - t) / len(settings)
+        err = statistics.median(float(np.sqrt(np.mean((g - w) ** 2)) / np.mean(w)) for g, w in zip(got, want))
+        rows[f"{spp}/{every}"] = {"noise": err, "seconds": dt}
+    base = rows["8/4"]
+    print(f"  templates, median relative RMS noise against 256 spp over {len(settings)} settings  [{load()}]")
+    for k, v in rows.items():
+        print(f"    {k:>5s} spp/indirect every: noise {v['noise']:.3f} ({v['noise'] / base['noise']:.2f}× 8/4), "
+              f"{1e3 * v['seconds']:.0f} ms ({v['seconds'] / base['seconds']:.2f}× 8/4)")
+    return rows
+
+
 #: The stages of one image in :func:`profile_split`: a function of the synthesis, and its label.
 STAGES = (("template.py", "render", "templates (target and relighting)"),
           ("driver.py", "reference", "references: warp + k-d trees"),
@@ -207,6 +241,7 @@ def main() -> int:
         grid = regular_grid(5, 12)
         sets = grid[np.random.default_rng(SEED + 1).choice(len(grid), a.settings, replace=False)]
         per_image(samples, truth, sets, out)
+        template_noise(truth, sets[:8])
     if "profile" in only:
         grid = regular_grid(5, 12)
         sets = grid[np.random.default_rng(SEED + 2).choice(len(grid), a.settings + 1, replace=False)]

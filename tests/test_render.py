@@ -184,3 +184,37 @@ def test_capture_bad_input(tmp_path):
     assert r.returncode == 2 and "h.exr" in r.stderr and not (tmp_path / "y").exists()
     r = run_cli("capture", "plaster", tmp_path / "z", "--conditions", tmp_path / "missing.csv")
     assert r.returncode == 2 and "missing.csv" in r.stderr and not (tmp_path / "z").exists()
+
+
+@pytest.mark.parametrize("spp, strata", [(4, (2, 2)), (8, (2, 4)), (6, (2, 3)), (5, (1, 5))])
+def test_a_pixels_samples_fall_one_in_each_stratum(spp, strata):
+    """The film positions of a pixel's samples are jittered in a kx × ky grid: every stratum holds one
+    sample, and the samples stay inside their pixel."""
+    import drjit as dr
+    if not HeightFieldRenderer(np.zeros((6, 5), np.float32), spp=spp).vectorized:
+        pytest.skip("the wavefront tracer needs a vectorized variant")
+    r = HeightFieldRenderer(np.zeros((6, 5), np.float32), spp=spp)
+    r.sampler.seed(3, 6 * 5 * spp)
+    ray = r._rays(0.0, 0.0, "surface", spp)
+    x, y = (np.asarray(c.numpy()).reshape(6 * 5, spp) for c in (ray.o.x, ray.o.y))
+    col, row = np.arange(30) % 5, np.arange(30) // 5
+    fx, fy = x - col[:, None], (6 - y) - row[:, None]   # offsets inside the pixel, y down
+    assert fx.min() >= 0 and fx.max() < 1 and fy.min() >= 0 and fy.max() < 1
+    kx, ky = strata
+    cell = np.floor(fx * kx).astype(int) * ky + np.floor(fy * ky).astype(int)
+    assert all(sorted(c) == list(range(spp)) for c in cell)
+
+
+def test_one_sample_in_indirect_every_carries_the_interreflection_from_any_lane():
+    """Per pixel exactly spp / indirect_every samples continue the path; which lanes they are changes
+    from pixel to pixel and with the seed, so the interreflection is not gathered from one stratum."""
+    r = HeightFieldRenderer(np.zeros((16, 16), np.float32), spp=4, indirect_every=2)
+    if not r.vectorized:
+        pytest.skip("the wavefront tracer needs a vectorized variant")
+    n = 16 * 16 * 4
+    c0 = np.asarray(r._carries(n, 4, seed=1).numpy()).reshape(256, 4)
+    c1 = np.asarray(r._carries(n, 4, seed=2).numpy()).reshape(256, 4)
+    assert (c0.sum(1) == 2).all() and (c1.sum(1) == 2).all()
+    share = c0.mean(0)
+    assert np.all(np.abs(share - 0.5) < 0.1)       # every lane carries about half the time
+    assert not np.array_equal(c0, c1)

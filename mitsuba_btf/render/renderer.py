@@ -188,9 +188,15 @@ class HeightFieldRenderer:
         import mitsuba as mi
         o0, ex, ey, V = self.ray_frame(view_theta, view_phi, plane)
         n = self.H * self.W * spp
-        texel = dr.arange(mi.UInt32, n) // spp
-        a = mi.Float(texel % self.W) + self.sampler.next_1d()
-        b = mi.Float(self.H) - (mi.Float(texel // self.W) + self.sampler.next_1d())
+        idx = dr.arange(mi.UInt32, n)
+        texel, lane = idx // spp, idx % spp
+        # The pixel's samples are jittered in a kx × ky grid of strata (kx the
+        # largest divisor of spp up to √spp): unbiased, and the footprint's
+        # integral converges faster than with independent positions.
+        kx = max(d for d in range(1, math.isqrt(spp) + 1) if spp % d == 0)
+        ky = spp // kx
+        a = mi.Float(texel % self.W) + (mi.Float(lane % kx) + self.sampler.next_1d()) / kx
+        b = mi.Float(self.H) - (mi.Float(texel // self.W) + (mi.Float(lane // kx) + self.sampler.next_1d()) / ky)
         # Opaque: a new setting changes values, not the kernel.
         o = (dr.opaque(mi.Point3f, o0.tolist()) + dr.opaque(mi.Vector3f, ex.tolist()) * a
              + dr.opaque(mi.Vector3f, ey.tolist()) * b)
@@ -244,7 +250,7 @@ class HeightFieldRenderer:
         self.sampler.seed(dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF), n)
         with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
             ray = self._rays(vt, vp, plane, spp)
-            rgb = self._trace(ray, L, dr.arange(mi.UInt32, n) % spp)
+            rgb = self._trace(ray, L, self._carries(n, spp, seed))
             if channels == "gray":
                 val = mi.luminance(mi.Color3f(rgb))
             elif channels == "rgb":
@@ -280,7 +286,21 @@ class HeightFieldRenderer:
             raise ValueError(f"channels must be 'rgb' or 'gray', got {channels!r}")
         return img
 
-    def _trace(self, ray, L, lane):
+    def _carries(self, n: int, spp: int, seed: int):
+        """Which samples carry the interreflection: one in ``indirect_every`` of each pixel's lanes.
+
+        Which ones is a random phase per pixel and seed: the lanes are jittered
+        in strata (:meth:`_rays`), and a fixed choice would gather the
+        interreflection from the same part of every pixel.
+        """
+        import drjit as dr
+        import mitsuba as mi
+        idx = dr.arange(mi.UInt32, n)
+        phase, _ = mi.sample_tea_32(idx // spp, dr.opaque(mi.UInt32, int(seed) & 0xFFFFFFFF))
+        k = self.indirect_every
+        return (idx % spp + phase % k) % k == 0
+
+    def _trace(self, ray, L, carries):
         """Radiance along ``ray`` under the unit directional light toward ``L``.
 
         The scene's only emitter is a delta light, which BSDF sampling can
@@ -312,7 +332,7 @@ class HeightFieldRenderer:
                     # Stratified splitting: every n-th sample of a pixel carries
                     # the interreflection, weighted by n (unbiased; the
                     # low-frequency indirect light needs fewer samples).
-                    active &= (lane % self.indirect_every) == 0
+                    active &= carries
                     beta *= float(self.indirect_every)
                 bs, w = bsdf.sample(ctx, si, self.sampler.next_1d(active), self.sampler.next_2d(active), active)
                 beta *= mi.Color3f(w)

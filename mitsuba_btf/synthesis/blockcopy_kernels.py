@@ -96,7 +96,8 @@ def paste_blocks(image, covered, source, size_map, colour_pad, pad: int, dst, sr
                 if c < 0 or c >= W or (only_holes and covered[r, c]):
                     continue
                 sr, sc = src[i, 0] + a, src[i, 1] + b
-                image[r, c, :] = colour_pad[sr + pad, sc + pad, :]
+                for ch in range(image.shape[2]):
+                    image[r, c, ch] = colour_pad[sr + pad, sc + pad, ch]
                 source[r, c, 0] = sr % Hr
                 source[r, c, 1] = sc % Wr
                 size_map[r, c] = label

@@ -213,8 +213,9 @@ class SynthesisOptions:
         matte surface.  True: the same, and an error where it cannot be
         fitted.  A dict or :class:`.gloss.GlossLobe`: that lobe.
         None/False: Lambertian templates (the paper's).
-    template_spp : int, default 8
-        Samples per pixel of the templates (>= 1).
+    template_spp : int, default 4
+        Samples per pixel of the templates (>= 1); every second one carries
+        the interreflection (:class:`.template.TemplateRenderer`).
     block : BlockCopyParams, dict or None, default None
         Block-copy tuning (:class:`.blockcopy.BlockCopyParams`).  A dict (or
         None) that leaves ``colour_weight`` out gets
@@ -255,7 +256,7 @@ class SynthesisOptions:
     part_level: str = DEFAULT_PART_LEVEL
     template_albedo: bool | None = None
     template_gloss: object = "auto"
-    template_spp: int = 8
+    template_spp: int = 4
     block: object = None
     registered: bool = False
     periodic: bool | None = None

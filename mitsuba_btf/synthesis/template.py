@@ -65,6 +65,12 @@ class TemplateRenderer:
         Recovered/synthesized albedo in the template instead of a constant.
     spp : int
         Samples per pixel.
+    indirect_every : int
+        Every n-th sample of a pixel carries the interreflection (weighted by
+        n).  A template's noise is mostly its interreflection's: with the
+        default 2 and the synthesis' 4 spp it is within about 10 % of the
+        noise of 8 spp with 4, in about two thirds of the time
+        (``scripts/bench_btf.py --only image``).
     max_theta_deg : float
         Largest view/light polar angle the periodic border must cover.
     bsdf : dict, optional
@@ -83,6 +89,7 @@ class TemplateRenderer:
 
     def __init__(self, height: np.ndarray, albedo: np.ndarray | None = None, use_albedo: bool = False,
                  spp: int = 16, max_theta_deg: float = 81.0, bsdf: dict | None = None,
+                 indirect_every: int = 2,
                  albedo_key: str = "reflectance", albedo_scale: float = 1.0, extend: str = "wrap",
                  normals: np.ndarray | None = None):
         from ..render import HeightFieldRenderer
@@ -98,6 +105,7 @@ class TemplateRenderer:
         self.renderer = HeightFieldRenderer(h, albedo=np.clip(a * float(albedo_scale), 0.0, 1.0),
                                             bsdf=bsdf or {"type": "diffuse"}, albedo_key=albedo_key,
                                             spp=self.spp, max_theta_deg=max_theta_deg, extend=extend,
+                                            indirect_every=indirect_every,
                                             normals=normals)
 
     def render(self, setting, seed: int = 0) -> np.ndarray:
