@@ -1065,35 +1065,62 @@ def test_backend_tables_and_reads_in_both_kinds_of_variant():
 
 
 def test_registration_skips_spectral_and_polarized_variants_and_loads_the_variant_class(monkeypatch, textured_btf):
-    """``btf`` is registered for RGB and mono variants only, with a factory that builds the active
-    variant's class; ``btf_class`` gives the imported module's class for the variant it was imported
-    under, one class per variant, the same one on every call."""
+    """``btf`` and ``clamp`` are registered for RGB and mono variants only, with factories that build
+    the active variant's classes; ``btf_class`` gives the imported module's class for the variant it
+    was imported under, one class per variant, the same one on every call."""
     import mitsuba_btf.plugin as P
-    from mitsuba_btf.plugin import btf_bsdf
+    from mitsuba_btf.plugin import btf_bsdf, clamp
     calls = []
     monkeypatch.setattr(mi, "register_bsdf", lambda name, factory: calls.append((name, factory)))
+    monkeypatch.setattr(mi, "register_integrator", lambda name, factory: calls.append((name, factory)))
     for v in ("scalar_spectral", "llvm_ad_spectral", "scalar_rgb_polarized", "scalar_spectral_polarized"):
         P._register(v)
     assert calls == []
     monkeypatch.setattr(P, "_classes", {})
     P._register(mi.variant())
-    assert [c[0] for c in calls] == ["btf"]
+    assert [c[0] for c in calls] == ["btf", "clamp"]
     props = mi.Properties("btf")
     props["filename"] = str(textured_btf)
     obj = calls[0][1](props)
     assert type(obj) is btf_bsdf.BTFBSDF and isinstance(obj, mi.BSDF)
     first = mi.variant()
-    assert btf_bsdf.VARIANT == first and P.btf_class() is btf_bsdf.BTFBSDF and P._classes == {first: btf_bsdf.BTFBSDF}
+    assert btf_bsdf.VARIANT == first and P.btf_class() is btf_bsdf.BTFBSDF
+    assert P.clamp_class() is clamp.ClampIntegrator
+    assert set(P._classes) == {(btf_bsdf.__name__, "BTFBSDF", first), (clamp.__name__, "ClampIntegrator", first)}
     try:
         mb.set_variant("scalar_rgb")
         other = P.btf_class()
         assert other is not btf_bsdf.BTFBSDF and P.btf_class() is other
         # Derived from the scalar variant's BSDF, which the class of the first variant is not.
         assert issubclass(other, mi.BSDF) and not issubclass(btf_bsdf.BTFBSDF, mi.BSDF)
-        assert set(P._classes) == {first, "scalar_rgb"}
+        assert issubclass(P.clamp_class(), mi.SamplingIntegrator)
+        assert {k[2] for k in P._classes} == {first, "scalar_rgb"}
     finally:
         mb.set_variant(first)
     assert P.btf_class() is btf_bsdf.BTFBSDF
+
+
+def test_clamp_integrator_caps_each_samples_luminance_and_keeps_the_rest():
+    """A bright constant sky seen directly is clamped to ``max_value`` (its colour kept); a dim one is
+    the nested integrator's image exactly; a clamp without a nested integrator or with a bad value is
+    refused by name."""
+    def scene(radiance, integrator):
+        return mi.load_dict({"type": "scene", "integrator": integrator,
+                             "sky": {"type": "constant", "radiance": {"type": "rgb", "value": radiance}},
+                             "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 8, "height": 6},
+                                        "sampler": {"type": "independent", "sample_count": 4}}})
+    path = {"type": "path", "max_depth": 3}
+    bright = np.array(mi.render(scene([9.0, 3.0, 6.0], {"type": "clamp", "max_value": 2.0, "inner": path})))
+    lum = 0.212671 * 9 + 0.715160 * 3 + 0.072169 * 6  # Mitsuba's luminance weights
+    np.testing.assert_allclose(bright[..., :3], np.broadcast_to(np.array([9.0, 3.0, 6.0]) * 2.0 / lum, (6, 8, 3)),
+                               rtol=1e-5)
+    dim = np.array(mi.render(scene([0.5, 0.4, 0.3], {"type": "clamp", "max_value": 2.0, "inner": path}), seed=3))
+    plain = np.array(mi.render(scene([0.5, 0.4, 0.3], path), seed=3))
+    np.testing.assert_allclose(dim, plain, rtol=1e-6)
+    with pytest.raises(Exception, match="needs exactly one nested sampling integrator"):
+        scene([1, 1, 1], {"type": "clamp"})
+    with pytest.raises(Exception, match="max_value must be > 0"):
+        scene([1, 1, 1], {"type": "clamp", "max_value": 0.0, "inner": path})
 
 
 def test_bsdf_flags_one_diffuse_front_side_spatially_varying_component(textured_btf):

@@ -81,7 +81,7 @@ def test_import_keeps_the_variant_the_user_set_and_registers_the_plugin_for_it()
     code = ("import mitsuba as mi; mi.set_variant('scalar_rgb'); import mitsuba_btf; "
             "assert mi.variant() == 'scalar_rgb', mi.variant(); "
             "from mitsuba_btf.plugin import btf_class; import mitsuba_btf.plugin as p; "
-            "assert 'scalar_rgb' in p._classes, p._classes; print('kept')")
+            "assert {k[2] for k in p._classes} == {'scalar_rgb'}, p._classes; print('kept')")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0 and "kept" in r.stdout, r.stderr[-2000:]
 
@@ -89,7 +89,7 @@ def test_import_keeps_the_variant_the_user_set_and_registers_the_plugin_for_it()
 def test_a_spectral_variant_set_before_import_is_kept_with_one_warning_and_refused_by_set_variant():
     code = ("import mitsuba as mi; mi.set_variant('scalar_spectral'); import mitsuba_btf; "
             "assert mi.variant() == 'scalar_spectral', mi.variant(); import mitsuba_btf.plugin as p; "
-            "assert not any('spectral' in v for v in p._classes), p._classes\n"
+            "assert not any('spectral' in k[2] for k in p._classes), p._classes\n"
             "try:\n    mitsuba_btf.set_variant('scalar_spectral')\nexcept ValueError as e:\n    print('refused', e)\n"
             "assert mi.variant() == 'scalar_spectral'; print('kept')")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)

@@ -2,7 +2,14 @@
      (BTF materials) and fig10_diffuse.xml (diffuse + bitmap materials, the baseline).
      Expects the BSDFs torus_mat, vase_mat and cylinder_mat to be defined by the includer. -->
 <scene version="3.0.0">
-    <integrator type="path"><integer name="max_depth" value="5"/></integrator>
+    <!-- Each camera sample's luminance is clamped (mitsuba-btf's clamp integrator): light that
+         reaches the floor and the walls through the glass or off the gold is found only by rare
+         BSDF-sampled paths, the isolated bright pixels a denoiser keeps.  -D clamp=1e9 turns it off. -->
+    <default name="clamp" value="4"/>
+    <integrator type="clamp">
+        <float name="max_value" value="$clamp"/>
+        <integrator type="path"><integer name="max_depth" value="5"/></integrator>
+    </integrator>
 
     <sensor type="perspective">
         <float name="fov" value="42"/>
