@@ -24,12 +24,13 @@ Usage::
 
     .venv/bin/python scripts/bench_btf.py [--out bench_btf_out] [--size 256] [--settings 50]
         [--grid-sample 60] [--workers 2] [--full] [--material pebbles] [--refs 3]
-        [--only image,profile,grid,figures]
+        [--only image,profile,grid,figures] [--json docs/data/bench_btf.json]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
 import sys
@@ -225,6 +226,7 @@ def main() -> int:
     ap.add_argument("--material", default="pebbles")
     ap.add_argument("--refs", type=int, default=3, help="references per image of the profile and the grid (run's default: 3)")
     ap.add_argument("--only", default="image,profile,grid,figures")
+    ap.add_argument("--json", type=Path, help="also write the figures here (e.g. docs/data/bench_btf.json)")
     a = ap.parse_args()
     out = Path(a.out)
     (out / "work").mkdir(parents=True, exist_ok=True)
@@ -237,19 +239,25 @@ def main() -> int:
     truth = load_truth(cap)
     print(f"== BTF synthesis speed: {a.material}, {a.size}², sample set = 205 CUReT conditions [{load()}] ==")
     only = set(a.only.split(","))
+    res = {"material": a.material, "size": a.size, "cpus": os.cpu_count(), "load_average_before": os.getloadavg()[0]}
     if "image" in only:
         grid = regular_grid(5, 12)
         sets = grid[np.random.default_rng(SEED + 1).choice(len(grid), a.settings, replace=False)]
-        per_image(samples, truth, sets, out)
-        template_noise(truth, sets[:8])
+        res["image"] = per_image(samples, truth, sets, out)
+        res["templates"] = template_noise(truth, sets[:8])
     if "profile" in only:
         grid = regular_grid(5, 12)
         sets = grid[np.random.default_rng(SEED + 2).choice(len(grid), a.settings + 1, replace=False)]
-        profile_split(samples, truth, sets, a.refs)
+        res["profile"] = profile_split(samples, truth, sets, a.refs)
     if "grid" in only:
-        grid_run(samples, truth, out, a.grid_sample, a.workers, a.full, a.refs)
+        res["grid"] = {**grid_run(samples, truth, out, a.grid_sample, a.workers, a.full, a.refs),
+                       "full": bool(a.full), "workers": a.workers, "refs": a.refs, "target_min": TARGET_MIN}
     if "figures" in only:
         fig8(samples, truth, out)
+    res["load_average_after"] = os.getloadavg()[0]
+    if a.json:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        a.json.write_text(json.dumps(res, indent=1))
     print(f"figures in {out}/")
     return 0
 

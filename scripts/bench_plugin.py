@@ -14,10 +14,16 @@ The two figures answer different questions.  A user who renders one image per pr
 a loaded scene (an animation, an optimization, ``scripts/bench_load.py --render``, which renders
 every scene in one process after a first compiling render) pays the warm time.
 
+Modes: ``diffuse + bitmap`` (the baseline), ``btf`` with ``eq8`` (the M nearest stored
+settings blended, bilinear texels), ``btf`` stochastic (one image and one texel drawn by their
+weights) and ``btf`` texel reads (one stored image, nearest texel: the floor of any lookup).
+Targets: ``eq8`` ≤ 2.0× and stochastic ≤ 1.3× the baseline.
+
 The BTF is ``scripts/bench_load.py``'s UBO-density one (81 × 81 = 6561 settings, packed), made
 in ``--out`` if missing.
 
     .venv/bin/python scripts/bench_plugin.py [--out /tmp/bench_load] [--size 64] [--rounds 5]
+        [--json docs/data/bench_plugin.json]
 """
 
 from __future__ import annotations
@@ -39,11 +45,12 @@ import mitsuba_btf, mitsuba as mi
 from bench_load import _sphere
 from mitsuba_btf.io.btf import BTF
 path, mode = sys.argv[1], sys.argv[2]
+MODE_PARAMS = json.loads(sys.argv[3])
 if mode == "diffuse + bitmap":
     img = np.asarray(BTF.open(path).image_at(0), np.float32)
     bsdf = {"type": "diffuse", "reflectance": {"type": "bitmap", "bitmap": mi.Bitmap(img), "raw": True}}
 else:
-    bsdf = {"type": "btf", "filename": path, "interpolation": "eq8", **({"stochastic": True} if mode == "btf stochastic" else {})}
+    bsdf = {"type": "btf", "filename": path, **MODE_PARAMS[mode]}
 scene = mi.load_dict(_sphere(bsdf))
 out = {"variant": mi.variant()}
 for k, seed in (("cold_s", 1), ("warm_s", 2)):
@@ -52,13 +59,21 @@ for k, seed in (("cold_s", 1), ("warm_s", 2)):
     out[k] = time.perf_counter() - t
 print(json.dumps(out))
 """
-MODES = ("diffuse + bitmap", "btf eq8 + bilinear", "btf stochastic")
+#: The ``btf`` parameters of each mode; ``diffuse + bitmap`` is the baseline, ``btf texel reads`` the
+#: plugin's floor (one stored image, one texel: the lookup's cost without the blend).
+MODE_PARAMS = {"btf eq8 + bilinear": {"interpolation": "eq8"},
+               "btf stochastic": {"interpolation": "eq8", "stochastic": True},
+               "btf texel reads": {"interpolation": "nearest", "filter": "nearest"}}
+MODES = ("diffuse + bitmap", *MODE_PARAMS)
+#: Render time ÷ diffuse + bitmap the plugin aims at, per mode.
+TARGETS = {"btf eq8 + bilinear": 2.0, "btf stochastic": 1.3}
 
 
 def child(path: Path, mode: str) -> dict:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parent),
                                                         os.environ.get("PYTHONPATH", "")])}
-    r = subprocess.run([sys.executable, "-c", CHILD, str(path), mode], capture_output=True, text=True, check=True,
+    r = subprocess.run([sys.executable, "-c", CHILD, str(path), mode, json.dumps(MODE_PARAMS)], capture_output=True,
+                       text=True, check=True,
                        env=env)
     return json.loads(r.stdout.strip().splitlines()[-1])
 
@@ -100,8 +115,14 @@ def main(argv=None) -> int:
           f"render pair, median of {a.rounds} interleaved rounds; load average {load_before[0]:.2f} -> "
           f"{load_after[0]:.2f} ({os.cpu_count()} cores)")
     for m, v in res["modes"].items():
-        print(f"  {m}: cold {v['cold_s']:.3f} s ({v['cold_s'] / base['cold_s']:.2f} x), warm {v['warm_s']:.3f} s "
-              f"({v['warm_s'] / base['warm_s']:.2f} x diffuse + bitmap)")
+        v["cold_ratio"], v["warm_ratio"] = v["cold_s"] / base["cold_s"], v["warm_s"] / base["warm_s"]
+        goal = TARGETS.get(m)
+        verdict = "" if goal is None else (f"; target <= {goal:.1f} x: cold {'PASS' if v['cold_ratio'] <= goal else 'FAIL'}, "
+                                           f"warm {'PASS' if v['warm_ratio'] <= goal else 'FAIL'}")
+        if goal is not None:
+            v["target"] = goal
+        print(f"  {m}: cold {v['cold_s']:.3f} s ({v['cold_ratio']:.2f} x), warm {v['warm_s']:.3f} s "
+              f"({v['warm_ratio']:.2f} x diffuse + bitmap){verdict}")
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)
         a.json.write_text(json.dumps(res, indent=1))

@@ -7,6 +7,8 @@ Sources (each written by the command named in the page):
 ``docs/data/scene.json``   ``scripts/eval_scene.py --json docs/data/scene.json``
 ``docs/data/grid.json``    ``scripts/eval_grid.py --json docs/data/grid.json``
 ``docs/data/photos.json``  ``scripts/eval_photos.py --out OUT --json docs/data/photos.json``
+``docs/data/bench_btf.json``  ``scripts/bench_btf.py --only image,grid --full --json docs/data/bench_btf.json``
+``docs/data/bench_plugin.json``  ``scripts/bench_plugin.py --json docs/data/bench_plugin.json``
 ``docs/data/mutation.json``  the newest figure of each mutation scope
                            (``scripts/mutation.sh``; the record is ``docs/mutation.md``)
 =========================  ===================================================
@@ -98,7 +100,59 @@ def mutation_section(doc: dict) -> list[str]:
     return out + [""]
 
 
+def _verdict(value: float, target: float, unit: str) -> str:
+    return f"target <= {target:g} {unit}: {'met' if value <= target else 'MISSED'}"
+
+
+def bench_btf_section(doc: dict) -> list[str]:
+    out = ["## Speed: BTF synthesis", "",
+           f"Command: `.venv/bin/python scripts/bench_btf.py --only image,grid --full --json docs/data/bench_btf.json` "
+           f"({doc['material']}, {doc['size']}², the 205 CUReT conditions as samples, {doc['cpus']} CPUs, load average "
+           f"{doc['load_average_before']:.1f} before and {doc['load_average_after']:.1f} after).", ""]
+    im = doc.get("image")
+    if im:
+        out += [f"- One image, block copy and hole filling from one reference, template given: median "
+                f"{im['block_copy_wall']:.3f} s wall, {im['block_copy_cpu']:.3f} s CPU over {im['n']} settings "
+                f"({_verdict(im['block_copy_wall'], 0.1, 's')}); per image also the reference's warp and index "
+                f"{im['reference_prep_wall']:.3f} s and the template {im['template_wall']:.3f} s."]
+    tp = doc.get("templates")
+    if tp:
+        base = tp["8/4"]
+        out += ["- Templates, median relative RMS noise against 256 spp and render time (spp / every n-th sample "
+                "carries the interreflection; the first is the default): " + "; ".join(
+                    f"{k}: {v['noise']:.3f} ({v['noise'] / base['noise']:.2f}×), {1e3 * v['seconds']:.0f} ms "
+                    f"({v['seconds'] / base['seconds']:.2f}×)" for k, v in tp.items()) + "."]
+    g = doc.get("grid")
+    if g:
+        what = ("the full grid measured" if g["full"] else
+                f"extrapolated from {g['settings']} settings (not a full run)")
+        minutes = (g["total_s"] if g["full"] else g["estimate_s"]) / 60
+        out += [f"- The 5×12×5×12 grid (3600 settings) at {doc['size']}², {g['refs']} references an image, "
+                f"{g['workers']} workers: {minutes:.1f} min, {what} ({_verdict(minutes, g['target_min'], 'min')}); "
+                f"{g['cpu_per_image']:.3f} CPU-s an image, start-up included."]
+    return out + [""]
+
+
+def bench_plugin_section(doc: dict) -> list[str]:
+    base = doc["modes"]["diffuse + bitmap"]
+    out = ["## Speed: the plugin in fresh processes", "",
+           f"Command: `.venv/bin/python scripts/bench_plugin.py --json docs/data/bench_plugin.json` (a sphere, 256², "
+           f"16 spp, `{doc['variant']}`, a {doc['settings']}-setting BTF of {doc['size']}², each render pair in a "
+           f"fresh process, medians of {doc['rounds']} interleaved rounds, load average {doc['load_average'][0]:.2f} "
+           f"before and {doc['load_average'][1]:.2f} after). *Cold*: the process's first render (what "
+           "`mitsuba-btf render` pays); *warm*: the same scene again.", "",
+           "| mode | cold s | cold ÷ diffuse | warm s | warm ÷ diffuse | target |", "| --- | --- | --- | --- | --- | --- |"]
+    for m, v in doc["modes"].items():
+        cr, wr = v["cold_s"] / base["cold_s"], v["warm_s"] / base["warm_s"]
+        goal = v.get("target")
+        verdict = "" if goal is None else (f"<= {goal:g}: cold {'met' if cr <= goal else 'MISSED'}, "
+                                           f"warm {'met' if wr <= goal else 'MISSED'}")
+        out.append(f"| {m} | {v['cold_s']:.3f} | {cr:.2f} | {v['warm_s']:.3f} | {wr:.2f} | {verdict} |")
+    return out + [""]
+
+
 SECTIONS = (("scene.json", scene_section), ("grid.json", grid_section), ("photos.json", photos_section),
+            ("bench_btf.json", bench_btf_section), ("bench_plugin.json", bench_plugin_section),
             ("mutation.json", mutation_section))
 
 

@@ -69,3 +69,30 @@ def test_a_missing_source_is_named_and_bad_input_refused(tmp_path, capsys):
     assert "unreadable results" in capsys.readouterr().err
     assert not (tmp_path / "e.md").exists()
     assert write_evaluation.main(["--data", str(tmp_path / "nope")]) == 2
+
+
+def test_the_speed_sections_show_the_benchmarks_figures_and_their_verdicts(tmp_path):
+    data = tmp_path / "data"
+    data.mkdir()
+    btf = {"material": "pebbles", "size": 256, "cpus": 2, "load_average_before": 0.4, "load_average_after": 1.9,
+           "image": {"block_copy_wall": 0.039, "block_copy_cpu": 0.043, "reference_prep_wall": 0.017,
+                     "template_wall": 0.061, "n": 30},
+           "templates": {"4/2": {"noise": 0.11, "seconds": 0.058}, "8/4": {"noise": 0.1, "seconds": 0.091}},
+           "grid": {"settings": 3600, "total_s": 330.0, "estimate_s": 1.0, "cpu_per_image": 0.181, "full": True,
+                    "workers": 2, "refs": 3, "target_min": 4}}
+    plugin = {"rounds": 5, "settings": 6561, "size": 64, "variant": "llvm_ad_rgb", "load_average": [0.3, 0.8],
+              "modes": {"diffuse + bitmap": {"cold_s": 1.0, "warm_s": 0.2},
+                        "btf eq8 + bilinear": {"cold_s": 2.5, "warm_s": 0.39, "target": 2.0},
+                        "btf stochastic": {"cold_s": 1.2, "warm_s": 0.3, "target": 1.3}}}
+    (data / "bench_btf.json").write_text(json.dumps(btf))
+    (data / "bench_plugin.json").write_text(json.dumps(plugin))
+    page = write_evaluation.render_page(data)
+    assert "median 0.039 s wall, 0.043 s CPU over 30 settings (target <= 0.1 s: met)" in page
+    assert "4/2: 0.110 (1.10×), 58 ms (0.64×)" in page
+    assert "5.5 min, the full grid measured (target <= 4 min: MISSED)" in page
+    assert "| btf eq8 + bilinear | 2.500 | 2.50 | 0.390 | 1.95 | <= 2: cold MISSED, warm met |" in page
+    assert "| btf stochastic | 1.200 | 1.20 | 0.300 | 1.50 | <= 1.3: cold met, warm MISSED |" in page
+    btf["grid"].update(full=False, settings=60, estimate_s=210.0)
+    (data / "bench_btf.json").write_text(json.dumps(btf))
+    page = write_evaluation.render_page(data)
+    assert "3.5 min, extrapolated from 60 settings (not a full run) (target <= 4 min: met)" in page
