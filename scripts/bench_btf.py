@@ -46,7 +46,8 @@ from mitsuba_btf.render.capture import capture, load_truth
 from mitsuba_btf.synthesis import synthesize_btf
 from mitsuba_btf.synthesis.blockcopy import ReferenceIndex, block_copy
 from mitsuba_btf.report.plates import lights_plate, stages_figure
-from mitsuba_btf.synthesis.driver import SynthesisConfig, Synthesizer
+from mitsuba_btf.synthesis.config import SynthesisConfig
+from mitsuba_btf.synthesis.synthesizer import Synthesizer
 from mitsuba_btf.synthesis.reference import warp_reference
 
 SEED = 2001

@@ -82,7 +82,8 @@ from mitsuba_btf.synthesis import synthesize_btf
 from mitsuba_btf.synthesis.baselines import nearest_sample, quilt, sample_blend
 from mitsuba_btf.report.plates import lights_plate, stages_figure
 from mitsuba_btf.synthesis.blockcopy import BlockCopyParams
-from mitsuba_btf.synthesis.driver import SynthesisConfig, Synthesizer
+from mitsuba_btf.synthesis.config import SynthesisConfig
+from mitsuba_btf.synthesis.synthesizer import Synthesizer
 
 #: Block-copy tuning of every run (``--block``); the defaults when empty.
 BLOCK: dict = {}

@@ -12,7 +12,8 @@ from mitsuba_btf.io.samples import load_sample_set, write_sample_set
 from mitsuba_btf.render.heightfield import heightfield_arrays
 from mitsuba_btf.render.renderer import HeightFieldRenderer
 from mitsuba_btf.synthesis import SynthesisOptions, synthesize_btf
-from mitsuba_btf.synthesis.driver import SynthesisConfig, Synthesizer
+from mitsuba_btf.synthesis.config import SynthesisConfig
+from mitsuba_btf.synthesis.synthesizer import Synthesizer
 from mitsuba_btf.synthesis.template import sink_outside
 
 N = 40

@@ -666,7 +666,7 @@ def test_coherent_relighting_moves_the_light_and_is_exact_at_a_sample_setting(ca
 def test_blockcopy_relighting_gain_brings_the_target_brightness(capture_set, tmp_path):
     from mitsuba_btf.io.images import read_image
     from mitsuba_btf.render.capture import capture, material_with
-    from mitsuba_btf.synthesis.driver import relight_gain
+    from mitsuba_btf.synthesis.gains import relight_gain
     s, h = _samples_and_height(capture_set)
     alb = read_image(capture_set / "truth" / "albedo.exr")
     j = int(np.argmin(s.settings[:, 2]))
@@ -685,7 +685,8 @@ def test_blockcopy_relighting_gain_brings_the_target_brightness(capture_set, tmp
 
 
 def test_calibration_moves_each_copy_to_the_template_brightness(capture_set, tmp_path):
-    from mitsuba_btf.synthesis.driver import Synthesizer, calibrated_gain
+    from mitsuba_btf.synthesis.synthesizer import Synthesizer
+    from mitsuba_btf.synthesis.gains import calibrated_gain
     s, h = _samples_and_height(capture_set)
     # Templates of constant albedo 0.5 against plaster's 0.82: the samples are ~1.6x brighter than
     # the templates say, so calibration 1 must darken every copy by the templates' T_s / I_s.
@@ -726,7 +727,8 @@ def test_calibration_moves_each_copy_to_the_template_brightness(capture_set, tmp
 
 
 def test_part_level_sample_gives_each_copy_its_sample_level_and_gain_max_bounds_it(capture_set, tmp_path):
-    from mitsuba_btf.synthesis.driver import Synthesizer, calibrated_gain, relight_gain
+    from mitsuba_btf.synthesis.synthesizer import Synthesizer
+    from mitsuba_btf.synthesis.gains import calibrated_gain, relight_gain
     s, h = _samples_and_height(capture_set)
     kw = dict(refs=1, template_albedo=False, progress=False, block=SMALL.as_dict(), periodic=True, template_gloss=None,
               calibration=0.0)
@@ -773,7 +775,7 @@ def test_part_level_sample_gives_each_copy_its_sample_level_and_gain_max_bounds_
 
 def _cfg_of(s, h, tset, btf):
     """The synthesis configuration a BTF of these arguments was made with (its stored parameters)."""
-    from mitsuba_btf.synthesis.driver import SynthesisConfig
+    from mitsuba_btf.synthesis.config import SynthesisConfig
     p = btf.meta["params"]
     return SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=tset, refs=p["refs"],
                            template_albedo=p["template_albedo"], block=BlockCopyParams(**p["block"]),
@@ -809,7 +811,7 @@ def test_coherent_coordinate_frames_and_bad_maps(capture_set, tmp_path):
 
 def test_a_stored_configuration_is_read_back_exactly_and_checked_against_its_inputs():
     """The report replays Fig. 5 from the BTF's stored parameters, never from defaults."""
-    from mitsuba_btf.synthesis.driver import SynthesisConfig
+    from mitsuba_btf.synthesis.config import SynthesisConfig
     rng = np.random.default_rng(1)
     h = rng.random((16, 16)).astype(np.float32)
     a = rng.random((16, 16, 3)).astype(np.float32)
@@ -836,7 +838,7 @@ def test_a_stored_configuration_is_read_back_exactly_and_checked_against_its_inp
     with pytest.raises(ValueError, match="^coords differs"):
         SynthesisConfig.from_description(d, "x", h, a, cfg.settings, None)
     # A header written before the later options existed reads with the values its images were made with.
-    from mitsuba_btf.synthesis.driver import LEGACY_GAIN_MAX, LEGACY_PART_LEVEL
+    from mitsuba_btf.synthesis.config import LEGACY_GAIN_MAX, LEGACY_PART_LEVEL
     old = {k: v for k, v in d.items()
            if k not in ("coherence", "calibration", "calibration_level", "gain_max", "part_level", "template_lobe")}
     legacy = SynthesisConfig.from_description(old, "x", h, a, cfg.settings, c)
@@ -989,7 +991,7 @@ def test_position_features_measure_distance_and_wrap_on_periodic_references():
 
 
 def test_relight_and_calibrated_gains_at_their_bounds():
-    from mitsuba_btf.synthesis.driver import calibrated_gain, relight_gain
+    from mitsuba_btf.synthesis.gains import calibrated_gain, relight_gain
     assert relight_gain(0.01, 1.0) == pytest.approx(0.25)  # clipped below at 1 / limit
     assert relight_gain(0.01, 1.0, limit=16.0) == pytest.approx(1 / 16)
     assert relight_gain(0.3, 1.0, limit=16.0) == pytest.approx(0.3)
@@ -1004,7 +1006,7 @@ def test_relight_and_calibrated_gains_at_their_bounds():
 
 def test_source_map_refusals_name_the_map_and_read_the_recovery_crop(tmp_path):
     import json
-    from mitsuba_btf.synthesis.driver import _source_map
+    from mitsuba_btf.synthesis.config import _source_map
     from mitsuba_btf.io.images import write_image
 
     class Samples:  # what _source_map reads of a sample set: the images' shape
@@ -1036,7 +1038,8 @@ def test_source_map_refusals_name_the_map_and_read_the_recovery_crop(tmp_path):
 def test_synthesizer_sample_statistics_and_surface_images(capture_set):
     """The synthesizer's per-sample figures, each against its definition."""
     from dataclasses import replace
-    from mitsuba_btf.synthesis.driver import LEVEL_SAMPLES, Synthesizer, SynthesisConfig
+    from mitsuba_btf.synthesis.synthesizer import LEVEL_SAMPLES, Synthesizer
+    from mitsuba_btf.synthesis.config import SynthesisConfig
     s, h = _samples_and_height(capture_set)
     cfg = SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=s.settings[:2], refs=1,
                           template_albedo=False, block=SMALL, periodic=True, calibration=1.0,
@@ -1065,7 +1068,8 @@ def test_synthesizer_sample_statistics_and_surface_images(capture_set):
 
 def test_only_unrotated_surface_references_of_a_coherent_block_copy_are_anchored(capture_set):
     from dataclasses import replace
-    from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
+    from mitsuba_btf.synthesis.synthesizer import Synthesizer
+    from mitsuba_btf.synthesis.config import SynthesisConfig
     from mitsuba_btf.synthesis.reference import ReferenceChoice
     s, h = _samples_and_height(capture_set)
     coords = np.zeros(h.shape + (2,), np.float32)
@@ -1084,7 +1088,8 @@ def test_only_unrotated_surface_references_of_a_coherent_block_copy_are_anchored
 def _reference_case(capture_set, **options):
     """``(samples, cfg, synthesizer, target, choice)``: a synthesizer of one setting keeping two
     references, a target near sample 3, and sample 5 turned by 40° and reflected."""
-    from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
+    from mitsuba_btf.synthesis.synthesizer import Synthesizer
+    from mitsuba_btf.synthesis.config import SynthesisConfig
     from mitsuba_btf.synthesis.reference import ReferenceChoice
     s, h = _samples_and_height(capture_set)
     cfg = SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=s.settings[:1], refs=1,
@@ -1095,7 +1100,8 @@ def _reference_case(capture_set, **options):
 
 def test_synthesizer_reference_is_the_warped_sample_with_its_own_params_and_cache(capture_set):
     from dataclasses import replace
-    from mitsuba_btf.synthesis.driver import REGISTERED_SPATIAL_WEIGHT, Synthesizer
+    from mitsuba_btf.synthesis.config import REGISTERED_SPATIAL_WEIGHT
+    from mitsuba_btf.synthesis.synthesizer import Synthesizer
     from mitsuba_btf.synthesis.reference import ReferenceChoice
     s, cfg, syn, t, turned = _reference_case(capture_set, registered=True)
     h = cfg.height
@@ -1126,7 +1132,8 @@ def test_synthesizer_on_a_sample_grid_takes_quadrilinear_nodes_and_folds_irradia
     """On samples forming a regular grid, ``interpolation="quadrilinear"`` blends the grid's nodes; the
     coherent method under ``irradiance`` scales each sample by cos θ_l(target) / cos θ_l(sample)."""
     from mitsuba_btf.io.samples import SampleSet
-    from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
+    from mitsuba_btf.synthesis.synthesizer import Synthesizer
+    from mitsuba_btf.synthesis.config import SynthesisConfig
     grid = regular_grid(2, 4)
     rng = np.random.default_rng(3)
     imgs = {i: rng.uniform(0.1, 1.0, (12, 12, 3)).astype(np.float32) for i in range(len(grid))}
@@ -1156,7 +1163,8 @@ def test_synthesizer_on_a_sample_grid_takes_quadrilinear_nodes_and_folds_irradia
 
 
 def test_synthesizer_reference_cache_keys_round_at_1e9_and_evict_the_least_recently_used(capture_set):
-    from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
+    from mitsuba_btf.synthesis.synthesizer import Synthesizer
+    from mitsuba_btf.synthesis.config import SynthesisConfig
     from mitsuba_btf.synthesis.reference import ReferenceChoice
     s, cfg, syn, t, turned = _reference_case(capture_set, irradiance=True)
     a = syn.reference(turned, t)
@@ -1200,12 +1208,12 @@ def test_radiometry_sentence_says_how_pixels_were_made_and_their_convention():
 
 
 def test_template_lobe_is_fitted_only_where_templates_can_carry_it(capture_set, monkeypatch):
-    from mitsuba_btf.synthesis import driver
+    from mitsuba_btf.synthesis import config
     from mitsuba_btf.synthesis.gloss import GlossLobe
     s = load_sample_set(capture_set)
     lobe = GlossLobe(alpha=0.2, specular=0.05, diffuse_scale=0.9, gain=1.1)
-    monkeypatch.setattr(driver, "fit_gloss_to_recovery", lambda samples, recovered: lobe)
-    tl = driver._template_lobe
+    monkeypatch.setattr(config, "fit_gloss_to_recovery", lambda samples, recovered: lobe)
+    tl = config._template_lobe
     for method, relight in (("blockcopy", True), ("blockcopy", False), ("coherent", True)):
         assert tl(True, s, object(), True, method, relight) == lobe.as_dict()
         assert tl("auto", s, object(), True, method, relight) == lobe.as_dict()
@@ -1215,7 +1223,7 @@ def test_template_lobe_is_fitted_only_where_templates_can_carry_it(capture_set, 
         tl(True, s, object(), True, "coherent", False)
     with pytest.raises(InputError, match=r"needs a recovery folder \(recovered\), templates with the albedo$"):
         tl(True, s, None, False, "blockcopy", True)
-    monkeypatch.setattr(driver, "fit_gloss_to_recovery", lambda samples, recovered: None)
+    monkeypatch.setattr(config, "fit_gloss_to_recovery", lambda samples, recovered: None)
     assert tl("auto", s, object(), True, "blockcopy", True) is None  # nothing to fit: no lobe
     assert tl(lobe, s, None, False, "coherent", False) == lobe.as_dict()  # a given lobe is kept as it is
     assert tl(False, s, object(), True, "blockcopy", True) is None and tl(None, s, None, True, "x", True) is None
@@ -1223,7 +1231,7 @@ def test_template_lobe_is_fitted_only_where_templates_can_carry_it(capture_set, 
 
 def test_synthesis_description_hashes_the_coordinate_map(capture_set):
     import hashlib
-    from mitsuba_btf.synthesis.driver import SynthesisConfig
+    from mitsuba_btf.synthesis.config import SynthesisConfig
     s, h = _samples_and_height(capture_set)
     coords = np.random.default_rng(0).uniform(0, 10, h.shape + (2,))
     base = dict(samples=str(s.root), height=h, albedo=None, settings=s.settings[:1], refs=1, block=SMALL)
@@ -1236,13 +1244,14 @@ def test_block_copy_gains_undo_the_irradiance_scaling_and_the_albedo_colour_reac
     """Under ``irradiance`` the warped references carry cos θ_l(target) / cos θ_l(sample): each brightness
     gain carries the inverse, so the gains differ from those without it by exactly that factor."""
     from mitsuba_btf.io.images import read_image
-    from mitsuba_btf.synthesis import driver
-    from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
+    from mitsuba_btf.synthesis import synthesizer
+    from mitsuba_btf.synthesis.synthesizer import Synthesizer
+    from mitsuba_btf.synthesis.config import SynthesisConfig
     s, h = _samples_and_height(capture_set)
     albedo = read_image(capture_set / "truth" / "albedo.exr")
     seen = []
-    real = driver.synthesize_image
-    monkeypatch.setattr(driver, "synthesize_image", lambda *a, **kw: seen.append(kw) or real(*a, **kw))
+    real = synthesizer.synthesize_image
+    monkeypatch.setattr(synthesizer, "synthesize_image", lambda *a, **kw: seen.append(kw) or real(*a, **kw))
     t = np.array([[20.0, 40.0, 55.0, -120.0]])
     cfg = dict(samples=str(s.root), height=h, albedo=albedo, settings=t, refs=3, template_spp=4,
                block=BlockCopyParams(sizes=(9, 5), hole_size=3, colour_weight=0.5), calibration=1.0,
@@ -1443,8 +1452,9 @@ def test_block_copy_params_take_the_smallest_good_values_and_index_at_most_max_p
 
 
 def test_synthesizer_builds_its_template_renderer_for_what_it_renders(capture_set, monkeypatch):
-    from mitsuba_btf.synthesis import driver
-    from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
+    from mitsuba_btf.synthesis import synthesizer
+    from mitsuba_btf.synthesis.synthesizer import Synthesizer
+    from mitsuba_btf.synthesis.config import SynthesisConfig
     from mitsuba_btf.synthesis.gloss import GlossLobe, lobe_bsdf
     made = []
 
@@ -1452,7 +1462,7 @@ def test_synthesizer_builds_its_template_renderer_for_what_it_renders(capture_se
         def __init__(self, *args, **kw):
             made.append((args, kw))
 
-    monkeypatch.setattr(driver, "TemplateRenderer", Recorder)
+    monkeypatch.setattr(synthesizer, "TemplateRenderer", Recorder)
     s, h = _samples_and_height(capture_set)
     t = np.array([[20.0, 0.0, 35.0, 10.0], [55.0, 90.0, 10.0, 0.0]])
     base = dict(samples=str(s.root), height=h, albedo=None, settings=t, refs=1, block=SMALL, template_spp=3)
@@ -1484,7 +1494,7 @@ def test_synthesizer_builds_its_template_renderer_for_what_it_renders(capture_se
 
 def test_resolve_resamples_to_the_size_asked_and_refuses_it_for_registered_synthesis(capture_set):
     from mitsuba_btf.io.images import read_image
-    from mitsuba_btf.synthesis.driver import SynthesisConfig
+    from mitsuba_btf.synthesis.config import SynthesisConfig
     from mitsuba_btf.synthesis.options import SynthesisOptions
     s, h = _samples_and_height(capture_set)
     a = read_image(capture_set / "truth" / "albedo.exr")
@@ -1541,17 +1551,17 @@ def test_reference_index_masks_a_periodic_reference_and_wraps_its_colour_means()
 def test_driver_colour_default_job_samples_and_refusal_paths(capture_set, tmp_path):
     from mitsuba_btf.execution import Executor
     from mitsuba_btf.io.images import read_image
-    from mitsuba_btf.synthesis import driver
+    from mitsuba_btf.synthesis import config, driver
     from mitsuba_btf.synthesis.options import DEFAULT_COLOUR_WEIGHT, SynthesisOptions
     s = load_sample_set(capture_set)
     a = read_image(capture_set / "truth" / "albedo.exr")
-    assert driver._block_params(SynthesisOptions(), a, s).colour_weight == DEFAULT_COLOUR_WEIGHT > 0
-    assert driver._block_params(SynthesisOptions(), a[..., 0], s).colour_weight == 0.0
-    assert driver._block_params(SynthesisOptions(method="coherent"), a, s).colour_weight == 0.0
+    assert config._block_params(SynthesisOptions(), a, s).colour_weight == DEFAULT_COLOUR_WEIGHT > 0
+    assert config._block_params(SynthesisOptions(), a[..., 0], s).colour_weight == 0.0
+    assert config._block_params(SynthesisOptions(method="coherent"), a, s).colour_weight == 0.0
     # Local workers read the set from its folder: an unmodified set is not sent, a modified one refused.
     h = read_image(capture_set / "truth" / "height.exr")
     h = h[..., 0] if h.ndim == 3 else h
-    cfg = driver.SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=s.settings[:2], refs=1,
+    cfg = config.SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=s.settings[:2], refs=1,
                                  block=SMALL)
     ex = Executor(workers=2)
     assert driver._job_samples(cfg, s, ex, 4) is None
@@ -1561,16 +1571,17 @@ def test_driver_colour_default_job_samples_and_refusal_paths(capture_set, tmp_pa
         driver._job_samples(cfg, edited, ex, 4)
     assert driver._job_samples(cfg, edited, Executor(workers=1), 4) is edited
     with pytest.raises(InputError, match=r"^template_gloss must be 'auto', a bool or a lobe, got 'maybe'$"):
-        driver._template_lobe("maybe", s, None, True, "blockcopy", True)
+        config._template_lobe("maybe", s, None, True, "blockcopy", True)
 
 
 def test_synthesizer_anchors_the_unrotated_surface_reference_to_the_coordinate_map(capture_set, monkeypatch):
-    from mitsuba_btf.synthesis import driver
-    from mitsuba_btf.synthesis.driver import Synthesizer, SynthesisConfig
+    from mitsuba_btf.synthesis import synthesizer
+    from mitsuba_btf.synthesis.synthesizer import Synthesizer
+    from mitsuba_btf.synthesis.config import SynthesisConfig
     s, h = _samples_and_height(capture_set)
     seen = []
-    real = driver.synthesize_image
-    monkeypatch.setattr(driver, "synthesize_image", lambda *a, **kw: seen.append(kw) or real(*a, **kw))
+    real = synthesizer.synthesize_image
+    monkeypatch.setattr(synthesizer, "synthesize_image", lambda *a, **kw: seen.append(kw) or real(*a, **kw))
     rows, cols = np.meshgrid(np.arange(h.shape[0]), np.arange(h.shape[1]), indexing="ij")
     coords = np.stack([rows, cols], -1).astype(np.float32)
     syn = Synthesizer(SynthesisConfig(samples=str(s.root), height=h, albedo=None, settings=s.settings[[4, 9]], refs=2,
@@ -1587,15 +1598,15 @@ def test_resolve_passes_every_option_on(capture_set):
     """The resolved configuration carries each option, and its defaults follow the inputs."""
     from dataclasses import replace
     from mitsuba_btf.io.images import read_image
-    from mitsuba_btf.synthesis import driver
-    from mitsuba_btf.synthesis.driver import REGISTERED_SPATIAL_WEIGHT, SynthesisConfig
+    from mitsuba_btf.synthesis import config
+    from mitsuba_btf.synthesis.config import REGISTERED_SPATIAL_WEIGHT, SynthesisConfig
     from mitsuba_btf.synthesis.options import SynthesisOptions
     s, h = _samples_and_height(capture_set)
     a = read_image(capture_set / "truth" / "albedo.exr")
     t = s.settings[:2]
     o = SynthesisOptions(settings=t, irradiance=True)
     cfg = SynthesisConfig.resolve(o, s, h, a)
-    assert cfg.irradiance is True and cfg.block == driver._block_params(o, a, s) and cfg.block.colour_weight > 0
+    assert cfg.irradiance is True and cfg.block == config._block_params(o, a, s) and cfg.block.colour_weight > 0
     assert cfg.template_albedo is True and cfg.periodic is True  # an albedo; a simulated capture: periodic
     assert SynthesisConfig.resolve(SynthesisOptions(settings=t), s, h, None).template_albedo is False
     assert SynthesisConfig.resolve(replace(o, template_albedo=False), s, h, a).template_albedo is False
@@ -1608,7 +1619,7 @@ def test_resolve_passes_every_option_on(capture_set):
         SynthesisConfig.resolve(replace(o, template_gloss=True), s, h, a)
     unrect = replace(s, rectified=False, _cache={})
     with pytest.raises(InputError, match=r"needs a recovery folder \(recovered\), rectified samples$"):
-        driver._template_lobe(True, unrect, None, True, "blockcopy", True)
+        config._template_lobe(True, unrect, None, True, "blockcopy", True)
     d = replace(cfg, registered=True).describe()
     assert d["registered_spatial_weight"] == REGISTERED_SPATIAL_WEIGHT and cfg.describe()["registered_spatial_weight"] == 0.0
     with pytest.raises(InputError, match="coherent synthesis needs coords"):
@@ -1620,13 +1631,13 @@ def test_resolve_passes_every_option_on(capture_set):
 def test_synthesize_btf_limit_zero_synthesizes_nothing_and_names_an_array_height(capture_set, tmp_path, monkeypatch):
     from mitsuba_btf.execution import Executor
     from mitsuba_btf.render.capture import load_truth
-    from mitsuba_btf.synthesis import driver
+    from mitsuba_btf.synthesis import config, driver, synthesizer
     truth = load_truth(capture_set)
     kw = dict(settings=regular_grid(2, 3)[::9], refs=2, block=SMALL.as_dict(), relight=False, progress=False)
     b = synthesize_btf(capture_set, truth["height"], tmp_path / "p.btf", limit=0, **kw)
     assert len(b.missing()) == len(kw["settings"]) and b.meta["height_field"] == "array"
     s = load_sample_set(capture_set)
-    cfg = driver.SynthesisConfig(samples=str(s.root), height=truth["height"], albedo=None, settings=s.settings[:2],
+    cfg = config.SynthesisConfig(samples=str(s.root), height=truth["height"], albedo=None, settings=s.settings[:2],
                                  refs=1, block=SMALL)
     assert driver._job_samples(cfg, s, Executor(workers=2), 1) is s  # one task: run here, the set as given
     edited = load_sample_set(capture_set)
@@ -1635,9 +1646,9 @@ def test_synthesize_btf_limit_zero_synthesizes_nothing_and_names_an_array_height
         driver._job_samples(cfg, edited, Executor(workers=2), 4)
     # The Eq. 8 weights reach the blend as the choices give them.
     seen = []
-    real = driver.synthesize_image
-    monkeypatch.setattr(driver, "synthesize_image", lambda *a, **k: seen.append(a) or real(*a, **k))
-    syn = driver.Synthesizer(driver.SynthesisConfig(samples=str(s.root), height=truth["height"], albedo=None,
+    real = synthesizer.synthesize_image
+    monkeypatch.setattr(synthesizer, "synthesize_image", lambda *a, **k: seen.append(a) or real(*a, **k))
+    syn = synthesizer.Synthesizer(config.SynthesisConfig(samples=str(s.root), height=truth["height"], albedo=None,
                                                     settings=np.array([[25.0, 20.0, 40.0, 170.0]]), refs=3,
                                                     block=SMALL, relight=False), s)
     _, _, ch = syn.image(0)

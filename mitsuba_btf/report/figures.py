@@ -76,7 +76,7 @@ def fig5(args: dict, figs: Path, btf: BTF, s) -> list:
     albedo = read_image(args["albedo"])
     coords = None
     if params.get("coords_sha1") is not None:
-        from ..synthesis.driver import _source_map
+        from ..synthesis.config import _source_map
         coords = _source_map(args["coords"], args.get("recovered"), s, height.shape)
     try:
         cfg = SynthesisConfig.from_description(params, args["samples"], height, albedo, btf.settings, coords)
