@@ -244,6 +244,28 @@ def _cmd_synth_height(args) -> int:
     return 0
 
 
+#: The ``synthesize`` flags that set a :class:`~mitsuba_btf.synthesis.SynthesisOptions` field:
+#: ``(argparse dest, option, flag value -> option value or None)``.  A flag left at None keeps the
+#: option's default, so the defaults live in ``SynthesisOptions`` alone.
+_SYNTHESIS_FLAGS = (
+    ("size", "size", None), ("refs", "refs", None), ("seed", "seed", None),
+    ("anisotropic", "isotropic", lambda v: not v), ("template_albedo", "template_albedo", None),
+    ("method", "method", None), ("coords", "coords", None), ("recovered", "recovered", None),
+    ("no_relight", "relight", lambda v: not v),
+    ("no_template_gloss", "template_gloss", lambda v: None if v else "auto"),
+    ("coherence", "coherence", None), ("calibration", "calibration", None),
+    ("calibration_level", "calibration_level", None), ("gain_max", "gain_max", None),
+    ("part_level", "part_level", None), ("layout_copy", "layout_copy", None),
+    ("template_relief", "template_relief", None), ("registered", "registered", None),
+)
+
+
+def synthesis_options(args) -> dict:
+    """The :class:`~mitsuba_btf.synthesis.SynthesisOptions` values the ``synthesize`` flags give."""
+    return {opt: (v if to is None else to(v)) for dest, opt, to in _SYNTHESIS_FLAGS
+            if (v := getattr(args, dest)) is not None}
+
+
 def _cmd_synthesize(args) -> int:
     from .synthesis import synthesize_btf
     chosen = [x for x in (args.grid, args.conditions, args.settings) if x]
@@ -257,21 +279,8 @@ def _cmd_synthesize(args) -> int:
         settings = args.settings
     else:
         settings = f"grid:{_DEFAULT_GRID}"
-    btf = synthesize_btf(args.samples, args.height, args.out, albedo=args.albedo, settings=settings, size=args.size,
-                         **({} if args.refs is None else {"refs": args.refs}), **_execution(args),
-                         resume=args.resume, seed=args.seed,
-                         progress=not args.quiet, isotropic=not args.anisotropic,
-                         template_albedo=args.template_albedo, method=args.method, coords=args.coords,
-                         recovered=args.recovered, relight=not args.no_relight,
-                         template_gloss=None if args.no_template_gloss else "auto",
-                         **({} if args.coherence is None else {"coherence": args.coherence}),
-                         **({} if args.calibration is None else {"calibration": args.calibration}),
-                         **({} if args.calibration_level is None else {"calibration_level": args.calibration_level}),
-                         **({} if args.gain_max is None else {"gain_max": args.gain_max}),
-                         **({} if args.part_level is None else {"part_level": args.part_level}),
-                         **({} if args.layout_copy is None else {"layout_copy": args.layout_copy}),
-                         **({} if args.template_relief is None else {"template_relief": args.template_relief}),
-                         registered=args.registered)
+    btf = synthesize_btf(args.samples, args.height, args.out, albedo=args.albedo, settings=settings,
+                         **_execution(args), resume=args.resume, progress=not args.quiet, **synthesis_options(args))
     print(f"wrote {args.out}: {len(btf)} settings, {btf.shape[1]}x{btf.shape[0]}")
     return 0
 
@@ -523,13 +532,13 @@ def _parser_synthesize(sub) -> None:
                    help="M references blended by Eq. 8 (default: mitsuba_btf.synthesis.DEFAULT_REFS, as run and demo "
                         "use; the paper's is 1)")
     _add_execution(s)
-    s.add_argument("--seed", type=SEED, default=0)
+    s.add_argument("--seed", type=SEED, default=None, help="seed of every random choice (default: SynthesisOptions')")
     s.add_argument("--anisotropic", action="store_true", help="Eq. 6 instead of the isotropic Eq. 7")
     s.add_argument("--template-albedo", dest="template_albedo", action="store_true", default=None,
                    help="render templates with the albedo (the default whenever --albedo is given)")
     s.add_argument("--no-template-albedo", dest="template_albedo", action="store_false",
                    help="gray templates even with --albedo (the paper's)")
-    s.add_argument("--method", choices=METHODS, default=METHODS[0],
+    s.add_argument("--method", choices=METHODS, default=None,
                    help="blockcopy: the paper's template-guided block copy (default); coherent: every setting "
                         "read through one coordinate map (needs --coords; compresses well)")
     s.add_argument("--coords", help="EXR of synth-height --coords-out: coherent reads through it, blockcopy anchors "

@@ -279,3 +279,27 @@ def test_run_demo_and_synthesize_share_the_default_reference_count():
     assert "options" in inspect.signature(synthesize_btf).parameters
     args = build_parser().parse_args(["synthesize", "s", "--height", "h.exr", "o.btf"])
     assert args.refs is None  # synthesize_btf's default applies
+
+
+def test_synthesize_flags_set_their_options_and_leave_the_rest_to_the_options_defaults():
+    """No flag: the options are ``SynthesisOptions()``'s defaults; each flag moves exactly its option."""
+    from dataclasses import fields
+
+    from mitsuba_btf.cli import _SYNTHESIS_FLAGS, build_parser, synthesis_options
+    from mitsuba_btf.synthesis import SynthesisOptions
+    base = ["synthesize", "s", "--height", "h.exr", "o.btf"]
+    assert {f.name for f in fields(SynthesisOptions)} >= {opt for _, opt, _ in _SYNTHESIS_FLAGS}
+    default = SynthesisOptions()
+    assert SynthesisOptions(**synthesis_options(build_parser().parse_args(base))) == default
+    flags = {"--size": "64", "--refs": "2", "--seed": "5", "--anisotropic": None, "--no-template-albedo": None,
+             "--method": "coherent", "--coords": "c.exr", "--recovered": "rec", "--no-relight": None,
+             "--no-template-gloss": None, "--coherence": "0.5", "--calibration": "0.25",
+             "--calibration-level": "absolute", "--gain-max": "3", "--part-level": "copied", "--layout-copy": "off",
+             "--template-relief": "0.5", "--registered": None}
+    moved = set()
+    for flag, value in flags.items():
+        got = synthesis_options(build_parser().parse_args(base + [flag] + ([] if value is None else [value])))
+        changed = {k for k, v in got.items() if v != getattr(default, k)}
+        assert len(changed) == 1, (flag, changed)
+        moved |= changed
+    assert moved == {opt for _, opt, _ in _SYNTHESIS_FLAGS}
