@@ -17,7 +17,9 @@ every scene in one process after a first compiling render) pays the warm time.
 Modes: ``diffuse + bitmap`` (the baseline), ``btf`` with ``eq8`` (the M nearest stored
 settings blended, bilinear texels), ``btf`` stochastic (one image and one texel drawn by their
 weights) and ``btf`` texel reads (one stored image, nearest texel: the floor of any lookup).
-Targets: ``eq8`` ≤ 2.0× and stochastic ≤ 1.3× the baseline.
+Targets: ``eq8`` ≤ 2.0× and stochastic ≤ 1.3× the baseline.  Each mode also counts the
+processes, after its first, whose first render compiled a kernel (drjit's kernel cache missed):
+a cold render that compiles costs seconds.
 
 The BTF is ``scripts/bench_load.py``'s UBO-density one (81 × 81 = 6561 settings, packed), made
 in ``--out`` if missing.
@@ -53,10 +55,15 @@ else:
     bsdf = {"type": "btf", "filename": path, **MODE_PARAMS[mode]}
 scene = mi.load_dict(_sphere(bsdf))
 out = {"variant": mi.variant()}
+import drjit as dr
 for k, seed in (("cold_s", 1), ("warm_s", 2)):
-    t = time.perf_counter()
-    np.array(mi.render(scene, seed=seed))
-    out[k] = time.perf_counter() - t
+    with dr.scoped_set_flag(dr.JitFlag.KernelHistory, True):
+        t = time.perf_counter()
+        np.array(mi.render(scene, seed=seed))
+        out[k] = time.perf_counter() - t
+        jit = [h for h in dr.kernel_history() if h.get("type") == dr.KernelType.JIT]
+    if k == "cold_s":  # kernels compiled by this process's first render: the cache missed them
+        out["compiled"] = sum(1 for h in jit if not h.get("cache_hit", False))
 print(json.dumps(out))
 """
 #: The ``btf`` parameters of each mode; ``diffuse + bitmap`` is the baseline, ``btf texel reads`` the
@@ -110,6 +117,8 @@ def main(argv=None) -> int:
            "modes": {}}
     for m, rs in runs.items():
         res["modes"][m] = {k: statistics.median(x[k] for x in rs) for k in ("cold_s", "warm_s")}
+        # Processes whose first render compiled a kernel (after the first round filled drjit's cache).
+        res["modes"][m]["compiling_processes"] = sum(1 for x in rs[1:] if x["compiled"] > 0)
     base = res["modes"]["diffuse + bitmap"]
     print(f"sphere 256², 16 spp, {res['variant']}, {res['settings']} settings of {a.size}², fresh process per "
           f"render pair, median of {a.rounds} interleaved rounds; load average {load_before[0]:.2f} -> "
@@ -122,7 +131,8 @@ def main(argv=None) -> int:
         if goal is not None:
             v["target"] = goal
         print(f"  {m}: cold {v['cold_s']:.3f} s ({v['cold_ratio']:.2f} x), warm {v['warm_s']:.3f} s "
-              f"({v['warm_ratio']:.2f} x diffuse + bitmap){verdict}")
+              f"({v['warm_ratio']:.2f} x diffuse + bitmap){verdict}; {v['compiling_processes']} of {a.rounds - 1} "
+              f"later processes compiled a kernel")
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)
         a.json.write_text(json.dumps(res, indent=1))

@@ -141,13 +141,15 @@ def bench_plugin_section(doc: dict) -> list[str]:
            f"fresh process, medians of {doc['rounds']} interleaved rounds, load average {doc['load_average'][0]:.2f} "
            f"before and {doc['load_average'][1]:.2f} after). *Cold*: the process's first render (what "
            "`mitsuba-btf render` pays); *warm*: the same scene again.", "",
-           "| mode | cold s | cold ÷ diffuse | warm s | warm ÷ diffuse | target |", "| --- | --- | --- | --- | --- | --- |"]
+           "| mode | cold s | cold ÷ diffuse | warm s | warm ÷ diffuse | later processes that compiled | target |",
+           "| --- | --- | --- | --- | --- | --- | --- |"]
     for m, v in doc["modes"].items():
         cr, wr = v["cold_s"] / base["cold_s"], v["warm_s"] / base["warm_s"]
         goal = v.get("target")
         verdict = "" if goal is None else (f"<= {goal:g}: cold {'met' if cr <= goal else 'MISSED'}, "
                                            f"warm {'met' if wr <= goal else 'MISSED'}")
-        out.append(f"| {m} | {v['cold_s']:.3f} | {cr:.2f} | {v['warm_s']:.3f} | {wr:.2f} | {verdict} |")
+        out.append(f"| {m} | {v['cold_s']:.3f} | {cr:.2f} | {v['warm_s']:.3f} | {wr:.2f} | "
+                   f"{v['compiling_processes']} of {doc['rounds'] - 1} | {verdict} |")
     return out + [""]
 
 

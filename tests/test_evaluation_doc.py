@@ -81,17 +81,17 @@ def test_the_speed_sections_show_the_benchmarks_figures_and_their_verdicts(tmp_p
            "grid": {"settings": 3600, "total_s": 330.0, "estimate_s": 1.0, "cpu_per_image": 0.181, "full": True,
                     "workers": 2, "refs": 3, "target_min": 4}}
     plugin = {"rounds": 5, "settings": 6561, "size": 64, "variant": "llvm_ad_rgb", "load_average": [0.3, 0.8],
-              "modes": {"diffuse + bitmap": {"cold_s": 1.0, "warm_s": 0.2},
-                        "btf eq8 + bilinear": {"cold_s": 2.5, "warm_s": 0.39, "target": 2.0},
-                        "btf stochastic": {"cold_s": 1.2, "warm_s": 0.3, "target": 1.3}}}
+              "modes": {"diffuse + bitmap": {"cold_s": 1.0, "warm_s": 0.2, "compiling_processes": 0},
+                        "btf eq8 + bilinear": {"cold_s": 2.5, "warm_s": 0.39, "target": 2.0, "compiling_processes": 1},
+                        "btf stochastic": {"cold_s": 1.2, "warm_s": 0.3, "target": 1.3, "compiling_processes": 0}}}
     (data / "bench_btf.json").write_text(json.dumps(btf))
     (data / "bench_plugin.json").write_text(json.dumps(plugin))
     page = write_evaluation.render_page(data)
     assert "median 0.039 s wall, 0.043 s CPU over 30 settings (target <= 0.1 s: met)" in page
     assert "4/2: 0.110 (1.10×), 58 ms (0.64×)" in page
     assert "5.5 min, the full grid measured (target <= 4 min: MISSED)" in page
-    assert "| btf eq8 + bilinear | 2.500 | 2.50 | 0.390 | 1.95 | <= 2: cold MISSED, warm met |" in page
-    assert "| btf stochastic | 1.200 | 1.20 | 0.300 | 1.50 | <= 1.3: cold met, warm MISSED |" in page
+    assert "| btf eq8 + bilinear | 2.500 | 2.50 | 0.390 | 1.95 | 1 of 4 | <= 2: cold MISSED, warm met |" in page
+    assert "| btf stochastic | 1.200 | 1.20 | 0.300 | 1.50 | 0 of 4 | <= 1.3: cold met, warm MISSED |" in page
     btf["grid"].update(full=False, settings=60, estimate_s=210.0)
     (data / "bench_btf.json").write_text(json.dumps(btf))
     page = write_evaluation.render_page(data)

@@ -45,10 +45,6 @@ class Backend:
             return self._ad.Float16(a)
         return mi.Float(a.astype(np.float32))
 
-    def packet_type(self, name: str):
-        """A drjit packet type of the variant's backend (``"Array3f16"``, ``"Array4f16"``, ``"Array4f"``)."""
-        return getattr(self._ad, name)
-
     # -- reads ------------------------------------------------------------
     def gather(self, table, idx):
         """``table[idx]`` as a Float."""
@@ -63,19 +59,21 @@ class Backend:
         return dr.gather(mi.UInt32, table, idx)
 
     def gather_vector(self, table, idx, n: int) -> tuple:
-        """``table[idx·n : idx·n + n]`` as ``n`` Floats: one packet gather (floats in scalar variants).
+        """``table[idx·n : idx·n + n]`` as ``n`` Floats (floats in scalar variants).
 
-        A half-float table is read as half packets and widened, so an RGB
-        texel costs one gather rather than three.
+        ``n`` scalar gathers, not one packet gather: drjit lowers a packet
+        gather differently from one process to the next (about one process in
+        eight traces another kernel), so every such process missed the kernel
+        cache and compiled for seconds; scalar gathers trace the same kernel
+        every time, at the same render speed.  A half-float table is widened.
         """
         if self.scalar:
             i = int(idx) * n
             return tuple(float(x) for x in table[i:i + n])
         if n == 1:
             return (self.gather(table, idx),)
-        half = isinstance(table, self._ad.Float16)
-        p = dr.gather(self.packet_type(f"Array{n}f16" if half else f"Array{n}f"), table, idx)
-        return tuple(mi.Float(p[d]) for d in range(n))
+        base = idx * n
+        return tuple(mi.Float(dr.gather(type(table), table, base + d)) for d in range(n))
 
     def index(self, x):
         """A float- or int-valued index as an index (UInt32, or int in scalar variants)."""

@@ -118,7 +118,7 @@ class _KernelTable:
         return self.b.index(idx)
 
     def point(self, j) -> tuple:
-        """Kernel coordinates of table point ``j`` (one packet gather)."""
+        """Kernel coordinates of table point ``j`` (adjacent reads)."""
         return self.b.gather_vector(self.points, j, self.dim)
 
     def nearest(self, coords, m: int, active=True) -> list:

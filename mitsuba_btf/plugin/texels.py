@@ -5,12 +5,12 @@ to blend with which weights; this module reads one setting's filtered colour
 at a uv, or, for a compressed BTF, the colour of an already blended setting.
 
 * :class:`ImageTexels`: every image in one half-float table, ``(N, H, W, C)``
-  flattened; an RGB texel is one packet gather.
+  flattened; an RGB texel is three adjacent reads (:meth:`.backend.Backend.gather_vector`).
 * :class:`PCATexels`: the factors of a ``pca`` BTF (:mod:`mitsuba_btf.io.btf_pca`).
   Per texel its K coefficients padded to whole 4-packets (K4 = 4·ceil(K/4));
   per setting and channel the K basis values, same padding, and the mean.
-  One texel's channel is K4/4 dot products: one packet gather from the (large)
-  texel table and one from the (small, cached) setting table each.  Eq. 8
+  One texel's channel is K4/4 dot products of four adjacent reads from the
+  (large) texel table and four from the (small, cached) setting table each.  Eq. 8
   weights apply to the setting table first (:meth:`PCATexels.blend`), so the
   images are never decompressed in memory.
 
@@ -91,7 +91,7 @@ class ImageTexels:
         H, W, C = self.H, self.W, self.C
         acc = [0.0] * C
         for pix, tw in taps:
-            vals = self.b.gather_vector(self.texels, j * (H * W) + pix, C)  # the channels at once
+            vals = self.b.gather_vector(self.texels, j * (H * W) + pix, C)
             for c in range(C):
                 acc[c] = acc[c] + tw * vals[c]
         return acc
@@ -135,7 +135,6 @@ class PCATexels(ImageTexels):
             self.U = self.b.array(U.reshape(-1), np.float16 if half else np.float32)
             self.V = self.b.array(V.reshape(-1))
             self.mean = self.b.array(model.mean.reshape(-1))
-            self.utype = self.b.packet_type("Array4f16" if half else "Array4f")
         self.nbytes = int(U.nbytes + V.nbytes + model.mean.nbytes)
 
     def fetch(self, j, taps) -> list:
@@ -150,7 +149,8 @@ class PCATexels(ImageTexels):
                 bj, mj = self.V[int(j)] * w, self.mean[int(j)] * w
                 basis, mean = (bj, mj) if basis is None else (basis + bj, mean + mj)
                 continue
-            bj = [[dr.gather(mi.Vector4f, self.V, (j * C + c) * Q + q) * w for q in range(Q)] for c in range(C)]
+            bj = [[mi.Vector4f(*self.b.gather_vector(self.V, (j * C + c) * Q + q, 4)) * w for q in range(Q)]
+                  for c in range(C)]
             mj = [self.b.gather(self.mean, j * C + c) * w for c in range(C)]
             if basis is None:
                 basis, mean = bj, mj
@@ -175,7 +175,7 @@ class PCATexels(ImageTexels):
                 acc = [acc[c] + tw * float(val[c]) for c in range(C)]
                 continue
             row = (base + pix) * Q
-            u = [mi.Vector4f(dr.gather(self.utype, self.U, row + q)) for q in range(Q)]
+            u = [mi.Vector4f(*self.b.gather_vector(self.U, row + q, 4)) for q in range(Q)]
             for c in range(C):
                 val = dr.dot(u[0], basis[c][0])
                 for q in range(1, Q):
