@@ -105,8 +105,9 @@ def _verdict(value: float, target: float, unit: str) -> str:
 
 
 def bench_btf_section(doc: dict) -> list[str]:
+    n = f" --settings {doc['image']['n']}" if doc.get("image") else ""
     out = ["## Speed: BTF synthesis", "",
-           f"Command: `.venv/bin/python scripts/bench_btf.py --only image,grid --full --json docs/data/bench_btf.json` "
+           f"Command: `.venv/bin/python scripts/bench_btf.py --only image,grid --full{n} --json docs/data/bench_btf.json` "
            f"({doc['material']}, {doc['size']}², the 205 CUReT conditions as samples, {doc['cpus']} CPUs, load average "
            f"{doc['load_average_before']:.1f} before and {doc['load_average_after']:.1f} after).", ""]
     im = doc.get("image")
