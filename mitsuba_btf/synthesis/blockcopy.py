@@ -803,10 +803,11 @@ def _fill_holes(canvas: _Canvas, ref: ReferenceIndex, params: BlockCopyParams, p
     if not canvas.covered.any():
         return
     H, W = canvas.covered.shape
-    everywhere = np.stack(np.indices((H, W)), -1).reshape(-1, 2)
     spatial, colour = float(ref.params.spatial_weight), float(ref.params.colour_weight)
     unused = np.zeros((1, 1, 2))
-    goal = target(everywhere).reshape(H, W, 2).astype(np.float64) if spatial > 0 else unused
+    goal = unused
+    if spatial > 0:  # where the spatial term wants every pixel's source
+        goal = target(np.stack(np.indices((H, W)), -1).reshape(-1, 2)).reshape(H, W, 2).astype(np.float64)
     ref_chroma, tgt_chroma = unused, unused
     if colour > 0:
         if prep.chroma_means is None:
